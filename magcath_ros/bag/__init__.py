@@ -1,0 +1,1 @@
+"""MCAP sessions: writing, reading, recovering (no rclpy needed)."""

@@ -1,0 +1,1 @@
+"""Offline subcommands of ``magcath`` (no ROS)."""

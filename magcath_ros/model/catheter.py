@@ -1,0 +1,294 @@
+"""The catheter description: tube, environment, coil sets, dead loads.
+
+Units are SI throughout the model package: metres, kilograms, seconds,
+newtons, pascals, amperes, tesla; vectors in the base frame (the clamp: z along
+the undeformed catheter, base to tip) unless a name says otherwise.
+
+A description is read from YAML by :func:`load_catheter` and validated there;
+every error is a ``ValueError`` that names the file and the field.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+
+@dataclass(frozen=True)
+class Tube:
+    """The elastic tube: a hollow circular section (I_xy = 0, I_x = I_y)."""
+
+    length: float  # m
+    outer_diameter: float  # m
+    inner_diameter: float  # m
+    youngs_modulus: float  # Pa
+    poisson_ratio: float  # 1
+    density: float  # kg/m^3, of the tube wall
+
+    @property
+    def wall_area(self) -> float:
+        """Cross-section of the wall, m^2."""
+        return math.pi / 4.0 * (self.outer_diameter**2 - self.inner_diameter**2)
+
+    @property
+    def second_moment(self) -> float:
+        """I_x = I_y of the section, m^4."""
+        return math.pi / 64.0 * (self.outer_diameter**4 - self.inner_diameter**4)
+
+    @property
+    def polar_moment(self) -> float:
+        """J = 2 I for the tube, m^4."""
+        return 2.0 * self.second_moment
+
+    @property
+    def shear_modulus(self) -> float:
+        """G = E / (2 (1 + nu)), Pa."""
+        return self.youngs_modulus / (2.0 * (1.0 + self.poisson_ratio))
+
+    @property
+    def bending_stiffness(self) -> float:
+        """E I, N m^2."""
+        return self.youngs_modulus * self.second_moment
+
+    @property
+    def torsional_stiffness(self) -> float:
+        """G J, N m^2."""
+        return self.shear_modulus * self.polar_moment
+
+
+@dataclass(frozen=True)
+class Coil:
+    """One coil: moment ``turns * current * area * axis`` (eq. (1)-(2)).
+
+    ``axis`` is a unit vector in the catheter's local frame at its set's position.
+    """
+
+    name: str
+    turns: float  # 1
+    area: float  # m^2 enclosed by one turn
+    axis: tuple[float, float, float]  # unit, local frame
+    max_current: float  # A
+
+    @property
+    def moment_per_ampere(self) -> np.ndarray:
+        """Magnetic moment per ampere in the local frame, A m^2 / A."""
+        return self.turns * self.area * np.asarray(self.axis)
+
+
+@dataclass(frozen=True)
+class CoilSet:
+    """Coils wound at one place: their torque and the set's weight act there."""
+
+    name: str
+    position: float  # m of arc length from the clamp
+    mass: float  # kg
+    coils: tuple[Coil, ...]
+
+
+@dataclass(frozen=True)
+class Catheter:
+    """A whole description: what :func:`load_catheter` returns."""
+
+    tube: Tube
+    fluid_density: float  # kg/m^3
+    gravity: tuple[float, float, float]  # m/s^2, base frame
+    coil_sets: tuple[CoilSet, ...]
+    tip_force: tuple[float, float, float] = (0.0, 0.0, 0.0)  # N, base frame
+    tip_moment: tuple[float, float, float] = (0.0, 0.0, 0.0)  # N m, base frame
+    source: str = field(default="<memory>", compare=False)
+
+    @property
+    def coils(self) -> tuple[Coil, ...]:
+        return tuple(c for s in self.coil_sets for c in s.coils)
+
+    @property
+    def coil_names(self) -> tuple[str, ...]:
+        return tuple(c.name for c in self.coils)
+
+    @property
+    def distributed_load(self) -> np.ndarray:
+        """Net weight of the tube per unit length, N/m: (rho - rho_fluid) A g.
+
+        The lumen is taken as fluid-filled, so only the wall counts.
+        """
+        return (self.tube.density - self.fluid_density) * self.tube.wall_area * np.asarray(self.gravity)
+
+
+_SECTIONS = {
+    "catheter": {"length", "outer_diameter", "inner_diameter", "youngs_modulus", "poisson_ratio", "density"},
+    "environment": {"fluid_density", "gravity"},
+}
+_COIL_SET_KEYS = {"name", "position", "mass", "coils"}
+_COIL_KEYS = {"name", "turns", "area", "axis", "max_current"}
+_LOAD_KEYS = {"tip_force", "tip_moment"}
+
+
+class _Checker:
+    """Validation helpers whose messages name the file and the field."""
+
+    def __init__(self, source: str) -> None:
+        self.source = source
+
+    def fail(self, where: str, what: str) -> ValueError:
+        return ValueError(f"{self.source}: {where}: {what}")
+
+    def keys(self, where: str, data: Any, required: set[str], optional: frozenset[str] = frozenset()) -> None:
+        if not isinstance(data, Mapping):
+            raise self.fail(where, f"expected a mapping, got {type(data).__name__}")
+        unknown = set(data) - required - optional
+        if unknown:
+            raise self.fail(where, f"unknown key(s) {sorted(unknown)}; allowed: {sorted(required | optional)}")
+        missing = required - set(data)
+        if missing:
+            raise self.fail(where, f"missing key(s) {sorted(missing)}")
+
+    def number(self, where: str, value: Any, *, positive: bool = False, non_negative: bool = False) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.fail(where, f"expected a number, got {value!r}")
+        x = float(value)
+        if not math.isfinite(x):
+            raise self.fail(where, f"must be finite, got {value!r}")
+        if positive and x <= 0.0:
+            raise self.fail(where, f"must be positive, got {value!r}")
+        if non_negative and x < 0.0:
+            raise self.fail(where, f"must not be negative, got {value!r}")
+        return x
+
+    def vector(self, where: str, value: Any) -> tuple[float, float, float]:
+        if not isinstance(value, (list, tuple)) or len(value) != 3:
+            raise self.fail(where, f"expected a list of 3 numbers, got {value!r}")
+        x, y, z = (self.number(f"{where}[{i}]", v) for i, v in enumerate(value))
+        return (x, y, z)
+
+    def name(self, where: str, value: Any) -> str:
+        if not isinstance(value, str) or not value.strip():
+            raise self.fail(where, f"expected a non-empty string, got {value!r}")
+        return value
+
+
+def catheter_from_dict(data: Any, source: str = "<memory>") -> Catheter:
+    """Validate a parsed description (the YAML's structure) into a :class:`Catheter`."""
+    check = _Checker(source)
+    check.keys("top level", data, {"catheter", "environment", "coil_sets"}, frozenset({"external_loads"}))
+    for section, required in _SECTIONS.items():
+        check.keys(section, data[section], required)
+    c = data["catheter"]
+    tube = Tube(
+        length=check.number("catheter.length", c["length"], positive=True),
+        outer_diameter=check.number("catheter.outer_diameter", c["outer_diameter"], positive=True),
+        inner_diameter=check.number("catheter.inner_diameter", c["inner_diameter"], non_negative=True),
+        youngs_modulus=check.number("catheter.youngs_modulus", c["youngs_modulus"], positive=True),
+        poisson_ratio=check.number("catheter.poisson_ratio", c["poisson_ratio"]),
+        density=check.number("catheter.density", c["density"], non_negative=True),
+    )
+    if tube.inner_diameter >= tube.outer_diameter:
+        raise check.fail(
+            "catheter.inner_diameter",
+            f"must be below outer_diameter ({tube.inner_diameter} >= {tube.outer_diameter})",
+        )
+    if not -1.0 < tube.poisson_ratio < 0.5:
+        raise check.fail("catheter.poisson_ratio", f"must lie in (-1, 0.5), got {tube.poisson_ratio}")
+    env = data["environment"]
+    fluid_density = check.number("environment.fluid_density", env["fluid_density"], non_negative=True)
+    gravity = check.vector("environment.gravity", env["gravity"])
+
+    sets_data = data["coil_sets"]
+    if sets_data is None:
+        sets_data = []
+    if not isinstance(sets_data, list):
+        raise check.fail("coil_sets", f"expected a list (possibly empty), got {type(sets_data).__name__}")
+    coil_sets: list[CoilSet] = []
+    seen: set[str] = set()
+    for i, s in enumerate(sets_data):
+        where = f"coil_sets[{i}]"
+        check.keys(where, s, _COIL_SET_KEYS)
+        set_name = check.name(f"{where}.name", s["name"])
+        position = check.number(f"{where}.position", s["position"])
+        if not 0.0 <= position <= tube.length:
+            raise check.fail(f"{where}.position", f"must lie in [0, length={tube.length}], got {position}")
+        mass = check.number(f"{where}.mass", s["mass"], non_negative=True)
+        if not isinstance(s["coils"], list):
+            raise check.fail(f"{where}.coils", "expected a list of coils")
+        coils: list[Coil] = []
+        for j, k in enumerate(s["coils"]):
+            cw = f"{where}.coils[{j}]"
+            check.keys(cw, k, _COIL_KEYS)
+            name = check.name(f"{cw}.name", k["name"])
+            if name in seen:
+                raise check.fail(f"{cw}.name", f"duplicate coil name {name!r}")
+            seen.add(name)
+            axis = np.asarray(check.vector(f"{cw}.axis", k["axis"]))
+            norm = float(np.linalg.norm(axis))
+            if norm == 0.0:
+                raise check.fail(f"{cw}.axis", "must not be the zero vector")
+            ax, ay, az = (axis / norm).tolist()
+            coils.append(
+                Coil(
+                    name=name,
+                    turns=check.number(f"{cw}.turns", k["turns"], positive=True),
+                    area=check.number(f"{cw}.area", k["area"], positive=True),
+                    axis=(ax, ay, az),
+                    max_current=check.number(f"{cw}.max_current", k["max_current"], positive=True),
+                )
+            )
+        coil_sets.append(CoilSet(name=set_name, position=position, mass=mass, coils=tuple(coils)))
+
+    loads = data.get("external_loads") or {}
+    check.keys("external_loads", loads, set(), frozenset(_LOAD_KEYS))
+    zero = [0.0, 0.0, 0.0]
+    return Catheter(
+        tube=tube,
+        fluid_density=fluid_density,
+        gravity=gravity,
+        coil_sets=tuple(coil_sets),
+        tip_force=check.vector("external_loads.tip_force", loads.get("tip_force", zero)),
+        tip_moment=check.vector("external_loads.tip_moment", loads.get("tip_moment", zero)),
+        source=source,
+    )
+
+
+def load_catheter(path: str | Path) -> Catheter:
+    """Read and validate a catheter YAML file (see ``msg_config/prototype.yaml``)."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read catheter description: {exc}") from exc
+    except yaml.YAMLError as exc:
+        raise ValueError(f"{path}: not valid YAML: {exc}") from exc
+    return catheter_from_dict(data, source=str(path))
+
+
+def catheter_to_dict(catheter: Catheter) -> dict[str, Any]:
+    """The YAML structure of ``catheter`` (inverse of :func:`catheter_from_dict`)."""
+    t = catheter.tube
+    return {
+        "catheter": {
+            "length": t.length,
+            "outer_diameter": t.outer_diameter,
+            "inner_diameter": t.inner_diameter,
+            "youngs_modulus": t.youngs_modulus,
+            "poisson_ratio": t.poisson_ratio,
+            "density": t.density,
+        },
+        "environment": {"fluid_density": catheter.fluid_density, "gravity": list(catheter.gravity)},
+        "coil_sets": [
+            {
+                "name": s.name,
+                "position": s.position,
+                "mass": s.mass,
+                "coils": [
+                    {"name": c.name, "turns": c.turns, "area": c.area, "axis": list(c.axis), "max_current": c.max_current}
+                    for c in s.coils
+                ],
+            }
+            for s in catheter.coil_sets
+        ],
+        "external_loads": {"tip_force": list(catheter.tip_force), "tip_moment": list(catheter.tip_moment)},
+    }
