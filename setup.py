@@ -29,8 +29,8 @@ setup(
     install_requires=["numpy", "scipy", "pyyaml", "mcap", "matplotlib"],
     extras_require={
         "ros": ROS_WHEELS,
-        "test": ROS_WHEELS + ["pytest", "hypothesis", "rosbags", "mcap-ros2-support", "ruff"],
-        "bench": ROS_WHEELS + ["pyelastica", "openseespy"],
+        "test": [*ROS_WHEELS, "pytest", "hypothesis", "rosbags", "mcap-ros2-support", "ruff"],
+        "bench": [*ROS_WHEELS, "pyelastica", "openseespy"],
     },
     zip_safe=True,
     maintainer="magcath_ros maintainers",

@@ -11,6 +11,7 @@ every error is a ``ValueError`` that names the file and the field.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -253,11 +254,28 @@ def catheter_from_dict(data: Any, source: str = "<memory>") -> Catheter:
     )
 
 
+class YamlLoader(yaml.SafeLoader):
+    """SafeLoader that also reads ``10.15e6`` as a float (YAML 1.2), not as a string."""
+
+
+YamlLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:\d+\.?\d*|\.\d+)[eE][-+]?\d+$"),
+    list("-+0123456789."),
+)
+
+
+def read_yaml(path: str | Path) -> Any:
+    """Parse a YAML file with :class:`YamlLoader`."""
+    with open(path) as stream:
+        return yaml.load(stream, Loader=YamlLoader)
+
+
 def load_catheter(path: str | Path) -> Catheter:
     """Read and validate a catheter YAML file (see ``msg_config/prototype.yaml``)."""
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text())
+        data = read_yaml(path)
     except OSError as exc:
         raise ValueError(f"{path}: cannot read catheter description: {exc}") from exc
     except yaml.YAMLError as exc:
@@ -284,7 +302,13 @@ def catheter_to_dict(catheter: Catheter) -> dict[str, Any]:
                 "position": s.position,
                 "mass": s.mass,
                 "coils": [
-                    {"name": c.name, "turns": c.turns, "area": c.area, "axis": list(c.axis), "max_current": c.max_current}
+                    {
+                        "name": c.name,
+                        "turns": c.turns,
+                        "area": c.area,
+                        "axis": list(c.axis),
+                        "max_current": c.max_current,
+                    }
                     for c in s.coils
                 ],
             }

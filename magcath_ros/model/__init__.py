@@ -1,0 +1,25 @@
+"""The quasi-static 3D deflection model (Liu et al., IEEE TBME), numpy/scipy only.
+
+Units are SI (m, kg, s, N, Pa, A, T); vectors are in the base frame (the clamp)
+unless a name says otherwise.
+
+>>> from magcath_ros.model import load_catheter, DeflectionModel
+>>> model = DeflectionModel(load_catheter("msg_config/prototype.yaml"), segments=27)
+>>> sol = model.solve(currents={"distal_axial": 0.2}, field=(-3.0, 0.0, 0.0))
+"""
+
+from magcath_ros.model.catheter import Catheter, Coil, CoilSet, Tube, catheter_from_dict, load_catheter
+from magcath_ros.model.equilibrium import SCHEMES
+from magcath_ros.model.solver import DeflectionModel, Solution
+
+__all__ = [
+    "SCHEMES",
+    "Catheter",
+    "Coil",
+    "CoilSet",
+    "DeflectionModel",
+    "Solution",
+    "Tube",
+    "catheter_from_dict",
+    "load_catheter",
+]

@@ -1,0 +1,137 @@
+"""Rotation-group helpers for the segment kinematics, eq. (21)-(23).
+
+Every function takes a stack of rotation vectors ``theta`` of shape (..., 3)
+(radians) and works on the whole stack at once. Near theta = 0 the
+coefficients are evaluated from their Taylor series, so that the results stay
+exact to rounding for straight segments.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_SERIES_BELOW = 1e-2  # phi^2 below which the series are used (phi < 0.1 rad)
+_EYE = np.eye(3)
+_MINUS_HAT_EZ = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])  # d(theta x e_z)/d(theta)
+
+
+_HAT_INDEX = np.array([0, 2, 1, 2, 0, 0, 1, 0, 0])
+_HAT_SIGN = np.array([0.0, -1.0, 1.0, 1.0, 0.0, -1.0, -1.0, 1.0, 0.0])
+
+
+def hat(v: np.ndarray) -> np.ndarray:
+    """The skew matrix of ``v``: ``hat(v) @ w == cross(v, w)``; shape (..., 3, 3)."""
+    v = np.asarray(v)
+    return (v[..., _HAT_INDEX] * _HAT_SIGN).reshape((*v.shape[:-1], 3, 3))
+
+
+def cumulative_product(E: np.ndarray) -> np.ndarray:
+    """Frames R_0 = I, R_{k+1} = R_k E_k for a stack E (N, 3, 3): (N+1, 3, 3).
+
+    A Hillis-Steele scan: log2(N) batched products instead of N small ones.
+    """
+    R = np.empty((len(E) + 1, 3, 3))
+    R[0] = _EYE
+    R[1:] = E
+    step = 1
+    while step < len(E):
+        R[step + 1 :] = R[1:-step] @ R[step + 1 :]
+        step *= 2
+    return R
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` over the last axis, several times faster on short stacks."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
+
+
+def _closed_forms(phi2: np.ndarray) -> tuple[np.ndarray, ...]:
+    phi = np.sqrt(phi2)
+    s, c = np.sin(phi), np.cos(phi)
+    one_c, phi_s, x2 = 1.0 - c, phi - s, phi2 * phi2
+    return (
+        s / phi,
+        one_c / phi2,
+        phi_s / (phi2 * phi),
+        (phi * s - 2.0 * one_c) / x2,
+        one_c / x2 - 3.0 * phi_s / (x2 * phi),
+    )
+
+
+def _series(y: np.ndarray) -> tuple[np.ndarray, ...]:
+    return (
+        1.0 - y / 6.0 * (1.0 - y / 20.0 * (1.0 - y / 42.0)),
+        0.5 - y / 24.0 * (1.0 - y / 30.0 * (1.0 - y / 56.0)),
+        1.0 / 6.0 - y / 120.0 * (1.0 - y / 42.0 * (1.0 - y / 72.0)),
+        -1.0 / 12.0 + y * (1.0 / 180.0 - y * (1.0 / 6720.0 - y / 453600.0)),
+        -1.0 / 60.0 + y * (1.0 / 1260.0 - y * (1.0 / 60480.0 - y * 8.0 / 39916800.0)),
+    )
+
+
+def _coefficients(phi2: np.ndarray) -> tuple[np.ndarray, ...]:
+    """sin(phi)/phi, (1-cos phi)/phi^2, (phi-sin phi)/phi^3 and the derivatives
+    b'(phi)/phi, c'(phi)/phi of the last two, as functions of phi^2."""
+    small = phi2 < _SERIES_BELOW
+    if not small.any():
+        return _closed_forms(phi2)
+    if small.all():
+        return _series(phi2)
+    exact = _closed_forms(np.where(small, 1.0, phi2))  # keeps the closed forms away from 0
+    return tuple(np.where(small, a, b) for a, b in zip(_series(phi2), exact, strict=True))
+
+
+class SegmentMaps:
+    """exp, left Jacobian and the segment's chord, all for one stack of angles.
+
+    For a segment of constant curvature ``theta / dz`` (bending theta_x,
+    theta_y and torsion theta_z, eq. (20)), integrating eq. (21) over the
+    segment gives the rotation ``exp(hat(theta))`` (Rodrigues, eq. (23)) and the
+    chord ``left_jacobian(theta) @ e_z * dz`` (eq. (22): its translation part
+    ``(I - e^{w phi})(w x v) + w w^T v phi`` equals ``J_l(theta) e_z dz``).
+    """
+
+    def __init__(self, theta: np.ndarray) -> None:
+        self.theta = theta
+        self.K = hat(theta)
+        self.K2 = self.K @ self.K
+        phi2 = np.einsum("...i,...i->...", theta, theta)
+        self.a, self.b, self.c, self.db, self.dc = _coefficients(phi2)
+
+    def rotation(self) -> np.ndarray:
+        """exp(hat(theta)) = I + sin(phi)/phi K + (1 - cos phi)/phi^2 K^2, eq. (23)."""
+        return _EYE + self.a[..., None, None] * self.K + self.b[..., None, None] * self.K2
+
+    def left_jacobian(self) -> np.ndarray:
+        """J_l(theta) = I + b K + c K^2: maps d(theta) to the rotation increment
+        in the segment's proximal frame."""
+        return _EYE + self.b[..., None, None] * self.K + self.c[..., None, None] * self.K2
+
+    def chord_direction(self) -> np.ndarray:
+        """J_l(theta) e_z: the chord of the unit-length segment, proximal frame (eq. (22))."""
+        out = self.b[..., None] * self.K[..., :, 2] + self.c[..., None] * self.K2[..., :, 2]
+        out[..., 2] += 1.0
+        return out
+
+    def chord_direction_derivative(self) -> np.ndarray:
+        """d(J_l(theta) e_z)/d(theta), shape (..., 3, 3)."""
+        t = self.theta
+        t_x_e = self.K[..., :, 2]  # theta x e_z
+        t_x_t_x_e = self.K2[..., :, 2]  # theta x (theta x e_z)
+        # d(theta x e)/d(theta) = -hat(e); d(theta x (theta x e))/d(theta)
+        # = theta e^T + (theta . e) I - 2 e theta^T, with e = e_z.
+        b = self.b[..., None, None]
+        c = self.c[..., None, None]
+        out = (self.db[..., None, None] * t_x_e[..., :, None] + self.dc[..., None, None] * t_x_t_x_e[..., :, None]) * t[
+            ..., None, :
+        ]
+        out += (c * t[..., 2, None, None]) * _EYE
+        out[..., :, 2] += self.c[..., None] * t
+        out[..., 2, :] -= 2.0 * self.c[..., None] * t
+        out += b * _MINUS_HAT_EZ
+        return out

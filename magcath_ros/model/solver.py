@@ -1,0 +1,409 @@
+"""The forward solve: coil currents and field in, catheter shape out.
+
+"Given the coil currents, the simultaneous numerical solution of deflection
+model equations (20) for all of the segments together with the mechanical
+equilibrium equations (3-12) would yield the deflection and torsion angles for
+all segments" (Section III-B). :class:`DeflectionModel` does that with Newton's
+method on the exact Jacobian (:mod:`magcath_ros.model.equilibrium`), and with
+load continuation from the unloaded straight catheter whenever a direct Newton
+solve does not converge cleanly, so that a cold solve lands on the equilibrium
+that ramping the currents up from zero reaches.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from magcath_ros.model.catheter import Catheter
+from magcath_ros.model.discretisation import layout_loads, node_arc_lengths
+from magcath_ros.model.equilibrium import SCHEMES, Equilibrium, Loads
+from magcath_ros.model.jacobian import BandedFactor
+
+# A reused (chord) Jacobian is kept while each step cuts the residual by this
+# factor: a chord step costs a third of a Newton step here.
+_CHORD_RATE = 0.03
+# Points on the continuation path short of the full load need only stay on
+# the branch, not meet the final tolerance.
+_PATH_RTOL = 1e-6
+# Newton iterations allowed for one continuation step before it is halved.
+_STEP_ITERATIONS = 10
+
+CurrentsLike = Mapping[str, float] | Sequence[float] | np.ndarray
+
+
+@dataclass(frozen=True)
+class Solution:
+    """One equilibrium of the catheter (SI units, base frame).
+
+    ``positions[k]`` and ``rotations[k]`` are the end points and frames of the
+    segments from the clamp (k = 0) to the tip (k = N); ``angles[k]`` are
+    theta_x, theta_y, theta_z of segment k (rad, eq. (20)). ``residual`` is the
+    largest equilibrium residual (N m); ``converged`` says whether it met the
+    tolerance, and ``message`` why not when it did not.
+    """
+
+    positions: np.ndarray  # (N+1, 3) m
+    rotations: np.ndarray  # (N+1, 3, 3) R_base_node
+    angles: np.ndarray  # (N, 3) rad
+    converged: bool
+    iterations: int
+    residual: float  # N m
+    solve_time: float  # s
+    currents: np.ndarray  # (n_coils,) A, in the model's coil order
+    field: np.ndarray  # (3,) T, base frame
+    message: str = ""
+    continuation_steps: int = field(default=0, compare=False)
+    # The factorised Jacobian of the last Newton step, reused by warm starts.
+    _factor: BandedFactor | None = field(default=None, compare=False, repr=False)
+
+    @property
+    def tip_position(self) -> np.ndarray:
+        return self.positions[-1]
+
+    @property
+    def tip_rotation(self) -> np.ndarray:
+        return self.rotations[-1]
+
+    def to_dict(self) -> dict:
+        """A JSON-ready summary (lists of floats)."""
+        return {
+            "positions": self.positions.tolist(),
+            "tip_position": self.tip_position.tolist(),
+            "tip_rotation": self.tip_rotation.tolist(),
+            "converged": self.converged,
+            "iterations": self.iterations,
+            "residual": self.residual,
+            "solve_time": self.solve_time,
+            "message": self.message,
+        }
+
+
+@dataclass
+class _Newton:
+    """Outcome of one Newton run, with the factorisation it last used."""
+
+    state: Equilibrium
+    converged: bool
+    iterations: int
+    factor: BandedFactor | None
+
+
+class DeflectionModel:
+    """The catheter split into ``segments`` segments under one ``scheme``.
+
+    ``scheme="midpoint"`` (default) is our second-order scheme;
+    ``scheme="paper"`` the published discretisation (see
+    :mod:`magcath_ros.model.equilibrium`). ``rtol`` is the residual tolerance
+    relative to the largest load or elastic moment; ``max_iterations`` bounds
+    the Newton iterations of one solve, continuation included.
+    """
+
+    def __init__(
+        self,
+        catheter: Catheter,
+        segments: int = 27,
+        scheme: str = "midpoint",
+        *,
+        rtol: float = 1e-10,
+        max_iterations: int = 200,
+    ) -> None:
+        if scheme not in SCHEMES:
+            raise ValueError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
+        if isinstance(segments, bool) or not isinstance(segments, (int, np.integer)) or segments < 1:
+            raise ValueError(f"segments must be a positive integer, got {segments!r}")
+        if not (np.isfinite(rtol) and 0.0 < rtol < 1.0):
+            raise ValueError(f"rtol must lie in (0, 1), got {rtol!r}")
+        if max_iterations < 1:
+            raise ValueError(f"max_iterations must be at least 1, got {max_iterations!r}")
+        self.catheter = catheter
+        self.segments = int(segments)
+        self.scheme = scheme
+        self.rtol = float(rtol)
+        self.max_iterations = int(max_iterations)
+        self.arc_lengths = node_arc_lengths(catheter, self.segments)
+        self.layout = layout_loads(catheter, self.arc_lengths)
+        self.segment_lengths = self.layout.segment_lengths
+        self.coil_names: tuple[str, ...] = catheter.coil_names
+        self.max_currents = np.array([c.max_current for c in catheter.coils])
+        self.stiffness = self.section_stiffness(catheter)
+
+    @staticmethod
+    def section_stiffness(catheter: Catheter) -> np.ndarray:
+        """K = S^-1 C dz of eq. (20): M = K theta / dz, N m^2.
+
+        With I_xy = 0 (the round tube) this is diag(E I_x, E I_y, G J); the
+        general form is kept so that a non-symmetric section drops in.
+        """
+        tube = catheter.tube
+        i_x = i_y = tube.second_moment
+        i_xy = 0.0
+        S = np.array([[i_y, i_xy, 0.0], [i_xy, i_x, 0.0], [0.0, 0.0, 1.0]])
+        det = i_x * i_y - i_xy**2
+        C = np.diag([tube.youngs_modulus * det, tube.youngs_modulus * det, tube.torsional_stiffness])
+        return np.linalg.solve(S, C)
+
+    # -- inputs ---------------------------------------------------------------
+
+    def currents_vector(self, currents: CurrentsLike, enforce_limits: bool = True) -> np.ndarray:
+        """Currents (A) in ``coil_names`` order from a name->A mapping (others 0)
+        or a sequence; ``ValueError`` naming the coil for an unknown name, a
+        non-finite value or (with ``enforce_limits``) a value beyond its limit."""
+        n = len(self.coil_names)
+        if isinstance(currents, Mapping):
+            out = np.zeros(n)
+            index = {name: i for i, name in enumerate(self.coil_names)}
+            for name, value in currents.items():
+                if name not in index:
+                    raise ValueError(f"unknown coil {name!r}; coils are {list(self.coil_names)}")
+                out[index[name]] = _finite_float(value, f"current of coil {name!r}")
+        else:
+            out = np.asarray(currents, dtype=float).reshape(-1)
+            if out.shape != (n,):
+                raise ValueError(f"expected {n} currents in the order {list(self.coil_names)}, got {out.shape[0]}")
+            for name, value in zip(self.coil_names, out, strict=True):
+                _finite_float(value, f"current of coil {name!r}")
+        if enforce_limits:
+            over = np.abs(out) > self.max_currents * (1.0 + 1e-12)
+            if np.any(over):
+                i = int(np.argmax(over))
+                raise ValueError(
+                    f"current {out[i]:.6g} A of coil {self.coil_names[i]!r} exceeds its limit "
+                    f"{self.max_currents[i]:.6g} A (solve with enforce_limits=False to allow it)"
+                )
+        return out
+
+    @staticmethod
+    def field_vector(field_base: Sequence[float] | np.ndarray) -> np.ndarray:
+        """The field (T, base frame) as a finite 3-vector, or ``ValueError``."""
+        b = np.asarray(field_base, dtype=float).reshape(-1)
+        if b.shape != (3,):
+            raise ValueError(f"field must have 3 components (T, base frame), got {b.shape[0]}")
+        if not np.all(np.isfinite(b)):
+            raise ValueError(f"field must be finite, got {b.tolist()}")
+        return b
+
+    # -- solving --------------------------------------------------------------
+
+    def equilibrium(self, theta: np.ndarray, loads: Loads) -> Equilibrium:
+        return Equilibrium(theta, loads, self.segment_lengths, self.stiffness, self.scheme)
+
+    def loads(self, currents: np.ndarray, field_base: np.ndarray, scale: float = 1.0) -> Loads:
+        return Loads.build(self.layout, currents, field_base, scale)
+
+    def solve(
+        self,
+        currents: CurrentsLike,
+        field: Sequence[float] | np.ndarray,
+        initial: Solution | None = None,
+        enforce_limits: bool = True,
+    ) -> Solution:
+        """Solve for the equilibrium under ``currents`` (A) in ``field`` (T, base frame).
+
+        ``initial`` warm-starts from an earlier solution of this model: a direct
+        Newton solve from its angles, and if that does not converge cleanly,
+        continuation from its loads to the new ones. Without it, continuation
+        from the unloaded straight catheter. Never raises for valid input:
+        a failure is ``converged=False`` with the best iterate.
+        """
+        start = time.perf_counter()
+        c1 = self.currents_vector(currents, enforce_limits)
+        b1 = self.field_vector(field)
+        n = self.segments
+        if initial is not None and initial.angles.shape != (n, 3):
+            raise ValueError(f"initial has {len(initial.angles)} segments, this model has {n}")
+
+        budget = self.max_iterations
+        factor = None
+        if initial is None:
+            theta0 = np.zeros((n, 3))
+
+            def loads_at(lam: float) -> Loads:
+                return self.loads(lam * c1, b1, lam)
+
+        else:
+            theta0 = initial.angles
+            c0, b0 = initial.currents, initial.field
+            factor = initial._factor
+
+            def loads_at(lam: float) -> Loads:
+                return self.loads(c0 + lam * (c1 - c0), b0 + lam * (b1 - b0), 1.0)
+
+        run, iterations, steps, message = self._continue(theta0, loads_at, budget, factor)
+        state = run.state
+        return Solution(
+            positions=state.p_base_node,
+            rotations=state.R_base_node,
+            angles=state.theta,
+            converged=run.converged,
+            iterations=iterations,
+            residual=state.residual_norm,
+            solve_time=time.perf_counter() - start,
+            currents=c1,
+            field=b1,
+            message=message,
+            continuation_steps=steps,
+            _factor=run.factor,
+        )
+
+    def solve_many(
+        self,
+        currents: np.ndarray,
+        field: Sequence[float] | np.ndarray,
+        initial: Solution | None = None,
+        enforce_limits: bool = True,
+    ) -> list[Solution]:
+        """Solve a sequence of current vectors (K, n_coils), each warm-started from the last."""
+        rows = np.atleast_2d(np.asarray(currents, dtype=float))
+        out: list[Solution] = []
+        last = initial
+        for row in rows:
+            sol = self.solve(row, field, initial=last, enforce_limits=enforce_limits)
+            out.append(sol)
+            if sol.converged:
+                last = sol
+        return out
+
+    def _continue(
+        self,
+        theta0: np.ndarray,
+        loads_at: Callable[[float], Loads],
+        budget: int,
+        factor: BandedFactor | None,
+    ) -> tuple[_Newton, int, int, str]:
+        """Follow the loads from lam = 0 (where ``theta0`` is in equilibrium) to 1.
+
+        Each step is accepted only if Newton converges cleanly (steps that
+        contract without damping), which keeps the path on one branch; the
+        step halves on failure and grows on success. The first attempt is the
+        whole way. Returns (last Newton run, iterations, steps, message).
+        """
+        lam, step, used, steps = 0.0, 1.0, 0, 0
+        theta, previous = theta0, None  # previous: (lam, theta) for the secant predictor
+        while True:
+            target = min(1.0, lam + step)
+            guess = theta
+            if previous is not None:
+                guess = theta + (theta - previous[1]) * (target - lam) / (lam - previous[0])
+            rtol = self.rtol if target >= 1.0 else max(self.rtol, _PATH_RTOL)
+            attempt = self._newton(guess, loads_at(target), min(_STEP_ITERATIONS, budget - used), True, factor, rtol)
+            used += attempt.iterations
+            factor = attempt.factor
+            if attempt.converged:
+                steps += 1
+                if target >= 1.0:
+                    return attempt, used, steps, ""
+                previous, theta, lam = (lam, theta), attempt.state.theta, target
+                if attempt.iterations <= _STEP_ITERATIONS // 2:
+                    step = min(1.0, 2.0 * step)
+                continue
+            step *= 0.5
+            if used >= budget or step < 1e-4:
+                break
+        # The path folds or bifurcates (the catheter would snap) or the budget ran
+        # out: a damped Newton from the last equilibrium on the path, at full load.
+        final = self._newton(theta, loads_at(1.0), max(1, budget - used), False, factor, self.rtol)
+        used += final.iterations
+        if final.converged:
+            return final, used, steps, ""
+        why = "iteration budget exhausted" if used >= budget else "no convergence past a fold of the load path"
+        return (
+            final,
+            used,
+            steps,
+            (f"{why}: reached load fraction {lam:.4g}; residual {final.state.residual_norm:.3g} N m"),
+        )
+
+    def _newton(
+        self,
+        theta: np.ndarray,
+        loads: Loads,
+        max_iterations: int,
+        strict: bool,
+        factor: BandedFactor | None,
+        rtol: float,
+    ) -> _Newton:
+        """Newton's method, reusing a factorised Jacobian while it still
+        contracts well (chord steps) and refreshing it otherwise.
+
+        ``strict``: fail at the first step that needs damping or does not
+        contract even with a fresh Jacobian (continuation then halves its
+        step); otherwise backtrack on the residual norm.
+        """
+        state = self.equilibrium(theta, loads)
+        scale = max(loads.moment_scale(self.catheter.tube.length), state.elastic_scale, 1e-300)
+        previous_step, fresh, iteration = np.inf, False, 0
+        while True:
+            if not np.isfinite(state.residual_norm):
+                return _Newton(state, False, iteration, None)
+            tolerance = rtol * max(scale, state.elastic_scale)
+            if state.residual_norm <= tolerance:
+                return _Newton(state, True, iteration, factor)
+            if iteration >= max_iterations:
+                return _Newton(state, False, iteration, factor)
+            if factor is None:
+                factor = state.jacobian().factor()
+                fresh = True
+            step = factor.solve(-state.residual.reshape(-1)).reshape(-1, 3)
+            size = float(np.max(np.abs(step)))
+            contracts = np.isfinite(size) and ((iteration == 0 and not strict) or size <= 0.5 * previous_step)
+            if iteration == 0 and strict:
+                contracts = bool(np.isfinite(size))
+            if not contracts:
+                if not fresh:
+                    factor = None  # an old Jacobian: refresh it and try again
+                    continue
+                if strict or not np.isfinite(size):
+                    return _Newton(state, False, iteration, None)
+            alpha = 1.0
+            while True:
+                trial = self.equilibrium(state.theta + alpha * step, loads)
+                if np.isfinite(trial.residual_norm) and (
+                    trial.residual_norm < (1.0 - 1e-4 * alpha) * state.residual_norm or trial.residual_norm <= tolerance
+                ):
+                    break
+                if not fresh or strict or alpha < 1e-6:
+                    break
+                alpha *= 0.5
+            accepted = np.isfinite(trial.residual_norm) and trial.residual_norm < state.residual_norm
+            if not accepted or (alpha < 1.0 and strict):
+                if not fresh:
+                    factor = None
+                    continue
+                return _Newton(state, False, iteration + 1, None)
+            iteration += 1
+            if trial.residual_norm > _CHORD_RATE * state.residual_norm:
+                factor = None  # slow progress: a fresh Jacobian next time
+            fresh = False
+            previous_step = alpha * size
+            state = trial
+
+    # -- sensitivities --------------------------------------------------------
+
+    def state_of(self, solution: Solution) -> Equilibrium:
+        """The equilibrium object of a solution (frames, moments, Jacobians)."""
+        return self.equilibrium(solution.angles, self.loads(solution.currents, solution.field))
+
+    def tip_jacobian(self, solution: Solution) -> np.ndarray:
+        """d(tip position; tip rotation)/d(currents) at a converged solution, (6, n_coils).
+
+        Implicit differentiation of the equilibrium r(theta, i) = 0:
+        d(theta)/d(i) = -(dr/d theta)^-1 dr/di, then the tip's kinematics.
+        Rows 0-2 are m/A, rows 3-5 the base-frame rotation in rad/A.
+        """
+        state = self.state_of(solution)
+        dtheta = -state.jacobian().factor().solve(state.current_sensitivity(self.layout.node_moment_per_ampere))
+        return state.tip_sensitivity() @ dtheta
+
+
+def _finite_float(value: object, what: str) -> float:
+    try:
+        x = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be a number, got {value!r}") from None
+    if not np.isfinite(x):
+        raise ValueError(f"{what} must be finite, got {value!r}")
+    return x

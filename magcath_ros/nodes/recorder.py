@@ -1,0 +1,256 @@
+"""Node ``magcath_recorder``: record topics into an MCAP session (``magcath record``).
+
+Subscriptions are raw (the CDR bytes are stored as received). A timer polls the ROS
+graph: a wanted topic is subscribed once it has a publisher, with its type learnt
+from discovery and a QoS that matches every publisher's offer (rosbag2's rule, see
+:mod:`.qos`); the publishers' offered profiles go into the channel metadata, so a
+replay offers the same QoS. Topics that appear later are picked up by the same
+timer. The timer also closes the open chunk about once a second, so a recorder
+killed hard loses about the last second (``magcath bag recover`` rescues the rest).
+
+Usage::
+
+    magcath record -o SESSION.mcap [TOPIC ...] [--all] [--split-size MB] [--split-duration S]
+
+With no topics, every topic of this package is recorded (:data:`DEFAULT_TOPICS`).
+SIGINT and SIGTERM close the file properly. In-process use (tests, demo)::
+
+    recorder = Recorder("session.mcap", ["coil_currents"], context=context)
+    executor.add_node(recorder)
+    ...  # spin
+    recorder.close()  # or recorder.destroy_node()
+
+Parameters: ``output`` (string), ``topics`` (string array), ``all_topics`` (bool),
+``discovery_period`` (s), ``split_size_mb``, ``split_duration`` (s, 0 = no split),
+``queue_depth`` (subscription history depth).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+
+from magcath_ros.bag import msgdefs
+from magcath_ros.bag.mcap_io import SessionWriter
+from magcath_ros.nodes import qos as qos_yaml
+
+NODE_NAME = "magcath_recorder"
+
+#: Every topic of this package, relative (resolved in the recorder's namespace).
+DEFAULT_TOPICS: tuple[str, ...] = (
+    "coil_currents",  # sensor_msgs/msg/JointState
+    "magnetic_field",  # sensor_msgs/msg/MagneticField
+    "catheter/path",  # nav_msgs/msg/Path
+    "catheter/tip",  # geometry_msgs/msg/PoseStamped
+    "diagnostics",  # diagnostic_msgs/msg/DiagnosticArray
+    "catheter/target_tip",  # geometry_msgs/msg/PoseStamped
+    "catheter/target_tip_reached",  # geometry_msgs/msg/PoseStamped
+    "coil_currents_cmd",  # sensor_msgs/msg/JointState
+    "catheter/measured_path",  # nav_msgs/msg/Path
+)
+
+#: Graph topics never recorded with ``all_topics``.
+_INFRASTRUCTURE_TOPICS = frozenset({"/rosout", "/parameter_events"})
+
+
+def _descriptor(description: str, kind: int) -> ParameterDescriptor:
+    return ParameterDescriptor(description=description, type=kind)
+
+
+class Recorder(Node):
+    """Records wanted topics, subscribing as their publishers are discovered."""
+
+    def __init__(
+        self,
+        output: str = "",
+        topics: Sequence[str] | None = None,
+        *,
+        all_topics: bool = False,
+        split_size_mb: float = 0.0,
+        split_duration: float = 0.0,
+        **node_kwargs: Any,
+    ) -> None:
+        super().__init__(NODE_NAME, **node_kwargs)
+        self._declare(output, topics, all_topics, split_size_mb, split_duration)
+        output = self.get_parameter("output").value
+        if not output:
+            raise ValueError("no output file: give -o SESSION.mcap (parameter 'output')")
+        self._all_topics: bool = self.get_parameter("all_topics").value
+        wanted = self.get_parameter("topics").value or list(DEFAULT_TOPICS)
+        self._wanted = {self.resolve_topic_name(t) for t in wanted}
+        self._depth: int = self.get_parameter("queue_depth").value
+        split_mb = float(self.get_parameter("split_size_mb").value)
+        split_s = float(self.get_parameter("split_duration").value)
+        self.writer = SessionWriter(
+            output,
+            split_size_bytes=int(split_mb * 1e6) or None,
+            split_duration_ns=int(split_s * 1e9) or None,
+        )
+        self._subscriptions: dict[str, Any] = {}
+        self._skipped: set[str] = set()
+        self._timer = self.create_timer(self.get_parameter("discovery_period").value, self._on_timer)
+        self.get_logger().info(f"recording to {self.writer.paths[0]}: {self._describe_wanted()}")
+        self._discover()
+
+    # -- setup
+
+    def _declare(
+        self, output: str, topics: Sequence[str] | None, all_topics: bool, split_size_mb: float,
+        split_duration: float,
+    ) -> None:
+        string, array = ParameterType.PARAMETER_STRING, ParameterType.PARAMETER_STRING_ARRAY
+        double, boolean = ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_BOOL
+        self.declare_parameter("output", output, _descriptor("MCAP file to write", string))
+        self.declare_parameter(
+            "topics", list(topics or []),
+            _descriptor("topics to record (empty: every topic of magcath_ros)", array),
+        )
+        self.declare_parameter("all_topics", all_topics, _descriptor("record every topic discovered", boolean))
+        self.declare_parameter(
+            "discovery_period", 0.1, _descriptor("s between polls of the ROS graph (and chunk flushes)", double)
+        )
+        self.declare_parameter("split_size_mb", float(split_size_mb), _descriptor("split files at MB (0: off)", double))
+        self.declare_parameter("split_duration", float(split_duration), _descriptor("split files every s (0: off)", double))
+        self.declare_parameter(
+            "queue_depth", 100,
+            _descriptor("keep-last depth of each subscription", ParameterType.PARAMETER_INTEGER),
+        )  # fmt: skip
+
+    def _describe_wanted(self) -> str:
+        return "every topic" if self._all_topics else ", ".join(sorted(self._wanted))
+
+    # -- discovery
+
+    def _on_timer(self) -> None:
+        self._discover()
+        self.writer.maybe_flush()
+
+    def _is_wanted(self, topic: str) -> bool:
+        if self._all_topics:
+            return topic not in _INFRASTRUCTURE_TOPICS
+        return topic in self._wanted
+
+    def _discover(self) -> None:
+        """Subscribe to every wanted topic that now has a publisher."""
+        if self.writer.closed:
+            return
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._subscriptions or topic in self._skipped or not self._is_wanted(topic):
+                continue
+            offers = [info.qos_profile for info in self.get_publishers_info_by_topic(topic)]
+            if offers:
+                self._subscribe(topic, types, offers)
+
+    def _subscribe(self, topic: str, types: list[str], offers: list[QoSProfile]) -> None:
+        if len(types) != 1:
+            self.get_logger().warning(f"{topic} has several types {types}: not recorded")
+            self._skipped.add(topic)
+            return
+        type_name = types[0]
+        try:
+            msg_type = msgdefs.message_class(type_name)
+            self.writer.add_topic(topic, type_name, qos_yaml.profiles_to_yaml(offers))
+        except (ValueError, LookupError) as exc:
+            self.get_logger().warning(f"{topic} ({type_name}) not recorded: {exc}")
+            self._skipped.add(topic)
+            return
+        request = qos_yaml.request_for_offers(offers, depth=self._depth)
+        self._subscriptions[topic] = self.create_subscription(
+            msg_type, topic, self._make_callback(topic), request, raw=True
+        )
+        self.get_logger().info(f"recording {topic} ({type_name})")
+
+    def _make_callback(self, topic: str) -> Callable[[bytes, dict[str, Any]], None]:
+        def on_message(data: bytes, info: dict[str, Any]) -> None:
+            if self.writer.closed:
+                return
+            log_time = self.get_clock().now().nanoseconds
+            publish_time = int(info.get("source_timestamp") or log_time)
+            self.writer.write(topic, data, log_time, publish_time)
+
+        return on_message
+
+    # -- state
+
+    @property
+    def recorded_topics(self) -> dict[str, str]:
+        """Topic -> type of the topics subscribed so far."""
+        return {t: self.writer.topics[t] for t in self._subscriptions}
+
+    @property
+    def message_count(self) -> int:
+        return self.writer.message_count
+
+    def close(self) -> None:
+        """Stop recording and close the session file (idempotent)."""
+        for subscription in self._subscriptions.values():
+            self.destroy_subscription(subscription)
+        self._subscriptions.clear()
+        self.writer.close()
+
+    def destroy_node(self) -> None:
+        self.close()
+        super().destroy_node()
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``magcath record``."""
+    parser.add_argument("-o", "--output", required=True, help="the MCAP file to write")
+    parser.add_argument("topics", nargs="*", help="topics to record (default: every topic of magcath_ros)")
+    parser.add_argument("-a", "--all", action="store_true", help="record every topic discovered")
+    parser.add_argument("--split-size", type=float, default=0.0, metavar="MB", help="start a new file every MB")
+    parser.add_argument("--split-duration", type=float, default=0.0, metavar="S", help="start a new file every S s")
+
+
+def run(args: argparse.Namespace, ros_args: list[str]) -> int:
+    """Record until SIGINT/SIGTERM, then close the file."""
+    context = rclpy.Context()
+    rclpy.init(args=["magcath_record", *ros_args], context=context)
+    recorder = None
+    try:
+        recorder = Recorder(
+            args.output, args.topics, all_topics=args.all, split_size_mb=args.split_size,
+            split_duration=args.split_duration, context=context,
+        )  # fmt: skip
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(recorder)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:
+        print(f"magcath record: error: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        if recorder is not None:
+            recorder.close()
+            print(f"magcath record: wrote {recorder.message_count} messages to "
+                  f"{', '.join(str(p) for p in recorder.writer.paths)}", file=sys.stderr)
+            recorder.destroy_node()
+        if context.ok():
+            rclpy.shutdown(context=context)
+    return 0
+
+
+def main() -> None:
+    """Console script ``recorder``."""
+    from magcath_ros.cli import split_ros_args
+
+    own, ros_args = split_ros_args(sys.argv[1:])
+    parser = argparse.ArgumentParser(prog="recorder", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    sys.exit(run(parser.parse_args(own), ros_args))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,109 @@
+"""Shared pytest fixtures for ROS 2 tests, isolated and without fixed sleeps.
+
+Importing this conftest sets ``ROS_AUTOMATIC_DISCOVERY_RANGE=OFF`` before rclpy is
+imported, so only nodes of the same process (same context) discover each other: a
+test never sees another test run's or a developer's nodes.
+
+Fixtures:
+
+``ros_context``
+    A fresh ``rclpy.Context``, initialised for the test and shut down after it.
+    Create nodes with ``context=ros_context``.
+``executor``
+    A ``SingleThreadedExecutor`` on ``ros_context``; shut down after the test.
+``make_node``
+    ``make_node(name)`` -> a plain ``rclpy.node.Node`` in the context, already added
+    to ``executor`` and destroyed after the test (a probe publisher/subscriber).
+    ``make_node(cls, *args, **kwargs)`` builds ``cls(..., context=ros_context)`` instead.
+``spin_until``
+    The helper :func:`spin_until` below: ``spin_until(executor, predicate, timeout=5.0)``
+    spins ``executor`` until ``predicate()`` is true and returns ``True``, or returns
+    ``False`` after ``timeout`` seconds. Use it for every wait (discovery, delivery):
+    ``assert spin_until(executor, lambda: len(received) == 3), received``.
+
+Example::
+
+    def test_echo(executor, make_node, spin_until):
+        probe = make_node("probe")
+        pub = probe.create_publisher(JointState, "coil_currents", 10)
+        node = make_node(ModelNode)          # built with context=ros_context
+        assert spin_until(executor, lambda: pub.get_subscription_count() > 0)
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "OFF"
+
+import time  # noqa: E402
+from collections.abc import Callable, Iterator  # noqa: E402
+from typing import Any  # noqa: E402
+
+import pytest  # noqa: E402
+import rclpy  # noqa: E402
+from rclpy.context import Context  # noqa: E402
+from rclpy.executors import Executor, SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+
+
+def spin_until(executor: Executor, predicate: Callable[[], bool], timeout: float = 5.0) -> bool:
+    """Spin ``executor`` until ``predicate()`` holds (``True``) or ``timeout`` s pass (``False``).
+
+    Each turn runs at most one ready callback and waits at most 10 ms for one, so a
+    condition is seen within about 10 ms of becoming true.
+    """
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        executor.spin_once(timeout_sec=0.01)
+    return True
+
+
+@pytest.fixture
+def ros_context() -> Iterator[Context]:
+    """A fresh, initialised rclpy context, shut down after the test."""
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        yield context
+    finally:
+        if context.ok():
+            rclpy.shutdown(context=context)
+
+
+@pytest.fixture
+def executor(ros_context: Context) -> Iterator[SingleThreadedExecutor]:
+    """A single-threaded executor on ``ros_context``."""
+    ex = SingleThreadedExecutor(context=ros_context)
+    try:
+        yield ex
+    finally:
+        ex.shutdown(timeout_sec=1.0)
+
+
+@pytest.fixture
+def make_node(ros_context: Context, executor: SingleThreadedExecutor) -> Iterator[Callable[..., Any]]:
+    """Factory of nodes in ``ros_context``, added to ``executor``, destroyed after the test."""
+    nodes: list[Node] = []
+
+    def factory(name_or_class: str | type[Node], *args: Any, **kwargs: Any) -> Any:
+        if isinstance(name_or_class, str):
+            node = Node(name_or_class, *args, context=ros_context, **kwargs)
+        else:
+            node = name_or_class(*args, context=ros_context, **kwargs)
+        executor.add_node(node)
+        nodes.append(node)
+        return node
+
+    yield factory
+    for node in reversed(nodes):
+        executor.remove_node(node)
+        node.destroy_node()
+
+
+@pytest.fixture(name="spin_until")
+def spin_until_fixture() -> Callable[[Executor, Callable[[], bool], float], bool]:
+    """The :func:`spin_until` helper, as a fixture."""
+    return spin_until
