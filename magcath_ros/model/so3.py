@@ -135,3 +135,47 @@ class SegmentMaps:
         out[..., 2, :] -= 2.0 * self.c[..., None] * t
         out += b * _MINUS_HAT_EZ
         return out
+
+
+def quaternion_from_rotation(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (x, y, z, w) of rotation matrices (..., 3, 3), w >= 0.
+
+    Shepperd's method: the largest of the four squared components is taken
+    from the diagonal, the others from off-diagonal sums, for full accuracy.
+    """
+    R = np.asarray(R, dtype=float)
+    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
+    trace = m00 + m11 + m22
+    candidates = np.stack([trace, m00, m11, m22], axis=-1)
+    pick = np.argmax(candidates, axis=-1)
+    r21, r12 = R[..., 2, 1], R[..., 1, 2]
+    r02, r20 = R[..., 0, 2], R[..., 2, 0]
+    r10, r01 = R[..., 1, 0], R[..., 0, 1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = np.sqrt(np.maximum(1.0 + trace, 0.0)) * 2.0  # 4 w
+        w_case = np.stack([(r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s, 0.25 * s], axis=-1)
+        s = np.sqrt(np.maximum(1.0 + m00 - m11 - m22, 0.0)) * 2.0  # 4 x
+        x_case = np.stack([0.25 * s, (r01 + r10) / s, (r02 + r20) / s, (r21 - r12) / s], axis=-1)
+        s = np.sqrt(np.maximum(1.0 + m11 - m00 - m22, 0.0)) * 2.0  # 4 y
+        y_case = np.stack([(r01 + r10) / s, 0.25 * s, (r12 + r21) / s, (r02 - r20) / s], axis=-1)
+        s = np.sqrt(np.maximum(1.0 + m22 - m00 - m11, 0.0)) * 2.0  # 4 z
+        z_case = np.stack([(r02 + r20) / s, (r12 + r21) / s, 0.25 * s, (r10 - r01) / s], axis=-1)
+    cases = np.stack([w_case, x_case, y_case, z_case], axis=-2)
+    q = np.take_along_axis(cases, pick[..., None, None], axis=-2)[..., 0, :]
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., 3:4] < 0.0, -q, q)
+
+
+def rotation_from_quaternion(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) of quaternions (x, y, z, w), normalised first."""
+    q = np.asarray(q, dtype=float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], axis=-1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], axis=-1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], axis=-1),
+        ],
+        axis=-2,
+    )
