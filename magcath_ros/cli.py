@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import sys
 
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -34,6 +35,21 @@ def split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
     return argv, []
 
 
+_NEGATIVE_VALUE = re.compile(r"^-[0-9.]")
+
+
+def join_negative_values(argv: list[str]) -> list[str]:
+    """``--field -3,0,0`` -> ``--field=-3,0,0``: argparse would take a value
+    like ``-3,0,0`` for an option."""
+    out: list[str] = []
+    for token in argv:
+        if out and _NEGATIVE_VALUE.match(token) and out[-1].startswith("--") and "=" not in out[-1]:
+            out[-1] = f"{out[-1]}={token}"
+        else:
+            out.append(token)
+    return out
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="magcath", description="MRI-actuated steerable catheter: model, nodes and sessions."
@@ -55,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     module = importlib.import_module(SUBCOMMANDS[name][0])
     parser = argparse.ArgumentParser(prog=f"magcath {name}", description=SUBCOMMANDS[name][1])
     module.add_arguments(parser)
-    args = parser.parse_args(own[1:])
+    args = parser.parse_args(join_negative_values(own[1:]))
     return int(module.run(args, ros_args) or 0)
 
 

@@ -1,0 +1,95 @@
+"""``magcath solve``: one forward solve of the deflection model, offline.
+
+    magcath solve --config msg_config/prototype.yaml --segments 27 --scheme paper \\
+        --current distal_axial=0.2 --field -3,0,0 [--tip-force x,y,z] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+
+from magcath_ros.model import SCHEMES, DeflectionModel, Solution, load_catheter
+from magcath_ros.resources import default_catheter_path
+
+
+def vector3(text: str) -> tuple[float, float, float]:
+    """``'x,y,z'`` as three floats (for argparse)."""
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"expected x,y,z, got {text!r}")
+    try:
+        x, y, z = (float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected three numbers x,y,z, got {text!r}") from None
+    return (x, y, z)
+
+
+def coil_current(text: str) -> tuple[str, float]:
+    """``'name=ampere'`` (for argparse)."""
+    name, sep, value = text.partition("=")
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"expected COIL=AMPERE, got {text!r}")
+    try:
+        return name, float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"current of {name!r} is not a number: {value!r}") from None
+
+
+def add_model_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options every offline command shares: catheter, segments, scheme."""
+    parser.add_argument("--config", default=str(default_catheter_path()), help="catheter YAML (default: the prototype)")
+    parser.add_argument("--segments", type=int, default=27, help="number of segments N (default 27)")
+    parser.add_argument("--scheme", choices=SCHEMES, default="midpoint", help="discretisation (default midpoint)")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_model_arguments(parser)
+    parser.add_argument(
+        "--current", type=coil_current, action="append", default=[], metavar="COIL=A", help="a coil current (repeat)"
+    )
+    parser.add_argument("--field", type=vector3, default=(-3.0, 0.0, 0.0), help="field x,y,z in T (default -3,0,0)")
+    parser.add_argument("--tip-force", type=vector3, default=None, help="dead tip force x,y,z in N (base frame)")
+    parser.add_argument("--allow-over-limit", action="store_true", help="do not enforce the coils' max_current")
+    parser.add_argument("--json", action="store_true", help="print the solution as JSON")
+
+
+def run(args: argparse.Namespace, ros_args: list[str]) -> int:
+    try:
+        catheter = load_catheter(args.config)
+        if args.tip_force is not None:
+            catheter = dataclasses.replace(catheter, tip_force=args.tip_force)
+        model = DeflectionModel(catheter, segments=args.segments, scheme=args.scheme)
+        sol = model.solve(dict(args.current), args.field, enforce_limits=not args.allow_over_limit)
+    except ValueError as exc:
+        print(f"magcath solve: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(sol.to_dict(), indent=1))
+    else:
+        print(format_solution(model, sol))
+    return 0 if sol.converged else 1
+
+
+def format_solution(model: DeflectionModel, sol: Solution) -> str:
+    """A human-readable tip pose and centreline (mm)."""
+    status = "converged" if sol.converged else f"NOT converged ({sol.message})"
+    tip_axis = sol.tip_rotation[:, 2]
+    lines = [
+        f"{model.segments} segments, scheme {model.scheme}: {status} in {sol.iterations} iterations, "
+        f"residual {sol.residual:.2e} N m, {sol.solve_time * 1e3:.2f} ms",
+        "tip position [mm]: " + " ".join(f"{v:9.3f}" for v in sol.tip_position * 1e3),
+        "tip axis:          " + " ".join(f"{v:9.5f}" for v in tip_axis),
+        " node   s [mm]    x [mm]    y [mm]    z [mm]",
+    ]
+    for k, (s, p) in enumerate(zip(model.arc_lengths, sol.positions, strict=True)):
+        lines.append(f"{k:5d} {s * 1e3:8.2f} " + " ".join(f"{v:9.3f}" for v in p * 1e3))
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(prog="magcath solve")
+    add_arguments(parser)
+    sys.exit(run(parser.parse_args(), []))
