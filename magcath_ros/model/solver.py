@@ -23,12 +23,15 @@ from magcath_ros.model.discretisation import layout_loads, node_arc_lengths
 from magcath_ros.model.equilibrium import SCHEMES, Equilibrium, Loads
 from magcath_ros.model.jacobian import BandedFactor
 
-# A reused (chord) Jacobian is kept while each step cuts the residual by this
-# factor: a chord step costs a third of a Newton step here.
-_CHORD_RATE = 0.03
 # Points on the continuation path short of the full load need only stay on
 # the branch, not meet the final tolerance.
 _PATH_RTOL = 1e-6
+# Tip turn (rad) of the linear response that the first load step of a cold
+# solve aims at.
+_FIRST_TURN = 1.0
+# A Newton step whose angles sum to less than this (rad) is exempt from the
+# contraction test.
+_TINY_TURN = 0.02
 # Newton iterations allowed for one continuation step before it is halved.
 _STEP_ITERATIONS = 10
 
@@ -218,11 +221,14 @@ class DeflectionModel:
 
         budget = self.max_iterations
         factor = None
+        first_step = 1.0
         if initial is None:
             theta0 = np.zeros((n, 3))
 
             def loads_at(lam: float) -> Loads:
                 return self.loads(lam * c1, b1, lam)
+
+            first_step, factor = self._first_step(loads_at(1.0))
 
         else:
             theta0 = initial.angles
@@ -232,7 +238,7 @@ class DeflectionModel:
             def loads_at(lam: float) -> Loads:
                 return self.loads(c0 + lam * (c1 - c0), b0 + lam * (b1 - b0), 1.0)
 
-        run, iterations, steps, message = self._continue(theta0, loads_at, budget, factor)
+        run, iterations, steps, message = self._continue(theta0, loads_at, budget, factor, first_step)
         state = run.state
         return Solution(
             positions=state.p_base_node,
@@ -267,21 +273,40 @@ class DeflectionModel:
                 last = sol
         return out
 
+    def _first_step(self, loads: Loads) -> tuple[float, BandedFactor]:
+        """The first load step of a cold solve, from the linear response.
+
+        At the straight catheter the solve is linear: the Newton step is the
+        small-deflection beam solution. Its tip turn (the sum of the segment
+        angles) says how nonlinear the full load is; the first step is sized to
+        turn the tip by about ``_FIRST_TURN`` rad, so a large load is not first
+        tried whole and failed. The factorised Jacobian is kept for the chord steps.
+        """
+        state = self.equilibrium(np.zeros((self.segments, 3)), loads)
+        factor = state.jacobian().factor()
+        linear = factor.solve(-state.residual.reshape(-1)).reshape(-1, 3)
+        turn = float(np.linalg.norm(linear.sum(axis=0)))
+        if not np.isfinite(turn) or turn <= _FIRST_TURN:
+            return 1.0, factor
+        return _FIRST_TURN / turn, factor
+
     def _continue(
         self,
         theta0: np.ndarray,
         loads_at: Callable[[float], Loads],
         budget: int,
         factor: BandedFactor | None,
+        first_step: float = 1.0,
     ) -> tuple[_Newton, int, int, str]:
         """Follow the loads from lam = 0 (where ``theta0`` is in equilibrium) to 1.
 
         Each step is accepted only if Newton converges cleanly (steps that
         contract without damping), which keeps the path on one branch; the
         step halves on failure and grows on success. The first attempt is the
-        whole way. Returns (last Newton run, iterations, steps, message).
+        whole way, or ``first_step``. Returns (last Newton run, iterations,
+        steps, message).
         """
-        lam, step, used, steps = 0.0, 1.0, 0, 0
+        lam, step, used, steps = 0.0, first_step, 0, 0
         theta, previous = theta0, None  # previous: (lam, theta) for the secant predictor
         while True:
             target = min(1.0, lam + step)
@@ -291,7 +316,7 @@ class DeflectionModel:
             rtol = self.rtol if target >= 1.0 else max(self.rtol, _PATH_RTOL)
             attempt = self._newton(guess, loads_at(target), min(_STEP_ITERATIONS, budget - used), True, factor, rtol)
             used += attempt.iterations
-            factor = attempt.factor
+            factor = None  # the secant predictor beats a chord step from the last Jacobian
             if attempt.converged:
                 steps += 1
                 if target >= 1.0:
@@ -326,60 +351,54 @@ class DeflectionModel:
         factor: BandedFactor | None,
         rtol: float,
     ) -> _Newton:
-        """Newton's method, reusing a factorised Jacobian while it still
-        contracts well (chord steps) and refreshing it otherwise.
+        """Newton's method on the exact Jacobian.
 
-        ``strict``: fail at the first step that needs damping or does not
-        contract even with a fresh Jacobian (continuation then halves its
-        step); otherwise backtrack on the residual norm.
+        A ``factor`` passed in (a warm start's or the last continuation
+        step's) serves the first step as a chord step; every later step gets a
+        fresh Jacobian. Each accepted step is followed by the simplified step
+        with the same factorisation (Deuflhard's monotonicity test): it must be
+        at most half the step taken, or too small to matter (``_TINY_TURN``).
+        ``strict`` (continuation): a step that fails the test or needs damping
+        with a fresh Jacobian fails the run, so the path never jumps to another
+        branch. Otherwise a step is damped until the residual falls. Returns
+        the last factorisation, for the next warm start.
         """
         state = self.equilibrium(theta, loads)
         scale = max(loads.moment_scale(self.catheter.tube.length), state.elastic_scale, 1e-300)
-        previous_step, fresh, iteration = np.inf, False, 0
+        fresh, iteration, kept = False, 0, factor
         while True:
             if not np.isfinite(state.residual_norm):
                 return _Newton(state, False, iteration, None)
             tolerance = rtol * max(scale, state.elastic_scale)
             if state.residual_norm <= tolerance:
-                return _Newton(state, True, iteration, factor)
+                return _Newton(state, True, iteration, kept)
             if iteration >= max_iterations:
-                return _Newton(state, False, iteration, factor)
+                return _Newton(state, False, iteration, kept)
             if factor is None:
-                factor = state.jacobian().factor()
+                factor = kept = state.jacobian().factor()
                 fresh = True
             step = factor.solve(-state.residual.reshape(-1)).reshape(-1, 3)
             size = float(np.max(np.abs(step)))
-            contracts = np.isfinite(size) and ((iteration == 0 and not strict) or size <= 0.5 * previous_step)
-            if iteration == 0 and strict:
-                contracts = bool(np.isfinite(size))
-            if not contracts:
-                if not fresh:
-                    factor = None  # an old Jacobian: refresh it and try again
-                    continue
-                if strict or not np.isfinite(size):
-                    return _Newton(state, False, iteration, None)
             alpha = 1.0
-            while True:
+            while np.isfinite(size):
                 trial = self.equilibrium(state.theta + alpha * step, loads)
-                if np.isfinite(trial.residual_norm) and (
+                decreased = np.isfinite(trial.residual_norm) and (
                     trial.residual_norm < (1.0 - 1e-4 * alpha) * state.residual_norm or trial.residual_norm <= tolerance
-                ):
-                    break
-                if not fresh or strict or alpha < 1e-6:
+                )
+                if decreased or not fresh or strict or alpha < 1e-6:
                     break
                 alpha *= 0.5
-            accepted = np.isfinite(trial.residual_norm) and trial.residual_norm < state.residual_norm
-            if not accepted or (alpha < 1.0 and strict):
-                if not fresh:
-                    factor = None
-                    continue
+            if not (np.isfinite(size) and decreased):
+                if fresh:
+                    return _Newton(state, False, iteration + 1, None)
+                factor = None  # an inherited Jacobian that does not help: refresh it
+                continue
+            simplified = factor.solve(-trial.residual.reshape(-1))
+            small = float(np.max(np.abs(simplified)))
+            if strict and fresh and small > 0.5 * alpha * size and small * self.segments > _TINY_TURN:
                 return _Newton(state, False, iteration + 1, None)
             iteration += 1
-            if trial.residual_norm > _CHORD_RATE * state.residual_norm:
-                factor = None  # slow progress: a fresh Jacobian next time
-            fresh = False
-            previous_step = alpha * size
-            state = trial
+            state, factor, fresh = trial, None, False
 
     # -- sensitivities --------------------------------------------------------
 
