@@ -19,7 +19,8 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <exec_depend>python3-mcap-pip</exec_depend>
+  <!-- The MCAP writer and reader use the `mcap` Python package (PyPI), which
+       has no rosdep key: on a Jazzy install, `pip install mcap` beside it. -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
