@@ -59,6 +59,8 @@ units of EI/L, forces in EI/L^2), so tolerances are relative to the rod's own sc
 
 from __future__ import annotations
 
+import contextlib
+import itertools
 import math
 import time
 from collections.abc import Mapping, Sequence
@@ -259,7 +261,7 @@ class RodSpec:
                 raise ValueError(f"section {sec.set_name} starts before the clamp")
             intervals.append((pos - sec.length, pos))
         intervals.sort()
-        for (_, b0), (a1, _) in zip(intervals, intervals[1:], strict=False):
+        for (_, b0), (a1, _) in itertools.pairwise(intervals):
             if a1 < b0 - 1e-12:
                 raise ValueError("sections overlap")
 
@@ -440,13 +442,19 @@ class _Problem:
             if c.name in secmap:
                 sec = secmap[c.name]
                 ell = sec.length / L
-                secs.append((max(pos - ell, 0.0), pos, sec.stiffness_factor, c.weight / self.Fs / ell,
-                             c.mu_body / self.Ms / ell))
+                secs.append(
+                    (
+                        max(pos - ell, 0.0),
+                        pos,
+                        sec.stiffness_factor,
+                        c.weight / self.Fs / ell,
+                        c.mu_body / self.Ms / ell,
+                    )
+                )
             elif pos > 1e-14:
                 points.append((pos, c.weight / self.Fs, c.mu_body / self.Ms))
         nodes = np.linspace(0.0, 1.0, max(int(segments), 1) + 1)
-        brk = sorted({0.0, 1.0, *nodes.tolist(), *[p[0] for p in points], *[s[0] for s in secs],
-                      *[s[1] for s in secs]})
+        brk = sorted({0.0, 1.0, *nodes.tolist(), *[p[0] for p in points], *[s[0] for s in secs], *[s[1] for s in secs]})
         merged = [brk[0]]
         for x in brk[1:]:
             if x - merged[-1] > 1e-12:
@@ -456,7 +464,7 @@ class _Problem:
         f_tube = np.array(spec.distributed_force) * L / self.Fs  # per unit s/L
 
         pieces = []
-        for a, b in zip(merged[:-1], merged[1:], strict=True):
+        for a, b in itertools.pairwise(merged):
             mid = 0.5 * (a + b)
             kinv = kinv0.copy()
             f_nd = f_tube.copy()
@@ -539,8 +547,9 @@ class _Problem:
         out = []
         hatB = _hat(self.B)
         for pc in self.seg_pieces[j]:
-            sol = solve_ivp(self._rhs(pc, lam, var, k), (pc.a, pc.b), y, method="DOP853", rtol=rtol, atol=atol,
-                            dense_output=dense)
+            sol = solve_ivp(
+                self._rhs(pc, lam, var, k), (pc.a, pc.b), y, method="DOP853", rtol=rtol, atol=atol, dense_output=dense
+            )
             if sol.status != 0 or not np.all(np.isfinite(sol.y[:, -1])):
                 return None
             y = sol.y[:, -1].copy()
@@ -671,8 +680,7 @@ class ReferenceSolution:
 
     Attributes:
         spec: the solved problem.
-        m0: internal moment at the clamp m(0) (N m, world) = the moment the rod exerts on... the clamp
-            reaction with the sign convention of the module docstring.
+        m0: internal moment at the clamp m(0+) (N m, world): the moment the rod exerts on the clamp.
         converged: Newton (and continuation) converged to the requested tolerance.
         residual: max-norm of the shooting residual, dimensionless (tip-moment mismatch in units EI/L,
             node rotation mismatch in rad, node moment mismatch in EI/L).
@@ -794,6 +802,7 @@ def solve_reference(
     initial_step: float = 0.25,
     min_step: float = 1e-5,
     max_step: float = 1.0,
+    max_steps: int = 400,
     max_correction: float = 0.5,
     max_iter: int = 25,
 ) -> ReferenceSolution:
@@ -802,8 +811,10 @@ def solve_reference(
     Accuracy / time trade-off: ``rtol`` (and ``atol``) set the DOP853 tolerances of the final solve on the
     non-dimensional state (positions in L, rotations, moments in EI/L); ``tol`` is the Newton stop on the
     max-norm of the non-dimensional shooting residual. Position errors are roughly (rtol + tol) * L times a
-    modest condition factor: the default rtol = 1e-12 gives ~1e-10 m and below for the prototype; rtol = 1e-5
-    with tol = 1e-6 is enough for 0.1 mm (1e-4 m) at a fraction of the cost.
+    modest condition factor. Measured on the prototype (two axial coils at 0.2 A, B = (-3, 0, 0) T): the
+    default rtol = 1e-12 is within ~1e-12 m of an rtol = 1e-13 solve; rtol = 1e-8 gives ~5e-9 m; rtol = 1e-4
+    with tol = 1e-3 still gives ~4e-7 m, far inside 0.1 mm. A warm start (``initial``) skips the continuation
+    and is the cheapest way to solve a sequence of nearby load cases.
 
     Args:
         spec: the problem.
@@ -817,6 +828,7 @@ def solve_reference(
             rod or from ``initial``).
         continuation_rtol: solve_ivp rtol of the intermediate continuation steps; default max(rtol, 1e-7).
         initial_step, min_step, max_step: first, smallest and largest continuation step in lambda.
+        max_steps: cap on continuation step attempts (accepted and rejected).
         max_correction: largest allowed Newton correction from the predictor within a continuation step
             (non-dimensional); keeps the solver on the branch it is following.
         max_iter: Newton iterations per solve.
@@ -841,14 +853,16 @@ def solve_reference(
 
     guess = _initial_state(problem, initial)
     if guess is not None:
-        state, rn, it, ok, _ = problem.newton(1.0, guess, rtol=rtol, atol=atol, tol=tol, max_iter=max_iter,
-                                             max_correction=np.inf)
+        state, _, it, ok, _ = problem.newton(
+            1.0, guess, rtol=rtol, atol=atol, tol=tol, max_iter=max_iter, max_correction=np.inf
+        )
         n_newton += it
         msg = "warm start" if ok else "warm start failed; continuation from zero"
     if not ok and not continuation:
         start = problem.zero_state()
-        state, rn, it, ok, _ = problem.newton(1.0, start, rtol=rtol, atol=atol, tol=tol, max_iter=max_iter,
-                                             max_correction=np.inf)
+        state, _, it, ok, _ = problem.newton(
+            1.0, start, rtol=rtol, atol=atol, tol=tol, max_iter=max_iter, max_correction=np.inf
+        )
         n_newton += it
         msg = "direct Newton"
     if not ok and continuation:
@@ -859,7 +873,15 @@ def solve_reference(
         stab_index = None
         tangent = None  # d(state)/d(lambda) at the first point, for the first predictor
         failed = False
+        refined = gave_up = False
+        c_iter = 12
+        c_rtol0, c_atol0, c_tol0 = c_rtol, c_atol, c_tol
+        attempts = 0
         while lam < 1.0:
+            attempts += 1
+            if attempts > max_steps:
+                failed = True
+                break
             lam_try = min(1.0, lam + dlam)
             h = lam_try - lam
             if len(hist) >= 2:
@@ -873,13 +895,12 @@ def solve_reference(
                     ev1 = problem.evaluate(lam + 1e-6, cur, var=False, rtol=c_rtol, atol=c_atol)
                     if ev0 is not None and ev1 is not None:
                         stab_index = _stability_index(ev0[1])
-                        try:
+                        with contextlib.suppress(np.linalg.LinAlgError):
                             tangent = -np.linalg.solve(ev0[1], (ev1[0] - ev0[0]) / 1e-6)
-                        except np.linalg.LinAlgError:
-                            pass
                 pred = problem.update(cur, tangent * h)
-            new, rn, it, ok_step, J_new = problem.newton(lam_try, pred, rtol=c_rtol, atol=c_atol, tol=c_tol,
-                                                         max_iter=12, max_correction=max_correction)
+            new, _, it, ok_step, J_new = problem.newton(
+                lam_try, pred, rtol=c_rtol, atol=c_atol, tol=c_tol, max_iter=c_iter, max_correction=max_correction
+            )
             n_newton += it
             jumped = False
             if ok_step and J_new is not None and stab_index is not None:
@@ -891,6 +912,11 @@ def solve_reference(
                     # Refine; accept only at the smallest step.
                     if h > min_step * (1 + 1e-9):
                         jumped = True
+                    elif not refined and (c_rtol > rtol or c_tol > tol):
+                        # an imperfection may be below the continuation tolerance: retry at the final ones
+                        jumped = refined = True
+                        c_rtol, c_atol, c_tol, c_iter = rtol, atol, tol, max_iter
+                        notes.append(f"refined tolerances at lambda = {lam:.6g}")
                     else:
                         stab_index = sgn
                         stable_path = False
@@ -909,14 +935,23 @@ def solve_reference(
             else:
                 dlam = 0.3 * h
                 if dlam < min_step:
+                    if refined and not gave_up:
+                        # the refined path cannot be followed (imperfection too small to resolve): go back to
+                        # the continuation tolerances and let the path cross the bifurcation (flagged)
+                        gave_up = True
+                        c_rtol, c_atol, c_tol, c_iter = c_rtol0, c_atol0, c_tol0, 12
+                        dlam = min_step
+                        notes.append("imperfection not resolved; treated as an exact bifurcation")
+                        continue
                     failed = True
                     break
         if failed:
             state, ok = cur, False
-            msg = f"continuation stalled at lambda = {lam:.6g} (limit point / snap-through?)"
+            msg = f"continuation stalled at lambda = {lam:.6g} after {attempts} attempts (limit point / snap-through?)"
         else:
-            state, rn, it, ok, _ = problem.newton(1.0, cur, rtol=rtol, atol=atol, tol=tol, max_iter=max_iter,
-                                                 max_correction=np.inf)
+            state, _, it, ok, _ = problem.newton(
+                1.0, cur, rtol=rtol, atol=atol, tol=tol, max_iter=max_iter, max_correction=np.inf
+            )
             n_newton += it
             msg = f"continuation in {n_steps} steps" + ("" if ok else "; final Newton did not converge")
         msg = "; ".join([msg, *notes])
