@@ -36,15 +36,15 @@ import os
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "OFF"
 
-import time  # noqa: E402
-from collections.abc import Callable, Iterator  # noqa: E402
-from typing import Any  # noqa: E402
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
 
-import pytest  # noqa: E402
-import rclpy  # noqa: E402
-from rclpy.context import Context  # noqa: E402
-from rclpy.executors import Executor, SingleThreadedExecutor  # noqa: E402
-from rclpy.node import Node  # noqa: E402
+import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import Executor, SingleThreadedExecutor
+from rclpy.node import Node
 
 
 def spin_until(executor: Executor, predicate: Callable[[], bool], timeout: float = 5.0) -> bool:

@@ -143,7 +143,9 @@ def test_own_reader_yields_log_time_order_and_deserializes(session: Path) -> Non
 def test_offered_qos_metadata_round_trips(tmp_path: Path) -> None:
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-    offered = QoSProfile(depth=3, reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    offered = QoSProfile(
+        depth=3, reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.TRANSIENT_LOCAL
+    )
     path = tmp_path / "qos.mcap"
     mcap_io.write_messages(path, [("/x", joint_state(0), T0)], qos={"/x": qos_yaml.profiles_to_yaml([offered])})
     info = mcap_io.SessionReader(path).topics["/x"]

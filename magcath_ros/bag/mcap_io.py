@@ -331,6 +331,7 @@ class SessionWriter:
         stream = open(path, "wb")  # noqa: SIM115 - closed in _finish
         writer = Writer(stream, chunk_size=self._chunk_size, compression=self._compression)
         writer.start(profile=PROFILE, library=_library_identifier())
+        stream.flush()  # the header is on disk at once: a killed writer leaves a recoverable file
         out = _OpenFile(path=path, stream=stream, writer=writer)
         self._paths.append(path)
         for topic in self._topics:

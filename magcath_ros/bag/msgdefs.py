@@ -18,7 +18,7 @@ from __future__ import annotations
 import importlib
 import re
 import sys
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 from typing import Any
 
@@ -75,7 +75,7 @@ def _candidate_prefixes(package: str) -> list[Path]:
     return prefixes
 
 
-@lru_cache(maxsize=None)
+@cache
 def package_share_directory(package: str) -> Path:
     """The ``share/<package>`` directory of an installed ROS package.
 
@@ -90,7 +90,7 @@ def package_share_directory(package: str) -> Path:
     raise LookupError(f"ROS package {package!r} not found in the ament index or under {sys.prefix}")
 
 
-@lru_cache(maxsize=None)
+@cache
 def msg_file_text(type_name: str) -> str:
     """The text of the ``.msg`` file of ``type_name``, as installed.
 
@@ -127,7 +127,7 @@ def msg_dependencies(text: str, package: str) -> list[str]:
     return sorted(dependencies)
 
 
-@lru_cache(maxsize=None)
+@cache
 def message_definition(type_name: str) -> str:
     """The full ``ros2msg`` schema text of ``type_name`` (e.g. ``'nav_msgs/msg/Path'``).
 
@@ -152,7 +152,7 @@ def message_definition(type_name: str) -> str:
     return expand(type_name)
 
 
-@lru_cache(maxsize=None)
+@cache
 def message_class(type_name: str) -> type[Any]:
     """The Python message class of ``type_name``, e.g. ``nav_msgs.msg.Path``.
 

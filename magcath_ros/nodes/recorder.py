@@ -37,6 +37,7 @@ from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
+from rclpy.signals import SignalHandlerOptions
 
 from magcath_ros.bag import msgdefs
 from magcath_ros.bag.mcap_io import SessionWriter
@@ -94,11 +95,15 @@ class Recorder(Node):
             split_size_bytes=int(split_mb * 1e6) or None,
             split_duration_ns=int(split_s * 1e9) or None,
         )
-        self._subscriptions: dict[str, Any] = {}
+        self._raw_subscriptions: dict[str, Any] = {}
         self._skipped: set[str] = set()
-        self._timer = self.create_timer(self.get_parameter("discovery_period").value, self._on_timer)
-        self.get_logger().info(f"recording to {self.writer.paths[0]}: {self._describe_wanted()}")
-        self._discover()
+        try:
+            self._timer = self.create_timer(self.get_parameter("discovery_period").value, self._on_timer)
+            self._discover()
+            self.get_logger().info(f"recording to {self.writer.paths[0]}: {self._describe_wanted()}")
+        except BaseException:  # e.g. a signal shut the context down: leave a valid file
+            self.writer.close()
+            raise
 
     # -- setup
 
@@ -117,8 +122,8 @@ class Recorder(Node):
         self.declare_parameter(
             "discovery_period", 0.1, _descriptor("s between polls of the ROS graph (and chunk flushes)", double)
         )
-        self.declare_parameter("split_size_mb", float(split_size_mb), _descriptor("split files at MB (0: off)", double))
-        self.declare_parameter("split_duration", float(split_duration), _descriptor("split files every s (0: off)", double))
+        self.declare_parameter("split_size_mb", float(split_size_mb), _descriptor("split at MB (0: off)", double))
+        self.declare_parameter("split_duration", float(split_duration), _descriptor("split every s (0: off)", double))
         self.declare_parameter(
             "queue_depth", 100,
             _descriptor("keep-last depth of each subscription", ParameterType.PARAMETER_INTEGER),
@@ -143,7 +148,7 @@ class Recorder(Node):
         if self.writer.closed:
             return
         for topic, types in self.get_topic_names_and_types():
-            if topic in self._subscriptions or topic in self._skipped or not self._is_wanted(topic):
+            if topic in self._raw_subscriptions or topic in self._skipped or not self._is_wanted(topic):
                 continue
             offers = [info.qos_profile for info in self.get_publishers_info_by_topic(topic)]
             if offers:
@@ -163,7 +168,7 @@ class Recorder(Node):
             self._skipped.add(topic)
             return
         request = qos_yaml.request_for_offers(offers, depth=self._depth)
-        self._subscriptions[topic] = self.create_subscription(
+        self._raw_subscriptions[topic] = self.create_subscription(
             msg_type, topic, self._make_callback(topic), request, raw=True
         )
         self.get_logger().info(f"recording {topic} ({type_name})")
@@ -183,7 +188,7 @@ class Recorder(Node):
     @property
     def recorded_topics(self) -> dict[str, str]:
         """Topic -> type of the topics subscribed so far."""
-        return {t: self.writer.topics[t] for t in self._subscriptions}
+        return {t: self.writer.topics[t] for t in self._raw_subscriptions}
 
     @property
     def message_count(self) -> int:
@@ -191,9 +196,9 @@ class Recorder(Node):
 
     def close(self) -> None:
         """Stop recording and close the session file (idempotent)."""
-        for subscription in self._subscriptions.values():
+        for subscription in self._raw_subscriptions.values():
             self.destroy_subscription(subscription)
-        self._subscriptions.clear()
+        self._raw_subscriptions.clear()
         self.writer.close()
 
     def destroy_node(self) -> None:
@@ -216,14 +221,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace, ros_args: list[str]) -> int:
     """Record until SIGINT/SIGTERM, then close the file."""
     context = rclpy.Context()
-    rclpy.init(args=["magcath_record", *ros_args], context=context)
+    # A non-default context gets no signal handlers unless asked: SIGINT/SIGTERM shut it down.
+    rclpy.init(args=["magcath_record", *ros_args], context=context, signal_handler_options=SignalHandlerOptions.ALL)
+    executor = SingleThreadedExecutor(context=context)
     recorder = None
     try:
         recorder = Recorder(
             args.output, args.topics, all_topics=args.all, split_size_mb=args.split_size,
             split_duration=args.split_duration, context=context,
         )  # fmt: skip
-        executor = SingleThreadedExecutor(context=context)
         executor.add_node(recorder)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -231,6 +237,9 @@ def run(args: argparse.Namespace, ros_args: list[str]) -> int:
     except ValueError as exc:
         print(f"magcath record: error: {exc}", file=sys.stderr)
         return 1
+    except Exception:
+        if context.ok():
+            raise  # a real error; otherwise a signal shut the context down during setup
     finally:
         if recorder is not None:
             recorder.close()

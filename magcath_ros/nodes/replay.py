@@ -37,6 +37,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 
@@ -76,7 +77,7 @@ class Replay(Node):
         self._read_parameters()
         self.reader = SessionReader(self._paths)
         self._publishers_by_topic = self._create_publishers(self.reader.topics)
-        self._clock_publisher = self.create_publisher(ClockMsg, "/clock", CLOCK_QOS) if self._clock else None
+        self._clock_publisher = self.create_publisher(ClockMsg, "/clock", CLOCK_QOS) if self._clock_enabled else None
         self.done: Future = Future()
         self.published = 0
         self._messages: Iterator[BagMessage] = iter(())
@@ -127,7 +128,7 @@ class Replay(Node):
             raise ValueError(f"rate must be positive, not {self._rate}")
         self._loop: bool = value("loop").value
         self._topics = {_absolute(t) for t in value("topics").value or []}
-        self._clock: bool = value("clock").value
+        self._clock_enabled: bool = value("clock").value
         self._clock_frequency = float(value("clock_frequency").value)
         self._wait: bool = value("wait_for_subscribers").value
         self._wait_timeout = float(value("wait_timeout").value)
@@ -264,14 +265,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace, ros_args: list[str]) -> int:
     """Replay until the end (or Ctrl-C; with --loop, only Ctrl-C)."""
     context = rclpy.Context()
-    rclpy.init(args=["magcath_replay", *ros_args], context=context)
+    # A non-default context gets no signal handlers unless asked: SIGINT/SIGTERM shut it down.
+    rclpy.init(args=["magcath_replay", *ros_args], context=context, signal_handler_options=SignalHandlerOptions.ALL)
+    executor = SingleThreadedExecutor(context=context)
     replay = None
     try:
         replay = Replay(
             args.session, rate=args.rate, loop=args.loop, topics=args.topics, clock=args.clock,
             wait_for_subscribers=args.wait_for_subscribers, wait_timeout=args.wait_timeout, context=context,
         )  # fmt: skip
-        executor = SingleThreadedExecutor(context=context)
         executor.add_node(replay)
         executor.spin_until_future_complete(replay.done)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -279,6 +281,9 @@ def run(args: argparse.Namespace, ros_args: list[str]) -> int:
     except (ValueError, OSError) as exc:
         print(f"magcath replay: error: {exc}", file=sys.stderr)
         return 1
+    except Exception:
+        if context.ok():
+            raise  # a real error; otherwise a signal shut the context down during setup
     finally:
         if replay is not None:
             replay.destroy_node()
