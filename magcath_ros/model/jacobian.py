@@ -127,6 +127,21 @@ class BandedFactor:
         finite = bool(np.all(np.isfinite(self.lu)))
         self.singular = info != 0 or not finite
 
+    def determinant_sign(self) -> int:
+        """The sign of det(J) (0 if singular), from the LU factors.
+
+        The auxiliary equations contribute a positive factor (they are
+        triangular with the positive scale s on the diagonal), so this is the
+        sign of det(J) itself: a change of it along a load path marks a fold
+        or a bifurcation, where the equilibrium turns unstable.
+        """
+        if self.singular:
+            return 0
+        diagonal = self.lu[self.kl + self.ku]
+        swaps = int(np.count_nonzero(self.piv != np.arange(len(self.piv))))
+        negative = int(np.count_nonzero(diagonal < 0.0))
+        return -1 if (swaps + negative) % 2 else 1
+
     def solve(self, rhs: np.ndarray) -> np.ndarray:
         """J^-1 rhs for rhs of shape (3N,) or (3N, m); least squares if J is singular."""
         n = self.blocks.segments

@@ -46,7 +46,9 @@ class Solution:
     segments from the clamp (k = 0) to the tip (k = N); ``angles[k]`` are
     theta_x, theta_y, theta_z of segment k (rad, eq. (20)). ``residual`` is the
     largest equilibrium residual (N m); ``converged`` says whether it met the
-    tolerance, and ``message`` why not when it did not.
+    tolerance, and ``message`` why not when it did not. ``stable`` is False for
+    an equilibrium past a fold or bifurcation (e.g. a coil pushed beyond
+    anti-alignment with the field), which the real catheter would leave.
     """
 
     positions: np.ndarray  # (N+1, 3) m
@@ -59,6 +61,7 @@ class Solution:
     currents: np.ndarray  # (n_coils,) A, in the model's coil order
     field: np.ndarray  # (3,) T, base frame
     message: str = ""
+    stable: bool = True  # det of the Jacobian has the unloaded catheter's sign
     continuation_steps: int = field(default=0, compare=False)
     # The factorised Jacobian of the last Newton step, reused by warm starts.
     _factor: BandedFactor | None = field(default=None, compare=False, repr=False)
@@ -133,6 +136,8 @@ class DeflectionModel:
         self.coil_names: tuple[str, ...] = catheter.coil_names
         self.max_currents = np.array([c.max_current for c in catheter.coils])
         self.stiffness = self.section_stiffness(catheter)
+        unloaded = self.equilibrium(np.zeros((self.segments, 3)), self.loads(self.max_currents * 0.0, np.zeros(3), 0.0))
+        self._stable_sign = unloaded.jacobian().factor().determinant_sign()
 
     @staticmethod
     def section_stiffness(catheter: Catheter) -> np.ndarray:
@@ -240,6 +245,9 @@ class DeflectionModel:
 
         run, iterations, steps, message = self._continue(theta0, loads_at, budget, factor, first_step)
         state = run.state
+        stable = self._is_stable(run)
+        if run.converged and not stable:
+            message = "converged to an unstable equilibrium (past a fold or bifurcation of the load path)"
         return Solution(
             positions=state.p_base_node,
             rotations=state.R_base_node,
@@ -251,6 +259,7 @@ class DeflectionModel:
             currents=c1,
             field=b1,
             message=message,
+            stable=stable,
             continuation_steps=steps,
             _factor=run.factor,
         )
@@ -272,6 +281,11 @@ class DeflectionModel:
             if sol.converged:
                 last = sol
         return out
+
+    def _is_stable(self, run: _Newton) -> bool:
+        """Whether det(J) at the run's end has the unloaded catheter's sign."""
+        factor = run.factor or run.state.jacobian().factor()
+        return factor.determinant_sign() == self._stable_sign
 
     def _first_step(self, loads: Loads) -> tuple[float, BandedFactor]:
         """The first load step of a cold solve, from the linear response.
@@ -301,8 +315,9 @@ class DeflectionModel:
         """Follow the loads from lam = 0 (where ``theta0`` is in equilibrium) to 1.
 
         Each step is accepted only if Newton converges cleanly (steps that
-        contract without damping), which keeps the path on one branch; the
-        step halves on failure and grows on success. The first attempt is the
+        contract without damping) to a stable equilibrium (det J keeps its
+        sign), which keeps the path on one branch; the step halves on failure
+        and grows on success. The first attempt is the
         whole way, or ``first_step``. Returns (last Newton run, iterations,
         steps, message).
         """
@@ -317,7 +332,7 @@ class DeflectionModel:
             attempt = self._newton(guess, loads_at(target), min(_STEP_ITERATIONS, budget - used), True, factor, rtol)
             used += attempt.iterations
             factor = None  # the secant predictor beats a chord step from the last Jacobian
-            if attempt.converged:
+            if attempt.converged and self._is_stable(attempt):
                 steps += 1
                 if target >= 1.0:
                     return attempt, used, steps, ""
