@@ -8,6 +8,9 @@ exact to rounding for straight segments.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from functools import cached_property
+
 import numpy as np
 
 _SERIES_BELOW = 1e-2  # phi^2 below which the series are used (phi < 0.1 rad)
@@ -51,39 +54,46 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
-def _closed_forms(phi2: np.ndarray) -> tuple[np.ndarray, ...]:
+_Coefficients = Callable[[np.ndarray], tuple[np.ndarray, ...]]
+
+
+def _values_exact(phi2: np.ndarray) -> tuple[np.ndarray, ...]:
     phi = np.sqrt(phi2)
-    s, c = np.sin(phi), np.cos(phi)
-    one_c, phi_s, x2 = 1.0 - c, phi - s, phi2 * phi2
-    return (
-        s / phi,
-        one_c / phi2,
-        phi_s / (phi2 * phi),
-        (phi * s - 2.0 * one_c) / x2,
-        one_c / x2 - 3.0 * phi_s / (x2 * phi),
-    )
+    s = np.sin(phi)
+    return s / phi, (1.0 - np.cos(phi)) / phi2, (phi - s) / (phi2 * phi)
 
 
-def _series(y: np.ndarray) -> tuple[np.ndarray, ...]:
+def _values_series(y: np.ndarray) -> tuple[np.ndarray, ...]:
     return (
         1.0 - y / 6.0 * (1.0 - y / 20.0 * (1.0 - y / 42.0)),
         0.5 - y / 24.0 * (1.0 - y / 30.0 * (1.0 - y / 56.0)),
         1.0 / 6.0 - y / 120.0 * (1.0 - y / 42.0 * (1.0 - y / 72.0)),
+    )
+
+
+def _derivatives_exact(phi2: np.ndarray) -> tuple[np.ndarray, ...]:
+    phi = np.sqrt(phi2)
+    s = np.sin(phi)
+    one_c, x2 = 1.0 - np.cos(phi), phi2 * phi2
+    return (phi * s - 2.0 * one_c) / x2, one_c / x2 - 3.0 * (phi - s) / (x2 * phi)
+
+
+def _derivatives_series(y: np.ndarray) -> tuple[np.ndarray, ...]:
+    return (
         -1.0 / 12.0 + y * (1.0 / 180.0 - y * (1.0 / 6720.0 - y / 453600.0)),
         -1.0 / 60.0 + y * (1.0 / 1260.0 - y * (1.0 / 60480.0 - y * 8.0 / 39916800.0)),
     )
 
 
-def _coefficients(phi2: np.ndarray) -> tuple[np.ndarray, ...]:
-    """sin(phi)/phi, (1-cos phi)/phi^2, (phi-sin phi)/phi^3 and the derivatives
-    b'(phi)/phi, c'(phi)/phi of the last two, as functions of phi^2."""
+def _blend(phi2: np.ndarray, series: _Coefficients, exact: _Coefficients) -> tuple[np.ndarray, ...]:
+    """``series`` below ``_SERIES_BELOW``, ``exact`` above, elementwise."""
     small = phi2 < _SERIES_BELOW
     if not small.any():
-        return _closed_forms(phi2)
+        return exact(phi2)
     if small.all():
-        return _series(phi2)
-    exact = _closed_forms(np.where(small, 1.0, phi2))  # keeps the closed forms away from 0
-    return tuple(np.where(small, a, b) for a, b in zip(_series(phi2), exact, strict=True))
+        return series(phi2)
+    far = exact(np.where(small, 1.0, phi2))  # keeps the closed forms away from 0
+    return tuple(np.where(small, a, b) for a, b in zip(series(phi2), far, strict=True))
 
 
 class SegmentMaps:
@@ -100,8 +110,14 @@ class SegmentMaps:
         self.theta = theta
         self.K = hat(theta)
         self.K2 = self.K @ self.K
-        phi2 = np.einsum("...i,...i->...", theta, theta)
-        self.a, self.b, self.c, self.db, self.dc = _coefficients(phi2)
+        self.phi2 = np.einsum("...i,...i->...", theta, theta)
+        # sin(phi)/phi, (1 - cos phi)/phi^2, (phi - sin phi)/phi^3
+        self.a, self.b, self.c = _blend(self.phi2, _values_series, _values_exact)
+
+    @cached_property
+    def _derivatives(self) -> tuple[np.ndarray, ...]:
+        """b'(phi)/phi and c'(phi)/phi, only needed for Jacobians."""
+        return _blend(self.phi2, _derivatives_series, _derivatives_exact)
 
     def rotation(self) -> np.ndarray:
         """exp(hat(theta)) = I + sin(phi)/phi K + (1 - cos phi)/phi^2 K^2, eq. (23)."""
@@ -127,7 +143,8 @@ class SegmentMaps:
         # = theta e^T + (theta . e) I - 2 e theta^T, with e = e_z.
         b = self.b[..., None, None]
         c = self.c[..., None, None]
-        out = (self.db[..., None, None] * t_x_e[..., :, None] + self.dc[..., None, None] * t_x_t_x_e[..., :, None]) * t[
+        db, dc = self._derivatives
+        out = (db[..., None, None] * t_x_e[..., :, None] + dc[..., None, None] * t_x_t_x_e[..., :, None]) * t[
             ..., None, :
         ]
         out += (c * t[..., 2, None, None]) * _EYE
