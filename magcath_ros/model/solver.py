@@ -179,8 +179,8 @@ class DeflectionModel:
             if np.any(over):
                 i = int(np.argmax(over))
                 raise ValueError(
-                    f"current {out[i]:.6g} A of coil {self.coil_names[i]!r} exceeds its limit "
-                    f"{self.max_currents[i]:.6g} A (solve with enforce_limits=False to allow it)"
+                    f"current {out[i]:.6g} A of coil {self.coil_names[i]!r} "
+                    f"exceeds its limit {self.max_currents[i]:.6g} A"
                 )
         return out
 

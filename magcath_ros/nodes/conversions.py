@@ -44,11 +44,16 @@ def path(positions: np.ndarray, rotations: np.ndarray, frame_id: str, stamp: Tim
     msg = Path()
     msg.header.frame_id = frame_id
     msg.header.stamp = stamp
-    for pose in poses(positions, rotations):
-        item = PoseStamped()
+    quaternions = quaternion_from_rotation(rotations)
+    items = []
+    for p, q in zip(positions.tolist(), quaternions.tolist(), strict=True):
+        item = PoseStamped()  # filled in place: one message per pose, no temporary Pose
         item.header = msg.header
-        item.pose = pose
-        msg.poses.append(item)
+        position, orientation = item.pose.position, item.pose.orientation
+        position.x, position.y, position.z = p
+        orientation.x, orientation.y, orientation.z, orientation.w = q
+        items.append(item)
+    msg.poses = items
     return msg
 
 
@@ -91,3 +96,9 @@ def field_vector(msg: MagneticField, base_frame: str) -> np.ndarray:
     if not np.all(np.isfinite(b)):
         raise ValueError(f"magnetic field is not finite: {b.tolist()}")
     return b
+
+
+def time_msg(nanoseconds: int) -> Time:
+    """A ``builtin_interfaces/Time`` of integer nanoseconds."""
+    sec, nanosec = divmod(int(nanoseconds), 1_000_000_000)
+    return Time(sec=sec, nanosec=nanosec)

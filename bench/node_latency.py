@@ -1,0 +1,395 @@
+"""Model node benchmark: end-to-end latency, sustained input rate, effect of the work-skipping rules.
+
+Latency is from ``publish(JointState)`` to the ``catheter/path`` callback of the same
+probe, at N=27, each input a new current (so every input is solved, warm-started
+from the previous one: a 1 mA step, as a current ramp of 200 mA/s sampled at
+200 Hz gives). In-process: the node and the probe on one executor. Between two
+processes: the node runs in a subprocess (``python -m magcath_ros.nodes.model_node``)
+on a private ROS domain, localhost discovery. Prints markdown tables.
+
+Usage::
+
+    PYTHONPATH=. python bench/node_latency.py [--samples 300] [--rates 50 100 200 400 800]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import random
+import statistics
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(30, 99)))
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+
+import numpy as np
+import rclpy
+from nav_msgs.msg import Path as PathMsg
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState, MagneticField
+
+from magcath_ros.model import DeflectionModel, load_catheter
+from magcath_ros.nodes import conversions
+from magcath_ros.nodes.model_node import ModelNode, default_catheter_file, state_qos
+
+ROOT = Path(__file__).resolve().parents[1]
+FIELD = (-3.0, 0.0, 0.0)
+
+
+def spin_until(executor: Any, predicate: Callable[[], bool], timeout: float = 30.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        executor.spin_once(timeout_sec=0.005)
+    return True
+
+
+def percentiles(values: list[float]) -> tuple[float, float]:
+    """(median, 95th percentile) in ms of values in s."""
+    if not values:
+        return float("nan"), float("nan")
+    array = 1e3 * np.asarray(values)
+    return float(np.median(array)), float(np.percentile(array, 95))
+
+
+def current_at(i: int) -> float:
+    """A triangle ramp 20..180 mA in 1 mA steps: every input differs from the last."""
+    k = i % 320
+    return 0.020 + 1e-3 * (k if k < 160 else 320 - k)
+
+
+class Probe:
+    """Publishes the inputs and times the Path that answers each (by stamp)."""
+
+    def __init__(self, context: Any, executor: Any) -> None:
+        self.node = Node("bench_probe", context=context)
+        executor.add_node(self.node)
+        self.executor = executor
+        self.currents = self.node.create_publisher(JointState, "coil_currents", 10)
+        self.field = self.node.create_publisher(MagneticField, "magnetic_field", 10)
+        self.sent: dict[int, float] = {}
+        self.latencies: list[tuple[int, float]] = []  # (sequence, s)
+        self.node.create_subscription(PathMsg, "catheter/path", self._on_path, state_qos())
+        self._seq = 0
+        self._lock = threading.Lock()
+
+    def _on_path(self, msg: PathMsg) -> None:
+        now = time.perf_counter()
+        seq = conversions.stamp_ns(msg.header.stamp)
+        with self._lock:
+            sent = self.sent.get(seq)
+        if sent is not None:
+            self.latencies.append((seq, now - sent))
+
+    def wait_matched(self) -> None:
+        ok = spin_until(self.executor, lambda: self.currents.get_subscription_count() > 0
+                        and self.field.get_subscription_count() > 0
+                        and self.node.count_publishers("catheter/path") > 0)  # fmt: skip
+        if not ok:
+            raise RuntimeError("the model node was not discovered")
+
+    def send_field(self) -> None:
+        self._seq += 1
+        msg = MagneticField()
+        msg.header.frame_id = "catheter_base"
+        msg.header.stamp = conversions.time_msg(self._seq)
+        msg.magnetic_field.x, msg.magnetic_field.y, msg.magnetic_field.z = FIELD
+        self.field.publish(msg)
+
+    def send_current(self, value: float) -> int:
+        self._seq += 1
+        msg = JointState(name=["distal_axial"], effort=[value])
+        msg.header.stamp = conversions.time_msg(self._seq)
+        with self._lock:
+            self.sent[self._seq] = time.perf_counter()
+        self.currents.publish(msg)
+        return self._seq
+
+    def answered(self, seq: int) -> bool:
+        return any(s == seq for s, _ in self.latencies[-3:])
+
+
+def measure_latency(probe: Probe, samples: int, warmup: int = 20) -> list[float]:
+    """One input at a time, each waiting for its Path."""
+    probe.send_field()
+    out = []
+    for i in range(warmup + samples):
+        seq = probe.send_current(current_at(i))
+        if not spin_until(probe.executor, lambda seq=seq: probe.answered(seq), 10.0):
+            raise RuntimeError(f"no Path for input {seq}")
+        if i >= warmup:
+            out.append(probe.latencies[-1][1])
+    return out
+
+
+def measure_rate(probe: Probe, rate: float, duration: float, offset: int) -> dict[str, float]:
+    """Publish at ``rate`` Hz from a thread for ``duration`` s; latency of every answered input."""
+    count = int(rate * duration)
+    probe.latencies.clear()
+    sequences: list[int] = []
+
+    def publish() -> None:
+        start = time.perf_counter()
+        for i in range(count):
+            while time.perf_counter() < start + i / rate:
+                time.sleep(min(2e-4, max(0.0, start + i / rate - time.perf_counter())))
+            sequences.append(probe.send_current(current_at(offset + i)))
+
+    thread = threading.Thread(target=publish)
+    thread.start()
+    spin_until(probe.executor, lambda: not thread.is_alive() and sequences
+               and probe.answered(sequences[-1]), duration + 10.0)  # fmt: skip
+    thread.join()
+    lat = [v for _, v in sorted(probe.latencies)]
+    quarter = max(len(lat) // 4, 1)
+    median, p95 = percentiles(lat)
+    first, last = percentiles(lat[:quarter])[0], percentiles(lat[-quarter:])[0]
+    return {"rate": rate, "inputs": count, "answered": len(lat), "median": median, "p95": p95,
+            "first": first, "last": last}  # fmt: skip
+
+
+# --------------------------------------------------------------------------- set-ups
+
+
+def in_process(samples: int) -> list[float]:
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    node = ModelNode(context=context)
+    executor.add_node(node)
+    probe = Probe(context, executor)
+    try:
+        probe.wait_matched()
+        return measure_latency(probe, samples)
+    finally:
+        probe.node.destroy_node()
+        node.destroy_node()
+        executor.shutdown()
+        rclpy.shutdown(context=context)
+
+
+def two_processes(samples: int, rates: list[float], duration: float) -> tuple[list[float], list[dict[str, float]]]:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    child = subprocess.Popen([sys.executable, "-m", "magcath_ros.nodes.model_node"], env=env,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    probe = Probe(context, executor)
+    try:
+        probe.wait_matched()
+        latency = measure_latency(probe, samples)
+        sweep = [measure_rate(probe, rate, duration, 1000 * k) for k, rate in enumerate(rates)]
+        return latency, sweep
+    finally:
+        probe.node.destroy_node()
+        executor.shutdown()
+        rclpy.shutdown(context=context)
+        child.terminate()
+        child.wait(timeout=10)
+
+
+# --------------------------------------------------------------------------- work-skipping rules
+
+
+class Rig:
+    """A model node with overrides and a probe, in-process, for counting work."""
+
+    def __init__(self, path_subscriber: bool = True, **overrides: Any) -> None:
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        params = [Parameter(k, value=v) for k, v in overrides.items()]
+        self.node = ModelNode(context=self.context, parameter_overrides=params)
+        self.executor.add_node(self.node)
+        self.probe = Node("bench_rig_probe", context=self.context)
+        self.executor.add_node(self.probe)
+        self.currents = self.probe.create_publisher(JointState, "coil_currents", 100)
+        self.field = self.probe.create_publisher(MagneticField, "magnetic_field", 100)
+        self.tips: list[Any] = []
+        from geometry_msgs.msg import PoseStamped
+
+        self.probe.create_subscription(PoseStamped, "catheter/tip", self.tips.append, 100)
+        if path_subscriber:
+            self.probe.create_subscription(PathMsg, "catheter/path", lambda m: None, 100)
+        spin_until(self.executor, lambda: self.currents.get_subscription_count() > 0
+                   and self.field.get_subscription_count() > 0
+                   and self.node.tip_publisher.get_subscription_count() > 0
+                   and (not path_subscriber or self.node.path_publisher.get_subscription_count() > 0))  # fmt: skip
+
+    def run(self, messages: list[Any], burst: bool = False) -> float:
+        """Publish ``messages`` (one at a time, or all at once) and wait for all processed; wall s."""
+        start = time.perf_counter()
+        target = self.node.stats.inputs + len(messages)
+        if burst:
+            for msg in messages:
+                (self.currents if isinstance(msg, JointState) else self.field).publish(msg)
+        else:
+            for msg in messages:
+                before = self.node.stats.inputs
+                (self.currents if isinstance(msg, JointState) else self.field).publish(msg)
+                spin_until(self.executor, lambda before=before: self.node.stats.inputs > before
+                           and not self.node.pending, 10.0)  # fmt: skip
+        spin_until(self.executor, lambda: self.node.stats.inputs >= target and not self.node.pending, 10.0)
+        return time.perf_counter() - start
+
+    def close(self) -> None:
+        self.probe.destroy_node()
+        self.node.destroy_node()
+        self.executor.shutdown()
+        rclpy.shutdown(context=self.context)
+
+
+def demo_like_inputs(repeats: int = 3) -> list[Any]:
+    """The demo session's pattern: 9 current levels, each sample sent ``repeats`` times with the field."""
+    sys.path.insert(0, str(ROOT / "bags"))
+    import make_demo_session as session
+
+    out: list[Any] = []
+    t = 0
+    for currents in session.steps():
+        for _ in range(repeats):
+            t += 1
+            out.append(session.currents_msg(currents, t))
+            out.append(session.field_msg(t))
+    return out
+
+
+def rule_unchanged() -> tuple[str, str]:
+    rows = []
+    for label, tol in (("on (1e-6 A, 1e-6 T)", 1e-6), ("off", -1.0)):
+        rig = Rig(current_tolerance=tol, field_tolerance=tol)
+        try:
+            wall = rig.run(demo_like_inputs())
+            s = rig.node.stats
+            rows.append((label, s.inputs, s.solves, s.solve_seconds, wall))
+        finally:
+            rig.close()
+    (_, inputs, solves_on, t_on, _), (_, _, solves_off, t_off, _) = rows
+    return ("unchanged input reuses the last result (demo session pattern, 54 inputs)",
+            f"{solves_on} solves instead of {solves_off}: {solves_off - solves_on} avoided, "
+            f"{1e3 * (t_off - t_on):.0f} ms of solving saved ({1e3 * t_off / max(inputs, 1):.2f} -> "
+            f"{1e3 * t_on / max(inputs, 1):.2f} ms per input)")  # fmt: skip
+
+
+def rule_path_subscribers() -> tuple[str, str]:
+    inputs = [conversions_js(current_at(i), i + 2) for i in range(100)]
+    rig = Rig(path_subscriber=True)
+    try:
+        rig.run([field_js(1)])
+        rig.run(inputs)
+        s = rig.node.stats
+        per_path = s.path_seconds / max(s.paths, 1)
+    finally:
+        rig.close()
+    from rclpy.serialization import serialize_message
+
+    model = DeflectionModel(load_catheter(default_catheter_file()), 27)
+    sol = model.solve({"distal_axial": 0.1}, FIELD)
+    msg = conversions.path(sol.positions, sol.rotations, "catheter_base", conversions.time_msg(0))
+    start = time.perf_counter()
+    for _ in range(200):
+        serialize_message(msg)
+    serialize = (time.perf_counter() - start) / 200
+    return ("Path built only while subscribed (100 inputs, N=27)",
+            f"building a Path costs {1e3 * per_path:.2f} ms (+ {1e3 * serialize:.2f} ms to serialize it for "
+            f"a subscriber); without subscribers 100 Paths skipped, "
+            f"{1e3 * 100 * (per_path + serialize):.0f} ms saved")  # fmt: skip
+
+
+def rule_coalescing() -> tuple[str, str]:
+    burst = [conversions_js(0.02 * (i + 1), i + 2) for i in range(8)]
+    rig = Rig()
+    try:
+        rig.run([field_js(1)])
+        solves = rig.node.stats.solves
+        wall = rig.run(burst, burst=True)
+        s = rig.node.stats
+        burst_solves = s.solves - solves
+    finally:
+        rig.close()
+    model = DeflectionModel(load_catheter(default_catheter_file()), 27)
+    previous = model.solve({"distal_axial": 0.0}, FIELD)
+    start = time.perf_counter()
+    for i in range(8):
+        previous = model.solve({"distal_axial": 0.02 * (i + 1)}, FIELD, initial=previous)
+    each = time.perf_counter() - start
+    return ("a burst is coalesced (8 inputs 20 mA apart, published at once)",
+            f"{burst_solves} solve(s) instead of 8; newest shape after {1e3 * wall:.1f} ms, "
+            f"solving each in turn takes {1e3 * each:.1f} ms")  # fmt: skip
+
+
+def rule_warm_start() -> tuple[str, str]:
+    model = DeflectionModel(load_catheter(default_catheter_file()), 27)
+    warm, cold = [], []
+    previous = model.solve({"distal_axial": current_at(0)}, FIELD)
+    for i in range(1, 101):
+        currents = {"distal_axial": current_at(i)}
+        solution = model.solve(currents, FIELD, initial=previous)
+        warm.append(solution.solve_time)
+        cold.append(model.solve(currents, FIELD).solve_time)
+        previous = solution
+    return ("every solve warm-starts from the last (1 mA steps, N=27)",
+            f"median solve {1e3 * statistics.median(warm):.2f} ms warm vs "
+            f"{1e3 * statistics.median(cold):.2f} ms from the straight catheter")  # fmt: skip
+
+
+def conversions_js(value: float, stamp: int) -> JointState:
+    msg = JointState(name=["distal_axial"], effort=[value])
+    msg.header.stamp = conversions.time_msg(stamp)
+    return msg
+
+
+def field_js(stamp: int) -> MagneticField:
+    msg = MagneticField()
+    msg.header.frame_id = "catheter_base"
+    msg.header.stamp = conversions.time_msg(stamp)
+    msg.magnetic_field.x, msg.magnetic_field.y, msg.magnetic_field.z = FIELD
+    return msg
+
+
+# --------------------------------------------------------------------------- report
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--samples", type=int, default=300, help="latency samples per set-up")
+    parser.add_argument("--rates", type=float, nargs="+", default=[50, 100, 200, 400, 800], help="input rates, Hz")
+    parser.add_argument("--duration", type=float, default=3.0, help="s per input rate")
+    args = parser.parse_args()
+
+    local = percentiles(in_process(args.samples))
+    remote_lat, sweep = two_processes(args.samples, args.rates, args.duration)
+    remote = percentiles(remote_lat)
+    print(f"End-to-end latency, JointState published -> Path received, N=27, {args.samples} inputs "
+          f"(each a new 1 mA step, solved warm):\n")  # fmt: skip
+    print("| set-up | median (ms) | 95th percentile (ms) |\n|---|---:|---:|")
+    print(f"| in-process (one executor) | {local[0]:.2f} | {local[1]:.2f} |")
+    print(f"| two processes (localhost) | {remote[0]:.2f} | {remote[1]:.2f} |\n")
+    print("Input rate sweep, two processes, every input a new current:\n")
+    print("| input rate (Hz) | inputs | answered by a Path | median (ms) | p95 (ms) | "
+          "median first / last quarter (ms) | latency grows |\n|---:|---:|---:|---:|---:|---:|---|")  # fmt: skip
+    for row in sweep:
+        grows = row["last"] > 2.0 * row["first"] + 1.0
+        share = 100 * row["answered"] / row["inputs"]
+        print(f"| {row['rate']:.0f} | {row['inputs']} | {row['answered']} ({share:.0f} %)"
+              f" | {row['median']:.2f} | {row['p95']:.2f} | {row['first']:.2f} / {row['last']:.2f} "
+              f"| {'yes' if grows else 'no'} |")  # fmt: skip
+    print("\nWork-skipping rules:\n\n| rule | effect |\n|---|---|")
+    for rule in (rule_unchanged, rule_path_subscribers, rule_coalescing, rule_warm_start):
+        name, effect = rule()
+        print(f"| {name} | {effect} |")
+
+
+if __name__ == "__main__":
+    main()

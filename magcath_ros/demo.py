@@ -1,0 +1,382 @@
+"""``magcath demo``: replay the bundled Case 1-a session through the model node.
+
+Three real nodes run on one context and one executor, talking over the middleware
+(loopback): :class:`~magcath_ros.nodes.replay.Replay` plays ``bags/demo_case_1a.mcap``
+(coil currents and the 3 T field, with ``/clock``), :class:`~magcath_ros.nodes.model_node.ModelNode`
+(``use_sim_time``) predicts the shapes, and :class:`~magcath_ros.nodes.recorder.Recorder`
+records inputs and predictions to ``OUT/demo.mcap``. Playback starts once discovery
+has matched every publisher with its subscribers; no fixed sleeps.
+
+Afterwards the demo reads ``OUT/demo.mcap`` back, prints a summary (steps, tip
+positions, solve times, rejected inputs), checks it (every input recorded, a Path and
+a tip for every step, tips equal to a direct solve of the model) and draws the
+predicted shapes step by step in the x-z plane into ``OUT/demo.png``. Exit status 0
+when everything was written and checked.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+PACKAGE = "magcath_ros"
+SESSION_NAME = "demo_case_1a.mcap"
+INPUT_TOPICS = ("/coil_currents", "/magnetic_field")
+OUTPUT_TOPICS = ("/catheter/path", "/catheter/tip", "/diagnostics")
+DISCOVERY_TIMEOUT_S = 30.0
+
+
+def default_session() -> Path:
+    """The installed ``share/magcath_ros/bags/demo_case_1a.mcap``, else the source tree's."""
+    from magcath_ros.nodes.model_node import default_catheter_file
+
+    share = Path(default_catheter_file()).parents[1]  # .../share/magcath_ros or the source tree
+    for base in (share, Path(__file__).resolve().parents[1]):
+        candidate = base / "bags" / SESSION_NAME
+        if candidate.is_file():
+            return candidate
+    return Path(__file__).resolve().parents[1] / "bags" / SESSION_NAME
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``magcath demo``."""
+    parser.add_argument("--session", type=Path, default=None, help=f"the session to replay (default: {SESSION_NAME})")
+    parser.add_argument("--out-dir", type=Path, default=Path("out"), help="where demo.mcap and demo.png go")
+    parser.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1.0)")
+    parser.add_argument("--timeout", type=float, default=60.0, help="give up after this many seconds")
+
+
+# --------------------------------------------------------------------------- running the nodes
+
+
+def spin_until(executor: Any, predicate: Callable[[], bool], timeout: float) -> bool:
+    """Spin ``executor`` until ``predicate()`` holds (True) or ``timeout`` s pass (False)."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        executor.spin_once(timeout_sec=0.01)
+    return True
+
+
+@dataclass
+class RunResult:
+    """What the nodes did, by their own counters."""
+
+    replayed: int
+    recorded: int
+    stats: Any
+    model: Any
+    wall_s: float
+
+
+def _matched(replay: Any, model: Any, recorder: Any) -> bool:
+    """Every replayed topic reaches the model and the recorder; the recorder hears the model."""
+    wanted = set(OUTPUT_TOPICS) | set(INPUT_TOPICS)
+    if not wanted <= set(recorder.recorded_topics):
+        return False
+    for publisher in replay.publishers:
+        needed = {"/clock": 1, **dict.fromkeys(INPUT_TOPICS, 2)}.get(publisher.topic_name, 0)
+        if publisher.get_subscription_count() < needed:
+            return False
+    outputs = (model.tip_publisher, model.path_publisher, model.diagnostics_publisher)
+    return all(p.get_subscription_count() >= 1 for p in outputs)
+
+
+def run_nodes(session: Path, output: Path, rate: float, ros_args: Sequence[str], timeout: float) -> RunResult:
+    """Replay ``session`` into the model node, recording to ``output``; raises ``RuntimeError`` on a timeout."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from magcath_ros.nodes.model_node import ModelNode
+    from magcath_ros.nodes.recorder import Recorder
+    from magcath_ros.nodes.replay import Replay
+
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    context = rclpy.Context()
+    rclpy.init(args=["magcath_demo", *ros_args], context=context)
+    executor = SingleThreadedExecutor(context=context)
+    nodes: list[Any] = []
+    start = time.monotonic()
+    try:
+        topics = [t.lstrip("/") for t in INPUT_TOPICS + OUTPUT_TOPICS]
+        recorder = Recorder(str(output), topics, context=context)
+        model = ModelNode(context=context, parameter_overrides=[Parameter("use_sim_time", value=True)])
+        # Built now so discovery sees its publishers; spun only once everything matched.
+        replay = Replay(str(session), rate=rate, clock=True, context=context)
+        nodes += [recorder, model, replay]
+        executor.add_node(recorder)
+        executor.add_node(model)
+        if not spin_until(executor, lambda: _matched(replay, model, recorder), DISCOVERY_TIMEOUT_S):
+            raise RuntimeError(f"discovery did not match the nodes within {DISCOVERY_TIMEOUT_S} s")
+        executor.add_node(replay)
+        remaining = timeout - (time.monotonic() - start)
+        if not spin_until(executor, lambda: replay.finished, remaining):
+            raise RuntimeError(f"replay did not finish within {timeout} s")
+
+        def settled() -> bool:
+            stats = model.stats
+            handled = stats.inputs + stats.rejected == replay.published
+            produced = stats.tips + stats.paths + stats.diagnostics
+            return handled and not model.pending and recorder.message_count >= replay.published + produced
+
+        if not spin_until(executor, settled, max(2.0, timeout - (time.monotonic() - start))):
+            raise RuntimeError(
+                f"the nodes did not settle: replayed {replay.published}, model {model.stats}, "
+                f"recorded {recorder.message_count}"
+            )
+        recorder.close()
+        return RunResult(replay.published, recorder.message_count, model.stats, model.model,
+                         time.monotonic() - start)  # fmt: skip
+    finally:
+        for node in reversed(nodes):
+            executor.remove_node(node)
+            node.destroy_node()
+        executor.shutdown(timeout_sec=1.0)
+        if context.ok():
+            rclpy.shutdown(context=context)
+
+
+# --------------------------------------------------------------------------- reading the result back
+
+
+@dataclass
+class Step:
+    """One input step of the session and what the model predicted for it."""
+
+    currents: dict[str, float]
+    start_ns: int
+    field_t: np.ndarray | None = None
+    tips: list[np.ndarray] = field(default_factory=list)
+    paths: list[np.ndarray] = field(default_factory=list)
+    solve_times: list[float] = field(default_factory=list)
+    iterations: list[int] = field(default_factory=list)
+    inputs: int = 0
+
+
+@dataclass
+class Recording:
+    """``demo.mcap`` decoded: steps, counts per topic, rejections and errors."""
+
+    counts: dict[str, int]
+    steps: list[Step]
+    rejected: int = 0
+    warnings: list[str] = field(default_factory=list)
+    errors: list[str] = field(default_factory=list)
+
+
+def _stamp(msg: Any) -> int:
+    from magcath_ros.nodes.conversions import stamp_ns
+
+    return stamp_ns(msg.header.stamp)
+
+
+def read_recording(path: Path, coil_names: Sequence[str]) -> Recording:
+    """Decode the recorded session and attribute each output to the input step that produced it."""
+    from magcath_ros.bag.mcap_io import SessionReader, deserialize
+    from magcath_ros.nodes.conversions import pose_arrays
+
+    reader = SessionReader(path)
+    counts = {name: info.message_count for name, info in reader.topics.items()}
+    decoded = [(m.topic, deserialize(m)) for m in reader.messages()]
+    steps = _input_steps(decoded, coil_names)
+    recording = Recording(counts=counts, steps=steps)
+    starts = [s.start_ns for s in steps]
+    for topic, msg in decoded:
+        if topic not in OUTPUT_TOPICS:
+            continue
+        index = int(np.searchsorted(starts, _stamp(msg), side="right")) - 1
+        step = steps[index] if index >= 0 else None
+        if topic == "/diagnostics":
+            _read_diagnostics(msg, step, recording)
+        elif step is not None and topic == "/catheter/tip":
+            step.tips.append(pose_arrays(msg)[0][0])
+        elif step is not None:
+            step.paths.append(pose_arrays(msg)[0])
+    return recording
+
+
+def _input_steps(decoded: list[tuple[str, Any]], coil_names: Sequence[str]) -> list[Step]:
+    """Runs of equal coil currents, by input stamp (subset messages merged)."""
+    inputs = sorted(((_stamp(m), t, m) for t, m in decoded if t in INPUT_TOPICS), key=lambda item: item[0])
+    state = dict.fromkeys(coil_names, 0.0)
+    steps: list[Step] = []
+    field_t: np.ndarray | None = None
+    for stamp, topic, msg in inputs:
+        if topic == "/magnetic_field":
+            field_t = np.array([msg.magnetic_field.x, msg.magnetic_field.y, msg.magnetic_field.z])
+        else:
+            state.update({n: float(v) for n, v in zip(msg.name, msg.effort, strict=False) if n in state})
+        if not steps or (topic == "/coil_currents" and state != steps[-1].currents):
+            steps.append(Step(currents=dict(state), start_ns=stamp))
+        steps[-1].inputs += 1
+        if field_t is not None:
+            steps[-1].field_t = field_t
+    return steps
+
+
+def _read_diagnostics(msg: Any, step: Step | None, recording: Recording) -> None:
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    for status in msg.status:
+        values = {kv.key: kv.value for kv in status.values}
+        recording.rejected = max(recording.rejected, int(values.get("rejected", "0")))
+        if status.level == DiagnosticStatus.WARN:
+            recording.warnings.append(status.message)
+        elif status.level == DiagnosticStatus.ERROR:
+            recording.errors.append(status.message)
+        elif step is not None and values.get("solved") == "True":
+            step.solve_times.append(float(values["solve_time"]))
+            step.iterations.append(int(values["iterations"]))
+
+
+# --------------------------------------------------------------------------- checks, summary, picture
+
+
+def verify(recording: Recording, result: RunResult) -> list[str]:
+    """Problems found in the recording (an empty list: verified)."""
+    problems = []
+    stats = result.stats
+    expected = {
+        "/catheter/tip": stats.tips, "/catheter/path": stats.paths, "/diagnostics": stats.diagnostics,
+    }  # fmt: skip
+    inputs = sum(recording.counts.get(t, 0) for t in INPUT_TOPICS)
+    if inputs != result.replayed:
+        problems.append(f"{inputs} inputs recorded, {result.replayed} replayed")
+    for topic, count in expected.items():
+        if recording.counts.get(topic, 0) != count:
+            problems.append(f"{topic}: {recording.counts.get(topic, 0)} recorded, {count} published")
+    for k, step in enumerate(recording.steps, 1):
+        if not step.tips or not step.paths:
+            problems.append(f"step {k}: {len(step.tips)} tips and {len(step.paths)} paths recorded")
+    if recording.errors:
+        problems.append(f"{len(recording.errors)} solves failed: {recording.errors[0]}")
+    return problems
+
+
+def tip_deviation(recording: Recording, model: Any) -> float:
+    """Largest distance (m) between a recorded tip and a cold solve of the same inputs."""
+    worst = 0.0
+    for step in recording.steps:
+        if not step.tips or step.field_t is None:
+            continue
+        direct = model.solve(step.currents, step.field_t)
+        worst = max(worst, float(np.linalg.norm(step.tips[-1] - direct.tip_position)))
+    return worst
+
+
+def _varied_coils(steps: Sequence[Step]) -> list[str]:
+    names = list(steps[0].currents) if steps else []
+    return [n for n in names if any(s.currents[n] != 0.0 for s in steps)] or names[:1]
+
+
+def _step_label(step: Step, coils: Sequence[str]) -> str:
+    return ", ".join(f"{name} {1e3 * step.currents[name]:.0f} mA" for name in coils)
+
+
+def summary(recording: Recording, result: RunResult, session: Path, output: Path) -> str:
+    """The text ``magcath demo`` prints."""
+    coils = _varied_coils(recording.steps)
+    model = result.model
+    lines = [
+        f"replayed {session} ({result.replayed} inputs) through the model node "
+        f"(N={model.segments}, {model.scheme}) in {result.wall_s:.1f} s",
+        "",
+        "| step | " + " | ".join(f"{c} (mA)" for c in coils) + " | tip x (mm) | tip y (mm) | tip z (mm) "
+        "| solves | solve time (ms) | iterations |",
+        "|---:|" + "---:|" * (len(coils) + 6),
+    ]
+    for k, step in enumerate(recording.steps, 1):
+        tip = 1e3 * step.tips[-1] if step.tips else np.full(3, np.nan)
+        times = " / ".join(f"{1e3 * t:.1f}" for t in step.solve_times) or "-"
+        iterations = " / ".join(str(i) for i in step.iterations) or "-"
+        currents = " | ".join(f"{1e3 * step.currents[c]:.0f}" for c in coils)
+        lines.append(f"| {k} | {currents} | {tip[0]:.2f} | {tip[1]:.2f} | {tip[2]:.2f} "
+                     f"| {len(step.solve_times)} | {times} | {iterations} |")  # fmt: skip
+    stats = result.stats
+    lines += [
+        "",
+        f"model node: {stats.inputs} inputs accepted, {stats.solves} solves "
+        f"({1e3 * stats.solve_seconds / max(stats.solves, 1):.1f} ms mean), {stats.reused} unchanged inputs reused, "
+        f"{stats.coalesced} coalesced, {stats.failed_solves} failed",
+        f"rejected inputs: {recording.rejected or 'none'}"
+        + (f" (e.g. {recording.warnings[0]})" if recording.warnings else ""),
+        f"recorded {output}: {sum(recording.counts.values())} messages ("
+        + ", ".join(f"{t} {n}" for t, n in recording.counts.items())
+        + ")",
+    ]
+    return "\n".join(lines)
+
+
+def plot(recording: Recording, path: Path, title: str) -> None:
+    """The last predicted Path of each step, x-z plane, mm, clamp at the top."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    coils = _varied_coils(recording.steps)
+    fig, ax = plt.subplots(figsize=(6.0, 6.5), dpi=120)
+    colours = plt.get_cmap("viridis")(np.linspace(0.0, 0.9, max(len(recording.steps), 1)))
+    for k, (step, colour) in enumerate(zip(recording.steps, colours, strict=True), 1):
+        if not step.paths:
+            continue
+        xyz = 1e3 * step.paths[-1]
+        ax.plot(xyz[:, 0], xyz[:, 2], "-o", ms=2.5, lw=1.5, color=colour, label=f"{k}: {_step_label(step, coils)}")
+    ax.plot([0.0], [0.0], "ks", ms=8, label="clamp (base frame origin)")
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("z (mm), along the clamped catheter")
+    ax.invert_yaxis()
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, lw=0.3)
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+# --------------------------------------------------------------------------- command
+
+
+def run(args: argparse.Namespace, ros_args: list[str]) -> int:
+    """Run the demo; 0 when the outputs were written and verified."""
+    session = args.session or default_session()
+    if not session.is_file():
+        print(f"magcath demo: error: {session}: no such session file", file=sys.stderr)
+        return 1
+    out_dir: Path = args.out_dir
+    out_dir.mkdir(parents=True, exist_ok=True)
+    output, picture = out_dir / "demo.mcap", out_dir / "demo.png"
+    try:
+        result = run_nodes(session, output, args.rate, ros_args, args.timeout)
+    except (RuntimeError, ValueError, OSError) as exc:
+        print(f"magcath demo: error: {exc}", file=sys.stderr)
+        return 1
+    recording = read_recording(output, result.model.coil_names)
+    print(summary(recording, result, session, output))
+    problems = verify(recording, result)
+    deviation = tip_deviation(recording, result.model)
+    if deviation > 1e-9:
+        problems.append(f"a recorded tip differs from a direct solve by {deviation:.3g} m")
+    plot(recording, picture, f"{session.stem}: predicted shapes step by step (N={result.model.segments})")
+    if problems:
+        print("NOT verified:\n  " + "\n  ".join(problems), file=sys.stderr)
+        return 1
+    print(
+        f"verified: re-read {output}: every input recorded, every output the model node published recorded, "
+        f"a Path and a tip for each of the {len(recording.steps)} steps, tips equal to a direct solve "
+        f"to {deviation:.1e} m"
+    )
+    print(f"wrote {picture}")
+    return 0

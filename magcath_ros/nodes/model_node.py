@@ -1,0 +1,453 @@
+"""Node ``catheter_model``: the predicted catheter shape from coil currents and the scanner field.
+
+Subscribes:
+    ``coil_currents`` (sensor_msgs/JointState): ``name`` are coil names of the catheter
+    YAML, ``effort`` their currents in amperes. A message may name a subset of the
+    coils; the others keep their last value (0 A before any message).
+    ``magnetic_field`` (sensor_msgs/MagneticField): the field in tesla; its
+    ``header.frame_id`` must be the base frame.
+
+Publishes (stamped with the newest input that produced them, frame = base frame):
+    ``catheter/path`` (nav_msgs/Path): one pose per segment end point, clamp to tip,
+    orientation the segment frame. Built only while it has subscribers.
+    ``catheter/tip`` (geometry_msgs/PoseStamped): the tip pose, always.
+    ``diagnostics`` (diagnostic_msgs/DiagnosticArray): converged, iterations, residual,
+    solve time, input age, rejected inputs; ERROR with the reason when a solve fails.
+
+Work skipping: input callbacks only store the input and mark it pending (a guard
+condition); the solve runs after them in the same executor, first taking every
+message still queued, so a burst is solved once with the newest input. Inputs
+unchanged within ``current_tolerance`` / ``field_tolerance`` reuse the last result.
+Every solve warm-starts from the last converged solution.
+
+Bad input (non-finite values, unknown coil, mismatched lengths, a current beyond its
+limit, a field in another frame) is rejected with a throttled warning, counted, and
+the last good input stays. A solve that does not converge publishes no shape: the
+last converged shape stays the published state (latched) and diagnostics say ERROR.
+
+Run with ``magcath model-node``, ``model_node`` or ``python -m magcath_ros.nodes.model_node``,
+parameters from ``--ros-args --params-file msg_config/model_node.yaml``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Path as PathMsg
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rclpy.subscription import Subscription
+from sensor_msgs.msg import JointState, MagneticField
+
+from magcath_ros.model import DeflectionModel, Solution, load_catheter
+from magcath_ros.nodes import conversions
+
+NODE_NAME = "catheter_model"
+PACKAGE = "magcath_ros"
+DIAGNOSTIC_NAME = "catheter_model: deflection model"
+_PATH_CATCH_UP_PERIOD_S = 0.25
+
+
+def default_catheter_file() -> str:
+    """The installed ``share/magcath_ros/msg_config/prototype.yaml``, else the source tree's."""
+    candidates: list[Path] = []
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        candidates.append(Path(get_package_share_directory(PACKAGE)))
+    except (LookupError, OSError, ImportError):  # not in an ament index (plain venv)
+        pass
+    candidates.append(Path(sys.prefix) / "share" / PACKAGE)
+    candidates.append(Path(__file__).resolve().parents[2])
+    for base in candidates:
+        path = base / "msg_config" / "prototype.yaml"
+        if path.is_file():
+            return str(path)
+    return str(candidates[-1] / "msg_config" / "prototype.yaml")
+
+
+#: (name, default, description, type); all read-only (changing them needs a restart).
+PARAMETERS: tuple[tuple[str, Any, str, int], ...] = (
+    ("catheter_file", "", "catheter description YAML (empty: the installed prototype.yaml)",
+     ParameterType.PARAMETER_STRING),
+    ("segments", 27, "number of segments N of the discretised catheter", ParameterType.PARAMETER_INTEGER),
+    ("scheme", "midpoint", "discretisation scheme: 'midpoint' or 'paper'", ParameterType.PARAMETER_STRING),
+    ("base_frame", "catheter_base", "frame of the clamp; outputs use it, the field must be in it",
+     ParameterType.PARAMETER_STRING),
+    ("currents_topic", "coil_currents", "input sensor_msgs/JointState (effort = A)", ParameterType.PARAMETER_STRING),
+    ("field_topic", "magnetic_field", "input sensor_msgs/MagneticField (T)", ParameterType.PARAMETER_STRING),
+    ("path_topic", "catheter/path", "output nav_msgs/Path", ParameterType.PARAMETER_STRING),
+    ("tip_topic", "catheter/tip", "output geometry_msgs/PoseStamped", ParameterType.PARAMETER_STRING),
+    ("diagnostics_topic", "diagnostics", "output diagnostic_msgs/DiagnosticArray", ParameterType.PARAMETER_STRING),
+    ("qos_depth", 10, "keep-last depth of the inputs and of diagnostics", ParameterType.PARAMETER_INTEGER),
+    ("rtol", 1e-10, "solver residual tolerance, relative to the largest moment", ParameterType.PARAMETER_DOUBLE),
+    ("max_iterations", 200, "Newton iterations allowed per solve", ParameterType.PARAMETER_INTEGER),
+    ("current_tolerance", 1e-6, "A; currents within it of the last solve's count as unchanged (<0: never)",
+     ParameterType.PARAMETER_DOUBLE),
+    ("field_tolerance", 1e-6, "T; field within it of the last solve's counts as unchanged (<0: never)",
+     ParameterType.PARAMETER_DOUBLE),
+    ("warn_throttle_period", 1.0, "s between two warnings about rejected input", ParameterType.PARAMETER_DOUBLE),
+)  # fmt: skip
+
+
+def input_qos(depth: int) -> QoSProfile:
+    """Inputs: reliable, volatile, keep-last ``depth`` (every subset update arrives)."""
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.VOLATILE,
+    )
+
+
+def state_qos() -> QoSProfile:
+    """Shape outputs: reliable, transient-local, keep-last 1: the latest shape is the state."""
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=1,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    )
+
+
+@dataclass
+class ModelStats:
+    """Counters of the node's work (the benchmark and tests read them)."""
+
+    inputs: int = 0  # accepted input messages
+    rejected: int = 0
+    solves: int = 0
+    failed_solves: int = 0
+    reused: int = 0  # inputs unchanged within tolerance: no solve
+    coalesced: int = 0  # accepted inputs that never got their own solve (a newer one won)
+    tips: int = 0
+    paths: int = 0
+    paths_skipped: int = 0  # shapes published without building a Path (no subscriber)
+    diagnostics: int = 0
+    solve_seconds: float = 0.0
+    path_seconds: float = 0.0
+
+
+class ModelNode(Node):
+    """Adapts :class:`magcath_ros.model.DeflectionModel` to ROS topics."""
+
+    def __init__(self, **node_kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **node_kwargs)
+        for name, default, description, kind in PARAMETERS:
+            self.declare_parameter(name, default, ParameterDescriptor(description=description, type=kind,
+                                                                      read_only=True))  # fmt: skip
+        self._read_parameters()
+        self.model = DeflectionModel(
+            load_catheter(self._catheter_file), self._segments, self._scheme,
+            rtol=self._rtol, max_iterations=self._max_iterations,
+        )  # fmt: skip
+        self._index = {name: i for i, name in enumerate(self.model.coil_names)}
+        self.stats = ModelStats()
+        self._init_state()
+        self._create_interfaces()
+        self.get_logger().info(
+            f"{len(self.model.coil_names)} coils, N={self._segments} ({self._scheme}), "
+            f"catheter {self._catheter_file}, base frame {self._base_frame!r}"
+        )
+
+    # -- setup
+
+    def _read_parameters(self) -> None:
+        value = self._value
+        self._catheter_file = value("catheter_file") or default_catheter_file()
+        self._segments = int(value("segments"))
+        self._scheme = str(value("scheme"))
+        self._base_frame = str(value("base_frame"))
+        self._qos_depth = int(value("qos_depth"))
+        if self._qos_depth < 1:
+            raise ValueError(f"qos_depth must be at least 1, not {self._qos_depth}")
+        self._rtol = float(value("rtol"))
+        self._max_iterations = int(value("max_iterations"))
+        self._current_tolerance = float(value("current_tolerance"))
+        self._field_tolerance = float(value("field_tolerance"))
+        self._warn_period = float(value("warn_throttle_period"))
+
+    def _value(self, name: str) -> Any:
+        return self.get_parameter(name).value
+
+    def _init_state(self) -> None:
+        self._currents = np.zeros(len(self.model.coil_names))
+        self._currents_stamp: int | None = None
+        self._field: np.ndarray | None = None
+        self._field_stamp: int | None = None
+        self._pending = 0  # accepted inputs since the last processing
+        self._attempt_inputs: tuple[np.ndarray, np.ndarray] | None = None
+        self._attempt: Solution | None = None  # the last solve, converged or not
+        self._last_good: Solution | None = None  # the last converged solve
+        self._path_stale = False  # the last good shape was not published as a Path
+        self._good_stamp: Time | None = None
+        self._last_rejection = ""
+        self._solver_error = ""
+
+    def _create_interfaces(self) -> None:
+        depth = self._qos_depth
+        self.path_publisher = self.create_publisher(PathMsg, self._value("path_topic"), state_qos())
+        self.tip_publisher = self.create_publisher(PoseStamped, self._value("tip_topic"), state_qos())
+        self.diagnostics_publisher = self.create_publisher(
+            DiagnosticArray, self._value("diagnostics_topic"), input_qos(depth)
+        )
+        self._solve_trigger = self.create_guard_condition(self._process_pending)
+        self._currents_sub = self.create_subscription(
+            JointState, self._value("currents_topic"), self._on_currents, input_qos(depth)
+        )
+        self._field_sub = self.create_subscription(
+            MagneticField, self._value("field_topic"), self._on_field, input_qos(depth)
+        )
+        self._catch_up_timer = self.create_timer(_PATH_CATCH_UP_PERIOD_S, self._catch_up_path)
+
+    # -- input callbacks: store, mark pending, nothing else
+
+    def _on_currents(self, msg: JointState) -> None:
+        if self._store_currents(msg):
+            self._mark_pending()
+
+    def _on_field(self, msg: MagneticField) -> None:
+        if self._store_field(msg):
+            self._mark_pending()
+
+    def _store_currents(self, msg: JointState) -> bool:
+        try:
+            update = conversions.currents_update(msg, self.model.coil_names)
+            self.model.currents_vector(update)  # the model's checks: names, values, limits
+        except ValueError as exc:
+            self._reject(self._currents_sub.topic_name, exc, msg.header.stamp)
+            return False
+        for name, value in update.items():
+            self._currents[self._index[name]] = value
+        self._currents_stamp = conversions.stamp_ns(msg.header.stamp)
+        return True
+
+    def _store_field(self, msg: MagneticField) -> bool:
+        try:
+            field = conversions.field_vector(msg, self._base_frame)
+        except ValueError as exc:
+            self._reject(self._field_sub.topic_name, exc, msg.header.stamp)
+            return False
+        self._field = field
+        self._field_stamp = conversions.stamp_ns(msg.header.stamp)
+        return True
+
+    def _mark_pending(self) -> None:
+        self.stats.inputs += 1
+        self._pending += 1
+        self._solve_trigger.trigger()
+
+    def _reject(self, topic: str, error: ValueError, stamp: Time) -> None:
+        self.stats.rejected += 1
+        self._last_rejection = f"{topic}: {error}"
+        self.get_logger().warning(
+            f"rejected a message on {topic}: {error}; the last good input stays",
+            throttle_duration_sec=self._warn_period,
+        )
+        self._publish_diagnostics(DiagnosticStatus.WARN, f"rejected input on {topic}: {error}", stamp)
+
+    # -- processing, after the callbacks
+
+    def _drain(self) -> None:
+        """Store every message still queued on the inputs (a burst is solved once)."""
+        for subscription, store in ((self._currents_sub, self._store_currents), (self._field_sub, self._store_field)):
+            for msg in _take_queued(subscription):
+                if store(msg):
+                    self.stats.inputs += 1
+                    self._pending += 1
+
+    def _process_pending(self) -> None:
+        self._drain()
+        if not self._pending or self._field is None:
+            return  # nothing new, or no field yet: wait for one
+        self.stats.coalesced += self._pending - 1
+        self._pending = 0
+        stamp = conversions.time_msg(self._newest_stamp())
+        inputs = (self._currents.copy(), self._field.copy())
+        if self._unchanged(inputs):
+            self.stats.reused += 1
+            self._publish_result(stamp, reused=True)
+            return
+        self._solve(inputs)
+        self._publish_result(stamp, reused=False)
+
+    def _newest_stamp(self) -> int:
+        return max(s for s in (self._currents_stamp, self._field_stamp) if s is not None)
+
+    def _unchanged(self, inputs: tuple[np.ndarray, np.ndarray]) -> bool:
+        if self._attempt_inputs is None:
+            return False
+        (c0, b0), (c1, b1) = self._attempt_inputs, inputs
+        return bool(
+            np.max(np.abs(c1 - c0), initial=0.0) <= self._current_tolerance
+            and np.max(np.abs(b1 - b0)) <= self._field_tolerance
+        )
+
+    def _solve(self, inputs: tuple[np.ndarray, np.ndarray]) -> None:
+        currents, field = inputs
+        self._attempt_inputs = inputs
+        start = time.perf_counter()
+        try:
+            solution = self.model.solve(currents, field, initial=self._last_good)
+        except Exception as exc:  # the core never raises for valid input; keep serving if it does
+            self.get_logger().error(f"the model raised for currents {currents.tolist()} A, field {field.tolist()} T: "
+                                    f"{exc!r}")  # fmt: skip
+            solution = None
+            self._solver_error = repr(exc)
+        self.stats.solves += 1
+        self.stats.solve_seconds += time.perf_counter() - start
+        self._attempt = solution
+        if solution is not None and solution.converged:
+            self._last_good = solution
+        else:
+            self.stats.failed_solves += 1
+
+    # -- publishing
+
+    def _publish_result(self, stamp: Time, reused: bool) -> None:
+        attempt = self._attempt
+        if attempt is None or not attempt.converged:
+            reason = attempt.message if attempt is not None else self._solver_error
+            self._publish_diagnostics(DiagnosticStatus.ERROR, f"solve did not converge: {reason}", stamp, reused)
+            return
+        self._good_stamp = stamp
+        self._publish_shape(attempt, stamp)
+        message = "unchanged input: last shape reused" if reused else "converged"
+        self._publish_diagnostics(DiagnosticStatus.OK, message, stamp, reused)
+
+    def _publish_shape(self, solution: Solution, stamp: Time) -> None:
+        frame = self._base_frame
+        self.tip_publisher.publish(conversions.pose_stamped(solution.tip_position, solution.tip_rotation, frame, stamp))
+        self.stats.tips += 1
+        if self.path_publisher.get_subscription_count() > 0:
+            self._publish_path(solution, stamp)
+        else:
+            self.stats.paths_skipped += 1
+            self._path_stale = True
+
+    def _publish_path(self, solution: Solution, stamp: Time) -> None:
+        start = time.perf_counter()
+        msg = conversions.path(solution.positions, solution.rotations, self._base_frame, stamp)
+        self.stats.path_seconds += time.perf_counter() - start
+        self.path_publisher.publish(msg)
+        self.stats.paths += 1
+        self._path_stale = False
+
+    def _catch_up_path(self) -> None:
+        """A Path subscriber appeared after the last shape: give it that shape."""
+        ready = self._path_stale and self._last_good is not None and self._good_stamp is not None
+        if ready and self.path_publisher.get_subscription_count() > 0:
+            self._publish_path(self._last_good, self._good_stamp)
+
+    def _publish_diagnostics(self, level: bytes, message: str, stamp: Time, reused: bool = False) -> None:
+        attempt = self._attempt
+        age = self.get_clock().now().nanoseconds - conversions.stamp_ns(stamp)
+        values = {
+            "converged": str(bool(attempt is not None and attempt.converged)),
+            "iterations": str(attempt.iterations if attempt is not None else 0),
+            "residual": f"{attempt.residual:.3e}" if attempt is not None else "nan",
+            "solve_time": f"{attempt.solve_time:.6f}" if attempt is not None else "nan",
+            "solved": str(not reused and level != DiagnosticStatus.WARN),
+            "input_age": f"{age / 1e9:.6f}",
+            "rejected": str(self.stats.rejected),
+            "last_rejection": self._last_rejection,
+            "solves": str(self.stats.solves),
+            "reused": str(self.stats.reused),
+            "coalesced": str(self.stats.coalesced),
+        }
+        status = DiagnosticStatus(
+            level=level, name=DIAGNOSTIC_NAME, message=message, hardware_id=self._base_frame,
+            values=[KeyValue(key=k, value=v) for k, v in values.items()],
+        )  # fmt: skip
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = stamp
+        array.header.frame_id = self._base_frame
+        self.diagnostics_publisher.publish(array)
+        self.stats.diagnostics += 1
+
+    # -- state for callers
+
+    @property
+    def pending(self) -> int:
+        """Accepted inputs not processed yet (0 once the node has caught up)."""
+        return self._pending
+
+    @property
+    def last_solution(self) -> Solution | None:
+        """The last converged solution (the published shape)."""
+        return self._last_good
+
+
+def _take_queued(subscription: Subscription) -> list[Any]:
+    """Take every message waiting on ``subscription`` (what the executor would deliver next).
+
+    Called from a callback of the same (mutually exclusive) callback group, so the
+    executor does not take from this subscription meanwhile.
+    """
+    messages = []
+    with subscription.handle:
+        while True:
+            taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+            if taken is None:
+                return messages
+            messages.append(taken[0])
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """``magcath model-node`` takes only ROS arguments (``--ros-args --params-file F``)."""
+    parser.epilog = "parameters: --ros-args --params-file msg_config/model_node.yaml (or -p name:=value)"
+
+
+def run(args: argparse.Namespace, ros_args: list[str]) -> int:
+    """Spin the model node until Ctrl-C or shutdown."""
+    del args
+    context = rclpy.Context()
+    # A non-default context gets no signal handlers unless asked: SIGINT/SIGTERM shut it down.
+    rclpy.init(args=[NODE_NAME, *ros_args], context=context, signal_handler_options=SignalHandlerOptions.ALL)
+    node = None
+    try:
+        node = ModelNode(context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ValueError, OSError) as exc:
+        print(f"magcath model-node: error: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if context.ok():
+            rclpy.shutdown(context=context)
+    return 0
+
+
+def main() -> None:
+    """Console script ``model_node``."""
+    from magcath_ros.cli import split_ros_args
+
+    own, ros_args = split_ros_args(sys.argv[1:])
+    parser = argparse.ArgumentParser(prog="model_node", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    sys.exit(run(parser.parse_args(own), ros_args))
+
+
+if __name__ == "__main__":
+    main()
