@@ -108,14 +108,19 @@ class Recorder(Node):
     # -- setup
 
     def _declare(
-        self, output: str, topics: Sequence[str] | None, all_topics: bool, split_size_mb: float,
+        self,
+        output: str,
+        topics: Sequence[str] | None,
+        all_topics: bool,
+        split_size_mb: float,
         split_duration: float,
     ) -> None:
         string, array = ParameterType.PARAMETER_STRING, ParameterType.PARAMETER_STRING_ARRAY
         double, boolean = ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_BOOL
         self.declare_parameter("output", output, _descriptor("MCAP file to write", string))
         self.declare_parameter(
-            "topics", list(topics or []),
+            "topics",
+            list(topics or []),
             _descriptor("topics to record (empty: every topic of magcath_ros)", array),
         )
         self.declare_parameter("all_topics", all_topics, _descriptor("record every topic discovered", boolean))
@@ -243,8 +248,11 @@ def run(args: argparse.Namespace, ros_args: list[str]) -> int:
     finally:
         if recorder is not None:
             recorder.close()
-            print(f"magcath record: wrote {recorder.message_count} messages to "
-                  f"{', '.join(str(p) for p in recorder.writer.paths)}", file=sys.stderr)
+            print(
+                f"magcath record: wrote {recorder.message_count} messages to "
+                f"{', '.join(str(p) for p in recorder.writer.paths)}",
+                file=sys.stderr,
+            )
             recorder.destroy_node()
         if context.ok():
             rclpy.shutdown(context=context)

@@ -98,8 +98,14 @@ class Replay(Node):
     # -- setup
 
     def _declare(
-        self, paths: list[str], rate: float, loop: bool, topics: Sequence[str] | None, clock: bool,
-        wait: bool, wait_timeout: float,
+        self,
+        paths: list[str],
+        rate: float,
+        loop: bool,
+        topics: Sequence[str] | None,
+        clock: bool,
+        wait: bool,
+        wait_timeout: float,
     ) -> None:
         kind = ParameterType
         specs: list[tuple[str, Any, str, int]] = [
