@@ -10,6 +10,7 @@ unless a name says otherwise.
 
 from magcath_ros.model.catheter import Catheter, Coil, CoilSet, Tube, catheter_from_dict, load_catheter
 from magcath_ros.model.equilibrium import SCHEMES
+from magcath_ros.model.inverse import InverseResult, InverseSolver
 from magcath_ros.model.solver import DeflectionModel, Solution
 
 __all__ = [
@@ -18,6 +19,8 @@ __all__ = [
     "Coil",
     "CoilSet",
     "DeflectionModel",
+    "InverseResult",
+    "InverseSolver",
     "Solution",
     "Tube",
     "catheter_from_dict",

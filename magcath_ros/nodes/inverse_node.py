@@ -1,0 +1,441 @@
+"""Node ``catheter_inverse``: coil currents that put the catheter's tip on a target.
+
+Adapts :class:`magcath_ros.model.InverseSolver` (damped least squares on the
+forward model, Liu et al. 2017) to ROS topics; no solver logic here.
+
+Subscribes:
+    ``catheter/target_tip`` (geometry_msgs/PoseStamped): the target tip (m) in the base
+    frame. Its orientation's z axis is the target direction of the tip axis only when
+    the parameter ``use_target_orientation`` is true; otherwise it is ignored.
+    ``magnetic_field`` (sensor_msgs/MagneticField): the field in tesla, in the base
+    frame. A new field re-solves the last target.
+
+Publishes (stamped with the target's stamp, frame = base frame):
+    ``coil_currents_cmd`` (sensor_msgs/JointState): ``name`` = the coil names,
+    ``effort`` = currents in amperes; remap it to the model node's ``coil_currents``
+    to close the loop. Reliable, transient-local, depth 1: the last good command is
+    the state, and a late subscriber gets it.
+    ``catheter/target_tip_reached`` (geometry_msgs/PoseStamped): the tip those currents
+    give (a forward solve from the equilibrium of the last command, as the model node
+    computes it). Same QoS.
+    ``diagnostics`` (diagnostic_msgs/DiagnosticArray): status, position error,
+    iterations, forward solves, solve time; OK reached, WARN closest (out of reach),
+    ERROR failed or rejected input, with the reason. Reliable, volatile, keep-last.
+
+Inputs (reliable, volatile, keep-last ``qos_depth``) are only stored by their
+callbacks; a timer (``solve_period``) solves the newest pending target, so a burst
+of targets is solved once (newest wins). Each solve warm-starts from the
+equilibrium of the last command and uses the last command as the reference
+currents, so a moving target gives smoothly moving currents.
+
+Rejected input (a target in another frame, non-finite values, a target at or
+behind the clamp, a field in another frame), a target out of reach (unless
+``publish_closest``) and a failed solve publish no command: the last good command
+stays, and an ERROR (WARN for out of reach) diagnostic says why.
+
+``max_current_step`` (A, 0 = off) limits how much any current changes per command;
+when it limits, the command and the reached tip are those of the limited currents.
+
+Run with ``magcath inverse-node``, ``inverse_node`` or
+``python -m magcath_ros.nodes.inverse_node``, parameters from
+``--ros-args --params-file msg_config/inverse_node.yaml``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import JointState, MagneticField
+
+from magcath_ros.model import DeflectionModel, InverseResult, InverseSolver, Solution, load_catheter
+from magcath_ros.nodes import conversions
+from magcath_ros.nodes.model_node import default_catheter_file, input_qos, state_qos
+
+NODE_NAME = "catheter_inverse"
+DIAGNOSTIC_NAME = "catheter_inverse: damped least squares inverse"
+
+#: (name, default, description, type); all read-only (changing them needs a restart).
+PARAMETERS: tuple[tuple[str, Any, str, int], ...] = (
+    ("catheter_file", "", "catheter description YAML (empty: the installed prototype.yaml)",
+     ParameterType.PARAMETER_STRING),
+    ("segments", 27, "number of segments N of the discretised catheter", ParameterType.PARAMETER_INTEGER),
+    ("scheme", "midpoint", "discretisation scheme: 'midpoint' or 'paper'", ParameterType.PARAMETER_STRING),
+    ("base_frame", "catheter_base", "frame of the clamp; targets and the field must be in it",
+     ParameterType.PARAMETER_STRING),
+    ("target_topic", "catheter/target_tip", "input geometry_msgs/PoseStamped (m)", ParameterType.PARAMETER_STRING),
+    ("field_topic", "magnetic_field", "input sensor_msgs/MagneticField (T)", ParameterType.PARAMETER_STRING),
+    ("command_topic", "coil_currents_cmd", "output sensor_msgs/JointState (effort = A)",
+     ParameterType.PARAMETER_STRING),
+    ("reached_topic", "catheter/target_tip_reached", "output geometry_msgs/PoseStamped: the tip the command gives",
+     ParameterType.PARAMETER_STRING),
+    ("diagnostics_topic", "diagnostics", "output diagnostic_msgs/DiagnosticArray", ParameterType.PARAMETER_STRING),
+    ("qos_depth", 10, "keep-last depth of the inputs and of diagnostics", ParameterType.PARAMETER_INTEGER),
+    ("use_target_orientation", False, "use the target pose's z axis as the target direction of the tip axis",
+     ParameterType.PARAMETER_BOOL),
+    ("direction_weight", 0.01, "m/rad: weight of the tip axis error against the position error",
+     ParameterType.PARAMETER_DOUBLE),
+    ("tolerance", 1e-5, "m: position error at which a target counts as reached", ParameterType.PARAMETER_DOUBLE),
+    ("direction_tolerance", 1e-3, "rad: the same for the tip axis", ParameterType.PARAMETER_DOUBLE),
+    ("max_iterations", 60, "damped least squares steps allowed per target", ParameterType.PARAMETER_INTEGER),
+    ("max_current_step", 0.0, "A: largest change of any current per command (0: no limit)",
+     ParameterType.PARAMETER_DOUBLE),
+    ("publish_closest", False, "command the nearest reachable tip's currents for an unreachable target",
+     ParameterType.PARAMETER_BOOL),
+    ("solve_period", 0.01, "s: period of the timer that solves the newest pending target",
+     ParameterType.PARAMETER_DOUBLE),
+    ("rtol", 1e-10, "forward solver residual tolerance, relative to the largest moment",
+     ParameterType.PARAMETER_DOUBLE),
+    ("model_max_iterations", 200, "Newton iterations allowed per forward solve", ParameterType.PARAMETER_INTEGER),
+    ("warn_throttle_period", 1.0, "s between two warnings about rejected input", ParameterType.PARAMETER_DOUBLE),
+)  # fmt: skip
+
+_LEVELS = {"reached": DiagnosticStatus.OK, "closest": DiagnosticStatus.WARN, "failed": DiagnosticStatus.ERROR}
+
+
+@dataclass
+class InverseStats:
+    """Counters of the node's work (tests and benchmarks read them)."""
+
+    targets: int = 0  # accepted target messages
+    rejected: int = 0
+    solves: int = 0
+    coalesced: int = 0  # accepted targets that never got their own solve (a newer one won)
+    commands: int = 0
+    limited: int = 0  # commands cut by max_current_step
+    not_commanded: int = 0  # solves that published no command (out of reach, failed)
+    diagnostics: int = 0
+    solve_seconds: float = 0.0
+
+
+@dataclass(frozen=True)
+class _Target:
+    position: np.ndarray  # m, base frame
+    direction: np.ndarray | None  # unit, base frame
+    stamp: Time
+
+
+class InverseNode(Node):
+    """Adapts :class:`magcath_ros.model.InverseSolver` to ROS topics."""
+
+    def __init__(self, **node_kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **node_kwargs)
+        for name, default, description, kind in PARAMETERS:
+            self.declare_parameter(name, default, ParameterDescriptor(description=description, type=kind,
+                                                                      read_only=True))  # fmt: skip
+        self._read_parameters()
+        self.model = DeflectionModel(
+            load_catheter(self._catheter_file), self._segments, self._scheme,
+            rtol=self._rtol, max_iterations=self._model_max_iterations,
+        )  # fmt: skip
+        self.inverse = InverseSolver(
+            self.model, tolerance=self._tolerance, direction_tolerance=self._direction_tolerance,
+            direction_weight=self._direction_weight, max_iterations=self._max_iterations,
+        )  # fmt: skip
+        self.stats = InverseStats()
+        self._init_state()
+        self._create_interfaces()
+        self.get_logger().info(
+            f"{len(self.model.coil_names)} coils, N={self._segments} ({self._scheme}), "
+            f"catheter {self._catheter_file}, base frame {self._base_frame!r}, "
+            f"target orientation {'used' if self._use_orientation else 'ignored'}, "
+            f"max current step {self._max_step or 'off'}"
+        )
+
+    # -- setup
+
+    def _read_parameters(self) -> None:
+        value = self._value
+        self._catheter_file = value("catheter_file") or default_catheter_file()
+        self._segments = int(value("segments"))
+        self._scheme = str(value("scheme"))
+        self._base_frame = str(value("base_frame"))
+        self._qos_depth = int(value("qos_depth"))
+        if self._qos_depth < 1:
+            raise ValueError(f"qos_depth must be at least 1, not {self._qos_depth}")
+        self._use_orientation = bool(value("use_target_orientation"))
+        self._direction_weight = float(value("direction_weight"))
+        self._tolerance = float(value("tolerance"))
+        self._direction_tolerance = float(value("direction_tolerance"))
+        self._max_iterations = int(value("max_iterations"))
+        self._max_step = float(value("max_current_step"))
+        if not (np.isfinite(self._max_step) and self._max_step >= 0.0):
+            raise ValueError(f"max_current_step must be >= 0 A (0: off), not {self._max_step}")
+        self._publish_closest = bool(value("publish_closest"))
+        self._solve_period = float(value("solve_period"))
+        if not (np.isfinite(self._solve_period) and self._solve_period > 0.0):
+            raise ValueError(f"solve_period must be > 0 s, not {self._solve_period}")
+        self._rtol = float(value("rtol"))
+        self._model_max_iterations = int(value("model_max_iterations"))
+        self._warn_period = float(value("warn_throttle_period"))
+
+    def _value(self, name: str) -> Any:
+        return self.get_parameter(name).value
+
+    def _init_state(self) -> None:
+        self._field: np.ndarray | None = None
+        self._target: _Target | None = None  # the newest accepted target
+        self._pending = 0  # accepted inputs since the last solve
+        # The last command (A): what the model node commanded by us holds (0 A before any).
+        self._command = np.zeros(len(self.model.coil_names))
+        self._commanded = False
+        self._last_result: InverseResult | None = None
+        self._last_rejection = ""
+
+    def _create_interfaces(self) -> None:
+        depth = self._qos_depth
+        self.command_publisher = self.create_publisher(JointState, self._value("command_topic"), state_qos())
+        self.reached_publisher = self.create_publisher(PoseStamped, self._value("reached_topic"), state_qos())
+        self.diagnostics_publisher = self.create_publisher(
+            DiagnosticArray, self._value("diagnostics_topic"), input_qos(depth)
+        )
+        self._target_sub = self.create_subscription(
+            PoseStamped, self._value("target_topic"), self._on_target, input_qos(depth)
+        )
+        self._field_sub = self.create_subscription(
+            MagneticField, self._value("field_topic"), self._on_field, input_qos(depth)
+        )
+        self._solve_timer = self.create_timer(self._solve_period, self._process_pending)
+
+    # -- input callbacks: check, store, mark pending
+
+    def _on_target(self, msg: PoseStamped) -> None:
+        try:
+            target = self._target_of(msg)
+        except ValueError as exc:
+            self._reject(self._target_sub.topic_name, exc, msg.header.stamp)
+            return
+        self._target = target
+        self.stats.targets += 1
+        self._pending += 1
+
+    def _target_of(self, msg: PoseStamped) -> _Target:
+        """The target of a PoseStamped, or ``ValueError`` saying what is wrong with it."""
+        if msg.header.frame_id != self._base_frame:
+            raise ValueError(f"target in frame {msg.header.frame_id!r}, expected the base frame {self._base_frame!r}")
+        positions, rotations = conversions.pose_arrays(msg)
+        direction = None
+        if self._use_orientation:
+            direction = rotations[0][:, 2]
+            if not np.all(np.isfinite(direction)):
+                raise ValueError("target orientation is not a valid quaternion (use_target_orientation is true)")
+        position, direction = self.inverse.check_target(positions[0], direction)
+        return _Target(position, direction, msg.header.stamp)
+
+    def _on_field(self, msg: MagneticField) -> None:
+        try:
+            field = conversions.field_vector(msg, self._base_frame)
+        except ValueError as exc:
+            self._reject(self._field_sub.topic_name, exc, msg.header.stamp)
+            return
+        changed = self._field is None or not np.array_equal(field, self._field)
+        self._field = field
+        if changed and self._target is not None:
+            self._pending += 1  # the same target in another field: solve it again
+
+    def _reject(self, topic: str, error: ValueError, stamp: Time) -> None:
+        self.stats.rejected += 1
+        self._last_rejection = f"{topic}: {error}"
+        self.get_logger().warning(
+            f"rejected a message on {topic}: {error}; the last good command stays",
+            throttle_duration_sec=self._warn_period,
+        )
+        self._publish_diagnostics(DiagnosticStatus.ERROR, f"rejected input on {topic}: {error}", stamp, None)
+
+    # -- solving, from the timer
+
+    def _process_pending(self) -> None:
+        if not self._pending or self._target is None or self._field is None:
+            return  # nothing new, or no target / field yet
+        self.stats.coalesced += self._pending - 1
+        self._pending = 0
+        target, field = self._target, self._field
+        previous = self.inverse.last_solution
+        initial = self._command if self._commanded else None
+        try:
+            result = self.inverse.solve(target.position, field, target.direction, initial=initial)
+        except Exception as exc:  # the solver raises only for bad input, checked above; keep serving
+            self.get_logger().error(f"the inverse raised for target {target.position.tolist()} m: {exc!r}")
+            self.inverse.last_solution = previous
+            self._publish_diagnostics(DiagnosticStatus.ERROR, f"inverse raised: {exc!r}", target.stamp, None)
+            return
+        self.stats.solves += 1
+        self.stats.solve_seconds += result.solve_time
+        self._last_result = result
+        level = _LEVELS[result.status]
+        if result.status == "failed" or (result.status == "closest" and not self._publish_closest):
+            # The last good command stays, and so does the equilibrium it gives.
+            self.inverse.last_solution = previous
+            self.stats.not_commanded += 1
+            what = "solve failed" if result.status == "failed" else "target out of reach"
+            message = (
+                f"{what}, last command kept: {result.reason}; nearest tip {result.position_error * 1e3:.3f} mm away"
+            )
+            self._publish_diagnostics(level, message, target.stamp, result)
+            return
+        currents, solution, limited = self._limited(result, previous, field)
+        if solution is None:
+            self.inverse.last_solution = previous
+            self.stats.not_commanded += 1
+            message = "the forward model did not converge for the rate-limited currents; last command kept"
+            self._publish_diagnostics(DiagnosticStatus.ERROR, message, target.stamp, result)
+            return
+        self._publish_command(currents, solution, target.stamp)
+        error = float(np.linalg.norm(solution.tip_position - target.position))
+        if limited:
+            message = (
+                f"{result.status}; currents limited to {self._max_step:g} A per command, {error * 1e3:.3f} mm to go"
+            )
+        elif result.status == "reached":
+            message = "reached"
+        else:
+            message = result.reason
+        self._publish_diagnostics(level, message, target.stamp, result, limited=limited, error=error)
+
+    def _limited(
+        self, result: InverseResult, previous: Solution | None, field: np.ndarray
+    ) -> tuple[np.ndarray, Solution | None, bool]:
+        """The currents to command, their solution and whether ``max_current_step`` cut them."""
+        currents = result.current_vector
+        if self._max_step <= 0.0:
+            return currents, result.solution, False
+        step = np.clip(currents - self._command, -self._max_step, self._max_step)
+        if np.array_equal(step, currents - self._command):
+            return currents, result.solution, False
+        self.stats.limited += 1
+        limited = np.clip(self._command + step, -self.model.max_currents, self.model.max_currents)
+        # The tip of the limited currents, from the equilibrium of the last command.
+        self.inverse.last_solution = previous
+        solution = self.inverse.apply(limited, field)
+        return limited, solution if solution.converged else None, True
+
+    # -- publishing
+
+    def _publish_command(self, currents: np.ndarray, solution: Solution, stamp: Time) -> None:
+        msg = JointState(name=list(self.model.coil_names), effort=[float(c) for c in currents])
+        msg.header.stamp = stamp
+        msg.header.frame_id = self._base_frame
+        self.command_publisher.publish(msg)
+        self.reached_publisher.publish(
+            conversions.pose_stamped(solution.tip_position, solution.tip_rotation, self._base_frame, stamp)
+        )
+        self._command = np.array(currents, dtype=float)
+        self._commanded = True
+        self.stats.commands += 1
+
+    def _publish_diagnostics(
+        self,
+        level: bytes,
+        message: str,
+        stamp: Time,
+        result: InverseResult | None,
+        limited: bool = False,
+        error: float | None = None,
+    ) -> None:
+        values = {
+            "status": result.status if result is not None else "rejected",
+            "reason": result.reason if result is not None else message,
+            "position_error": f"{(error if error is not None else result.position_error):.6e}"
+            if result is not None
+            else "nan",
+            "direction_error": f"{result.direction_error:.6e}"
+            if result is not None and result.direction_error is not None
+            else "",
+            "iterations": str(result.iterations if result is not None else 0),
+            "forward_solves": str(result.forward_solves if result is not None else 0),
+            "solve_time": f"{result.solve_time:.6f}" if result is not None else "nan",
+            "limited": str(limited),
+            "commanded": str(self._commanded),
+            "rejected": str(self.stats.rejected),
+            "last_rejection": self._last_rejection,
+            "solves": str(self.stats.solves),
+            "coalesced": str(self.stats.coalesced),
+        }
+        status = DiagnosticStatus(
+            level=level, name=DIAGNOSTIC_NAME, message=message, hardware_id=self._base_frame,
+            values=[KeyValue(key=k, value=v) for k, v in values.items()],
+        )  # fmt: skip
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = stamp
+        array.header.frame_id = self._base_frame
+        self.diagnostics_publisher.publish(array)
+        self.stats.diagnostics += 1
+
+    # -- state for callers
+
+    @property
+    def pending(self) -> int:
+        """Accepted inputs not solved yet (0 once the node has caught up)."""
+        return self._pending
+
+    @property
+    def has_field(self) -> bool:
+        """Whether a valid field has arrived (targets are solved only then)."""
+        return self._field is not None
+
+    @property
+    def last_command(self) -> np.ndarray | None:
+        """The last commanded currents (A, coil order), ``None`` before the first command."""
+        return self._command.copy() if self._commanded else None
+
+    @property
+    def last_result(self) -> InverseResult | None:
+        return self._last_result
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """``magcath inverse-node`` takes only ROS arguments (``--ros-args --params-file F``)."""
+    parser.epilog = "parameters: --ros-args --params-file msg_config/inverse_node.yaml (or -p name:=value)"
+
+
+def run(args: argparse.Namespace, ros_args: list[str]) -> int:
+    """Spin the inverse node until Ctrl-C or shutdown."""
+    del args
+    context = rclpy.Context()
+    # A non-default context gets no signal handlers unless asked: SIGINT/SIGTERM shut it down.
+    rclpy.init(args=[NODE_NAME, *ros_args], context=context, signal_handler_options=SignalHandlerOptions.ALL)
+    node = None
+    try:
+        node = InverseNode(context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ValueError, OSError) as exc:
+        print(f"magcath inverse-node: error: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if context.ok():
+            rclpy.shutdown(context=context)
+    return 0
+
+
+def main() -> None:
+    """Console script ``inverse_node``."""
+    from magcath_ros.cli import split_ros_args
+
+    own, ros_args = split_ros_args(sys.argv[1:])
+    parser = argparse.ArgumentParser(prog="inverse_node", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    sys.exit(run(parser.parse_args(own), ros_args))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,198 @@
+"""The damped least squares inverse (Liu et al. 2017) against the forward model."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from magcath_ros.model import DeflectionModel, InverseSolver, load_catheter
+
+FIELD = (-3.0, 0.0, 0.0)
+
+
+@pytest.fixture(scope="module")
+def model() -> DeflectionModel:
+    return DeflectionModel(load_catheter("msg_config/prototype.yaml"), segments=27)
+
+
+@pytest.fixture(scope="module")
+def inverse(model: DeflectionModel) -> InverseSolver:
+    return InverseSolver(model)
+
+
+def _within_limits(model: DeflectionModel, currents: np.ndarray) -> bool:
+    return bool(np.all(np.abs(currents) <= model.max_currents))
+
+
+def test_round_trip_random_currents(model: DeflectionModel, inverse: InverseSolver) -> None:
+    """Issue 4: tips of 200 random currents (cold forward solves) are reached by a
+    cold inverse within 0.1 mm, as checked by an independent cold forward solve
+    of the returned currents, for >= 99%; currents always within limits."""
+    rng = np.random.default_rng(4)
+    ok, failures = 0, []
+    for k in range(200):
+        truth = model.solve(rng.uniform(-1.0, 1.0, 6) * model.max_currents, FIELD)
+        assert truth.converged
+        inverse.reset()  # cold: verified by a cold solve, as the target was made
+        result = inverse.solve(truth.tip_position, FIELD)
+        currents = result.current_vector
+        assert _within_limits(model, currents), (k, currents)
+        check = model.solve(currents, FIELD)
+        error = np.linalg.norm(check.tip_position - truth.tip_position) if check.converged else np.inf
+        if result.status == "reached" and error <= 1e-4:
+            ok += 1
+            np.testing.assert_allclose(result.tip_position, check.tip_position, atol=1e-9)
+        else:
+            failures.append((k, result.status, result.reason, error))
+    assert ok >= 198, failures
+
+
+def test_reported_tip_is_forward_solve_from_start(model: DeflectionModel, inverse: InverseSolver) -> None:
+    """The reported tip is model.solve(currents, initial=start): cold, then from the warm state."""
+    inverse.reset()
+    cold = inverse.solve((0.03, 0.01, 0.15), FIELD)
+    check = model.solve(cold.currents, FIELD)
+    np.testing.assert_allclose(cold.tip_position, check.tip_position, atol=1e-9)
+    np.testing.assert_allclose(cold.tip_rotation, check.tip_rotation, atol=1e-9)
+    assert cold.solution is not None and cold.solution.converged
+    assert inverse.last_solution is cold.solution
+    warm = inverse.solve((0.032, 0.012, 0.149), FIELD)
+    assert warm.status == "reached", warm.reason
+    check = model.solve(warm.currents, FIELD, initial=cold.solution)
+    np.testing.assert_allclose(warm.tip_position, check.tip_position, atol=1e-9)
+
+
+def test_unreachable_target_gives_closest(model: DeflectionModel, inverse: InverseSolver) -> None:
+    inverse.reset()
+    result = inverse.solve((0.2, 0.0, 0.05), FIELD)  # beyond the catheter's length
+    assert result.status == "closest", result.reason
+    assert "out of reach" in result.reason
+    currents = result.current_vector
+    assert _within_limits(model, currents)
+    check = model.solve(currents, FIELD)
+    np.testing.assert_allclose(result.tip_position, check.tip_position, atol=1e-8)
+    assert result.position_error == pytest.approx(np.linalg.norm(check.tip_position - (0.2, 0.0, 0.05)), rel=1e-9)
+    assert result.position_error > 0.05
+
+
+def test_smooth_trajectory_no_branch_jumps(model: DeflectionModel, inverse: InverseSolver) -> None:
+    """Along a smooth target path (~0.4 mm steps), warm-started with initial = the
+    previous currents, the currents change smoothly: no jump to another branch."""
+    base = model.solve({"distal_axial": 0.08, "proximal_axial": 0.03, "distal_side_y": 0.05}, FIELD).tip_position
+    inverse.reset()
+    previous = None
+    steps = []
+    for t in np.linspace(0.0, 2.0 * np.pi, 60):
+        # A circle on the inner side of the bent catheter (towards less bending):
+        # the outer side leaves the workspace within the current limits.
+        target = base + np.array([0.004 - 0.004 * np.cos(t), 0.004 * np.sin(t), 0.0])
+        result = inverse.solve(target, FIELD, initial=previous)
+        assert result.status == "reached", (t, result.reason)
+        if previous is not None:
+            steps.append(float(np.max(np.abs(result.current_vector - previous))))
+        previous = result.current_vector
+    steps_a = np.array(steps)
+    # ~0.42 mm per step: a few mA, never a jump to another branch.
+    assert steps_a.max() <= 0.02, steps_a.max()
+    assert steps_a.max() <= 6.0 * np.median(steps_a) + 2e-3, (steps_a.max(), np.median(steps_a))
+
+
+def test_warm_start_is_cheap(model: DeflectionModel, inverse: InverseSolver) -> None:
+    target = model.solve({"distal_axial": -0.1, "distal_side_y": 0.1}, FIELD).tip_position
+    inverse.solve(target, FIELD)
+    result = inverse.solve(target - np.array([0.0, 0.0, 1e-3]), FIELD)
+    assert result.status == "reached"
+    assert result.forward_solves <= 8, result
+
+
+def test_apply_moves_the_warm_state(model: DeflectionModel, inverse: InverseSolver) -> None:
+    inverse.reset()
+    sol = inverse.apply({"distal_axial": 0.05}, FIELD)
+    assert sol.converged and inverse.last_solution is sol
+    with pytest.raises(ValueError, match="exceeds its limit"):
+        inverse.apply({"distal_axial": 0.5}, FIELD)
+    assert inverse.last_solution is sol
+
+
+class _FailingModel(DeflectionModel):
+    """A model whose every loaded solve fails (to exercise the failed status)."""
+
+    def solve(self, currents, field, initial=None, enforce_limits=True):  # type: ignore[override]
+        sol = super().solve(currents, field, initial=initial, enforce_limits=enforce_limits)
+        if np.any(np.asarray(sol.currents) != 0.0):
+            return dataclasses.replace(sol, converged=False, message="forced failure")
+        return sol
+
+
+def test_failed_result_carries_no_nan() -> None:
+    failing = _FailingModel(load_catheter("msg_config/prototype.yaml"), segments=9)
+    inverse = InverseSolver(failing, seeds=4)
+    result = inverse.solve((0.02, 0.01, 0.15), FIELD)
+    assert result.status in ("failed", "closest"), result
+    assert np.all(np.isfinite(result.current_vector)) and np.all(np.isfinite(result.tip_position))
+    assert np.all(np.isfinite(result.tip_rotation)) and np.isfinite(result.position_error)
+    assert _within_limits(failing, result.current_vector)
+    assert result.reason
+    inverse.reset()
+    failing_all = _FailingModel(load_catheter("msg_config/prototype.yaml"), segments=9)
+    inverse = InverseSolver(failing_all, seeds=0)
+    result = inverse.solve((0.02, 0.01, 0.15), FIELD, initial={"distal_axial": 0.1})
+    assert result.status == "failed" and "did not converge" in result.reason
+    np.testing.assert_allclose(result.current_vector, 0.0)
+    assert np.all(np.isfinite(result.tip_position)) and result.solution is None
+
+
+def test_initial_is_reference(model: DeflectionModel, inverse: InverseSolver) -> None:
+    target = model.solve({"distal_axial": -0.1, "proximal_axial": 0.05}, FIELD).tip_position
+    reference = {"distal_axial": -0.1, "proximal_axial": 0.05}
+    result = inverse.solve(target, FIELD, initial=reference)
+    assert result.status == "reached"
+    assert result.iterations == 0  # the reference already reaches the target
+    np.testing.assert_allclose(result.current_vector, model.currents_vector(reference), atol=1e-12)
+
+
+def test_target_direction(model: DeflectionModel, inverse: InverseSolver) -> None:
+    truth = model.solve({"distal_axial": -0.1, "proximal_axial": 0.1, "distal_side_y": 0.05}, FIELD)
+    result = inverse.solve(truth.tip_position, FIELD, target_direction=truth.tip_rotation[:, 2])
+    assert result.status == "reached", result.reason
+    assert result.direction_error is not None and result.direction_error <= 1e-3
+
+
+def test_stability_is_the_determinant_sign(model: DeflectionModel) -> None:
+    """The inverse rejects iterates with Solution.stable False: the sign of det J of the unloaded catheter."""
+    sol = model.solve({"distal_axial": 0.1, "proximal_side_x": 0.1}, FIELD)
+    unloaded = model.solve(np.zeros(6), FIELD)
+    sign = np.sign(np.linalg.det(model.state_of(unloaded).jacobian().dense()))
+    assert sol.stable == (np.sign(np.linalg.det(model.state_of(sol).jacobian().dense())) == sign)
+
+
+@pytest.mark.parametrize(
+    ("target", "kwargs", "match"),
+    [
+        ((0.0, 0.0, 0.0), {}, "behind the clamp"),
+        ((0.01, 0.0, -0.05), {}, "behind the clamp"),
+        ((np.nan, 0.0, 0.1), {}, "finite"),
+        ((0.0, np.inf, 0.1), {}, "finite"),
+        ((0.0, 0.1), {}, "shape"),
+        ((0.0, 0.0, 0.1), {"field": (1.0, 0.0)}, "field"),
+        ((0.0, 0.0, 0.1), {"field": (np.nan, 0.0, 0.0)}, "finite"),
+        ((0.0, 0.0, 0.1), {"target_direction": (0.0, 0.0, 0.0)}, "non-zero"),
+        ((0.0, 0.0, 0.1), {"target_direction": (0.0, np.nan, 1.0)}, "finite"),
+        ((0.0, 0.0, 0.1), {"initial": {"nope": 0.1}}, "unknown coil"),
+        ((0.0, 0.0, 0.1), {"initial": {"distal_axial": 0.5}}, "exceeds its limit"),
+    ],
+)
+def test_bad_input_raises(inverse: InverseSolver, target, kwargs, match) -> None:
+    kwargs = dict(kwargs)
+    field = kwargs.pop("field", FIELD)
+    with pytest.raises(ValueError, match=match):
+        inverse.solve(target, field, **kwargs)
+
+
+def test_bad_settings_raise(model: DeflectionModel) -> None:
+    with pytest.raises(ValueError, match="tolerance"):
+        InverseSolver(model, tolerance=0.0)
+    with pytest.raises(ValueError, match="max_iterations"):
+        InverseSolver(model, max_iterations=0)
