@@ -67,6 +67,10 @@ from magcath_ros.model.solver import CurrentsLike, DeflectionModel, Solution
 STATUSES = ("reached", "closest", "failed")
 
 # The regularisation weights tried, m/A: each stage cuts mu when the iteration stalls.
+# A solve stops as out of reach when the tip error fell by less than this
+# fraction in the last _STALL_ITERATIONS iterations.
+_STALL_ITERATIONS = 8
+_STALL_GAIN = 0.01
 _MU_STAGES = (1e-4, 1e-6, 0.0)
 
 
@@ -475,6 +479,7 @@ class InverseSolver:
         point.cost = self._cost(point, ref, _MU_STAGES[stage])
         radius = self.initial_radius
         iterations = 0
+        history = [point.position_error]  # after each iteration
         while True:
             mu = _MU_STAGES[stage]
             if self._reached(point):
@@ -485,6 +490,12 @@ class InverseSolver:
                 return point, iterations, "within tolerance"
             if iterations >= budget:
                 return point, iterations, f"iteration limit ({self.max_iterations}) reached"
+            if len(history) > _STALL_ITERATIONS and (
+                history[-_STALL_ITERATIONS - 1] - history[-1] < max(_STALL_GAIN * history[-1], 0.1 * self.tolerance)
+            ):
+                # Out of reach: the tip has stopped approaching the target while
+                # the currents slide along their limits.
+                return point, iterations, f"no progress in {_STALL_ITERATIONS} iterations"
             step = self._step(point, ref, mu, radius)
             size = float(np.max(np.abs(step)))
             if size <= 1e-2 * self.current_tolerance:
@@ -517,6 +528,7 @@ class InverseSolver:
                 radius = 0.25 * size
                 if radius <= 1e-2 * self.current_tolerance:
                     return point, iterations, "no descent direction within the current limits"
+            history.append(point.position_error)
 
     # -- pieces ----------------------------------------------------------------
 
