@@ -44,24 +44,21 @@ Run with ``magcath inverse-node``, ``inverse_node`` or
 from __future__ import annotations
 
 import argparse
-import sys
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState, MagneticField
 
 from magcath_ros.model import DeflectionModel, InverseResult, InverseSolver, Solution, load_catheter
 from magcath_ros.nodes import conversions
 from magcath_ros.nodes.model_node import default_catheter_file, input_qos, state_qos
+from magcath_ros.nodes.process import console_main, run_node
 
 NODE_NAME = "catheter_inverse"
 DIAGNOSTIC_NAME = "catheter_inverse: damped least squares inverse"
@@ -405,36 +402,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace, ros_args: list[str]) -> int:
     """Spin the inverse node until Ctrl-C or shutdown."""
     del args
-    context = rclpy.Context()
-    # A non-default context gets no signal handlers unless asked: SIGINT/SIGTERM shut it down.
-    rclpy.init(args=[NODE_NAME, *ros_args], context=context, signal_handler_options=SignalHandlerOptions.ALL)
-    node = None
-    try:
-        node = InverseNode(context=context)
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, OSError) as exc:
-        print(f"magcath inverse-node: error: {exc}", file=sys.stderr)
-        return 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if context.ok():
-            rclpy.shutdown(context=context)
-    return 0
+    return run_node("inverse-node", NODE_NAME, ros_args, lambda context: InverseNode(context=context))
 
 
 def main() -> None:
     """Console script ``inverse_node``."""
-    from magcath_ros.cli import split_ros_args
-
-    own, ros_args = split_ros_args(sys.argv[1:])
-    parser = argparse.ArgumentParser(prog="inverse_node", description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    sys.exit(run(parser.parse_args(own), ros_args))
+    console_main("inverse_node", __doc__, add_arguments, run)
 
 
 if __name__ == "__main__":

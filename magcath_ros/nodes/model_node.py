@@ -39,21 +39,19 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path as PathMsg
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 from sensor_msgs.msg import JointState, MagneticField
 
 from magcath_ros.model import DeflectionModel, Solution, load_catheter
 from magcath_ros.nodes import conversions
+from magcath_ros.nodes.process import console_main, run_node
 
 NODE_NAME = "catheter_model"
 PACKAGE = "magcath_ros"
@@ -417,36 +415,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace, ros_args: list[str]) -> int:
     """Spin the model node until Ctrl-C or shutdown."""
     del args
-    context = rclpy.Context()
-    # A non-default context gets no signal handlers unless asked: SIGINT/SIGTERM shut it down.
-    rclpy.init(args=[NODE_NAME, *ros_args], context=context, signal_handler_options=SignalHandlerOptions.ALL)
-    node = None
-    try:
-        node = ModelNode(context=context)
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, OSError) as exc:
-        print(f"magcath model-node: error: {exc}", file=sys.stderr)
-        return 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if context.ok():
-            rclpy.shutdown(context=context)
-    return 0
+    return run_node("model-node", NODE_NAME, ros_args, lambda context: ModelNode(context=context))
 
 
 def main() -> None:
     """Console script ``model_node``."""
-    from magcath_ros.cli import split_ros_args
-
-    own, ros_args = split_ros_args(sys.argv[1:])
-    parser = argparse.ArgumentParser(prog="model_node", description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    sys.exit(run(parser.parse_args(own), ros_args))
+    console_main("model_node", __doc__, add_arguments, run)
 
 
 if __name__ == "__main__":

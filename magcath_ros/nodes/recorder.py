@@ -32,16 +32,15 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
-from rclpy.signals import SignalHandlerOptions
 
 from magcath_ros.bag import msgdefs
 from magcath_ros.bag.mcap_io import SessionWriter
 from magcath_ros.nodes import qos as qos_yaml
+from magcath_ros.nodes.process import console_main, run_node
 
 NODE_NAME = "magcath_recorder"
 
@@ -225,48 +224,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace, ros_args: list[str]) -> int:
     """Record until SIGINT/SIGTERM, then close the file."""
-    context = rclpy.Context()
-    # A non-default context gets no signal handlers unless asked: SIGINT/SIGTERM shut it down.
-    rclpy.init(args=["magcath_record", *ros_args], context=context, signal_handler_options=SignalHandlerOptions.ALL)
-    executor = SingleThreadedExecutor(context=context)
-    recorder = None
-    try:
-        recorder = Recorder(
+
+    def make(context: Context) -> Recorder:
+        return Recorder(
             args.output, args.topics, all_topics=args.all, split_size_mb=args.split_size,
             split_duration=args.split_duration, context=context,
         )  # fmt: skip
-        executor.add_node(recorder)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as exc:
-        print(f"magcath record: error: {exc}", file=sys.stderr)
-        return 1
-    except Exception:
-        if context.ok():
-            raise  # a real error; otherwise a signal shut the context down during setup
-    finally:
-        if recorder is not None:
-            recorder.close()
-            print(
-                f"magcath record: wrote {recorder.message_count} messages to "
-                f"{', '.join(str(p) for p in recorder.writer.paths)}",
-                file=sys.stderr,
-            )
-            recorder.destroy_node()
-        if context.ok():
-            rclpy.shutdown(context=context)
-    return 0
+
+    def close(recorder: Recorder) -> None:
+        recorder.close()
+        paths = ", ".join(str(p) for p in recorder.writer.paths)
+        print(f"magcath record: wrote {recorder.message_count} messages to {paths}", file=sys.stderr)
+
+    return run_node("record", "magcath_record", ros_args, make, on_exit=close)
 
 
 def main() -> None:
     """Console script ``recorder``."""
-    from magcath_ros.cli import split_ros_args
-
-    own, ros_args = split_ros_args(sys.argv[1:])
-    parser = argparse.ArgumentParser(prog="recorder", description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    sys.exit(run(parser.parse_args(own), ros_args))
+    console_main("recorder", __doc__, add_arguments, run)
 
 
 if __name__ == "__main__":

@@ -26,24 +26,23 @@ so a chain of nodes gets every message. In-process::
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from collections.abc import Iterator, Sequence
 from typing import Any
 
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.context import Context
+from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from magcath_ros.bag import msgdefs
 from magcath_ros.bag.mcap_io import BagMessage, SessionReader, TopicInfo
 from magcath_ros.nodes import qos as qos_yaml
+from magcath_ros.nodes.process import console_main, run_node
 
 NODE_NAME = "magcath_replay"
 CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
@@ -270,42 +269,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace, ros_args: list[str]) -> int:
     """Replay until the end (or Ctrl-C; with --loop, only Ctrl-C)."""
-    context = rclpy.Context()
-    # A non-default context gets no signal handlers unless asked: SIGINT/SIGTERM shut it down.
-    rclpy.init(args=["magcath_replay", *ros_args], context=context, signal_handler_options=SignalHandlerOptions.ALL)
-    executor = SingleThreadedExecutor(context=context)
-    replay = None
-    try:
-        replay = Replay(
+
+    def make(context: Context) -> Replay:
+        return Replay(
             args.session, rate=args.rate, loop=args.loop, topics=args.topics, clock=args.clock,
             wait_for_subscribers=args.wait_for_subscribers, wait_timeout=args.wait_timeout, context=context,
         )  # fmt: skip
-        executor.add_node(replay)
+
+    def until_done(executor: Executor, replay: Replay) -> None:
         executor.spin_until_future_complete(replay.done)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, OSError) as exc:
-        print(f"magcath replay: error: {exc}", file=sys.stderr)
-        return 1
-    except Exception:
-        if context.ok():
-            raise  # a real error; otherwise a signal shut the context down during setup
-    finally:
-        if replay is not None:
-            replay.destroy_node()
-        if context.ok():
-            rclpy.shutdown(context=context)
-    return 0
+
+    return run_node("replay", "magcath_replay", ros_args, make, spin=until_done)
 
 
 def main() -> None:
     """Console script ``replay``."""
-    from magcath_ros.cli import split_ros_args
-
-    own, ros_args = split_ros_args(sys.argv[1:])
-    parser = argparse.ArgumentParser(prog="replay", description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    sys.exit(run(parser.parse_args(own), ros_args))
+    console_main("replay", __doc__, add_arguments, run)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,65 @@
+"""Running one node as a process: the shared body of every node's ``run`` and ``main``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+
+
+def run_node(
+    command: str,
+    node_name: str,
+    ros_args: list[str],
+    make_node: Callable[[Context], Node],
+    spin: Callable[[Executor, Node], None] = lambda executor, _node: executor.spin(),
+    on_exit: Callable[[Node], None] = lambda _node: None,
+) -> int:
+    """Init a context with ``ros_args``, spin ``make_node(context)`` until
+    Ctrl-C, SIGTERM or ``spin`` returns, then clean up. Returns the exit code:
+    1 with a message naming ``command`` for a bad parameter or file."""
+    context = rclpy.Context()
+    # A non-default context gets no signal handlers unless asked: SIGINT/SIGTERM shut it down.
+    rclpy.init(args=[node_name, *ros_args], context=context, signal_handler_options=SignalHandlerOptions.ALL)
+    node = None
+    try:
+        node = make_node(context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        spin(executor, node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ValueError, OSError) as exc:
+        print(f"magcath {command}: error: {exc}", file=sys.stderr)
+        return 1
+    except Exception:
+        if context.ok():
+            raise  # a real error; otherwise a signal shut the context down during setup
+    finally:
+        if node is not None:
+            on_exit(node)
+            node.destroy_node()
+        if context.ok():
+            rclpy.shutdown(context=context)
+    return 0
+
+
+def console_main(
+    prog: str,
+    doc: str,
+    add_arguments: Callable[[argparse.ArgumentParser], None],
+    run: Callable[[argparse.Namespace, list[str]], int],
+) -> None:
+    """A node's console script: our options before ``--ros-args``, ROS's after."""
+    from magcath_ros.cli import split_ros_args
+
+    own, ros_args = split_ros_args(sys.argv[1:])
+    parser = argparse.ArgumentParser(prog=prog, description=doc.splitlines()[0])
+    add_arguments(parser)
+    sys.exit(run(parser.parse_args(own), ros_args))
