@@ -39,7 +39,9 @@ from sensor_msgs.msg import JointState, MagneticField
 
 from magcath_ros.model import DeflectionModel, load_catheter
 from magcath_ros.nodes import conversions
-from magcath_ros.nodes.model_node import ModelNode, default_catheter_file, state_qos
+from magcath_ros.nodes.common import state_qos
+from magcath_ros.nodes.model_node import ModelNode
+from magcath_ros.resources import default_catheter_path
 
 ROOT = Path(__file__).resolve().parents[1]
 FIELD = (-3.0, 0.0, 0.0)
@@ -294,7 +296,7 @@ def rule_path_subscribers() -> tuple[str, str]:
         rig.close()
     from rclpy.serialization import serialize_message
 
-    model = DeflectionModel(load_catheter(default_catheter_file()), 27)
+    model = DeflectionModel(load_catheter(str(default_catheter_path())), 27)
     sol = model.solve({"distal_axial": 0.1}, FIELD)
     msg = conversions.path(sol.positions, sol.rotations, "catheter_base", conversions.time_msg(0))
     start = time.perf_counter()
@@ -318,7 +320,7 @@ def rule_coalescing() -> tuple[str, str]:
         burst_solves = s.solves - solves
     finally:
         rig.close()
-    model = DeflectionModel(load_catheter(default_catheter_file()), 27)
+    model = DeflectionModel(load_catheter(str(default_catheter_path())), 27)
     previous = model.solve({"distal_axial": 0.0}, FIELD)
     start = time.perf_counter()
     for i in range(8):
@@ -330,7 +332,7 @@ def rule_coalescing() -> tuple[str, str]:
 
 
 def rule_warm_start() -> tuple[str, str]:
-    model = DeflectionModel(load_catheter(default_catheter_file()), 27)
+    model = DeflectionModel(load_catheter(str(default_catheter_path())), 27)
     warm, cold = [], []
     previous = model.solve({"distal_axial": current_at(0)}, FIELD)
     for i in range(1, 101):

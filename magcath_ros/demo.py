@@ -36,9 +36,9 @@ DISCOVERY_TIMEOUT_S = 30.0
 
 def default_session() -> Path:
     """The installed ``share/magcath_ros/bags/demo_case_1a.mcap``, else the source tree's."""
-    from magcath_ros.nodes.model_node import default_catheter_file
+    from magcath_ros.resources import default_catheter_path
 
-    share = Path(default_catheter_file()).parents[1]  # .../share/magcath_ros or the source tree
+    share = Path(str(default_catheter_path())).parents[1]  # .../share/magcath_ros or the source tree
     for base in (share, Path(__file__).resolve().parents[1]):
         candidate = base / "bags" / SESSION_NAME
         if candidate.is_file():

@@ -17,7 +17,8 @@ from sensor_msgs.msg import JointState, MagneticField
 
 from magcath_ros.model import DeflectionModel, load_catheter
 from magcath_ros.nodes import conversions
-from magcath_ros.nodes.model_node import ModelNode, default_catheter_file
+from magcath_ros.nodes.model_node import ModelNode
+from magcath_ros.resources import default_catheter_path
 
 ROOT = Path(__file__).resolve().parents[1]
 FIELD = (-3.0, 0.0, 0.0)
@@ -93,8 +94,8 @@ def model() -> DeflectionModel:
     return DeflectionModel(load_catheter(ROOT / "msg_config" / "prototype.yaml"), segments=27)
 
 
-def test_default_catheter_file_exists() -> None:
-    assert Path(default_catheter_file()).is_file()
+def test_default_catheter_path_exists() -> None:
+    assert Path(str(default_catheter_path())).is_file()
 
 
 def test_shape_equals_core_model(rig: Rig, model: DeflectionModel) -> None:

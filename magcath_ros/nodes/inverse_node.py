@@ -51,34 +51,33 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rcl_interfaces.msg import ParameterType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, MagneticField
 
-from magcath_ros.model import DeflectionModel, InverseResult, InverseSolver, Solution, load_catheter
+from magcath_ros.model import InverseResult, InverseSolver, Solution
 from magcath_ros.nodes import conversions
-from magcath_ros.nodes.model_node import default_catheter_file, input_qos, state_qos
+from magcath_ros.nodes.common import (
+    MODEL_PARAMETERS,
+    ParameterSpec,
+    declare_read_only,
+    input_qos,
+    load_model,
+    state_qos,
+)
 from magcath_ros.nodes.process import console_main, run_node
 
 NODE_NAME = "catheter_inverse"
 DIAGNOSTIC_NAME = "catheter_inverse: damped least squares inverse"
 
-#: (name, default, description, type); all read-only (changing them needs a restart).
-PARAMETERS: tuple[tuple[str, Any, str, int], ...] = (
-    ("catheter_file", "", "catheter description YAML (empty: the installed prototype.yaml)",
-     ParameterType.PARAMETER_STRING),
-    ("segments", 27, "number of segments N of the discretised catheter", ParameterType.PARAMETER_INTEGER),
-    ("scheme", "midpoint", "discretisation scheme: 'midpoint' or 'paper'", ParameterType.PARAMETER_STRING),
-    ("base_frame", "catheter_base", "frame of the clamp; targets and the field must be in it",
-     ParameterType.PARAMETER_STRING),
+#: The inverse node's parameters (read-only): the shared model parameters and its own.
+PARAMETERS: tuple[ParameterSpec, ...] = (
+    *MODEL_PARAMETERS,
     ("target_topic", "catheter/target_tip", "input geometry_msgs/PoseStamped (m)", ParameterType.PARAMETER_STRING),
-    ("field_topic", "magnetic_field", "input sensor_msgs/MagneticField (T)", ParameterType.PARAMETER_STRING),
     ("command_topic", "coil_currents_cmd", "output sensor_msgs/JointState (effort = A)",
      ParameterType.PARAMETER_STRING),
     ("reached_topic", "catheter/target_tip_reached", "output geometry_msgs/PoseStamped: the tip the command gives",
      ParameterType.PARAMETER_STRING),
-    ("diagnostics_topic", "diagnostics", "output diagnostic_msgs/DiagnosticArray", ParameterType.PARAMETER_STRING),
-    ("qos_depth", 10, "keep-last depth of the inputs and of diagnostics", ParameterType.PARAMETER_INTEGER),
     ("use_target_orientation", False, "use the target pose's z axis as the target direction of the tip axis",
      ParameterType.PARAMETER_BOOL),
     ("direction_weight", 0.01, "m/rad: weight of the tip axis error against the position error",
@@ -92,10 +91,7 @@ PARAMETERS: tuple[tuple[str, Any, str, int], ...] = (
      ParameterType.PARAMETER_BOOL),
     ("solve_period", 0.01, "s: period of the timer that solves the newest pending target",
      ParameterType.PARAMETER_DOUBLE),
-    ("rtol", 1e-10, "forward solver residual tolerance, relative to the largest moment",
-     ParameterType.PARAMETER_DOUBLE),
     ("model_max_iterations", 200, "Newton iterations allowed per forward solve", ParameterType.PARAMETER_INTEGER),
-    ("warn_throttle_period", 1.0, "s between two warnings about rejected input", ParameterType.PARAMETER_DOUBLE),
 )  # fmt: skip
 
 _LEVELS = {"reached": DiagnosticStatus.OK, "closest": DiagnosticStatus.WARN, "failed": DiagnosticStatus.ERROR}
@@ -128,14 +124,9 @@ class InverseNode(Node):
 
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__(NODE_NAME, **node_kwargs)
-        for name, default, description, kind in PARAMETERS:
-            self.declare_parameter(name, default, ParameterDescriptor(description=description, type=kind,
-                                                                      read_only=True))  # fmt: skip
+        declare_read_only(self, PARAMETERS)
         self._read_parameters()
-        self.model = DeflectionModel(
-            load_catheter(self._catheter_file), self._segments, self._scheme,
-            rtol=self._rtol, max_iterations=self._model_max_iterations,
-        )  # fmt: skip
+        self.model = load_model(self, int(self._value("model_max_iterations")))
         self.inverse = InverseSolver(
             self.model, tolerance=self._tolerance, direction_tolerance=self._direction_tolerance,
             direction_weight=self._direction_weight, max_iterations=self._max_iterations,
@@ -144,8 +135,8 @@ class InverseNode(Node):
         self._init_state()
         self._create_interfaces()
         self.get_logger().info(
-            f"{len(self.model.coil_names)} coils, N={self._segments} ({self._scheme}), "
-            f"catheter {self._catheter_file}, base frame {self._base_frame!r}, "
+            f"{len(self.model.coil_names)} coils, N={self.model.segments} ({self.model.scheme}), "
+            f"catheter {self.model.catheter.source}, base frame {self._base_frame!r}, "
             f"target orientation {'used' if self._use_orientation else 'ignored'}, "
             f"max current step {self._max_step or 'off'}"
         )
@@ -154,13 +145,8 @@ class InverseNode(Node):
 
     def _read_parameters(self) -> None:
         value = self._value
-        self._catheter_file = value("catheter_file") or default_catheter_file()
-        self._segments = int(value("segments"))
-        self._scheme = str(value("scheme"))
         self._base_frame = str(value("base_frame"))
         self._qos_depth = int(value("qos_depth"))
-        if self._qos_depth < 1:
-            raise ValueError(f"qos_depth must be at least 1, not {self._qos_depth}")
         self._use_orientation = bool(value("use_target_orientation"))
         self._direction_weight = float(value("direction_weight"))
         self._tolerance = float(value("tolerance"))
@@ -173,8 +159,6 @@ class InverseNode(Node):
         self._solve_period = float(value("solve_period"))
         if not (np.isfinite(self._solve_period) and self._solve_period > 0.0):
             raise ValueError(f"solve_period must be > 0 s, not {self._solve_period}")
-        self._rtol = float(value("rtol"))
-        self._model_max_iterations = int(value("model_max_iterations"))
         self._warn_period = float(value("warn_throttle_period"))
 
     def _value(self, name: str) -> Any:

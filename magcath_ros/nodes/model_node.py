@@ -32,10 +32,8 @@ parameters from ``--ros-args --params-file msg_config/model_node.yaml``.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -43,82 +41,40 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path as PathMsg
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rcl_interfaces.msg import ParameterType
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.subscription import Subscription
 from sensor_msgs.msg import JointState, MagneticField
 
-from magcath_ros.model import DeflectionModel, Solution, load_catheter
+from magcath_ros.model import Solution
 from magcath_ros.nodes import conversions
+from magcath_ros.nodes.common import (
+    MODEL_PARAMETERS,
+    ParameterSpec,
+    declare_read_only,
+    input_qos,
+    load_model,
+    state_qos,
+)
 from magcath_ros.nodes.process import console_main, run_node
 
 NODE_NAME = "catheter_model"
-PACKAGE = "magcath_ros"
 DIAGNOSTIC_NAME = "catheter_model: deflection model"
 _PATH_CATCH_UP_PERIOD_S = 0.25
 
 
-def default_catheter_file() -> str:
-    """The installed ``share/magcath_ros/msg_config/prototype.yaml``, else the source tree's."""
-    candidates: list[Path] = []
-    try:
-        from ament_index_python.packages import get_package_share_directory
-
-        candidates.append(Path(get_package_share_directory(PACKAGE)))
-    except (LookupError, OSError, ImportError):  # not in an ament index (plain venv)
-        pass
-    candidates.append(Path(sys.prefix) / "share" / PACKAGE)
-    candidates.append(Path(__file__).resolve().parents[2])
-    for base in candidates:
-        path = base / "msg_config" / "prototype.yaml"
-        if path.is_file():
-            return str(path)
-    return str(candidates[-1] / "msg_config" / "prototype.yaml")
-
-
-#: (name, default, description, type); all read-only (changing them needs a restart).
-PARAMETERS: tuple[tuple[str, Any, str, int], ...] = (
-    ("catheter_file", "", "catheter description YAML (empty: the installed prototype.yaml)",
-     ParameterType.PARAMETER_STRING),
-    ("segments", 27, "number of segments N of the discretised catheter", ParameterType.PARAMETER_INTEGER),
-    ("scheme", "midpoint", "discretisation scheme: 'midpoint' or 'paper'", ParameterType.PARAMETER_STRING),
-    ("base_frame", "catheter_base", "frame of the clamp; outputs use it, the field must be in it",
-     ParameterType.PARAMETER_STRING),
+#: The model node's parameters (read-only): the shared model parameters and its own.
+PARAMETERS: tuple[ParameterSpec, ...] = (
+    *MODEL_PARAMETERS,
     ("currents_topic", "coil_currents", "input sensor_msgs/JointState (effort = A)", ParameterType.PARAMETER_STRING),
-    ("field_topic", "magnetic_field", "input sensor_msgs/MagneticField (T)", ParameterType.PARAMETER_STRING),
     ("path_topic", "catheter/path", "output nav_msgs/Path", ParameterType.PARAMETER_STRING),
     ("tip_topic", "catheter/tip", "output geometry_msgs/PoseStamped", ParameterType.PARAMETER_STRING),
-    ("diagnostics_topic", "diagnostics", "output diagnostic_msgs/DiagnosticArray", ParameterType.PARAMETER_STRING),
-    ("qos_depth", 10, "keep-last depth of the inputs and of diagnostics", ParameterType.PARAMETER_INTEGER),
-    ("rtol", 1e-10, "solver residual tolerance, relative to the largest moment", ParameterType.PARAMETER_DOUBLE),
     ("max_iterations", 200, "Newton iterations allowed per solve", ParameterType.PARAMETER_INTEGER),
     ("current_tolerance", 1e-6, "A; currents within it of the last solve's count as unchanged (<0: never)",
      ParameterType.PARAMETER_DOUBLE),
     ("field_tolerance", 1e-6, "T; field within it of the last solve's counts as unchanged (<0: never)",
      ParameterType.PARAMETER_DOUBLE),
-    ("warn_throttle_period", 1.0, "s between two warnings about rejected input", ParameterType.PARAMETER_DOUBLE),
 )  # fmt: skip
-
-
-def input_qos(depth: int) -> QoSProfile:
-    """Inputs: reliable, volatile, keep-last ``depth`` (every subset update arrives)."""
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
-        depth=depth,
-        reliability=ReliabilityPolicy.RELIABLE,
-        durability=DurabilityPolicy.VOLATILE,
-    )
-
-
-def state_qos() -> QoSProfile:
-    """Shape outputs: reliable, transient-local, keep-last 1: the latest shape is the state."""
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
-        depth=1,
-        reliability=ReliabilityPolicy.RELIABLE,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL,
-    )
 
 
 @dataclass
@@ -144,36 +100,24 @@ class ModelNode(Node):
 
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__(NODE_NAME, **node_kwargs)
-        for name, default, description, kind in PARAMETERS:
-            self.declare_parameter(name, default, ParameterDescriptor(description=description, type=kind,
-                                                                      read_only=True))  # fmt: skip
+        declare_read_only(self, PARAMETERS)
         self._read_parameters()
-        self.model = DeflectionModel(
-            load_catheter(self._catheter_file), self._segments, self._scheme,
-            rtol=self._rtol, max_iterations=self._max_iterations,
-        )  # fmt: skip
+        self.model = load_model(self, int(self._value("max_iterations")))
         self._index = {name: i for i, name in enumerate(self.model.coil_names)}
         self.stats = ModelStats()
         self._init_state()
         self._create_interfaces()
         self.get_logger().info(
-            f"{len(self.model.coil_names)} coils, N={self._segments} ({self._scheme}), "
-            f"catheter {self._catheter_file}, base frame {self._base_frame!r}"
+            f"{len(self.model.coil_names)} coils, N={self.model.segments} ({self.model.scheme}), "
+            f"catheter {self.model.catheter.source}, base frame {self._base_frame!r}"
         )
 
     # -- setup
 
     def _read_parameters(self) -> None:
         value = self._value
-        self._catheter_file = value("catheter_file") or default_catheter_file()
-        self._segments = int(value("segments"))
-        self._scheme = str(value("scheme"))
         self._base_frame = str(value("base_frame"))
         self._qos_depth = int(value("qos_depth"))
-        if self._qos_depth < 1:
-            raise ValueError(f"qos_depth must be at least 1, not {self._qos_depth}")
-        self._rtol = float(value("rtol"))
-        self._max_iterations = int(value("max_iterations"))
         self._current_tolerance = float(value("current_tolerance"))
         self._field_tolerance = float(value("field_tolerance"))
         self._warn_period = float(value("warn_throttle_period"))
