@@ -7,6 +7,7 @@ from collections.abc import Sequence
 
 import numpy as np
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Pose, PoseStamped
 from nav_msgs.msg import Path
 from sensor_msgs.msg import JointState, MagneticField
@@ -102,3 +103,20 @@ def time_msg(nanoseconds: int) -> Time:
     """A ``builtin_interfaces/Time`` of integer nanoseconds."""
     sec, nanosec = divmod(int(nanoseconds), 1_000_000_000)
     return Time(sec=sec, nanosec=nanosec)
+
+
+def diagnostics(
+    level: bytes, name: str, message: str, frame_id: str, values: dict[str, str], stamp: Time
+) -> DiagnosticArray:
+    """A DiagnosticArray holding one status (``hardware_id`` = the frame)."""
+    status = DiagnosticStatus(
+        level=level,
+        name=name,
+        message=message,
+        hardware_id=frame_id,
+        values=[KeyValue(key=k, value=v) for k, v in values.items()],
+    )
+    array = DiagnosticArray(status=[status])
+    array.header.stamp = stamp
+    array.header.frame_id = frame_id
+    return array

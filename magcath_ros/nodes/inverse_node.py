@@ -49,7 +49,7 @@ from typing import Any
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import ParameterType
 from rclpy.node import Node
@@ -343,13 +343,7 @@ class InverseNode(Node):
             "solves": str(self.stats.solves),
             "coalesced": str(self.stats.coalesced),
         }
-        status = DiagnosticStatus(
-            level=level, name=DIAGNOSTIC_NAME, message=message, hardware_id=self._base_frame,
-            values=[KeyValue(key=k, value=v) for k, v in values.items()],
-        )  # fmt: skip
-        array = DiagnosticArray(status=[status])
-        array.header.stamp = stamp
-        array.header.frame_id = self._base_frame
+        array = conversions.diagnostics(level, DIAGNOSTIC_NAME, message, self._base_frame, values, stamp)
         self.diagnostics_publisher.publish(array)
         self.stats.diagnostics += 1
 
