@@ -257,8 +257,9 @@ class SessionWriter:
             self._topics[topic] = _TopicSpec(type_name, text, meta)
             self._register(self._file, topic)
 
-    def write(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int | None = None,
-              sequence: int = 0) -> None:
+    def write(
+        self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int | None = None, sequence: int = 0
+    ) -> None:
         """Append one serialized (CDR) message of a topic added with :meth:`add_topic`."""
         with self._lock:
             self._check_open()
