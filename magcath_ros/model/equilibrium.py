@@ -27,6 +27,7 @@ Two schemes choose the cut:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -93,26 +94,55 @@ def _block_columns(blocks: np.ndarray) -> np.ndarray:
     return blocks.transpose(1, 0, 2).reshape(3, -1)
 
 
-class Equilibrium:
-    """State of the discrete rod at one set of angles, under one set of loads."""
+class Kinematics:
+    """Frames and points of the segments for one set of angles, eq. (21)-(23).
 
-    def __init__(self, theta: np.ndarray, loads: Loads, dz: np.ndarray, stiffness: np.ndarray, scheme: str) -> None:
-        self.theta, self.loads, self.dz, self.scheme = theta, loads, dz, scheme
+    Independent of the loads, so that a warm start under new loads reuses the
+    last equilibrium's.
+    """
+
+    def __init__(self, theta: np.ndarray, dz: np.ndarray, scheme: str) -> None:
+        self.theta = theta
         n = len(theta)
         # One stack for the whole segments and their proximal halves.
         both = SegmentMaps(np.concatenate([theta, 0.5 * theta]))
         rotations, chords = both.rotation(), both.chord_direction()
-        self.maps, E, chord_dir = both, rotations[:n], chords[:n]
-        E_half, chord_half = rotations[n:], chords[n:]
-        # Frames of the segment ends, eq. (21)-(23): R_{k+1} = R_k exp(hat(theta_k)).
-        R = cumulative_product(E)
+        self.maps = both
+        # Frames of the segment ends: R_{k+1} = R_k exp(hat(theta_k)).
+        R = cumulative_product(rotations[:n])
         R_prox = R[:-1]
-        chord = np.einsum("kab,kb->ka", R_prox, chord_dir) * dz[:, None]
+        chord = np.einsum("kab,kb->ka", R_prox, chords[:n]) * dz[:, None]
         p = np.zeros((n + 1, 3))
         np.cumsum(chord, axis=0, out=p[1:])
         self.R_base_node, self.p_base_node = R, p
         # Segment centres (arc midpoints): where Delta W acts, and the midpoint cut.
-        self.p_base_mid = p[:-1] + np.einsum("kab,kb->ka", R_prox, chord_half) * (0.5 * dz)[:, None]
+        self.p_base_mid = p[:-1] + np.einsum("kab,kb->ka", R_prox, chords[n:]) * (0.5 * dz)[:, None]
+        if scheme == "paper":
+            self.x_cut, self.R_cut = p[:-1], R_prox
+            self.p_quarter = None
+        else:
+            self.x_cut, self.R_cut = self.p_base_mid, R_prox @ rotations[n:]
+            self.p_quarter = 0.5 * (self.p_base_mid + p[1:])
+
+
+class Equilibrium:
+    """State of the discrete rod at one set of angles, under one set of loads."""
+
+    def __init__(
+        self,
+        theta: np.ndarray,
+        loads: Loads,
+        dz: np.ndarray,
+        stiffness: np.ndarray,
+        scheme: str,
+        kinematics: Kinematics | None = None,
+    ) -> None:
+        self.theta, self.loads, self.dz, self.scheme = theta, loads, dz, scheme
+        n = len(theta)
+        self.kinematics = kin = kinematics if kinematics is not None else Kinematics(theta, dz, scheme)
+        self.maps, self.R_base_node, self.p_base_node = kin.maps, kin.R_base_node, kin.p_base_node
+        self.p_base_mid, self.x_cut, self.R_cut, self.p_quarter = kin.p_base_mid, kin.x_cut, kin.R_cut, kin.p_quarter
+        R, p = kin.R_base_node, kin.p_base_node
 
         # Loads at nodes: torque (R mu) x B, eq. (4), (12), plus dead couples and forces.
         f = loads.node_force
@@ -127,16 +157,11 @@ class Equilibrium:
         else:
             self.SF = self.SM = np.zeros((n + 1, 3))
 
-        # The cut of each segment, the loads distal of it, and its moment.
+        # The loads distal of each segment's cut, and their moment about it.
         if scheme == "paper":
-            self.x_cut = p[:-1]
-            self.R_cut = R_prox
             self.F_distal = self.NF[1:-1] + self.SF[:-1]
             M_origin = self.NM[1:-1] + self.SM[:-1]
         else:
-            self.R_cut = R_prox @ E_half
-            self.x_cut = self.p_base_mid
-            self.p_quarter = 0.5 * (self.p_base_mid + p[1:])
             self.F_distal = self.NF[1:-1] + self.SF[1:] + 0.5 * W
             M_origin = self.NM[1:-1] + self.SM[1:] + cross(self.p_quarter, 0.5 * W)
         self.m_cut = M_origin - cross(self.x_cut, self.F_distal)  # base frame
@@ -144,11 +169,11 @@ class Equilibrium:
         self.stiffness = stiffness
         self.residual = (theta @ stiffness.T) / dz[:, None] - self.M_cut  # (N, 3) N m
 
-    @property
+    @cached_property
     def residual_norm(self) -> float:
         return float(np.max(np.abs(self.residual))) if self.residual.size else 0.0
 
-    @property
+    @cached_property
     def elastic_scale(self) -> float:
         """Largest elastic moment K theta / dz, N m."""
         return float(np.max(np.abs(self.M_cut))) if self.M_cut.size else 0.0

@@ -20,7 +20,7 @@ import numpy as np
 
 from magcath_ros.model.catheter import Catheter
 from magcath_ros.model.discretisation import layout_loads, node_arc_lengths
-from magcath_ros.model.equilibrium import SCHEMES, Equilibrium, Loads
+from magcath_ros.model.equilibrium import SCHEMES, Equilibrium, Kinematics, Loads
 from magcath_ros.model.jacobian import BandedFactor
 
 # Points on the continuation path short of the full load need only stay on
@@ -63,8 +63,10 @@ class Solution:
     message: str = ""
     stable: bool = True  # det of the Jacobian has the unloaded catheter's sign
     continuation_steps: int = field(default=0, compare=False)
-    # The factorised Jacobian of the last Newton step, reused by warm starts.
+    # The factorised Jacobian of the last Newton step and the frames of the
+    # solution, both reused by warm starts.
     _factor: BandedFactor | None = field(default=None, compare=False, repr=False)
+    _kinematics: Kinematics | None = field(default=None, compare=False, repr=False)
 
     @property
     def tip_position(self) -> np.ndarray:
@@ -196,8 +198,8 @@ class DeflectionModel:
 
     # -- solving --------------------------------------------------------------
 
-    def equilibrium(self, theta: np.ndarray, loads: Loads) -> Equilibrium:
-        return Equilibrium(theta, loads, self.segment_lengths, self.stiffness, self.scheme)
+    def equilibrium(self, theta: np.ndarray, loads: Loads, kinematics: Kinematics | None = None) -> Equilibrium:
+        return Equilibrium(theta, loads, self.segment_lengths, self.stiffness, self.scheme, kinematics)
 
     def loads(self, currents: np.ndarray, field_base: np.ndarray, scale: float = 1.0) -> Loads:
         return Loads.build(self.layout, currents, field_base, scale)
@@ -225,7 +227,7 @@ class DeflectionModel:
             raise ValueError(f"initial has {len(initial.angles)} segments, this model has {n}")
 
         budget = self.max_iterations
-        factor = None
+        factor, kinematics = None, None
         first_step = 1.0
         if initial is None:
             theta0 = np.zeros((n, 3))
@@ -238,12 +240,12 @@ class DeflectionModel:
         else:
             theta0 = initial.angles
             c0, b0 = initial.currents, initial.field
-            factor = initial._factor
+            factor, kinematics = initial._factor, initial._kinematics
 
             def loads_at(lam: float) -> Loads:
                 return self.loads(c0 + lam * (c1 - c0), b0 + lam * (b1 - b0), 1.0)
 
-        run, iterations, steps, message = self._continue(theta0, loads_at, budget, factor, first_step)
+        run, iterations, steps, message = self._continue(theta0, loads_at, budget, factor, first_step, kinematics)
         state = run.state
         stable = self._is_stable(run)
         if run.converged and not stable:
@@ -262,6 +264,7 @@ class DeflectionModel:
             stable=stable,
             continuation_steps=steps,
             _factor=run.factor,
+            _kinematics=state.kinematics,
         )
 
     def solve_many(
@@ -311,6 +314,7 @@ class DeflectionModel:
         budget: int,
         factor: BandedFactor | None,
         first_step: float = 1.0,
+        kinematics: Kinematics | None = None,
     ) -> tuple[_Newton, int, int, str]:
         """Follow the loads from lam = 0 (where ``theta0`` is in equilibrium) to 1.
 
@@ -318,8 +322,9 @@ class DeflectionModel:
         contract without damping) to a stable equilibrium (det J keeps its
         sign), which keeps the path on one branch; the step halves on failure
         and grows on success. The first attempt is the
-        whole way, or ``first_step``. Returns (last Newton run, iterations,
-        steps, message).
+        whole way, or ``first_step``; ``factor`` and ``kinematics`` (of
+        ``theta0``) serve that first attempt. Returns (last Newton run,
+        iterations, steps, message).
         """
         lam, step, used, steps = 0.0, first_step, 0, 0
         theta, previous = theta0, None  # previous: (lam, theta) for the secant predictor
@@ -329,9 +334,11 @@ class DeflectionModel:
             if previous is not None:
                 guess = theta + (theta - previous[1]) * (target - lam) / (lam - previous[0])
             rtol = self.rtol if target >= 1.0 else max(self.rtol, _PATH_RTOL)
-            attempt = self._newton(guess, loads_at(target), min(_STEP_ITERATIONS, budget - used), True, factor, rtol)
+            attempt = self._newton(
+                guess, loads_at(target), min(_STEP_ITERATIONS, budget - used), True, factor, rtol, kinematics
+            )
             used += attempt.iterations
-            factor = None  # the secant predictor beats a chord step from the last Jacobian
+            factor = kinematics = None  # the secant predictor beats a chord step from the last Jacobian
             if attempt.converged and self._is_stable(attempt):
                 steps += 1
                 if target >= 1.0:
@@ -365,6 +372,7 @@ class DeflectionModel:
         strict: bool,
         factor: BandedFactor | None,
         rtol: float,
+        kinematics: Kinematics | None = None,
     ) -> _Newton:
         """Newton's method on the exact Jacobian.
 
@@ -375,10 +383,11 @@ class DeflectionModel:
         at most half the step taken, or too small to matter (``_TINY_TURN``).
         ``strict`` (continuation): a step that fails the test or needs damping
         with a fresh Jacobian fails the run, so the path never jumps to another
-        branch. Otherwise a step is damped until the residual falls. Returns
-        the last factorisation, for the next warm start.
+        branch. Otherwise a step is damped until the residual falls.
+        ``kinematics`` are those of ``theta`` if known. Returns the last
+        factorisation, for the next warm start.
         """
-        state = self.equilibrium(theta, loads)
+        state = self.equilibrium(theta, loads, kinematics)
         scale = max(loads.moment_scale(self.catheter.tube.length), state.elastic_scale, 1e-300)
         fresh, iteration, kept = False, 0, factor
         while True:
