@@ -12,6 +12,7 @@ that ramping the currents up from zero reaches.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -32,6 +33,9 @@ _FIRST_TURN = 1.0
 # A Newton step whose angles sum to less than this (rad) is exempt from the
 # contraction test.
 _TINY_TURN = 0.02
+# The kick (rad, largest segment angle) along the unstable mode that takes
+# the catheter off an unstable straight equilibrium.
+_KICK = 1e-3
 # Newton iterations allowed for one continuation step before it is halved.
 _STEP_ITERATIONS = 10
 
@@ -226,30 +230,27 @@ class DeflectionModel:
         if initial is not None and initial.angles.shape != (n, 3):
             raise ValueError(f"initial has {len(initial.angles)} segments, this model has {n}")
 
-        budget = self.max_iterations
-        factor, kinematics = None, None
-        first_step = 1.0
         if initial is None:
-            theta0 = np.zeros((n, 3))
-
-            def loads_at(lam: float) -> Loads:
-                return self.loads(lam * c1, b1, lam)
-
-            first_step, factor = self._first_step(loads_at(1.0))
-
+            run, iterations, steps, message = self._solve_from_rest(c1, b1, self.max_iterations)
         else:
-            theta0 = initial.angles
-            c0, b0 = initial.currents, initial.field
-            factor, kinematics = initial._factor, initial._kinematics
-
-            def loads_at(lam: float) -> Loads:
-                return self.loads(c0 + lam * (c1 - c0), b0 + lam * (b1 - b0), 1.0)
-
-        run, iterations, steps, message = self._continue(theta0, loads_at, budget, factor, first_step, kinematics)
-        state = run.state
+            run, iterations, steps, message = self._solve_from(initial, c1, b1)
+            if not run.converged and iterations < self.max_iterations:
+                # The path from the initial state folds: the catheter snaps, to
+                # what ramping the currents up from rest reaches.
+                cold, more, steps, _ = self._solve_from_rest(c1, b1, self.max_iterations - iterations)
+                iterations += more
+                if cold.converged:
+                    run = cold
+                    message = "the load path from the initial state folds (the catheter snaps): solved from rest"
         stable = self._is_stable(run)
+        if run.converged and stable and self._may_buckle_straight(run.state):
+            run, stable, buckled = self._leave_unstable_straight(run, self.max_iterations - iterations)
+            if buckled:
+                iterations += run.iterations
+                message = "buckled from the straight equilibrium, which is unstable under these loads"
         if run.converged and not stable:
             message = "converged to an unstable equilibrium (past a fold or bifurcation of the load path)"
+        state = run.state
         return Solution(
             positions=state.p_base_node,
             rotations=state.R_base_node,
@@ -266,6 +267,60 @@ class DeflectionModel:
             _factor=run.factor,
             _kinematics=state.kinematics,
         )
+
+    def _solve_from_rest(self, c1: np.ndarray, b1: np.ndarray, budget: int) -> tuple[_Newton, int, int, str]:
+        """Continuation from the unloaded straight catheter to ``c1`` in ``b1``."""
+
+        def loads_at(lam: float) -> Loads:
+            return self.loads(lam * c1, b1, lam)
+
+        first_step, factor = self._first_step(loads_at(1.0))
+        return self._continue(np.zeros((self.segments, 3)), loads_at, budget, factor, first_step)
+
+    def _solve_from(self, initial: Solution, c1: np.ndarray, b1: np.ndarray) -> tuple[_Newton, int, int, str]:
+        """Continuation from ``initial``'s equilibrium and loads to ``c1`` in ``b1``."""
+        c0, b0 = initial.currents, initial.field
+
+        def loads_at(lam: float) -> Loads:
+            return self.loads(c0 + lam * (c1 - c0), b0 + lam * (b1 - b0), 1.0)
+
+        # Half the budget: the rest is for the solve from rest if this path folds.
+        budget = max(1, self.max_iterations // 2)
+        return self._continue(initial.angles, loads_at, budget, initial._factor, 1.0, initial._kinematics)
+
+    def _may_buckle_straight(self, state: Equilibrium) -> bool:
+        """Whether ``state`` is (nearly) straight under loads that could make
+        that unstable: a coil moment against the field, or a compressive force.
+
+        There the load path stays straight by symmetry and instabilities come
+        in pairs (both bending planes at once), which the determinant's sign
+        does not see; :meth:`_leave_unstable_straight` then checks the
+        eigenvalues.
+        """
+        if np.abs(state.theta).sum() > _TINY_TURN:
+            return False
+        loads = state.loads
+        anti_aligned = np.einsum("ka,a->k", state.a_base, loads.field) < 0.0
+        compressed = np.einsum("ka,ka->k", state.F_distal, state.R_cut[:, :, 2]) < 0.0
+        return bool(anti_aligned.any() or compressed.any())
+
+    def _leave_unstable_straight(self, run: _Newton, budget: int) -> tuple[_Newton, bool, bool]:
+        """(run, stable, buckled): if the straight equilibrium of ``run`` has an
+        eigenvalue of negative real part, the real catheter leaves it (buckles,
+        or a coil flips) at the least imperfection: kick it along that mode and
+        follow its motion (:meth:`_relax`) to a stable equilibrium. The
+        returned run is the new one when ``buckled``."""
+        state = run.state
+        eigenvalues, vectors = np.linalg.eig(state.jacobian().dense())
+        worst = int(np.argmin(eigenvalues.real))
+        if eigenvalues.real[worst] >= 0.0:
+            return run, True, False
+        mode = vectors[:, worst].real.reshape(-1, 3)
+        kick = _KICK * mode / max(float(np.abs(mode).max()), 1e-300)
+        relaxed = self._relax(state.theta + kick, state.loads, budget)
+        if relaxed.converged and self._is_stable(relaxed) and np.abs(relaxed.state.theta).sum() > _TINY_TURN:
+            return relaxed, True, True
+        return run, False, False
 
     def solve_many(
         self,
@@ -351,8 +406,8 @@ class DeflectionModel:
             if used >= budget or step < 1e-4:
                 break
         # The path folds or bifurcates (the catheter would snap) or the budget ran
-        # out: a damped Newton from the last equilibrium on the path, at full load.
-        final = self._newton(theta, loads_at(1.0), max(1, budget - used), False, factor, self.rtol)
+        # out: relax from the last equilibrium on the path, at full load.
+        final = self._relax(theta, loads_at(1.0), max(1, budget - used))
         used += final.iterations
         if final.converged:
             return final, used, steps, ""
@@ -363,6 +418,41 @@ class DeflectionModel:
             steps,
             (f"{why}: reached load fraction {lam:.4g}; residual {final.state.residual_norm:.3g} N m"),
         )
+
+    def _relax(self, theta: np.ndarray, loads: Loads, max_iterations: int) -> _Newton:
+        """Pseudo-transient continuation: implicit Euler steps of the flow
+        ``(K/dz) d(theta)/dt = -residual``, with a time step that follows the
+        residual (switched evolution relaxation: it shrinks while the residual
+        grows, grows as it falls) and ends in Newton's method. Unlike plain
+        Newton it follows the catheter's own motion, so after a fold or off an
+        unstable equilibrium it settles on a stable equilibrium.
+        """
+        with np.errstate(over="ignore", invalid="ignore"):  # a diverging step is caught as non-finite
+            return self._relax_steps(theta, loads, max_iterations)
+
+    def _relax_steps(self, theta: np.ndarray, loads: Loads, max_iterations: int) -> _Newton:
+        state = self.equilibrium(theta, loads)
+        scale = max(loads.moment_scale(self.catheter.tube.length), state.elastic_scale, 1e-300)
+        mass = self.stiffness[None, :, :] / self.segment_lengths[:, None, None]
+        blocks = state.jacobian()
+        # 1 / time step, in units of the elastic stiffness: start well above the
+        # load stiffness, so that the first steps are small steps of the flow.
+        sigma = 10.0 * max(1.0, float(np.abs(blocks.D).max() / np.abs(mass).max()))
+        iteration, factor = 0, None
+        while iteration < max_iterations:
+            if state.residual_norm <= self.rtol * max(scale, state.elastic_scale):
+                return _Newton(state, True, iteration, factor)
+            factor = dataclasses.replace(blocks, D=blocks.D + sigma * mass).factor()
+            trial = self.equilibrium(state.theta + factor.solve(-state.residual.reshape(-1)).reshape(-1, 3), loads)
+            iteration += 1
+            if not np.isfinite(trial.residual_norm):
+                sigma *= 4.0
+                continue
+            ratio = trial.residual_norm / max(state.residual_norm, 1e-300)
+            sigma = 0.0 if sigma < 1e-8 else sigma * min(max(ratio, 0.2), 1.0)
+            state = trial
+            blocks = state.jacobian()
+        return _Newton(state, False, iteration, factor)
 
     def _newton(
         self,
