@@ -30,7 +30,8 @@ setup(
     extras_require={
         "ros": ROS_WHEELS,
         "test": [*ROS_WHEELS, "pytest", "hypothesis", "rosbags", "mcap-ros2-support", "ruff"],
-        "bench": [*ROS_WHEELS, "pyelastica", "openseespy"],
+        # The peer solvers of bench/peers.py, installed into an environment of their own.
+        "bench": ["pyelastica", "openseespy"],
     },
     zip_safe=True,
     maintainer="magcath_ros maintainers",
