@@ -22,7 +22,6 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -41,19 +40,11 @@ from magcath_ros.model import DeflectionModel, load_catheter
 from magcath_ros.nodes import conversions
 from magcath_ros.nodes.common import state_qos
 from magcath_ros.nodes.model_node import ModelNode
+from magcath_ros.nodes.process import spin_until
 from magcath_ros.resources import default_catheter_path
 
 ROOT = Path(__file__).resolve().parents[1]
 FIELD = (-3.0, 0.0, 0.0)
-
-
-def spin_until(executor: Any, predicate: Callable[[], bool], timeout: float = 30.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        executor.spin_once(timeout_sec=0.005)
-    return True
 
 
 def percentiles(values: list[float]) -> tuple[float, float]:
@@ -96,7 +87,7 @@ class Probe:
     def wait_matched(self) -> None:
         ok = spin_until(self.executor, lambda: self.currents.get_subscription_count() > 0
                         and self.field.get_subscription_count() > 0
-                        and self.node.count_publishers("catheter/path") > 0)  # fmt: skip
+                        and self.node.count_publishers("catheter/path") > 0, 30.0)  # fmt: skip
         if not ok:
             raise RuntimeError("the model node was not discovered")
 
@@ -127,7 +118,7 @@ def measure_latency(probe: Probe, samples: int, warmup: int = 20) -> list[float]
     out = []
     for i in range(warmup + samples):
         seq = probe.send_current(current_at(i))
-        if not spin_until(probe.executor, lambda seq=seq: probe.answered(seq), 10.0):
+        if not spin_until(probe.executor, lambda seq=seq: probe.answered(seq), 10.0, step=0.005):
             raise RuntimeError(f"no Path for input {seq}")
         if i >= warmup:
             out.append(probe.latencies[-1][1])
@@ -150,7 +141,7 @@ def measure_rate(probe: Probe, rate: float, duration: float, offset: int) -> dic
     thread = threading.Thread(target=publish)
     thread.start()
     spin_until(probe.executor, lambda: not thread.is_alive() and sequences
-               and probe.answered(sequences[-1]), duration + 10.0)  # fmt: skip
+               and probe.answered(sequences[-1]), duration + 10.0, step=0.005)  # fmt: skip
     thread.join()
     lat = [v for _, v in sorted(probe.latencies)]
     quarter = max(len(lat) // 4, 1)
@@ -227,7 +218,8 @@ class Rig:
         spin_until(self.executor, lambda: self.currents.get_subscription_count() > 0
                    and self.field.get_subscription_count() > 0
                    and self.node.tip_publisher.get_subscription_count() > 0
-                   and (not path_subscriber or self.node.path_publisher.get_subscription_count() > 0))  # fmt: skip
+                   and (not path_subscriber or self.node.path_publisher.get_subscription_count() > 0),
+                   30.0)  # fmt: skip
 
     def run(self, messages: list[Any], burst: bool = False) -> float:
         """Publish ``messages`` (one at a time, or all at once) and wait for all processed; wall s."""
@@ -241,8 +233,8 @@ class Rig:
                 before = self.node.stats.inputs
                 (self.currents if isinstance(msg, JointState) else self.field).publish(msg)
                 spin_until(self.executor, lambda before=before: self.node.stats.inputs > before
-                           and not self.node.pending, 10.0)  # fmt: skip
-        spin_until(self.executor, lambda: self.node.stats.inputs >= target and not self.node.pending, 10.0)
+                           and not self.node.pending, 10.0, step=0.005)  # fmt: skip
+        spin_until(self.executor, lambda: self.node.stats.inputs >= target and not self.node.pending, 10.0, step=0.005)
         return time.perf_counter() - start
 
     def close(self) -> None:

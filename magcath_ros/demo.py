@@ -20,7 +20,7 @@ import argparse
 import os
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -57,16 +57,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 # --------------------------------------------------------------------------- running the nodes
 
 
-def spin_until(executor: Any, predicate: Callable[[], bool], timeout: float) -> bool:
-    """Spin ``executor`` until ``predicate()`` holds (True) or ``timeout`` s pass (False)."""
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        executor.spin_once(timeout_sec=0.01)
-    return True
-
-
 @dataclass
 class RunResult:
     """What the nodes did, by their own counters."""
@@ -98,6 +88,7 @@ def run_nodes(session: Path, output: Path, rate: float, ros_args: Sequence[str],
     from rclpy.parameter import Parameter
 
     from magcath_ros.nodes.model_node import ModelNode
+    from magcath_ros.nodes.process import spin_until
     from magcath_ros.nodes.recorder import Recorder
     from magcath_ros.nodes.replay import Replay
 

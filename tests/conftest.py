@@ -36,7 +36,6 @@ import os
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "OFF"
 
-import time
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -46,19 +45,7 @@ from rclpy.context import Context
 from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.node import Node
 
-
-def spin_until(executor: Executor, predicate: Callable[[], bool], timeout: float = 5.0) -> bool:
-    """Spin ``executor`` until ``predicate()`` holds (``True``) or ``timeout`` s pass (``False``).
-
-    Each turn runs at most one ready callback and waits at most 10 ms for one, so a
-    condition is seen within about 10 ms of becoming true.
-    """
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        executor.spin_once(timeout_sec=0.01)
-    return True
+from magcath_ros.nodes.process import spin_until
 
 
 @pytest.fixture

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from collections.abc import Callable
 
 import rclpy
@@ -11,6 +12,20 @@ from rclpy.context import Context
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+
+
+def spin_until(executor: Executor, predicate: Callable[[], bool], timeout: float = 5.0, step: float = 0.01) -> bool:
+    """Spin ``executor`` until ``predicate()`` holds (``True``) or ``timeout`` s pass (``False``).
+
+    Each turn runs at most one ready callback and waits at most ``step`` s for one,
+    so a condition is seen within about ``step`` of becoming true. Never a fixed sleep.
+    """
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        executor.spin_once(timeout_sec=step)
+    return True
 
 
 def run_node(
