@@ -239,3 +239,17 @@ def test_non_converging_solve_reports_error_and_keeps_last_shape(executor, make_
     assert rig.wait(lambda: late)
     assert late[-1].header.stamp.sec == 1
     np.testing.assert_allclose(conversions.pose_arrays(late[-1])[0][0], [0.0, 0.0, 0.158], atol=1e-12)
+
+
+def test_an_unstable_equilibrium_is_published_with_a_warning(rig: Rig, model: DeflectionModel) -> None:
+    """A distal axial coil anti-aligned with a field along the catheter, tilted by 1e-6
+    rad: the core returns the nearly straight equilibrium, flagged unstable (a known
+    limitation, README); the node publishes it with a WARN saying so."""
+    field = (1.8e-6, -2.4e-6, -3.0)
+    expected = model.solve({"distal_axial": 0.2}, field)
+    assert not expected.stable  # a documented limitation of the core (README, known failure modes)
+    rig.send(field_msg(1, field), currents_msg(2, distal_axial=0.2))
+    assert rig.wait(lambda: any("unstable" in d.message for d in rig.diagnostics)), rig.diagnostics
+    status = next(d for d in rig.diagnostics if "unstable" in d.message)
+    assert status.level == DiagnosticStatus.WARN
+    assert values(status)["converged"] == "True"

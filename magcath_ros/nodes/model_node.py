@@ -12,7 +12,8 @@ Publishes (stamped with the newest input that produced them, frame = base frame)
     orientation the segment frame. Built only while it has subscribers.
     ``catheter/tip`` (geometry_msgs/PoseStamped): the tip pose, always.
     ``diagnostics`` (diagnostic_msgs/DiagnosticArray): converged, iterations, residual,
-    solve time, input age, rejected inputs; ERROR with the reason when a solve fails.
+    solve time, input age, rejected inputs; ERROR with the reason when a solve fails,
+    WARN when the equilibrium found is unstable (``Solution.stable``).
 
 Work skipping: input callbacks only store the input and mark it pending (a guard
 condition); the solve runs after them in the same executor, first taking every
@@ -268,7 +269,10 @@ class ModelNode(Node):
         self._good_stamp = stamp
         self._publish_shape(attempt, stamp)
         message = "unchanged input: last shape reused" if reused else "converged"
-        self._publish_diagnostics(DiagnosticStatus.OK, message, stamp, reused)
+        level = DiagnosticStatus.OK
+        if not attempt.stable:  # an equilibrium, but one the real catheter would leave
+            level, message = DiagnosticStatus.WARN, f"{message}, but {attempt.message}"
+        self._publish_diagnostics(level, message, stamp, reused)
 
     def _publish_shape(self, solution: Solution, stamp: Time) -> None:
         frame = self._base_frame
