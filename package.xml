@@ -8,6 +8,8 @@
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
@@ -24,6 +26,8 @@
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
+  <!-- The tests also read MCAP files with the `rosbags` and `mcap-ros2-support`
+       Python packages (PyPI, no rosdep keys): pip install them for colcon test. -->
 
   <export>
     <build_type>ament_python</build_type>
