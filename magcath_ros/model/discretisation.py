@@ -55,7 +55,6 @@ class LoadLayout:
     segment_weight: np.ndarray  # (N, 3) N, the lumped Delta W of each segment, base frame
     tip_force: np.ndarray  # (3,) N, base frame
     tip_moment: np.ndarray  # (3,) N m, base frame
-    has_magnetic: bool
     has_distributed: bool
 
 
@@ -89,6 +88,5 @@ def layout_loads(catheter: Catheter, arc_lengths: np.ndarray) -> LoadLayout:
         segment_weight=segment_weight,
         tip_force=np.asarray(catheter.tip_force, dtype=float),
         tip_moment=np.asarray(catheter.tip_moment, dtype=float),
-        has_magnetic=bool(np.any(moment)),
         has_distributed=bool(np.any(segment_weight)),
     )

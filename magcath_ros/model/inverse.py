@@ -64,8 +64,6 @@ from scipy.optimize import lsq_linear
 from magcath_ros.model.so3 import hat
 from magcath_ros.model.solver import CurrentsLike, DeflectionModel, Solution
 
-STATUSES = ("reached", "closest", "failed")
-
 # The regularisation weights tried, m/A: each stage cuts mu when the iteration stalls.
 # A solve stops as out of reach when the tip error fell by less than this
 # fraction in the last _STALL_ITERATIONS iterations.
