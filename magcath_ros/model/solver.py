@@ -220,8 +220,14 @@ class DeflectionModel:
         ``initial`` warm-starts from an earlier solution of this model: a direct
         Newton solve from its angles, and if that does not converge cleanly,
         continuation from its loads to the new ones. Without it, continuation
-        from the unloaded straight catheter. Never raises for valid input:
-        a failure is ``converged=False`` with the best iterate.
+        from the unloaded straight catheter. Where a load path folds, the
+        catheter snaps: the solver relaxes along its motion (:meth:`_relax`),
+        and a folded warm path is solved again from rest. A straight
+        equilibrium that the loads make unstable is left along its unstable
+        mode (:meth:`_leave_unstable_straight`); an unstable equilibrium that
+        remains is returned with ``stable=False``. Never raises for valid
+        input: a failure is ``converged=False`` with the best iterate and a
+        message.
         """
         start = time.perf_counter()
         c1 = self.currents_vector(currents, enforce_limits)
