@@ -29,9 +29,10 @@ from scipy.linalg import lapack
 
 
 @lru_cache(maxsize=32)
-def _pattern(n: int) -> tuple[np.ndarray, np.ndarray, int, int]:
-    """Row and column of every stored entry, in the order :meth:`JacobianBlocks.values`
-    lists them, and the band widths (kl, ku), for N = ``n`` segments.
+def _pattern(n: int) -> tuple[np.ndarray, int, int]:
+    """Where every stored entry goes in LAPACK's band storage (a flat index, in the
+    order :class:`BandedFactor` lists the values) and the band widths (kl, ku),
+    for N = ``n`` segments.
 
     Unknowns and equations of segment k sit at 9k + (0..2: x, 3..5: u, 6..8: v).
     """
@@ -63,7 +64,9 @@ def _pattern(n: int) -> tuple[np.ndarray, np.ndarray, int, int]:
     row, col = np.concatenate(rows), np.concatenate(cols)
     kl = int(np.max(row - col))
     ku = int(np.max(col - row))
-    return row, col, kl, ku
+    # Flat index of each entry in LAPACK's band storage ab[kl + ku + row - col, col].
+    flat = (kl + ku + row - col) * (9 * n) + col
+    return flat, kl, ku
 
 
 @dataclass(frozen=True)
@@ -102,10 +105,10 @@ class BandedFactor:
     def __init__(self, blocks: JacobianBlocks) -> None:
         n = blocks.segments
         self.blocks = blocks
-        row, col, kl, ku = _pattern(n)
+        flat, kl, ku = _pattern(n)
         # The auxiliary equations are scaled to the size of the elastic blocks,
         # so that partial pivoting compares like with like.
-        s = float(np.mean(np.abs(blocks.D[:, [0, 1, 2], [0, 1, 2]]))) or 1.0
+        s = float(np.abs(blocks.D.diagonal(axis1=1, axis2=2)).mean()) or 1.0
         eye = np.full((n, 3), s)
         values = np.concatenate(
             [
@@ -121,10 +124,10 @@ class BandedFactor:
             ]
         )
         ab = np.zeros((2 * kl + ku + 1, 9 * n))
-        ab[kl + ku + row - col, col] = values
+        ab.reshape(-1)[flat] = values
         self.kl, self.ku = kl, ku
         self.lu, self.piv, info = lapack.dgbtrf(ab, kl, ku, overwrite_ab=True)
-        finite = bool(np.all(np.isfinite(self.lu)))
+        finite = bool(np.all(np.isfinite(self.lu[kl + ku])))  # U's diagonal: a NaN entry spreads into the later pivots
         self.singular = info != 0 or not finite
 
     def determinant_sign(self) -> int:
