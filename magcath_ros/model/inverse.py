@@ -62,7 +62,7 @@ import numpy as np
 from scipy.optimize import lsq_linear
 
 from magcath_ros.model.so3 import hat
-from magcath_ros.model.solver import CurrentsLike, DeflectionModel, Solution
+from magcath_ros.model.solver import CurrentsLike, DeflectionModel, Solution, finite_vector3
 
 # The regularisation weights tried, m/A: each stage cuts mu when the iteration stalls.
 # A solve stops as out of reach when the tip error fell by less than this
@@ -282,23 +282,11 @@ class InverseSolver:
 
     # -- input checks ----------------------------------------------------------
 
-    @staticmethod
-    def _vector3(value: Sequence[float] | np.ndarray, what: str) -> np.ndarray:
-        try:
-            v = np.asarray(value, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"{what} must be 3 numbers, got {value!r}") from None
-        if v.shape != (3,):
-            raise ValueError(f"{what} must have shape (3,), got shape {v.shape}")
-        if not np.all(np.isfinite(v)):
-            raise ValueError(f"{what} must be finite, got {v.tolist()}")
-        return v
-
     def check_target(
         self, target_position: Sequence[float] | np.ndarray, target_direction: Sequence[float] | np.ndarray | None
     ) -> tuple[np.ndarray, np.ndarray | None]:
         """The target (m, base frame) and unit direction, or ``ValueError`` naming the problem."""
-        p = self._vector3(target_position, "target_position")
+        p = finite_vector3(target_position, "target_position")
         if p[2] <= 0.0:
             raise ValueError(
                 f"target_position {p.tolist()} is at or behind the clamp (z = {p[2]:.6g} m <= 0); "
@@ -306,7 +294,7 @@ class InverseSolver:
             )
         if target_direction is None:
             return p, None
-        d = self._vector3(target_direction, "target_direction")
+        d = finite_vector3(target_direction, "target_direction")
         norm = float(np.linalg.norm(d))
         if norm < 1e-9:
             raise ValueError(f"target_direction must be a non-zero vector, got {d.tolist()}")

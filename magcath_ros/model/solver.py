@@ -193,12 +193,7 @@ class DeflectionModel:
     @staticmethod
     def field_vector(field_base: Sequence[float] | np.ndarray) -> np.ndarray:
         """The field (T, base frame) as a finite 3-vector, or ``ValueError``."""
-        b = np.asarray(field_base, dtype=float).reshape(-1)
-        if b.shape != (3,):
-            raise ValueError(f"field must have 3 components (T, base frame), got {b.shape[0]}")
-        if not np.all(np.isfinite(b)):
-            raise ValueError(f"field must be finite, got {b.tolist()}")
-        return b
+        return finite_vector3(np.asarray(field_base, dtype=float).reshape(-1), "field")
 
     # -- solving --------------------------------------------------------------
 
@@ -536,6 +531,19 @@ class DeflectionModel:
         state = self.state_of(solution)
         dtheta = -state.jacobian().factor().solve(state.current_sensitivity(self.layout.node_moment_per_ampere))
         return state.tip_sensitivity() @ dtheta
+
+
+def finite_vector3(value: Sequence[float] | np.ndarray, what: str) -> np.ndarray:
+    """``value`` as a finite 3-vector, or a ``ValueError`` naming ``what``."""
+    try:
+        v = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be 3 numbers, got {value!r}") from None
+    if v.shape != (3,):
+        raise ValueError(f"{what} must have 3 components (shape (3,)), got shape {v.shape}")
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"{what} must be finite, got {v.tolist()}")
+    return v
 
 
 def _finite_float(value: object, what: str) -> float:
