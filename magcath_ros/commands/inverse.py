@@ -13,40 +13,24 @@ import sys
 
 import numpy as np
 
+from magcath_ros.commands.solve import add_model_arguments, vector3
 from magcath_ros.model import DeflectionModel, InverseSolver, load_catheter
 
 
-def _vector(text: str, what: str) -> np.ndarray:
-    try:
-        values = [float(part) for part in text.split(",")]
-    except ValueError:
-        raise ValueError(f"{what} must be three comma-separated numbers, got {text!r}") from None
-    if len(values) != 3:
-        raise ValueError(f"{what} must have 3 components x,y,z, got {len(values)} in {text!r}")
-    v = np.array(values)
-    if not np.all(np.isfinite(v)):
-        raise ValueError(f"{what} must be finite, got {text!r}")
-    return v
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", default="msg_config/prototype.yaml", help="catheter YAML")
-    parser.add_argument("--target", required=True, help="target tip x,y,z (m, base frame)")
-    parser.add_argument("--direction", help="target tip axis x,y,z (base frame; normalised)")
-    parser.add_argument("--field", default="-3,0,0", help="magnetic field x,y,z (T, base frame)")
-    parser.add_argument("--segments", type=int, default=27, help="segments N of the model")
+    add_model_arguments(parser)
+    parser.add_argument("--target", type=vector3, required=True, help="target tip x,y,z (m, base frame)")
+    parser.add_argument("--direction", type=vector3, help="target tip axis x,y,z (base frame; normalised)")
+    parser.add_argument("--field", type=vector3, default=(-3.0, 0.0, 0.0), help="field x,y,z in T (default -3,0,0)")
     parser.add_argument("--tolerance", type=float, default=1e-5, help="position tolerance (m)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
 
 
 def run(args: argparse.Namespace, ros_args: list[str]) -> int:
     try:
-        target = _vector(args.target, "--target")
-        direction = None if args.direction is None else _vector(args.direction, "--direction")
-        field = _vector(args.field, "--field")
-        model = DeflectionModel(load_catheter(args.config), segments=args.segments)
+        model = DeflectionModel(load_catheter(args.config), segments=args.segments, scheme=args.scheme)
         inverse = InverseSolver(model, tolerance=args.tolerance)
-        result = inverse.solve(target, field, target_direction=direction)
+        result = inverse.solve(args.target, args.field, target_direction=args.direction)
     except (ValueError, OSError) as exc:
         print(f"magcath inverse: error: {exc}", file=sys.stderr)
         return 2
