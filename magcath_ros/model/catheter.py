@@ -10,6 +10,7 @@ every error is a ``ValueError`` that names the file and the field.
 
 from __future__ import annotations
 
+import itertools
 import math
 import re
 from collections.abc import Mapping
@@ -84,12 +85,37 @@ class Coil:
 
 @dataclass(frozen=True)
 class CoilSet:
-    """Coils wound at one place: their torque and the set's weight act there."""
+    """Coils wound on one section of the tube.
+
+    The section ends at ``position`` (its distal end, m of arc length from the
+    clamp) and reaches ``length`` towards the clamp. With ``length == 0`` (the
+    default) the set is a point, as in the paper: its torque and weight act at
+    ``position``. With ``length > 0`` (beyond the paper) its torque and weight
+    are spread uniformly along the section, and the windings make the section
+    ``stiffness_factor`` times as stiff in bending and torsion as the bare tube.
+    """
 
     name: str
-    position: float  # m of arc length from the clamp
+    position: float  # m of arc length from the clamp, the section's distal end
     mass: float  # kg
     coils: tuple[Coil, ...]
+    length: float = 0.0  # m, along the tube towards the clamp
+    stiffness_factor: float = 1.0  # 1, relative to the bare tube
+
+    @property
+    def start(self) -> float:
+        """Arc length of the section's proximal end, m."""
+        return self.position - self.length
+
+
+@dataclass(frozen=True)
+class CurvaturePiece:
+    """The unloaded catheter's curvature on ``[start, end]`` of arc length (m):
+    kappa_x, kappa_y (bending) and the twist, 1/m, in the local frame."""
+
+    start: float  # m
+    end: float  # m
+    curvature: tuple[float, float, float]  # 1/m
 
 
 @dataclass(frozen=True)
@@ -102,6 +128,7 @@ class Catheter:
     coil_sets: tuple[CoilSet, ...]
     tip_force: tuple[float, float, float] = (0.0, 0.0, 0.0)  # N, base frame
     tip_moment: tuple[float, float, float] = (0.0, 0.0, 0.0)  # N m, base frame
+    rest_curvature: tuple[CurvaturePiece, ...] = ()  # straight where no piece covers
     source: str = field(default="<memory>", compare=False)
 
     @property
@@ -125,7 +152,10 @@ _SECTIONS = {
     "catheter": {"length", "outer_diameter", "inner_diameter", "youngs_modulus", "poisson_ratio", "density"},
     "environment": {"fluid_density", "gravity"},
 }
+_OPTIONAL = {"catheter": frozenset({"rest_curvature"}), "environment": frozenset()}
 _COIL_SET_KEYS = {"name", "position", "mass", "coils"}
+_COIL_SET_OPTIONAL = frozenset({"length", "stiffness_factor"})
+_PIECE_KEYS = {"from", "to", "curvature"}
 _COIL_KEYS = {"name", "turns", "area", "axis", "max_current"}
 _LOAD_KEYS = {"tip_force", "tip_moment"}
 
@@ -178,7 +208,7 @@ def catheter_from_dict(data: Any, source: str = "<memory>") -> Catheter:
     check = _Checker(source)
     check.keys("top level", data, {"catheter", "environment", "coil_sets"}, frozenset({"external_loads"}))
     for section, required in _SECTIONS.items():
-        check.keys(section, data[section], required)
+        check.keys(section, data[section], required, _OPTIONAL[section])
     c = data["catheter"]
     tube = Tube(
         length=check.number("catheter.length", c["length"], positive=True),
@@ -208,12 +238,22 @@ def catheter_from_dict(data: Any, source: str = "<memory>") -> Catheter:
     seen: set[str] = set()
     for i, s in enumerate(sets_data):
         where = f"coil_sets[{i}]"
-        check.keys(where, s, _COIL_SET_KEYS)
+        check.keys(where, s, _COIL_SET_KEYS, _COIL_SET_OPTIONAL)
         set_name = check.name(f"{where}.name", s["name"])
         position = check.number(f"{where}.position", s["position"])
         if not 0.0 <= position <= tube.length:
             raise check.fail(f"{where}.position", f"must lie in [0, length={tube.length}], got {position}")
         mass = check.number(f"{where}.mass", s["mass"], non_negative=True)
+        section_length = check.number(f"{where}.length", s.get("length", 0.0), non_negative=True)
+        if section_length > position:
+            raise check.fail(
+                f"{where}.length",
+                f"the section [{position - section_length:.6g}, {position:.6g}] m reaches past the clamp "
+                f"(length {section_length} > position {position})",
+            )
+        stiffness_factor = check.number(f"{where}.stiffness_factor", s.get("stiffness_factor", 1.0), positive=True)
+        if section_length == 0.0 and stiffness_factor != 1.0:
+            raise check.fail(f"{where}.stiffness_factor", "applies to a section: give the set a length > 0")
         if not isinstance(s["coils"], list):
             raise check.fail(f"{where}.coils", "expected a list of coils")
         coils: list[Coil] = []
@@ -238,7 +278,17 @@ def catheter_from_dict(data: Any, source: str = "<memory>") -> Catheter:
                     max_current=check.number(f"{cw}.max_current", k["max_current"], positive=True),
                 )
             )
-        coil_sets.append(CoilSet(name=set_name, position=position, mass=mass, coils=tuple(coils)))
+        coil_sets.append(
+            CoilSet(
+                name=set_name,
+                position=position,
+                mass=mass,
+                coils=tuple(coils),
+                length=section_length,
+                stiffness_factor=stiffness_factor,
+            )
+        )
+    _check_sections_apart(check, coil_sets)
 
     loads = data.get("external_loads") or {}
     check.keys("external_loads", loads, set(), frozenset(_LOAD_KEYS))
@@ -250,8 +300,48 @@ def catheter_from_dict(data: Any, source: str = "<memory>") -> Catheter:
         coil_sets=tuple(coil_sets),
         tip_force=check.vector("external_loads.tip_force", loads.get("tip_force", zero)),
         tip_moment=check.vector("external_loads.tip_moment", loads.get("tip_moment", zero)),
+        rest_curvature=_rest_curvature(check, c.get("rest_curvature"), tube.length),
         source=source,
     )
+
+
+def _check_sections_apart(check: _Checker, coil_sets: list[CoilSet]) -> None:
+    """Coil sections may touch but not overlap, nor hold another set inside them."""
+    order = sorted(range(len(coil_sets)), key=lambda i: coil_sets[i].position)
+    for a, b in itertools.pairwise(order):
+        first, second = coil_sets[a], coil_sets[b]
+        if second.start < first.position - 1e-12:
+            raise check.fail(
+                f"coil_sets[{b}].length",
+                f"section {second.name!r} [{second.start:.6g}, {second.position:.6g}] m overlaps "
+                f"coil set {first.name!r}, which ends at {first.position:.6g} m",
+            )
+
+
+def _rest_curvature(check: _Checker, data: Any, length: float) -> tuple[CurvaturePiece, ...]:
+    """``catheter.rest_curvature``: absent (straight), 3 numbers (uniform), or a list of
+    ``{from, to, curvature}`` pieces that lie in [0, length] and do not overlap."""
+    where = "catheter.rest_curvature"
+    if data is None:
+        return ()
+    if isinstance(data, list) and len(data) == 3 and not any(isinstance(v, Mapping) for v in data):
+        return (CurvaturePiece(0.0, length, check.vector(where, data)),)
+    if not isinstance(data, list):
+        raise check.fail(where, f"expected 3 numbers (uniform, 1/m) or a list of pieces, got {data!r}")
+    pieces: list[CurvaturePiece] = []
+    for i, piece in enumerate(data):
+        pw = f"{where}[{i}]"
+        check.keys(pw, piece, _PIECE_KEYS)
+        start = check.number(f"{pw}.from", piece["from"])
+        end = check.number(f"{pw}.to", piece["to"])
+        if not 0.0 <= start < end <= length:
+            raise check.fail(pw, f"must satisfy 0 <= from < to <= length={length}, got from={start}, to={end}")
+        pieces.append(CurvaturePiece(start, end, check.vector(f"{pw}.curvature", piece["curvature"])))
+    pieces.sort(key=lambda p: p.start)
+    for a, b in itertools.pairwise(pieces):
+        if b.start < a.end:
+            raise check.fail(where, f"pieces [{a.start}, {a.end}] and [{b.start}, {b.end}] m overlap")
+    return tuple(pieces)
 
 
 class YamlLoader(yaml.SafeLoader):
@@ -294,6 +384,15 @@ def catheter_to_dict(catheter: Catheter) -> dict[str, Any]:
             "youngs_modulus": t.youngs_modulus,
             "poisson_ratio": t.poisson_ratio,
             "density": t.density,
+            **(
+                {
+                    "rest_curvature": [
+                        {"from": p.start, "to": p.end, "curvature": list(p.curvature)} for p in catheter.rest_curvature
+                    ]
+                }
+                if catheter.rest_curvature
+                else {}
+            ),
         },
         "environment": {"fluid_density": catheter.fluid_density, "gravity": list(catheter.gravity)},
         "coil_sets": [
@@ -301,6 +400,7 @@ def catheter_to_dict(catheter: Catheter) -> dict[str, Any]:
                 "name": s.name,
                 "position": s.position,
                 "mass": s.mass,
+                **({"length": s.length, "stiffness_factor": s.stiffness_factor} if s.length > 0.0 else {}),
                 "coils": [
                     {
                         "name": c.name,
