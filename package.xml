@@ -22,7 +22,11 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <!-- The MCAP writer and reader use the `mcap` Python package (PyPI), which
-       has no rosdep key: on a Jazzy install, `pip install mcap` beside it. -->
+       has no rosdep key: on a Jazzy install, `pip install mcap` beside it.
+       The compiled model kernels use `numba` (PyPI, with llvmlite; scipy
+       above serves its linear algebra). Its rosdep key python3-numba maps to
+       Debian's package only (on Ubuntu only bionic and focal), not to Jazzy's
+       Ubuntu 24.04: there, `pip install numba` beside it. -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>

@@ -26,7 +26,7 @@ setup(
         (f"share/{PACKAGE}/bags", glob("bags/*.mcap")),
     ],
     python_requires=">=3.10",
-    install_requires=["numpy", "scipy", "pyyaml", "mcap", "matplotlib"],
+    install_requires=["numpy", "scipy", "numba", "pyyaml", "mcap", "matplotlib"],
     extras_require={
         "ros": ROS_WHEELS,
         "test": [*ROS_WHEELS, "pytest", "hypothesis", "rosbags", "mcap-ros2-support", "ruff"],

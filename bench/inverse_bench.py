@@ -7,14 +7,19 @@ currents. Warm: the solver last solved a target 1 mm away (its warm state is
 that solution), checked by an independent forward solve from that state, the
 model's semantics (see :mod:`magcath_ros.model.inverse`). The seeds of cold
 starts are built before timing (once per field; their build time is printed).
+Walk: from one random reachable target to the next in 1 mm steps, each step a
+warm inverse from the last one's solution; the straight line between two
+reachable tips can leave the workspace, so some steps are out of reach
+(status ``closest``), as a user dragging a target would do.
 Prints markdown tables; medians, since this machine is shared and noisy.
 
-    PYTHONPATH=. python bench/inverse_bench.py [--targets 200] [--seed 0]
+    PYTHONPATH=. python bench/inverse_bench.py [--targets 200] [--legs 20] [--seed 0]
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import time
 
 import numpy as np
@@ -24,7 +29,7 @@ from magcath_ros.model import DeflectionModel, InverseSolver, load_catheter
 FIELD = (-3.0, 0.0, 0.0)
 
 
-def run(targets: int, seed: int, config: str) -> dict[str, dict[str, float]]:
+def run(targets: int, legs: int, seed: int, config: str) -> dict[str, dict[str, float]]:
     model = DeflectionModel(load_catheter(config), segments=27)
     inverse = InverseSolver(model)
     clock = time.perf_counter()
@@ -59,7 +64,40 @@ def run(targets: int, seed: int, config: str) -> dict[str, dict[str, float]]:
                 ("within_limits", float(np.all(np.abs(result.current_vector) <= model.max_currents))),
             ):
                 row.setdefault(key, []).append(value)
+    rows["walk"] = walk(model, inverse, rng, legs)
     return rows  # type: ignore[return-value]
+
+
+def walk(model: DeflectionModel, inverse: InverseSolver, rng: np.random.Generator, legs: int) -> dict[str, list[float]]:
+    """Warm inverses along straight 1 mm steps between random reachable targets."""
+    tips = []
+    while len(tips) < legs + 1:
+        truth = model.solve(rng.uniform(-1.0, 1.0, len(model.coil_names)) * model.max_currents, FIELD)
+        if truth.converged:
+            tips.append(truth.tip_position)
+    inverse.reset()
+    inverse.solve(tips[0], FIELD)
+    row: dict[str, list[float]] = {}
+    for a, b in itertools.pairwise(tips):
+        steps = max(1, int(np.ceil(np.linalg.norm(b - a) / 1e-3)))
+        for k in range(1, steps + 1):
+            goal = a + (b - a) * k / steps
+            if goal[2] <= 0.0:
+                continue
+            start = inverse.last_solution
+            result = inverse.solve(goal, FIELD)
+            check = model.solve(result.current_vector, FIELD, initial=start)
+            error = float(np.linalg.norm(check.tip_position - goal)) if check.converged else np.inf
+            for key, value in (
+                ("time", result.solve_time),
+                ("error", error),
+                ("ok", float(error <= 1e-4 and result.status == "reached")),
+                ("forward", result.forward_solves),
+                ("iterations", result.iterations),
+                ("within_limits", float(np.all(np.abs(result.current_vector) <= model.max_currents))),
+            ):
+                row.setdefault(key, []).append(value)
+    return row
 
 
 def table(rows: dict) -> str:
@@ -94,10 +132,11 @@ def table(rows: dict) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--targets", type=int, default=200)
+    parser.add_argument("--legs", type=int, default=20, help="legs of the 1 mm walk between random targets")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--config", default="msg_config/prototype.yaml")
     args = parser.parse_args()
-    print(table(run(args.targets, args.seed, args.config)))
+    print(table(run(args.targets, args.legs, args.seed, args.config)))
 
 
 if __name__ == "__main__":

@@ -1,259 +1,265 @@
-"""The discrete equilibrium: residual of eq. (20) under the loads of eq. (3)-(12),
-and its exact Jacobian.
+"""The discrete equilibrium of Section III-B, compiled: the segment frames of
+eq. (21)-(23), the loads of eq. (1)-(4) and (11)-(12), the tip-to-base
+recursion of eq. (5)-(10), and the residual of eq. (20).
 
 Unknowns are the segment angles ``theta`` (N, 3): theta_x, theta_y (bending)
-and theta_z (torsion) of each segment, eq. (20). For given angles the segment
-frames follow from eq. (21)-(23); the internal moment at each segment's cut is
-the moment of every load distal of the cut, which is what the tip-to-base
-recursion (3)-(12) computes frame by frame. We sum it in the base frame with
-cumulative sums from the tip instead, which is the same algebra (every force is
-a dead load) in O(N) vectorised work, then rotate it into the cut's frame.
+and theta_z (torsion) of each segment, rad. Every kernel is a plain loop over
+the segments with the rod's constants in a :class:`Rod` and the load case as
+(currents, field, dead-load scale); nothing in the loops allocates.
 
-The residual, in N m, is ``C X - S M`` of eq. (20) divided through by S,
-i.e. ``K theta / dz - M_cut`` with K = S^-1 C dz the segment stiffness.
+The recursion runs from the tip (frame N+1 of the paper, node N here) to the
+clamp, one segment at a time, as eq. (5)-(10) do. We keep its vectors in the
+base frame rather than in frame K: every force is a dead load, so eq. (5)'s
+``R_{K,1} Delta W`` is Delta W expressed in frame K, and ``R_{K,K+1} F_{K+1}``
+the same force as before. The moment about the cut is rotated into the cut's
+frame once, at eq. (20). The residual, in N m, is ``C X - S M`` of eq. (20)
+divided through by S, i.e. ``K (theta - theta_rest) / dz - M_cut`` with
+K = S^-1 C dz the segment stiffness and theta_rest the unloaded angles (zero
+in the paper; a rest curvature beyond it).
 
 Two schemes choose the cut:
 
-``paper``
+``paper`` (``PAPER``)
     The published discretisation: the moment at each segment's proximal end
     (frame K in eq. (9)-(10)) bends the whole segment. First order in 1/N.
-``midpoint``
+``midpoint`` (``MIDPOINT``)
     Our higher-order scheme (not in the paper): the moment at the segment's
     arc midpoint, in the midpoint frame, bends the segment. The segment's own
     Delta W splits in halves about the cut; the distal half acts at the chord
     midpoint between the cut and the distal node. Second order in 1/N.
+
+Departures from the paper, each beyond what it models: a coil section (a set
+of real length) spreads its torque and weight over its segments; a segment's
+share of the torque acts in the frame of its arc midpoint and its weight at
+its centre, like Delta W, so that in the midpoint scheme half of each lies
+distal of the cut.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from functools import cached_property
+from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
-from magcath_ros.model.discretisation import LoadLayout
-from magcath_ros.model.jacobian import JacobianBlocks
-from magcath_ros.model.so3 import SegmentMaps, cross, cumulative_product, hat
+from magcath_ros.model import linalg3 as la
+from magcath_ros.model import so3
 
+PAPER, MIDPOINT = 0, 1
 SCHEMES = ("midpoint", "paper")
+SCHEME_CODES = {"paper": PAPER, "midpoint": MIDPOINT}
 
 
-@dataclass(frozen=True)
-class Loads:
-    """The loads of one solve, all in the base frame.
+class Rod(NamedTuple):
+    """The discretised catheter's constants (SI units, base frame), as the kernels take them.
 
-    ``node_moment`` is each node's magnetic moment in its own frame (A m^2),
-    the currents already applied; the torque is (R mu) x B, eq. (4), (12).
+    ``node_moment_per_ampere[n]`` maps the currents to the point coil sets'
+    moment at node n in the node's frame (eq. (1)-(2)); ``segment_moment_per_ampere[k]``
+    to the share of a coil section segment k carries, in its midpoint frame.
+    Dead loads are given at full scale; a load case scales them.
     """
 
-    node_moment: np.ndarray  # (N+1, 3) A m^2, node frame
-    field: np.ndarray  # (3,) T
-    node_force: np.ndarray  # (N+1, 3) N: coil-set weights, tip force at node N
-    node_couple: np.ndarray  # (N+1, 3) N m: dead couples (tip moment at node N)
-    segment_force: np.ndarray  # (N, 3) N: Delta W per segment
-    has_distributed: bool
-
-    @staticmethod
-    def build(layout: LoadLayout, currents: np.ndarray, field: np.ndarray, scale: float = 1.0) -> Loads:
-        """Loads for ``currents`` (A) in ``field`` (T), with dead loads times ``scale``."""
-        node_force = scale * layout.node_weight
-        node_couple = np.zeros_like(node_force)
-        node_force[-1] += scale * layout.tip_force
-        node_couple[-1] += scale * layout.tip_moment
-        return Loads(
-            node_moment=layout.node_moment_per_ampere @ currents,
-            field=np.asarray(field, dtype=float),
-            node_force=node_force,
-            node_couple=node_couple,
-            segment_force=scale * layout.segment_weight,
-            has_distributed=layout.has_distributed and scale != 0.0,
-        )
-
-    def moment_scale(self, length: float) -> float:
-        """A typical load moment, N m, for relative tolerances."""
-        magnetic = np.abs(self.node_moment).sum() * np.abs(self.field).sum()
-        dead = np.abs(self.node_couple).sum() + length * (
-            np.abs(self.node_force).sum() + np.abs(self.segment_force).sum()
-        )
-        return float(magnetic + dead)
+    segment_lengths: np.ndarray  # (N,) m, Delta z
+    stiffness: np.ndarray  # (N, 3, 3) N m^2, K = S^-1 C Delta z of eq. (20)
+    rest_angles: np.ndarray  # (N, 3) rad, the unloaded catheter's angles
+    node_moment_per_ampere: np.ndarray  # (N+1, 3, n_coils) A m^2 / A
+    segment_moment_per_ampere: np.ndarray  # (N, 3, n_coils) A m^2 / A
+    node_weight: np.ndarray  # (N+1, 3) N
+    segment_weight: np.ndarray  # (N, 3) N, Delta W
+    tip_force: np.ndarray  # (3,) N
+    tip_moment: np.ndarray  # (3,) N m
+    scheme: int  # PAPER or MIDPOINT
 
 
-def _from_tip(x: np.ndarray) -> np.ndarray:
-    """out[k] = sum_{j >= k} x[j], with one more entry out[len(x)] = 0.
+class Frames(NamedTuple):
+    """Frames and points of one set of angles, eq. (21)-(23), base frame."""
 
-    Node sums (N+1 nodes) thus have N+2 entries and ``[1:-1]`` picks, for
-    segment k, the nodes k+1..N distal of it; segment sums have N+1 entries.
+    R_base_node: np.ndarray  # (N+1, 3, 3): frame of each segment end, clamp (0) to tip (N)
+    p_base_node: np.ndarray  # (N+1, 3) m
+    R_base_mid: np.ndarray  # (N, 3, 3): frame at each segment's arc midpoint
+    p_base_mid: np.ndarray  # (N, 3) m: each segment's arc midpoint (its centre)
+
+
+class Balance(NamedTuple):
+    """The loads distal of each segment's cut and the residual of eq. (20)."""
+
+    force_cut: np.ndarray  # (N, 3) N, base frame: total force distal of the cut
+    moment_cut: np.ndarray  # (N, 3) N m, base frame: their moment about the cut point
+    residual: np.ndarray  # (N, 3) N m, cut frame
+
+
+@njit(cache=True)
+def new_frames(n: int) -> Frames:
+    return Frames(np.empty((n + 1, 3, 3)), np.empty((n + 1, 3)), np.empty((n, 3, 3)), np.empty((n, 3)))
+
+
+@njit(cache=True)
+def new_balance(n: int) -> Balance:
+    return Balance(np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)))
+
+
+@njit(cache=True)
+def segment_frames(theta: np.ndarray, segment_lengths: np.ndarray, frames: Frames) -> None:
+    """Eq. (21)-(23) chained from the clamp: R_{k+1} = R_k exp(hat(theta_k)) and
+    p_{k+1} = p_k + R_k J_l(theta_k) e_z dz_k, and the same for each segment's
+    proximal half (its arc midpoint). Writes ``frames``."""
+    R, p, R_mid, p_mid = frames
+    E = np.empty((3, 3))
+    chord = np.empty(3)
+    for i in range(3):
+        p[0, i] = 0.0
+        for j in range(3):
+            R[0, i, j] = 1.0 if i == j else 0.0
+    for k in range(len(segment_lengths)):
+        dz = segment_lengths[k]
+        so3.rotation(theta[k], 1.0, E)
+        la.matmul(R[k], E, R[k + 1])
+        so3.chord(theta[k], 1.0, chord)
+        for i in range(3):
+            p[k + 1, i] = p[k, i] + dz * (R[k, i, 0] * chord[0] + R[k, i, 1] * chord[1] + R[k, i, 2] * chord[2])
+        so3.rotation(theta[k], 0.5, E)
+        la.matmul(R[k], E, R_mid[k])
+        so3.chord(theta[k], 0.5, chord)
+        for i in range(3):
+            p_mid[k, i] = p[k, i] + 0.5 * dz * (R[k, i, 0] * chord[0] + R[k, i, 1] * chord[1] + R[k, i, 2] * chord[2])
+
+
+@njit(cache=True)
+def moment_in_base(R: np.ndarray, moment_per_ampere: np.ndarray, currents: np.ndarray, out: np.ndarray) -> None:
+    """out = R (moment_per_ampere @ currents): a coil moment (eq. (1)-(2)) in the base frame, A m^2."""
+    for i in range(3):
+        out[i] = 0.0
+    for a in range(3):
+        mu = 0.0
+        for c in range(len(currents)):
+            mu += moment_per_ampere[a, c] * currents[c]
+        for i in range(3):
+            out[i] += R[i, a] * mu
+
+
+@njit(cache=True)
+def node_force(rod: Rod, n: int, scale: float, out: np.ndarray) -> None:
+    """Dead force at node n, N: its coil set's weight (eq. (3), (11)), and at the tip the tip force."""
+    tip = 1.0 if n == len(rod.node_weight) - 1 else 0.0
+    for i in range(3):
+        out[i] = scale * (rod.node_weight[n, i] + tip * rod.tip_force[i])
+
+
+@njit(cache=True)
+def balance(
+    theta: np.ndarray, rod: Rod, currents: np.ndarray, field: np.ndarray, scale: float, frames: Frames, out: Balance
+) -> tuple[float, float]:
+    """The tip-to-base recursion (3)-(12) and the residual (20). Writes ``out``.
+
+    ``F`` and ``M`` hold the force and the moment about node k+1 of every load
+    distal of node k+1. For segment k, eq. (5)-(6) move them to the cut: the
+    proximal end p_k (paper) or the arc midpoint (midpoint), adding the
+    segment's Delta W at its centre (``Q``, eq. (6)) and its share of a coil
+    section's torque. Then node k's loads join: the torque mu x B of a coil
+    set (eq. (4), (12)) in the node's frame, and its weight (eq. (3), (11)).
+    Returns (largest |residual|, largest |M_cut|), both N m.
     """
-    out = np.zeros((len(x) + 1, *x.shape[1:]))
-    out[:-1] = np.cumsum(x[::-1], axis=0)[::-1]
-    return out
-
-
-def _block_columns(blocks: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) -> (3, 3N): blocks side by side."""
-    return blocks.transpose(1, 0, 2).reshape(3, -1)
-
-
-class Kinematics:
-    """Frames and points of the segments for one set of angles, eq. (21)-(23).
-
-    Independent of the loads, so that a warm start under new loads reuses the
-    last equilibrium's.
-    """
-
-    def __init__(self, theta: np.ndarray, dz: np.ndarray, scheme: str) -> None:
-        self.theta = theta
-        n = len(theta)
-        # One stack for the whole segments and their proximal halves.
-        both = SegmentMaps(np.concatenate([theta, 0.5 * theta]))
-        rotations, chords = both.rotation(), both.chord_direction()
-        self.maps = both
-        # Frames of the segment ends: R_{k+1} = R_k exp(hat(theta_k)).
-        R = cumulative_product(rotations[:n])
-        R_prox = R[:-1]
-        chord = np.einsum("kab,kb->ka", R_prox, chords[:n]) * dz[:, None]
-        p = np.zeros((n + 1, 3))
-        np.cumsum(chord, axis=0, out=p[1:])
-        self.R_base_node, self.p_base_node = R, p
-        # Segment centres (arc midpoints): where Delta W acts, and the midpoint cut.
-        self.p_base_mid = p[:-1] + np.einsum("kab,kb->ka", R_prox, chords[n:]) * (0.5 * dz)[:, None]
-        if scheme == "paper":
-            self.x_cut, self.R_cut = p[:-1], R_prox
-            self.p_quarter = None
+    R, p, R_mid, p_mid = frames
+    n = len(theta)
+    midpoint = rod.scheme == MIDPOINT
+    F = np.empty(3)
+    M = np.empty(3)
+    a = np.empty(3)
+    f = np.empty(3)
+    W = np.empty(3)
+    arm = np.empty(3)
+    M_cut_frame = np.empty(3)
+    # The tip, eq. (3)-(4): the distal set's weight and torque, the tip force and couple.
+    moment_in_base(R[n], rod.node_moment_per_ampere[n], currents, a)
+    node_force(rod, n, scale, F)
+    la.cross(a, field, M)
+    for i in range(3):
+        M[i] += scale * rod.tip_moment[i]
+    worst, elastic, finite = 0.0, 0.0, True
+    for k in range(n - 1, -1, -1):
+        for i in range(3):
+            W[i] = scale * rod.segment_weight[k, i]
+        moment_in_base(R_mid[k], rod.segment_moment_per_ampere[k], currents, a)  # the segment's share of a section
+        F_cut, m_cut = out.force_cut[k], out.moment_cut[k]
+        if midpoint:
+            # Cut at the arc midpoint: half of Delta W, at the chord midpoint towards node k+1.
+            for i in range(3):
+                arm[i] = p[k + 1, i] - p_mid[k, i]
+                F_cut[i] = F[i] + 0.5 * W[i]
+                m_cut[i] = M[i]
+            la.add_cross(arm, F, 1.0, m_cut)
+            la.add_cross(arm, W, 0.25, m_cut)  # (p_quarter - p_mid) x W/2, p_quarter - p_mid = arm/2
+            la.add_cross(a, field, 0.5, m_cut)
+            la.matTvec(R_mid[k], m_cut, M_cut_frame)
         else:
-            self.x_cut, self.R_cut = self.p_base_mid, R_prox @ rotations[n:]
-            self.p_quarter = 0.5 * (self.p_base_mid + p[1:])
+            # Cut at node k, eq. (5)-(6): P_{K,K+1} x F_{K+1} + Q_{K,K+1} x Delta W.
+            for i in range(3):
+                arm[i] = p[k + 1, i] - p[k, i]
+                F_cut[i] = F[i] + W[i]
+                m_cut[i] = M[i]
+            la.add_cross(arm, F, 1.0, m_cut)
+            for i in range(3):
+                arm[i] = p_mid[k, i] - p[k, i]
+            la.add_cross(arm, W, 1.0, m_cut)
+            la.add_cross(a, field, 1.0, m_cut)
+            la.matTvec(R[k], m_cut, M_cut_frame)
+        # Eq. (20): K (theta - theta_rest) / dz = M in the cut's frame.
+        K, rest, dz = rod.stiffness[k], rod.rest_angles[k], rod.segment_lengths[k]
+        for i in range(3):
+            elastic_moment = (
+                K[i, 0] * (theta[k, 0] - rest[0])
+                + K[i, 1] * (theta[k, 1] - rest[1])
+                + K[i, 2] * (theta[k, 2] - rest[2])
+            ) / dz
+            r = elastic_moment - M_cut_frame[i]
+            out.residual[k, i] = r
+            finite = finite and np.isfinite(r)
+            worst = max(worst, abs(r))
+            elastic = max(elastic, abs(M_cut_frame[i]))
+        # Move F, M to node k and add segment k's loads and node k's (eq. (9)-(10)).
+        for i in range(3):
+            arm[i] = p[k + 1, i] - p[k, i]
+        la.add_cross(arm, F, 1.0, M)
+        for i in range(3):
+            arm[i] = p_mid[k, i] - p[k, i]
+        la.add_cross(arm, W, 1.0, M)
+        la.add_cross(a, field, 1.0, M)
+        moment_in_base(R[k], rod.node_moment_per_ampere[k], currents, a)
+        la.add_cross(a, field, 1.0, M)
+        node_force(rod, k, scale, f)
+        for i in range(3):
+            F[i] += W[i] + f[i]
+    if not finite:
+        return np.nan, np.nan
+    return worst, elastic
 
 
-class Equilibrium:
-    """State of the discrete rod at one set of angles, under one set of loads."""
+@njit(cache=True)
+def moment_scale(rod: Rod, currents: np.ndarray, field: np.ndarray, scale: float) -> float:
+    """A typical load moment of a load case, N m, for relative tolerances:
+    sum |mu| sum |B| plus the dead couples and L times the dead forces."""
+    magnetic = 0.0
+    for moment_per_ampere in (rod.node_moment_per_ampere, rod.segment_moment_per_ampere):
+        for k in range(moment_per_ampere.shape[0]):
+            for a in range(3):
+                mu = 0.0
+                for c in range(len(currents)):
+                    mu += moment_per_ampere[k, a, c] * currents[c]
+                magnetic += abs(mu)
+    field_sum = abs(field[0]) + abs(field[1]) + abs(field[2])
+    f = np.empty(3)
+    forces = np.abs(rod.segment_weight).sum()
+    for n in range(len(rod.node_weight)):
+        node_force(rod, n, 1.0, f)
+        forces += abs(f[0]) + abs(f[1]) + abs(f[2])
+    dead = np.abs(rod.tip_moment).sum() + rod.segment_lengths.sum() * forces
+    return magnetic * field_sum + abs(scale) * dead
 
-    def __init__(
-        self,
-        theta: np.ndarray,
-        loads: Loads,
-        dz: np.ndarray,
-        stiffness: np.ndarray,
-        scheme: str,
-        kinematics: Kinematics | None = None,
-    ) -> None:
-        self.theta, self.loads, self.dz, self.scheme = theta, loads, dz, scheme
-        n = len(theta)
-        self.kinematics = kin = kinematics if kinematics is not None else Kinematics(theta, dz, scheme)
-        self.maps, self.R_base_node, self.p_base_node = kin.maps, kin.R_base_node, kin.p_base_node
-        self.p_base_mid, self.x_cut, self.R_cut, self.p_quarter = kin.p_base_mid, kin.x_cut, kin.R_cut, kin.p_quarter
-        R, p = kin.R_base_node, kin.p_base_node
 
-        # Loads at nodes: torque (R mu) x B, eq. (4), (12), plus dead couples and forces.
-        f = loads.node_force
-        self.a_base = np.einsum("kab,kb->ka", R, loads.node_moment)
-        torque = cross(self.a_base, loads.field) + loads.node_couple
-        self.NF = _from_tip(f)
-        self.NM = _from_tip(torque + cross(p, f))
-        W = loads.segment_force
-        if loads.has_distributed:
-            self.SF = _from_tip(W)
-            self.SM = _from_tip(cross(self.p_base_mid, W))
-        else:
-            self.SF = self.SM = np.zeros((n + 1, 3))
-
-        # The loads distal of each segment's cut, and their moment about it.
-        if scheme == "paper":
-            self.F_distal = self.NF[1:-1] + self.SF[:-1]
-            M_origin = self.NM[1:-1] + self.SM[:-1]
-        else:
-            self.F_distal = self.NF[1:-1] + self.SF[1:] + 0.5 * W
-            M_origin = self.NM[1:-1] + self.SM[1:] + cross(self.p_quarter, 0.5 * W)
-        self.m_cut = M_origin - cross(self.x_cut, self.F_distal)  # base frame
-        self.M_cut = np.einsum("kba,kb->ka", self.R_cut, self.m_cut)  # cut frame
-        self.stiffness = stiffness
-        self.residual = (theta @ stiffness.T) / dz[:, None] - self.M_cut  # (N, 3) N m
-
-    @cached_property
-    def residual_norm(self) -> float:
-        return float(np.max(np.abs(self.residual))) if self.residual.size else 0.0
-
-    @cached_property
-    def elastic_scale(self) -> float:
-        """Largest elastic moment K theta / dz, N m."""
-        return float(np.max(np.abs(self.M_cut))) if self.M_cut.size else 0.0
-
-    def rotation_sensitivity(self) -> np.ndarray:
-        """W_j: the base-frame rotation of everything distal of node j+1 per
-        d(theta_j), (N, 3, 3)."""
-        return self.R_base_node[:-1] @ self.maps.left_jacobian()[: len(self.theta)]
-
-    def jacobian(self) -> JacobianBlocks:
-        """d(residual)/d(theta), exact, in the semiseparable form of
-        :mod:`magcath_ros.model.jacobian`.
-
-        Varying theta_j turns everything distal of node j+1 rigidly by
-        omega = W_j d(theta_j) about node j+1 and moves node j+1 by P_j d(theta_j).
-        A cut proximal of segment j sees its distal loads move (block -R_cut_k^T H_j);
-        a cut distal of it turns with them (block -L_k W_j).
-        """
-        n = len(self.theta)
-        loads, p, R = self.loads, self.p_base_node, self.R_base_node
-        W = loads.segment_force
-        jl = self.maps.left_jacobian()
-        Wj = R[:-1] @ jl[:n]
-        dchord = self.maps.chord_direction_derivative()
-        Pj = R[:-1] @ dchord[:n] * self.dz[:, None, None]
-        Cj = R[:-1] @ dchord[n:] * (0.25 * self.dz)[:, None, None]
-        B_hat = hat(loads.field)
-
-        NA = _from_tip(self.a_base)
-        NFR = _from_tip(hat(loads.node_force) @ hat(p))
-        SFR = _from_tip(hat(W) @ hat(self.p_base_mid)) if loads.has_distributed else np.zeros((n + 1, 3, 3))
-        # Loads distal of node j+1 (nodes >= j+1, segments >= j+1), pivot p_{j+1}.
-        F_E = self.NF[1:-1] + self.SF[1:]
-        F_E_hat = hat(F_E)
-        G = B_hat @ hat(NA[1:-1]) + NFR[1:-1] + SFR[1:] - F_E_hat @ hat(p[1:])
-        H = G @ Wj - F_E_hat @ Pj
-        if loads.has_distributed:
-            H = H - hat(W) @ Cj  # segment j's own Delta W at its moving centre
-
-        # Loads distal of the cut of segment k, turning with it when k > j.
-        if self.scheme == "paper":
-            FR_D = NFR[1:-1] + SFR[:-1]
-        else:
-            FR_D = NFR[1:-1] + SFR[1:] + hat(0.5 * W) @ hat(self.p_quarter)
-        R_cut_T = self.R_cut.transpose(0, 2, 1)
-        L = R_cut_T @ (B_hat @ hat(NA[1:-1]) + FR_D - hat(self.F_distal) @ hat(self.x_cut) + hat(self.m_cut))
-
-        if self.scheme == "paper":
-            diag = -R_cut_T @ H
-        else:
-            # The cut itself moves with theta_k: centre by C_k, frame by W_mid.
-            W_mid = 0.5 * R[:-1] @ jl[n:]
-            dm = G @ Wj - F_E_hat @ Pj + hat(self.F_distal) @ Cj
-            if loads.has_distributed:
-                dm = dm - 0.5 * hat(0.5 * W) @ (Cj + Pj)  # half Delta W at the moving chord midpoint
-            diag = -R_cut_T @ (dm + hat(self.m_cut) @ W_mid)
-        diag = diag + self.stiffness[None, :, :] / self.dz[:, None, None]
-        return JacobianBlocks(D=diag, A=R_cut_T, H=H, L=L, W=Wj)
-
-    def current_sensitivity(self, moment_per_ampere: np.ndarray) -> np.ndarray:
-        """d(residual)/d(currents), (3N, n_coils): the residual is linear in them.
-
-        ``moment_per_ampere`` is the layout's (N+1, 3, n_coils) node-frame map.
-        """
-        RM = self.R_base_node @ moment_per_ampere  # (N+1, 3, n)
-        distal = _from_tip(RM)[1:-1]  # nodes >= k+1 for each segment k
-        # M_cut = R_cut^T (sum (R mu) x B + ...) and (R mu) x B = -hat(B) R mu.
-        d = self.R_cut.transpose(0, 2, 1) @ hat(self.loads.field) @ distal
-        return d.reshape(-1, moment_per_ampere.shape[2])
-
-    def tip_sensitivity(self) -> np.ndarray:
-        """d(tip position, tip rotation)/d(theta), (6, 3N): rows 0-2 the tip's
-        displacement (m), rows 3-5 its base-frame rotation (rad)."""
-        n = len(self.theta)
-        R, p = self.R_base_node, self.p_base_node
-        Wj = self.rotation_sensitivity()
-        Pj = R[:-1] @ self.maps.chord_direction_derivative()[:n] * self.dz[:, None, None]
-        arm = hat(p[-1][None, :] - p[1:])
-        dp = -arm @ Wj + Pj  # omega x (p_tip - p_{j+1}) + d p_{j+1}
-        out = np.empty((6, 3 * n))
-        out[:3] = _block_columns(dp)
-        out[3:] = _block_columns(Wj)
-        return out
+@njit(cache=True)
+def evaluate(
+    theta: np.ndarray, rod: Rod, currents: np.ndarray, field: np.ndarray, scale: float, frames: Frames, out: Balance
+) -> tuple[float, float]:
+    """Frames, then balance: (largest |residual|, largest |M_cut|)."""
+    segment_frames(theta, rod.segment_lengths, frames)
+    return balance(theta, rod, currents, field, scale, frames, out)

@@ -1,158 +1,257 @@
-"""The equilibrium Jacobian in its semiseparable form, solved in O(N).
+"""The exact Jacobian of the equilibrium (20), its sensitivities, compiled.
 
-The exact Jacobian of the discrete equilibrium (see
-:meth:`Equilibrium.jacobian_blocks`) has the block structure
+Varying one segment's angles theta_j turns everything distal of node j+1
+rigidly, by omega = W_j d(theta_j) about node j+1 (W_j = R_j J_l(theta_j)),
+and moves node j+1 by P_j d(theta_j) and the segment's centre by C_j
+d(theta_j). So d(residual)/d(theta) is semiseparable:
 
     J[k, k] = D_k,   J[k, j] = -A_k H_j  (k < j),   J[k, j] = -L_k W_j  (k > j),
 
-because varying theta_j turns and shifts everything distal of segment j
-rigidly. With the auxiliary sums u_k = sum_{j>k} H_j x_j (the change of the
-distal loads' moment) and v_k = sum_{j<k} W_j x_j (the change of segment k's
-orientation), ``J x = b`` becomes the block-tridiagonal system
+with A_k = R_cut_k^T: a cut proximal of segment j sees its distal loads turn
+and move (H_j: the change of their moment about the fixed cut); a cut distal
+of it turns with them (L_k: the change of the cut-frame moment under a rigid
+rotation). :mod:`magcath_ros.model.blocksolve` solves it in O(N).
 
-    D_k x_k - A_k u_k - L_k v_k = b_k,
-    u_k - u_{k+1} - H_{k+1} x_{k+1} = 0,    u_{N-1} = 0,
-    v_k - v_{k-1} - W_{k-1} x_{k-1} = 0,    v_0 = 0,
-
-the linearised rod as a two-point boundary value problem. It is factorised by
-LAPACK's banded LU (``gbtrf``) in O(N) work, single-threaded, and the factors
-are reused for chord steps and for sensitivities.
+The blocks are built by the same tip-to-base recursion as the residual
+(:func:`magcath_ros.model.equilibrium.balance`), carrying the rotation
+derivatives of the distal loads about the moving node: ``A_mag`` the sum of
+the coil moments (base frame), so that the torque changes by
+hat(B) hat(A_mag) omega, and ``T`` = sum hat(f) hat(p_f - p_node) over the dead
+forces, so that their moment changes by T omega.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from functools import lru_cache
-
 import numpy as np
-from scipy.linalg import lapack
+from numba import njit
+
+from magcath_ros.model import linalg3 as la
+from magcath_ros.model import so3
+from magcath_ros.model.equilibrium import MIDPOINT, Balance, Frames, Rod, moment_in_base, node_force
+
+# The five (N, 3, 3) block stacks of J, in one (N, 5, 3, 3) array.
+D, A, H, L, W = 0, 1, 2, 3, 4
 
 
-@lru_cache(maxsize=32)
-def _pattern(n: int) -> tuple[np.ndarray, int, int]:
-    """Where every stored entry goes in LAPACK's band storage (a flat index, in the
-    order :class:`BandedFactor` lists the values) and the band widths (kl, ku),
-    for N = ``n`` segments.
+@njit(cache=True)
+def new_blocks(n: int) -> np.ndarray:
+    return np.empty((n, 5, 3, 3))
 
-    Unknowns and equations of segment k sit at 9k + (0..2: x, 3..5: u, 6..8: v).
+
+@njit(cache=True)
+def jacobian_blocks(
+    theta: np.ndarray,
+    rod: Rod,
+    currents: np.ndarray,
+    field: np.ndarray,
+    scale: float,
+    frames: Frames,
+    state: Balance,
+    blocks: np.ndarray,
+) -> None:
+    """d(residual)/d(theta) at ``theta`` (whose ``frames`` and ``state`` are given),
+    as the blocks D, A, H, L, W of the module docstring. Writes ``blocks``."""
+    R, p, R_mid, p_mid = frames
+    n = len(theta)
+    midpoint = rod.scheme == MIDPOINT
+    F = np.empty(3)  # dead force distal of node j+1
+    A_mag = np.empty(3)  # coil moments distal of node j+1, base frame
+    T = np.zeros((3, 3))  # sum hat(f) hat(p_f - p_{j+1}) over those forces
+    a_node = np.empty(3)
+    a_seg = np.empty(3)  # segment j's share of a coil section's moment, base frame
+    f = np.empty(3)
+    Wt = np.empty(3)  # Delta W of segment j
+    arm = np.empty(3)
+    G = np.empty((3, 3))
+    Wj = np.empty((3, 3))
+    Pj = np.empty((3, 3))
+    Cj = np.empty((3, 3))
+    W_mid = np.empty((3, 3))
+    E = np.empty((3, 3))
+    turn = np.empty((3, 3))  # rotation derivative of the loads distal of the cut, about the cut
+    dm = np.empty((3, 3))
+    moment_in_base(R[n], rod.node_moment_per_ampere[n], currents, A_mag)
+    node_force(rod, n, scale, F)
+    for j in range(n - 1, -1, -1):
+        dz = rod.segment_lengths[j]
+        for i in range(3):
+            Wt[i] = scale * rod.segment_weight[j, i]
+        moment_in_base(R_mid[j], rod.segment_moment_per_ampere[j], currents, a_seg)
+        # W_j = R_j J_l(theta_j), P_j = R_j dchord(theta_j) dz,
+        # C_j = R_j dchord(theta_j / 2) dz / 4, W_mid = R_j J_l(theta_j / 2) / 2.
+        so3.left_jacobian(theta[j], 1.0, E)
+        la.matmul(R[j], E, Wj)
+        so3.chord_derivative(theta[j], 1.0, E)
+        la.matmul(R[j], E, Pj)
+        so3.chord_derivative(theta[j], 0.5, E)
+        la.matmul(R[j], E, Cj)
+        so3.left_jacobian(theta[j], 0.5, E)
+        la.matmul(R[j], E, W_mid)
+        for r in range(3):
+            for c in range(3):
+                Pj[r, c] *= dz
+                Cj[r, c] *= 0.25 * dz
+                W_mid[r, c] *= 0.5
+        blocks[j, W][:, :] = Wj
+
+        # G: the moment change of the loads distal of node j+1 per rotation about it.
+        G[:, :] = T
+        la.add_hat_hat(field, A_mag, 1.0, G)
+        # H_j: those loads turn (G W_j) and shift with node j+1 (-hat(F) P_j); segment j's
+        # Delta W shifts with its centre, its section torque turns with its midpoint frame.
+        Hj = blocks[j, H]
+        la.matmul(G, Wj, Hj)
+        la.add_hat_mul(F, Pj, -1.0, Hj)
+        la.add_hat_mul(Wt, Cj, -1.0, Hj)
+        E[:, :] = 0.0
+        la.add_hat_hat(field, a_seg, 1.0, E)
+        la.add_matmul(E, W_mid, 1.0, Hj)
+
+        if midpoint:
+            # The cut is segment j's arc midpoint; half of its Delta W and section torque lie distal.
+            R_cut = R_mid[j]
+            for i in range(3):
+                arm[i] = p[j + 1, i] - p_mid[j, i]
+            turn[:, :] = T
+            la.add_hat_hat(F, arm, 1.0, turn)
+            la.add_hat_hat(Wt, arm, 0.25, turn)  # Delta W / 2 at (p_quarter - p_mid) = arm / 2
+            for i in range(3):
+                f[i] = A_mag[i] + 0.5 * a_seg[i]
+            la.add_hat_hat(field, f, 1.0, turn)
+            # dm: the moment change about the cut per d(theta_j): the distal loads turn and
+            # shift, the cut point moves (C_j), the distal half Delta W moves with the chord
+            # midpoint ((C_j + P_j) / 2), the half section torque and the cut frame turn (W_mid).
+            for i in range(3):
+                f[i] = F[i] + 0.5 * Wt[i]  # the force distal of the cut
+            la.matmul(G, Wj, dm)
+            la.add_hat_mul(F, Pj, -1.0, dm)
+            la.add_hat_mul(f, Cj, 1.0, dm)
+            for r in range(3):
+                for c in range(3):
+                    E[r, c] = Cj[r, c] + Pj[r, c]
+            la.add_hat_mul(Wt, E, -0.25, dm)
+            E[:, :] = 0.0
+            la.add_hat_hat(field, a_seg, 0.5, E)
+            la.add_hat(state.moment_cut[j], 1.0, E)
+            la.add_matmul(E, W_mid, 1.0, dm)
+            la.matTmul(R_cut, dm, blocks[j, D])
+        else:
+            # The cut is node j, fixed by theta_j: d(theta_j) acts as on any cut proximal of it.
+            R_cut = R[j]
+            for i in range(3):
+                arm[i] = p[j + 1, i] - p[j, i]
+            turn[:, :] = T
+            la.add_hat_hat(F, arm, 1.0, turn)
+            for i in range(3):
+                arm[i] = p_mid[j, i] - p[j, i]
+            la.add_hat_hat(Wt, arm, 1.0, turn)
+            for i in range(3):
+                f[i] = A_mag[i] + a_seg[i]
+            la.add_hat_hat(field, f, 1.0, turn)
+            la.matTmul(R_cut, Hj, blocks[j, D])
+        # L_j = R_cut^T (turn + hat(m_cut)): the cut and its distal loads turn together.
+        la.add_hat(state.moment_cut[j], 1.0, turn)
+        la.matTmul(R_cut, turn, blocks[j, L])
+        for r in range(3):
+            for c in range(3):
+                blocks[j, A, r, c] = R_cut[c, r]
+                blocks[j, D, r, c] = rod.stiffness[j, r, c] / dz - blocks[j, D, r, c]
+
+        # Move the accumulators to node j, adding segment j and node j.
+        for i in range(3):
+            arm[i] = p[j + 1, i] - p[j, i]
+        la.add_hat_hat(F, arm, 1.0, T)
+        for i in range(3):
+            arm[i] = p_mid[j, i] - p[j, i]
+        la.add_hat_hat(Wt, arm, 1.0, T)
+        moment_in_base(R[j], rod.node_moment_per_ampere[j], currents, a_node)
+        node_force(rod, j, scale, f)
+        for i in range(3):
+            F[i] += Wt[i] + f[i]
+            A_mag[i] += a_seg[i] + a_node[i]
+
+
+@njit(cache=True)
+def current_sensitivity(rod: Rod, field: np.ndarray, frames: Frames, out: np.ndarray) -> None:
+    """d(residual)/d(currents), (N, 3, n_coils), N m / A: the residual is linear in them.
+
+    M_cut holds R_cut^T sum (R mu) x B = -R_cut^T hat(B) sum R mu over the coils
+    distal of the cut, so d(residual_k)/d(i) = R_cut_k^T hat(B) sum R (d mu / d i).
     """
-    k = np.arange(n)
-    i3 = np.arange(3)
-    rows: list[np.ndarray] = []
-    cols: list[np.ndarray] = []
-
-    def block(row_block: np.ndarray, row_off: int, col_block: np.ndarray, col_off: int, full: bool) -> None:
-        if full:  # a 3x3 block
-            r = 9 * row_block[:, None, None] + row_off + i3[None, :, None]
-            c = 9 * col_block[:, None, None] + col_off + i3[None, None, :]
-            r, c = np.broadcast_arrays(r, c)
-        else:  # the diagonal of a 3x3 block (a multiple of I)
-            r = 9 * row_block[:, None] + row_off + i3[None, :]
-            c = 9 * col_block[:, None] + col_off + i3[None, :]
-        rows.append(r.reshape(-1))
-        cols.append(c.reshape(-1))
-
-    block(k, 0, k, 0, True)  # D_k
-    block(k, 0, k, 3, True)  # -A_k
-    block(k, 0, k, 6, True)  # -L_k
-    block(k, 3, k, 3, False)  # I u_k
-    block(k[:-1], 3, k[:-1] + 1, 3, False)  # -I u_{k+1}
-    block(k[:-1], 3, k[:-1] + 1, 0, True)  # -H_{k+1}
-    block(k, 6, k, 6, False)  # I v_k
-    block(k[1:], 6, k[1:] - 1, 6, False)  # -I v_{k-1}
-    block(k[1:], 6, k[1:] - 1, 0, True)  # -W_{k-1}
-    row, col = np.concatenate(rows), np.concatenate(cols)
-    kl = int(np.max(row - col))
-    ku = int(np.max(col - row))
-    # Flat index of each entry in LAPACK's band storage ab[kl + ku + row - col, col].
-    flat = (kl + ku + row - col) * (9 * n) + col
-    return flat, kl, ku
+    R, _, R_mid, _ = frames
+    n = rod.node_moment_per_ampere.shape[0] - 1
+    n_coils = rod.node_moment_per_ampere.shape[2]
+    half = 0.5 if rod.scheme == MIDPOINT else 1.0
+    distal = np.zeros((3, n_coils))  # sum R (d mu / d i) distal of node k+1, base frame
+    cut = np.empty((3, n_coils))
+    bxq = np.empty(3)
+    _add_rotated(R[n], rod.node_moment_per_ampere[n], 1.0, distal)
+    for k in range(n - 1, -1, -1):
+        cut[:, :] = distal
+        _add_rotated(R_mid[k], rod.segment_moment_per_ampere[k], half, cut)
+        R_cut = R_mid[k] if rod.scheme == MIDPOINT else R[k]
+        for c in range(n_coils):
+            la.cross(field, cut[:, c], bxq)
+            for i in range(3):
+                out[k, i, c] = R_cut[0, i] * bxq[0] + R_cut[1, i] * bxq[1] + R_cut[2, i] * bxq[2]
+        _add_rotated(R_mid[k], rod.segment_moment_per_ampere[k], 1.0, distal)
+        _add_rotated(R[k], rod.node_moment_per_ampere[k], 1.0, distal)
 
 
-@dataclass(frozen=True)
-class JacobianBlocks:
-    """The blocks of J (each (N, 3, 3)); see the module docstring."""
-
-    D: np.ndarray
-    A: np.ndarray
-    H: np.ndarray
-    L: np.ndarray
-    W: np.ndarray
-
-    @property
-    def segments(self) -> int:
-        return len(self.D)
-
-    def dense(self) -> np.ndarray:
-        """J as a dense (3N, 3N) matrix, rows and columns (segment, axis)."""
-        n = self.segments
-        upper = self.A.reshape(-1, 3) @ self.H.transpose(1, 0, 2).reshape(3, -1)
-        lower = self.L.reshape(-1, 3) @ self.W.transpose(1, 0, 2).reshape(3, -1)
-        block = np.arange(3 * n) // 3
-        J = -np.where(block[:, None] < block[None, :], upper, 0.0)
-        J -= np.where(block[:, None] > block[None, :], lower, 0.0)
-        idx = np.arange(n)
-        J.reshape(n, 3, n, 3)[idx, :, idx, :] = self.D
-        return J
-
-    def factor(self) -> BandedFactor:
-        return BandedFactor(self)
+@njit(cache=True)
+def _add_rotated(R: np.ndarray, moment_per_ampere: np.ndarray, scale: float, out: np.ndarray) -> None:
+    """out += scale R moment_per_ampere, (3, n_coils)."""
+    for i in range(3):
+        for c in range(moment_per_ampere.shape[1]):
+            out[i, c] += scale * (
+                R[i, 0] * moment_per_ampere[0, c]
+                + R[i, 1] * moment_per_ampere[1, c]
+                + R[i, 2] * moment_per_ampere[2, c]
+            )
 
 
-class BandedFactor:
-    """LU factors of the block-tridiagonal form of J; ``solve`` applies J^-1."""
+@njit(cache=True)
+def tip_sensitivity(theta: np.ndarray, segment_lengths: np.ndarray, frames: Frames, out: np.ndarray) -> None:
+    """d(tip position, tip rotation)/d(theta), (6, 3N): rows 0-2 the tip's displacement (m),
+    rows 3-5 its base-frame rotation (rad): omega_j x (p_tip - p_{j+1}) + P_j and W_j."""
+    R, p, _, _ = frames
+    n = len(theta)
+    E = np.empty((3, 3))
+    Wj = np.empty((3, 3))
+    Pj = np.empty((3, 3))
+    arm = np.empty(3)
+    for j in range(n):
+        so3.left_jacobian(theta[j], 1.0, E)
+        la.matmul(R[j], E, Wj)
+        so3.chord_derivative(theta[j], 1.0, E)
+        la.matmul(R[j], E, Pj)
+        for i in range(3):
+            arm[i] = p[n, i] - p[j + 1, i]
+        for r in range(3):
+            for c in range(3):
+                Pj[r, c] *= segment_lengths[j]
+        la.add_hat_mul(arm, Wj, -1.0, Pj)
+        for r in range(3):
+            for c in range(3):
+                out[r, 3 * j + c] = Pj[r, c]
+                out[3 + r, 3 * j + c] = Wj[r, c]
 
-    def __init__(self, blocks: JacobianBlocks) -> None:
-        n = blocks.segments
-        self.blocks = blocks
-        flat, kl, ku = _pattern(n)
-        # The auxiliary equations are scaled to the size of the elastic blocks,
-        # so that partial pivoting compares like with like.
-        s = float(np.abs(blocks.D.diagonal(axis1=1, axis2=2)).mean()) or 1.0
-        eye = np.full((n, 3), s)
-        values = np.concatenate(
-            [
-                blocks.D.reshape(-1),
-                -blocks.A.reshape(-1),
-                -blocks.L.reshape(-1),
-                eye.reshape(-1),
-                -eye[1:].reshape(-1),
-                -s * blocks.H[1:].reshape(-1),
-                eye.reshape(-1),
-                -eye[1:].reshape(-1),
-                -s * blocks.W[:-1].reshape(-1),
-            ]
-        )
-        ab = np.zeros((2 * kl + ku + 1, 9 * n))
-        ab.reshape(-1)[flat] = values
-        self.kl, self.ku = kl, ku
-        self.lu, self.piv, info = lapack.dgbtrf(ab, kl, ku, overwrite_ab=True)
-        finite = bool(np.all(np.isfinite(self.lu[kl + ku])))  # U's diagonal: a NaN entry spreads into the later pivots
-        self.singular = info != 0 or not finite
 
-    def determinant_sign(self) -> int:
-        """The sign of det(J) (0 if singular), from the LU factors.
-
-        The auxiliary equations contribute a positive factor (they are
-        triangular with the positive scale s on the diagonal), so this is the
-        sign of det(J) itself: a change of it along a load path marks a fold
-        or a bifurcation, where the equilibrium turns unstable.
-        """
-        if self.singular:
-            return 0
-        diagonal = self.lu[self.kl + self.ku]
-        swaps = int(np.count_nonzero(self.piv != np.arange(len(self.piv))))
-        negative = int(np.count_nonzero(diagonal < 0.0))
-        return -1 if (swaps + negative) % 2 else 1
-
-    def solve(self, rhs: np.ndarray) -> np.ndarray:
-        """J^-1 rhs for rhs of shape (3N,) or (3N, m); least squares if J is singular."""
-        n = self.blocks.segments
-        if self.singular:
-            return np.linalg.lstsq(self.blocks.dense(), rhs, rcond=None)[0]
-        full = np.zeros((9 * n, *rhs.shape[1:]))
-        full.reshape((n, 9, *rhs.shape[1:]))[:, :3] = rhs.reshape((n, 3, *rhs.shape[1:]))
-        x, info = lapack.dgbtrs(self.lu, self.kl, self.ku, full, self.piv)
-        if info != 0:
-            raise RuntimeError(f"dgbtrs failed with info={info}")  # an argument error: a bug here
-        return x.reshape((n, 9, *rhs.shape[1:]))[:, :3].reshape(rhs.shape)
+@njit(cache=True)
+def dense(blocks: np.ndarray) -> np.ndarray:
+    """J as a dense (3N, 3N) matrix, rows and columns (segment, axis): for checks and rare paths."""
+    n = blocks.shape[0]
+    J = np.zeros((3 * n, 3 * n))
+    E = np.empty((3, 3))
+    for k in range(n):
+        for j in range(n):
+            if k == j:
+                E[:, :] = blocks[k, D]
+            elif k < j:
+                la.matmul(blocks[k, A], blocks[j, H], E)
+                E *= -1.0
+            else:
+                la.matmul(blocks[k, L], blocks[j, W], E)
+                E *= -1.0
+            J[3 * k : 3 * k + 3, 3 * j : 3 * j + 3] = E
+    return J

@@ -1,157 +1,134 @@
-"""Rotation-group helpers for the segment kinematics, eq. (21)-(23).
+"""The segment maps of eq. (21)-(23), compiled; quaternions for messages.
 
-Every function takes a stack of rotation vectors ``theta`` of shape (..., 3)
-(radians) and works on the whole stack at once. Near theta = 0 the
-coefficients are evaluated from their Taylor series, so that the results stay
-exact to rounding for straight segments.
+A segment of constant curvature ``theta / dz`` (bending theta_x, theta_y and
+torsion theta_z, eq. (20)) integrates eq. (21) to the rotation
+``exp(hat(theta))`` (Rodrigues, eq. (23)) and the chord
+``J_l(theta) e_z dz`` (eq. (22): its translation part
+``(I - e^{w phi})(w x v) + w w^T v phi`` equals ``J_l(theta) e_z dz``, with
+phi = sqrt(theta_x^2 + theta_y^2 + theta_z^2): the extraction prints 1/sqrt).
+
+Each kernel takes one segment's angles ``theta`` (3,) (rad) and a factor
+``s`` (1 for the whole segment, 1/2 for its proximal half) and writes the
+map of ``s theta`` into ``out``. With K = hat(s theta):
+
+    exp(K)   = I + a K + b K^2,   J_l = I + b K + c K^2,
+    a = sin(phi)/phi,  b = (1 - cos phi)/phi^2,  c = (phi - sin phi)/phi^3,
+
+evaluated from their Taylor series below phi = 0.1 rad, so that straight
+segments stay exact to rounding.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from functools import cached_property
+import math
 
 import numpy as np
+from numba import njit
 
 _SERIES_BELOW = 1e-2  # phi^2 below which the series are used (phi < 0.1 rad)
-_EYE = np.eye(3)
-_MINUS_HAT_EZ = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])  # d(theta x e_z)/d(theta)
 
 
-_HAT_INDEX = np.array([0, 2, 1, 2, 0, 0, 1, 0, 0])
-_HAT_SIGN = np.array([0.0, -1.0, 1.0, 1.0, 0.0, -1.0, -1.0, 1.0, 0.0])
+@njit(cache=True, inline="always")
+def coefficients(phi2: float) -> tuple[float, float, float]:
+    """(a, b, c) = (sin(phi)/phi, (1 - cos phi)/phi^2, (phi - sin phi)/phi^3)."""
+    if phi2 < _SERIES_BELOW:
+        y = phi2
+        return (
+            1.0 - y / 6.0 * (1.0 - y / 20.0 * (1.0 - y / 42.0)),
+            0.5 - y / 24.0 * (1.0 - y / 30.0 * (1.0 - y / 56.0)),
+            1.0 / 6.0 - y / 120.0 * (1.0 - y / 42.0 * (1.0 - y / 72.0)),
+        )
+    phi = math.sqrt(phi2)
+    sin = math.sin(phi)
+    return sin / phi, (1.0 - math.cos(phi)) / phi2, (phi - sin) / (phi2 * phi)
 
 
-def hat(v: np.ndarray) -> np.ndarray:
-    """The skew matrix of ``v``: ``hat(v) @ w == cross(v, w)``; shape (..., 3, 3)."""
-    v = np.asarray(v)
-    return (v[..., _HAT_INDEX] * _HAT_SIGN).reshape((*v.shape[:-1], 3, 3))
+@njit(cache=True, inline="always")
+def derivative_coefficients(phi2: float) -> tuple[float, float]:
+    """(b'(phi)/phi, c'(phi)/phi): the derivatives that Jacobians need."""
+    if phi2 < _SERIES_BELOW:
+        y = phi2
+        return (
+            -1.0 / 12.0 + y * (1.0 / 180.0 - y * (1.0 / 6720.0 - y / 453600.0)),
+            -1.0 / 60.0 + y * (1.0 / 1260.0 - y * (1.0 / 60480.0 - y * 8.0 / 39916800.0)),
+        )
+    phi = math.sqrt(phi2)
+    sin = math.sin(phi)
+    one_minus_cos, phi4 = 1.0 - math.cos(phi), phi2 * phi2
+    return (phi * sin - 2.0 * one_minus_cos) / phi4, one_minus_cos / phi4 - 3.0 * (phi - sin) / (phi4 * phi)
 
 
-def cumulative_product(E: np.ndarray) -> np.ndarray:
-    """Frames R_0 = I, R_{k+1} = R_k E_k for a stack E (N, 3, 3): (N+1, 3, 3).
+@njit(cache=True, inline="always")
+def _add_series(t0: float, t1: float, t2: float, first: float, second: float, out: np.ndarray) -> None:
+    """out = I + first K + second K^2, K = hat(t), K^2 = t t^T - |t|^2 I."""
+    tt = t0 * t0 + t1 * t1 + t2 * t2
+    out[0, 0] = 1.0 + second * (t0 * t0 - tt)
+    out[1, 1] = 1.0 + second * (t1 * t1 - tt)
+    out[2, 2] = 1.0 + second * (t2 * t2 - tt)
+    out[0, 1] = -first * t2 + second * t0 * t1
+    out[1, 0] = first * t2 + second * t0 * t1
+    out[0, 2] = first * t1 + second * t0 * t2
+    out[2, 0] = -first * t1 + second * t0 * t2
+    out[1, 2] = -first * t0 + second * t1 * t2
+    out[2, 1] = first * t0 + second * t1 * t2
 
-    A Hillis-Steele scan: log2(N) batched products instead of N small ones.
+
+@njit(cache=True, inline="always")
+def rotation(theta: np.ndarray, s: float, out: np.ndarray) -> None:
+    """exp(hat(s theta)) = I + a K + b K^2, eq. (23): the segment's distal frame in its proximal one."""
+    t0, t1, t2 = s * theta[0], s * theta[1], s * theta[2]
+    a, b, _ = coefficients(t0 * t0 + t1 * t1 + t2 * t2)
+    _add_series(t0, t1, t2, a, b, out)
+
+
+@njit(cache=True, inline="always")
+def left_jacobian(theta: np.ndarray, s: float, out: np.ndarray) -> None:
+    """J_l(s theta) = I + b K + c K^2: maps d(s theta) to the rotation increment in the proximal frame."""
+    t0, t1, t2 = s * theta[0], s * theta[1], s * theta[2]
+    _, b, c = coefficients(t0 * t0 + t1 * t1 + t2 * t2)
+    _add_series(t0, t1, t2, b, c, out)
+
+
+@njit(cache=True, inline="always")
+def chord(theta: np.ndarray, s: float, out: np.ndarray) -> None:
+    """J_l(s theta) e_z: the chord of a unit-length piece, proximal frame, eq. (22).
+
+    K e_z = (t1, -t0, 0) and K^2 e_z = (t0 t2, t1 t2, -(t0^2 + t1^2)).
     """
-    R = np.empty((len(E) + 1, 3, 3))
-    R[0] = _EYE
-    R[1:] = E
-    step = 1
-    while step < len(E):
-        R[step + 1 :] = R[1:-step] @ R[step + 1 :]
-        step *= 2
-    return R
+    t0, t1, t2 = s * theta[0], s * theta[1], s * theta[2]
+    _, b, c = coefficients(t0 * t0 + t1 * t1 + t2 * t2)
+    out[0] = b * t1 + c * t0 * t2
+    out[1] = -b * t0 + c * t1 * t2
+    out[2] = 1.0 - c * (t0 * t0 + t1 * t1)
 
 
-def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``np.cross`` over the last axis, several times faster on short stacks."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    out = np.empty(a.shape if a.shape == b.shape else np.broadcast_shapes(a.shape, b.shape))
-    out[..., 0] = a1 * b2 - a2 * b1
-    out[..., 1] = a2 * b0 - a0 * b2
-    out[..., 2] = a0 * b1 - a1 * b0
-    return out
+@njit(cache=True, inline="always")
+def chord_derivative(theta: np.ndarray, s: float, out: np.ndarray) -> None:
+    """d(J_l(t) e_z)/dt at t = s theta, (3, 3).
 
-
-_Coefficients = Callable[[np.ndarray], tuple[np.ndarray, ...]]
-
-
-def _values_exact(phi2: np.ndarray) -> tuple[np.ndarray, ...]:
-    phi = np.sqrt(phi2)
-    s = np.sin(phi)
-    return s / phi, (1.0 - np.cos(phi)) / phi2, (phi - s) / (phi2 * phi)
-
-
-def _values_series(y: np.ndarray) -> tuple[np.ndarray, ...]:
-    return (
-        1.0 - y / 6.0 * (1.0 - y / 20.0 * (1.0 - y / 42.0)),
-        0.5 - y / 24.0 * (1.0 - y / 30.0 * (1.0 - y / 56.0)),
-        1.0 / 6.0 - y / 120.0 * (1.0 - y / 42.0 * (1.0 - y / 72.0)),
-    )
-
-
-def _derivatives_exact(phi2: np.ndarray) -> tuple[np.ndarray, ...]:
-    phi = np.sqrt(phi2)
-    s = np.sin(phi)
-    one_c, x2 = 1.0 - np.cos(phi), phi2 * phi2
-    return (phi * s - 2.0 * one_c) / x2, one_c / x2 - 3.0 * (phi - s) / (x2 * phi)
-
-
-def _derivatives_series(y: np.ndarray) -> tuple[np.ndarray, ...]:
-    return (
-        -1.0 / 12.0 + y * (1.0 / 180.0 - y * (1.0 / 6720.0 - y / 453600.0)),
-        -1.0 / 60.0 + y * (1.0 / 1260.0 - y * (1.0 / 60480.0 - y * 8.0 / 39916800.0)),
-    )
-
-
-def _blend(phi2: np.ndarray, series: _Coefficients, exact: _Coefficients) -> tuple[np.ndarray, ...]:
-    """``series`` below ``_SERIES_BELOW``, ``exact`` above, elementwise."""
-    small = phi2 < _SERIES_BELOW
-    if not small.any():
-        return exact(phi2)
-    if small.all():
-        return series(phi2)
-    far = exact(np.where(small, 1.0, phi2))  # keeps the closed forms away from 0
-    return tuple(np.where(small, a, b) for a, b in zip(series(phi2), far, strict=True))
-
-
-class SegmentMaps:
-    """exp, left Jacobian and the segment's chord, all for one stack of angles.
-
-    For a segment of constant curvature ``theta / dz`` (bending theta_x,
-    theta_y and torsion theta_z, eq. (20)), integrating eq. (21) over the
-    segment gives the rotation ``exp(hat(theta))`` (Rodrigues, eq. (23)) and the
-    chord ``left_jacobian(theta) @ e_z * dz`` (eq. (22): its translation part
-    ``(I - e^{w phi})(w x v) + w w^T v phi`` equals ``J_l(theta) e_z dz``).
+    With e = e_z: d(t x e)/dt = -hat(e), d(t x (t x e))/dt = t e^T + (t . e) I - 2 e t^T,
+    and db/dt = (b'/phi) t^T, dc/dt = (c'/phi) t^T.
     """
-
-    def __init__(self, theta: np.ndarray) -> None:
-        self.theta = theta
-        self.K = hat(theta)
-        self.K2 = self.K @ self.K
-        self.phi2 = np.einsum("...i,...i->...", theta, theta)
-        # sin(phi)/phi, (1 - cos phi)/phi^2, (phi - sin phi)/phi^3
-        self.a, self.b, self.c = _blend(self.phi2, _values_series, _values_exact)
-
-    @cached_property
-    def _derivatives(self) -> tuple[np.ndarray, ...]:
-        """b'(phi)/phi and c'(phi)/phi, only needed for Jacobians."""
-        return _blend(self.phi2, _derivatives_series, _derivatives_exact)
-
-    def rotation(self) -> np.ndarray:
-        """exp(hat(theta)) = I + sin(phi)/phi K + (1 - cos phi)/phi^2 K^2, eq. (23)."""
-        return _EYE + self.a[..., None, None] * self.K + self.b[..., None, None] * self.K2
-
-    def left_jacobian(self) -> np.ndarray:
-        """J_l(theta) = I + b K + c K^2: maps d(theta) to the rotation increment
-        in the segment's proximal frame."""
-        return _EYE + self.b[..., None, None] * self.K + self.c[..., None, None] * self.K2
-
-    def chord_direction(self) -> np.ndarray:
-        """J_l(theta) e_z: the chord of the unit-length segment, proximal frame (eq. (22))."""
-        out = self.b[..., None] * self.K[..., :, 2] + self.c[..., None] * self.K2[..., :, 2]
-        out[..., 2] += 1.0
-        return out
-
-    def chord_direction_derivative(self) -> np.ndarray:
-        """d(J_l(theta) e_z)/d(theta), shape (..., 3, 3)."""
-        t = self.theta
-        t_x_e = self.K[..., :, 2]  # theta x e_z
-        t_x_t_x_e = self.K2[..., :, 2]  # theta x (theta x e_z)
-        # d(theta x e)/d(theta) = -hat(e); d(theta x (theta x e))/d(theta)
-        # = theta e^T + (theta . e) I - 2 e theta^T, with e = e_z.
-        b = self.b[..., None, None]
-        c = self.c[..., None, None]
-        db, dc = self._derivatives
-        out = (db[..., None, None] * t_x_e[..., :, None] + dc[..., None, None] * t_x_t_x_e[..., :, None]) * t[
-            ..., None, :
-        ]
-        out += (c * t[..., 2, None, None]) * _EYE
-        out[..., :, 2] += self.c[..., None] * t
-        out[..., 2, :] -= 2.0 * self.c[..., None] * t
-        out += b * _MINUS_HAT_EZ
-        return out
+    t0, t1, t2 = s * theta[0], s * theta[1], s * theta[2]
+    phi2 = t0 * t0 + t1 * t1 + t2 * t2
+    _, b, c = coefficients(phi2)
+    db, dc = derivative_coefficients(phi2)
+    # u = db (t x e) + dc (t x (t x e)), the column that multiplies t^T
+    u0 = db * t1 + dc * t0 * t2
+    u1 = -db * t0 + dc * t1 * t2
+    u2 = -dc * (t0 * t0 + t1 * t1)
+    t = (t0, t1, t2)
+    u = (u0, u1, u2)
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = u[i] * t[j]
+    for i in range(3):
+        out[i, i] += c * t2
+        out[i, 2] += c * t[i]
+        out[2, i] -= 2.0 * c * t[i]
+    # b d(t x e)/dt = -b hat(e_z) = b [[0, 1, 0], [-1, 0, 0], [0, 0, 0]]
+    out[0, 1] += b
+    out[1, 0] -= b
 
 
 def quaternion_from_rotation(R: np.ndarray) -> np.ndarray:

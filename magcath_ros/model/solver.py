@@ -4,40 +4,27 @@
 model equations (20) for all of the segments together with the mechanical
 equilibrium equations (3-12) would yield the deflection and torsion angles for
 all segments" (Section III-B). :class:`DeflectionModel` does that with Newton's
-method on the exact Jacobian (:mod:`magcath_ros.model.equilibrium`), and with
-load continuation from the unloaded straight catheter whenever a direct Newton
-solve does not converge cleanly, so that a cold solve lands on the equilibrium
-that ramping the currents up from zero reaches.
+method on the exact Jacobian, compiled (:mod:`magcath_ros.model.newton`), and
+with load continuation from the unloaded catheter
+(:mod:`magcath_ros.model.continuation`), so that a cold solve lands on the
+equilibrium that ramping the currents up from zero reaches.
 """
 
 from __future__ import annotations
 
-import dataclasses
+import copy
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from magcath_ros.model import buckling, sensitivity
 from magcath_ros.model.catheter import Catheter
-from magcath_ros.model.discretisation import layout_loads, node_arc_lengths
-from magcath_ros.model.equilibrium import SCHEMES, Equilibrium, Kinematics, Loads
-from magcath_ros.model.jacobian import BandedFactor
-
-# Points on the continuation path short of the full load need only stay on
-# the branch, not meet the final tolerance.
-_PATH_RTOL = 1e-6
-# Tip turn (rad) of the linear response that the first load step of a cold
-# solve aims at.
-_FIRST_TURN = 1.0
-# A Newton step whose angles sum to less than this (rad) is exempt from the
-# contraction test.
-_TINY_TURN = 0.02
-# The kick (rad, largest segment angle) along the unstable mode that takes
-# the catheter off an unstable straight equilibrium.
-_KICK = 1e-3
-# Newton iterations allowed for one continuation step before it is halved.
-_STEP_ITERATIONS = 10
+from magcath_ros.model.continuation import LoadPath
+from magcath_ros.model.discretisation import layout_loads, node_arc_lengths, rest_angles, segment_stiffness
+from magcath_ros.model.equilibrium import SCHEME_CODES, SCHEMES, Rod
+from magcath_ros.model.state import Equilibrium, Factorisation, LoadCase
 
 CurrentsLike = Mapping[str, float] | Sequence[float] | np.ndarray
 
@@ -67,10 +54,8 @@ class Solution:
     message: str = ""
     stable: bool = True  # det of the Jacobian has the unloaded catheter's sign
     continuation_steps: int = field(default=0, compare=False)
-    # The factorised Jacobian of the last Newton step and the frames of the
-    # solution, both reused by warm starts.
-    _factor: BandedFactor | None = field(default=None, compare=False, repr=False)
-    _kinematics: Kinematics | None = field(default=None, compare=False, repr=False)
+    # The factorised Jacobian of the last Newton step, which a warm start reuses.
+    _factor: Factorisation | None = field(default=None, compare=False, repr=False)
 
     @property
     def tip_position(self) -> np.ndarray:
@@ -92,16 +77,6 @@ class Solution:
             "solve_time": self.solve_time,
             "message": self.message,
         }
-
-
-@dataclass
-class _Newton:
-    """Outcome of one Newton run, with the factorisation it last used."""
-
-    state: Equilibrium
-    converged: bool
-    iterations: int
-    factor: BandedFactor | None
 
 
 class DeflectionModel:
@@ -141,13 +116,34 @@ class DeflectionModel:
         self.segment_lengths = self.layout.segment_lengths
         self.coil_names: tuple[str, ...] = catheter.coil_names
         self.max_currents = np.array([c.max_current for c in catheter.coils])
-        self.stiffness = self.section_stiffness(catheter)
-        unloaded = self.equilibrium(np.zeros((self.segments, 3)), self.loads(self.max_currents * 0.0, np.zeros(3), 0.0))
-        self._stable_sign = unloaded.jacobian().factor().determinant_sign()
+        self.stiffness = segment_stiffness(catheter, self.arc_lengths, self.section_stiffness(catheter))
+        layout = self.layout
+        self.rod = Rod(
+            segment_lengths=layout.segment_lengths,
+            stiffness=self.stiffness,
+            rest_angles=rest_angles(catheter, self.arc_lengths),
+            node_moment_per_ampere=layout.node_moment_per_ampere,
+            segment_moment_per_ampere=layout.segment_moment_per_ampere,
+            node_weight=layout.node_weight,
+            segment_weight=layout.segment_weight,
+            tip_force=layout.tip_force,
+            tip_moment=layout.tip_moment,
+            scheme=SCHEME_CODES[scheme],
+        )
+        unloaded = self.equilibrium(self.rod.rest_angles, self.loads(self.max_currents * 0.0, np.zeros(3), 0.0))
+        self.path = LoadPath(self.rod, self.rtol, unloaded.jacobian().factor().determinant_sign())
+
+    def with_max_iterations(self, max_iterations: int) -> DeflectionModel:
+        """This model (sharing its discretisation) with another budget of Newton iterations per solve."""
+        if max_iterations < 1:
+            raise ValueError(f"max_iterations must be at least 1, got {max_iterations!r}")
+        other = copy.copy(self)
+        other.max_iterations = int(max_iterations)
+        return other
 
     @staticmethod
     def section_stiffness(catheter: Catheter) -> np.ndarray:
-        """K = S^-1 C dz of eq. (20): M = K theta / dz, N m^2.
+        """K = S^-1 C dz of eq. (20) for the bare tube: M = K theta / dz, N m^2.
 
         With I_xy = 0 (the round tube) this is diag(E I_x, E I_y, G J); the
         general form is kept so that a non-symmetric section drops in.
@@ -175,11 +171,12 @@ class DeflectionModel:
                     raise ValueError(f"unknown coil {name!r}; coils are {list(self.coil_names)}")
                 out[index[name]] = _finite_float(value, f"current of coil {name!r}")
         else:
-            out = np.asarray(currents, dtype=float).reshape(-1)
+            out = np.array(currents, dtype=float).reshape(-1)
             if out.shape != (n,):
                 raise ValueError(f"expected {n} currents in the order {list(self.coil_names)}, got {out.shape[0]}")
-            for name, value in zip(self.coil_names, out, strict=True):
-                _finite_float(value, f"current of coil {name!r}")
+            if not np.all(np.isfinite(out)):
+                for name, value in zip(self.coil_names, out, strict=True):
+                    _finite_float(value, f"current of coil {name!r}")
         if enforce_limits:
             over = np.abs(out) > self.max_currents * (1.0 + 1e-12)
             if np.any(over):
@@ -197,11 +194,13 @@ class DeflectionModel:
 
     # -- solving --------------------------------------------------------------
 
-    def equilibrium(self, theta: np.ndarray, loads: Loads, kinematics: Kinematics | None = None) -> Equilibrium:
-        return Equilibrium(theta, loads, self.segment_lengths, self.stiffness, self.scheme, kinematics)
+    def equilibrium(self, theta: np.ndarray, loads: LoadCase) -> Equilibrium:
+        """The rod at angles ``theta`` (N, 3) under ``loads``: frames, residual, Jacobian."""
+        return Equilibrium(self.rod, theta, loads)
 
-    def loads(self, currents: np.ndarray, field_base: np.ndarray, scale: float = 1.0) -> Loads:
-        return Loads.build(self.layout, currents, field_base, scale)
+    def loads(self, currents: np.ndarray, field_base: np.ndarray, scale: float = 1.0) -> LoadCase:
+        """A load case: ``currents`` (A), ``field_base`` (T) and the dead loads times ``scale``."""
+        return LoadCase(np.asarray(currents, dtype=float), np.asarray(field_base, dtype=float), float(scale))
 
     def solve(
         self,
@@ -215,14 +214,14 @@ class DeflectionModel:
         ``initial`` warm-starts from an earlier solution of this model: a direct
         Newton solve from its angles, and if that does not converge cleanly,
         continuation from its loads to the new ones. Without it, continuation
-        from the unloaded straight catheter. Where a load path folds, the
-        catheter snaps: the solver relaxes along its motion (:meth:`_relax`),
-        and a folded warm path is solved again from rest. A straight
-        equilibrium that the loads make unstable is left along its unstable
-        mode (:meth:`_leave_unstable_straight`); an unstable equilibrium that
-        remains is returned with ``stable=False``. Never raises for valid
-        input: a failure is ``converged=False`` with the best iterate and a
-        message.
+        from the unloaded catheter. Where a load path folds, the catheter
+        snaps: the solver relaxes along its motion
+        (:meth:`LoadPath.follow`), and a folded warm path is solved again from
+        rest. A straight equilibrium that the loads make unstable is left along
+        its unstable mode (:mod:`magcath_ros.model.buckling`); an unstable
+        equilibrium that remains is returned with ``stable=False``. Never
+        raises for valid input: a failure is ``converged=False`` with the best
+        iterate and a message.
         """
         start = time.perf_counter()
         c1 = self.currents_vector(currents, enforce_limits)
@@ -231,97 +230,49 @@ class DeflectionModel:
         if initial is not None and initial.angles.shape != (n, 3):
             raise ValueError(f"initial has {len(initial.angles)} segments, this model has {n}")
 
+        path, loads = self.path, LoadCase(c1, b1)
         if initial is None:
-            run, iterations, steps, message = self._solve_from_rest(c1, b1, self.max_iterations)
+            outcome, iterations, steps, message = path.from_rest(c1, b1, self.max_iterations)
         else:
-            run, iterations, steps, message = self._solve_from(initial, c1, b1)
-            if not run.converged and iterations < self.max_iterations:
+            # Half the budget: the rest is for the solve from rest if this path folds.
+            outcome, iterations, steps, message = path.from_equilibrium(
+                initial.angles, LoadCase(initial.currents, initial.field), initial._factor, c1, b1,
+                max(1, self.max_iterations // 2),
+            )  # fmt: skip
+            if not outcome.converged and iterations < self.max_iterations:
                 # The path from the initial state folds: the catheter snaps, to
                 # what ramping the currents up from rest reaches.
-                cold, more, steps, _ = self._solve_from_rest(c1, b1, self.max_iterations - iterations)
+                cold, more, steps, _ = path.from_rest(c1, b1, self.max_iterations - iterations)
                 iterations += more
                 if cold.converged:
-                    run = cold
+                    outcome = cold
                     message = "the load path from the initial state folds (the catheter snaps): solved from rest"
-        stable = self._is_stable(run)
-        if run.converged and stable and self._may_buckle_straight(run.state):
-            run, stable, buckled = self._leave_unstable_straight(run, self.max_iterations - iterations)
+        stable = path.is_stable(outcome, loads)
+        if outcome.converged and stable and buckling.may_buckle_straight(path, outcome, loads):
+            outcome, stable, buckled = buckling.leave_unstable_straight(
+                path, outcome, loads, self.max_iterations - iterations
+            )
             if buckled:
-                iterations += run.iterations
+                iterations += outcome.iterations
                 message = "buckled from the straight equilibrium, which is unstable under these loads"
-        if run.converged and not stable:
+        if outcome.converged and not stable:
             message = "converged to an unstable equilibrium (past a fold or bifurcation of the load path)"
-        state = run.state
+        run = outcome.run
         return Solution(
-            positions=state.p_base_node,
-            rotations=state.R_base_node,
-            angles=state.theta,
-            converged=run.converged,
+            positions=run.frames.p_base_node,
+            rotations=run.frames.R_base_node,
+            angles=run.theta,
+            converged=outcome.converged,
             iterations=iterations,
-            residual=state.residual_norm,
+            residual=float(run.residual_norm),
             solve_time=time.perf_counter() - start,
             currents=c1,
             field=b1,
             message=message,
             stable=stable,
             continuation_steps=steps,
-            _factor=run.factor,
-            _kinematics=state.kinematics,
+            _factor=outcome.factorisation,
         )
-
-    def _solve_from_rest(self, c1: np.ndarray, b1: np.ndarray, budget: int) -> tuple[_Newton, int, int, str]:
-        """Continuation from the unloaded straight catheter to ``c1`` in ``b1``."""
-
-        def loads_at(lam: float) -> Loads:
-            return self.loads(lam * c1, b1, lam)
-
-        first_step, factor = self._first_step(loads_at(1.0))
-        return self._continue(np.zeros((self.segments, 3)), loads_at, budget, factor, first_step)
-
-    def _solve_from(self, initial: Solution, c1: np.ndarray, b1: np.ndarray) -> tuple[_Newton, int, int, str]:
-        """Continuation from ``initial``'s equilibrium and loads to ``c1`` in ``b1``."""
-        c0, b0 = initial.currents, initial.field
-
-        def loads_at(lam: float) -> Loads:
-            return self.loads(c0 + lam * (c1 - c0), b0 + lam * (b1 - b0), 1.0)
-
-        # Half the budget: the rest is for the solve from rest if this path folds.
-        budget = max(1, self.max_iterations // 2)
-        return self._continue(initial.angles, loads_at, budget, initial._factor, 1.0, initial._kinematics)
-
-    def _may_buckle_straight(self, state: Equilibrium) -> bool:
-        """Whether ``state`` is (nearly) straight under loads that could make
-        that unstable: a coil moment against the field, or a compressive force.
-
-        There the load path stays straight by symmetry and instabilities come
-        in pairs (both bending planes at once), which the determinant's sign
-        does not see; :meth:`_leave_unstable_straight` then checks the
-        eigenvalues.
-        """
-        if np.abs(state.theta).sum() > _TINY_TURN:
-            return False
-        loads = state.loads
-        anti_aligned = np.einsum("ka,a->k", state.a_base, loads.field) < 0.0
-        compressed = np.einsum("ka,ka->k", state.F_distal, state.R_cut[:, :, 2]) < 0.0
-        return bool(anti_aligned.any() or compressed.any())
-
-    def _leave_unstable_straight(self, run: _Newton, budget: int) -> tuple[_Newton, bool, bool]:
-        """(run, stable, buckled): if the straight equilibrium of ``run`` has an
-        eigenvalue of negative real part, the real catheter leaves it (buckles,
-        or a coil flips) at the least imperfection: kick it along that mode and
-        follow its motion (:meth:`_relax`) to a stable equilibrium. The
-        returned run is the new one when ``buckled``."""
-        state = run.state
-        eigenvalues, vectors = np.linalg.eig(state.jacobian().dense())
-        worst = int(np.argmin(eigenvalues.real))
-        if eigenvalues.real[worst] >= 0.0:
-            return run, True, False
-        mode = vectors[:, worst].real.reshape(-1, 3)
-        kick = _KICK * mode / max(float(np.abs(mode).max()), 1e-300)
-        relaxed = self._relax(state.theta + kick, state.loads, budget)
-        if relaxed.converged and self._is_stable(relaxed) and np.abs(relaxed.state.theta).sum() > _TINY_TURN:
-            return relaxed, True, True
-        return run, False, False
 
     def solve_many(
         self,
@@ -341,185 +292,11 @@ class DeflectionModel:
                 last = sol
         return out
 
-    def _is_stable(self, run: _Newton) -> bool:
-        """Whether det(J) at the run's end has the unloaded catheter's sign."""
-        factor = run.factor or run.state.jacobian().factor()
-        return factor.determinant_sign() == self._stable_sign
-
-    def _first_step(self, loads: Loads) -> tuple[float, BandedFactor]:
-        """The first load step of a cold solve, from the linear response.
-
-        At the straight catheter the solve is linear: the Newton step is the
-        small-deflection beam solution. Its tip turn (the sum of the segment
-        angles) says how nonlinear the full load is; the first step is sized to
-        turn the tip by about ``_FIRST_TURN`` rad, so a large load is not first
-        tried whole and failed. The factorised Jacobian is kept for the chord steps.
-        """
-        state = self.equilibrium(np.zeros((self.segments, 3)), loads)
-        factor = state.jacobian().factor()
-        linear = factor.solve(-state.residual.reshape(-1)).reshape(-1, 3)
-        turn = float(np.linalg.norm(linear.sum(axis=0)))
-        if not np.isfinite(turn) or turn <= _FIRST_TURN:
-            return 1.0, factor
-        return _FIRST_TURN / turn, factor
-
-    def _continue(
-        self,
-        theta0: np.ndarray,
-        loads_at: Callable[[float], Loads],
-        budget: int,
-        factor: BandedFactor | None,
-        first_step: float = 1.0,
-        kinematics: Kinematics | None = None,
-    ) -> tuple[_Newton, int, int, str]:
-        """Follow the loads from lam = 0 (where ``theta0`` is in equilibrium) to 1.
-
-        Each step is accepted only if Newton converges cleanly (steps that
-        contract without damping) to a stable equilibrium (det J keeps its
-        sign), which keeps the path on one branch; the step halves on failure
-        and grows on success. The first attempt is the
-        whole way, or ``first_step``; ``factor`` and ``kinematics`` (of
-        ``theta0``) serve that first attempt. Returns (last Newton run,
-        iterations, steps, message).
-        """
-        lam, step, used, steps = 0.0, first_step, 0, 0
-        theta, previous = theta0, None  # previous: (lam, theta) for the secant predictor
-        while True:
-            target = min(1.0, lam + step)
-            guess = theta
-            if previous is not None:
-                guess = theta + (theta - previous[1]) * (target - lam) / (lam - previous[0])
-            rtol = self.rtol if target >= 1.0 else max(self.rtol, _PATH_RTOL)
-            attempt = self._newton(
-                guess, loads_at(target), min(_STEP_ITERATIONS, budget - used), True, factor, rtol, kinematics
-            )
-            used += attempt.iterations
-            factor = kinematics = None  # the secant predictor beats a chord step from the last Jacobian
-            if attempt.converged and self._is_stable(attempt):
-                steps += 1
-                if target >= 1.0:
-                    return attempt, used, steps, ""
-                previous, theta, lam = (lam, theta), attempt.state.theta, target
-                if attempt.iterations <= _STEP_ITERATIONS // 2:
-                    step = min(1.0, 2.0 * step)
-                continue
-            step *= 0.5
-            if used >= budget or step < 1e-4:
-                break
-        # The path folds or bifurcates (the catheter would snap) or the budget ran
-        # out: relax from the last equilibrium on the path, at full load.
-        final = self._relax(theta, loads_at(1.0), max(1, budget - used))
-        used += final.iterations
-        if final.converged:
-            return final, used, steps, ""
-        why = "iteration budget exhausted" if used >= budget else "no convergence past a fold of the load path"
-        return (
-            final,
-            used,
-            steps,
-            (f"{why}: reached load fraction {lam:.4g}; residual {final.state.residual_norm:.3g} N m"),
-        )
-
-    def _relax(self, theta: np.ndarray, loads: Loads, max_iterations: int) -> _Newton:
-        """Pseudo-transient continuation: implicit Euler steps of the flow
-        ``(K/dz) d(theta)/dt = -residual``, with a time step that follows the
-        residual (switched evolution relaxation: it shrinks while the residual
-        grows, grows as it falls) and ends in Newton's method. Unlike plain
-        Newton it follows the catheter's own motion, so after a fold or off an
-        unstable equilibrium it settles on a stable equilibrium.
-        """
-        with np.errstate(over="ignore", invalid="ignore"):  # a diverging step is caught as non-finite
-            return self._relax_steps(theta, loads, max_iterations)
-
-    def _relax_steps(self, theta: np.ndarray, loads: Loads, max_iterations: int) -> _Newton:
-        state = self.equilibrium(theta, loads)
-        scale = max(loads.moment_scale(self.catheter.tube.length), state.elastic_scale, 1e-300)
-        mass = self.stiffness[None, :, :] / self.segment_lengths[:, None, None]
-        blocks = state.jacobian()
-        # 1 / time step, in units of the elastic stiffness: start well above the
-        # load stiffness, so that the first steps are small steps of the flow.
-        sigma = 10.0 * max(1.0, float(np.abs(blocks.D).max() / np.abs(mass).max()))
-        iteration, factor = 0, None
-        while iteration < max_iterations:
-            if state.residual_norm <= self.rtol * max(scale, state.elastic_scale):
-                return _Newton(state, True, iteration, factor)
-            factor = dataclasses.replace(blocks, D=blocks.D + sigma * mass).factor()
-            trial = self.equilibrium(state.theta + factor.solve(-state.residual.reshape(-1)).reshape(-1, 3), loads)
-            iteration += 1
-            if not np.isfinite(trial.residual_norm):
-                sigma *= 4.0
-                continue
-            ratio = trial.residual_norm / max(state.residual_norm, 1e-300)
-            sigma = 0.0 if sigma < 1e-8 else sigma * min(max(ratio, 0.2), 1.0)
-            state = trial
-            blocks = state.jacobian()
-        return _Newton(state, False, iteration, factor)
-
-    def _newton(
-        self,
-        theta: np.ndarray,
-        loads: Loads,
-        max_iterations: int,
-        strict: bool,
-        factor: BandedFactor | None,
-        rtol: float,
-        kinematics: Kinematics | None = None,
-    ) -> _Newton:
-        """Newton's method on the exact Jacobian.
-
-        A ``factor`` passed in (a warm start's or the last continuation
-        step's) serves the first step as a chord step; every later step gets a
-        fresh Jacobian. Each accepted step is followed by the simplified step
-        with the same factorisation (Deuflhard's monotonicity test): it must be
-        at most half the step taken, or too small to matter (``_TINY_TURN``).
-        ``strict`` (continuation): a step that fails the test or needs damping
-        with a fresh Jacobian fails the run, so the path never jumps to another
-        branch. Otherwise a step is damped until the residual falls.
-        ``kinematics`` are those of ``theta`` if known. Returns the last
-        factorisation, for the next warm start.
-        """
-        state = self.equilibrium(theta, loads, kinematics)
-        scale = max(loads.moment_scale(self.catheter.tube.length), state.elastic_scale, 1e-300)
-        fresh, iteration, kept = False, 0, factor
-        while True:
-            if not np.isfinite(state.residual_norm):
-                return _Newton(state, False, iteration, None)
-            tolerance = rtol * max(scale, state.elastic_scale)
-            if state.residual_norm <= tolerance:
-                return _Newton(state, True, iteration, kept)
-            if iteration >= max_iterations:
-                return _Newton(state, False, iteration, kept)
-            if factor is None:
-                factor = kept = state.jacobian().factor()
-                fresh = True
-            step = factor.solve(-state.residual.reshape(-1)).reshape(-1, 3)
-            size = float(np.max(np.abs(step)))
-            alpha = 1.0
-            while np.isfinite(size):
-                trial = self.equilibrium(state.theta + alpha * step, loads)
-                decreased = np.isfinite(trial.residual_norm) and (
-                    trial.residual_norm < (1.0 - 1e-4 * alpha) * state.residual_norm or trial.residual_norm <= tolerance
-                )
-                if decreased or not fresh or strict or alpha < 1e-6:
-                    break
-                alpha *= 0.5
-            if not (np.isfinite(size) and decreased):
-                if fresh:
-                    return _Newton(state, False, iteration + 1, None)
-                factor = None  # an inherited Jacobian that does not help: refresh it
-                continue
-            simplified = factor.solve(-trial.residual.reshape(-1))
-            small = float(np.max(np.abs(simplified)))
-            if strict and fresh and small > 0.5 * alpha * size and small * self.segments > _TINY_TURN:
-                return _Newton(state, False, iteration + 1, None)
-            iteration += 1
-            state, factor, fresh = trial, None, False
-
     # -- sensitivities --------------------------------------------------------
 
     def state_of(self, solution: Solution) -> Equilibrium:
         """The equilibrium object of a solution (frames, moments, Jacobians)."""
-        return self.equilibrium(solution.angles, self.loads(solution.currents, solution.field))
+        return self.equilibrium(solution.angles, LoadCase(solution.currents, solution.field))
 
     def tip_jacobian(self, solution: Solution) -> np.ndarray:
         """d(tip position; tip rotation)/d(currents) at a converged solution, (6, n_coils).
@@ -528,9 +305,7 @@ class DeflectionModel:
         d(theta)/d(i) = -(dr/d theta)^-1 dr/di, then the tip's kinematics.
         Rows 0-2 are m/A, rows 3-5 the base-frame rotation in rad/A.
         """
-        state = self.state_of(solution)
-        dtheta = -state.jacobian().factor().solve(state.current_sensitivity(self.layout.node_moment_per_ampere))
-        return state.tip_sensitivity() @ dtheta
+        return sensitivity.tip_jacobian(solution.angles, self.rod, solution.currents, solution.field)
 
 
 def finite_vector3(value: Sequence[float] | np.ndarray, what: str) -> np.ndarray:

@@ -1,0 +1,133 @@
+"""Bounded damped least squares in a trust region of current space (Liu et al.,
+IEEE/ASME TMech 2017, inverted with bounds and a trust region).
+
+Each step solves the bounded linear least-squares problem
+
+    min_d  |J d + r|^2 + mu^2 |i + d - i_ref|^2 + lambda^2 |d|^2
+    s.t.   -i_max <= i + d <= i_max,   |d|_inf <= Delta
+
+as the bounded quadratic program of :mod:`magcath_ros.model.boxqp`, so the
+currents never leave their limits. ``lambda`` is the DLS damping (a small
+multiple of |J|), ``Delta`` a trust radius (A) grown and shrunk by the gain
+ratio of actual to predicted decrease: near the straight catheter only the
+axial coils act linearly, and an undamped step in the side coils would
+overshoot far. ``mu`` is a small regularisation towards the reference
+currents ``i_ref``: the catheter has six coils and the tip three (or five,
+with a direction) degrees of freedom, and in the null space of J this term
+alone acts, so that among the currents that reach the target the iteration
+prefers the ones nearest the reference. Its bias on the tip is of order
+mu^2 |i - i_ref| / sigma_min(J); when the iteration stalls outside the
+tolerance, ``mu`` is cut (down to zero).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from magcath_ros.model.boxqp import bounded_quadratic
+from magcath_ros.model.tip_objective import Point, TipObjective
+
+# The regularisation weights tried, m/A: each stage cuts mu when the iteration stalls.
+MU_STAGES = (1e-4, 1e-6, 0.0)
+# A solve stops as out of reach when the tip error fell by less than this
+# fraction in the last STALL_ITERATIONS iterations.
+STALL_ITERATIONS = 8
+STALL_GAIN = 0.01
+
+
+@dataclass(frozen=True)
+class DampedLeastSquares:
+    """The iteration's settings: ``max_currents`` (A) the limits; ``damping`` lambda
+    relative to |J|; ``initial_radius`` and ``max_step`` (A) the first and the
+    largest trust radius; ``current_tolerance`` (A) the step below which the
+    iteration counts as stationary (scaled by 1e-2); ``tolerance`` (m) the tip
+    error below which no progress counts as progress."""
+
+    max_currents: np.ndarray
+    damping: float
+    initial_radius: float
+    max_step: float
+    current_tolerance: float
+    tolerance: float
+
+    def iterate(self, point: Point, ref: np.ndarray, objective: TipObjective, budget: int) -> tuple[Point, int, str]:
+        """Iterate from ``point`` towards ``objective``'s target: (last point, iterations, reason)."""
+        stage = 0
+        point.cost = cost(point, ref, MU_STAGES[stage])
+        radius = self.initial_radius
+        iterations = 0
+        history = [point.position_error]  # after each iteration
+        while True:
+            mu = MU_STAGES[stage]
+            if objective.reached(point):
+                # Stop on target: polishing the null space all the way to the
+                # exact minimum-norm currents moves the catheter far along its
+                # multistable equilibria for little gain; the regularisation
+                # has already pulled the currents towards the reference.
+                return point, iterations, "within tolerance"
+            if iterations >= budget:
+                return point, iterations, f"iteration limit ({budget}) reached"
+            if len(history) > STALL_ITERATIONS and (
+                history[-STALL_ITERATIONS - 1] - history[-1] < max(STALL_GAIN * history[-1], 0.1 * self.tolerance)
+            ):
+                # Out of reach: the tip has stopped approaching the target while
+                # the currents slide along their limits.
+                return point, iterations, f"no progress in {STALL_ITERATIONS} iterations"
+            step = self.step(point, ref, mu, radius)
+            size = float(np.max(np.abs(step)))
+            if size <= 1e-2 * self.current_tolerance:
+                # Stationary for this mu: cut the regularisation, which may
+                # hold the tip off the target; else the target is out of reach.
+                if stage + 1 < len(MU_STAGES):
+                    stage += 1
+                    point.cost = cost(point, ref, MU_STAGES[stage])
+                    continue
+                return point, iterations, "no descent direction within the current limits"
+            iterations += 1
+            predicted = point.cost - model_cost(point, step, ref, mu)
+            trial = objective.evaluate(
+                np.clip(point.currents + step, -self.max_currents, self.max_currents),
+                point.solution,
+                point.hops + 1,
+                trial=True,
+            )
+            if trial is not None:
+                trial.cost = cost(trial, ref, mu)
+            if trial is not None and (trial.stable or not point.stable) and trial.cost < point.cost:
+                rho = (point.cost - trial.cost) / max(predicted, 1e-300)
+                if rho > 0.75 and size >= 0.9 * radius:
+                    radius = min(2.0 * radius, self.max_step)
+                elif rho < 0.25:
+                    radius = 0.5 * size
+                point = trial
+            else:
+                # No forward solution, an unstable one, or no decrease: shrink.
+                radius = 0.25 * size
+                if radius <= 1e-2 * self.current_tolerance:
+                    return point, iterations, "no descent direction within the current limits"
+            history.append(point.position_error)
+
+    def step(self, point: Point, ref: np.ndarray, mu: float, radius: float) -> np.ndarray:
+        """The bounded damped least squares step (A), within the limits and the trust radius."""
+        J = point.jacobian
+        damping = self.damping * max(float(np.linalg.norm(J)), 1e-12)
+        Q = J.T @ J
+        Q[np.diag_indices_from(Q)] += damping**2 + mu**2
+        c = J.T @ point.residual - mu**2 * (ref - point.currents)
+        # Floating point can put a current a hair beyond its limit after clipping.
+        lower = np.clip(-self.max_currents - point.currents, -radius, 0.0)
+        upper = np.clip(self.max_currents - point.currents, 0.0, radius)
+        return np.clip(bounded_quadratic(Q, c, lower, upper), lower, upper)
+
+
+def cost(point: Point, ref: np.ndarray, mu: float) -> float:
+    """|r|^2 + mu^2 |i - i_ref|^2 at ``point``."""
+    return float(point.residual @ point.residual + mu**2 * np.sum((point.currents - ref) ** 2))
+
+
+def model_cost(point: Point, step: np.ndarray, ref: np.ndarray, mu: float) -> float:
+    """The cost the linear model predicts after ``step``."""
+    r = point.residual + point.jacobian @ step
+    return float(r @ r + mu**2 * np.sum((point.currents + step - ref) ** 2))
