@@ -7,9 +7,14 @@ from the previous one: a 1 mA step, as a current ramp of 200 mA/s sampled at
 processes: the node runs in a subprocess (``python -m magcath_ros.nodes.model_node``)
 on a private ROS domain, localhost discovery. Prints markdown tables.
 
+The cost of the outputs per update (``--only costs`` runs just that part): filling the
+Path and the markers in place against building them anew, serialising them, and the
+time the node spends publishing an update's outputs with no subscriber, with a Path
+subscriber, and with Path and marker subscribers.
+
 Usage::
 
-    PYTHONPATH=. python bench/node_latency.py [--samples 300] [--rates 50 100 200 400 800]
+    PYTHONPATH=. python bench/node_latency.py [--samples 300] [--rates 50 100 200 400 800] [--only costs]
 """
 
 from __future__ import annotations
@@ -35,9 +40,11 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState, MagneticField
+from visualization_msgs.msg import MarkerArray
 
 from magcath_ros.model import DeflectionModel, load_catheter
-from magcath_ros.nodes import conversions
+from magcath_ros.model.so3 import quaternion_from_rotation
+from magcath_ros.nodes import conversions, markers
 from magcath_ros.nodes.common import state_qos
 from magcath_ros.nodes.model_node import ModelNode
 from magcath_ros.nodes.process import spin_until
@@ -198,7 +205,7 @@ def two_processes(samples: int, rates: list[float], duration: float) -> tuple[li
 class Rig:
     """A model node with overrides and a probe, in-process, for counting work."""
 
-    def __init__(self, path_subscriber: bool = True, **overrides: Any) -> None:
+    def __init__(self, path_subscriber: bool = True, markers_subscriber: bool = False, **overrides: Any) -> None:
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
@@ -215,10 +222,13 @@ class Rig:
         self.probe.create_subscription(PoseStamped, "catheter/tip", self.tips.append, 100)
         if path_subscriber:
             self.probe.create_subscription(PathMsg, "catheter/path", lambda m: None, 100)
+        if markers_subscriber:
+            self.probe.create_subscription(MarkerArray, "catheter/markers", lambda m: None, 100)
         spin_until(self.executor, lambda: self.currents.get_subscription_count() > 0
                    and self.field.get_subscription_count() > 0
                    and self.node.tip_publisher.get_subscription_count() > 0
-                   and (not path_subscriber or self.node.path_publisher.get_subscription_count() > 0),
+                   and (not path_subscriber or self.node.path_publisher.get_subscription_count() > 0)
+                   and (not markers_subscriber or self.node.markers_publisher.get_subscription_count() > 0),
                    30.0)  # fmt: skip
 
     def run(self, messages: list[Any], burst: bool = False) -> float:
@@ -276,29 +286,75 @@ def rule_unchanged() -> tuple[str, str]:
             f"{1e3 * t_on / max(inputs, 1):.2f} ms per input)")  # fmt: skip
 
 
-def rule_path_subscribers() -> tuple[str, str]:
-    inputs = [conversions_js(current_at(i), i + 2) for i in range(100)]
-    rig = Rig(path_subscriber=True)
-    try:
-        rig.run([field_js(1)])
-        rig.run(inputs)
-        s = rig.node.stats
-        per_path = s.path_seconds / max(s.paths, 1)
-    finally:
-        rig.close()
+def per_call(function: Any, repeats: int = 300) -> float:
+    """Median time (s) of one call, in 5 batches of ``repeats`` / 5 after a warm-up call."""
+    function()
+    batch = max(repeats // 5, 1)
+    times = []
+    for _ in range(5):
+        start = time.perf_counter()
+        for _ in range(batch):
+            function()
+        times.append((time.perf_counter() - start) / batch)
+    return statistics.median(times)
+
+
+def message_costs() -> list[tuple[str, float, float]]:
+    """(what, build ms, serialise ms) for the Path and the markers, anew and refilled in place."""
     from rclpy.serialization import serialize_message
 
     model = DeflectionModel(load_catheter(str(default_catheter_path())), 27)
-    sol = model.solve({"distal_axial": 0.1}, FIELD)
-    msg = conversions.path(sol.positions, sol.rotations, "catheter_base", conversions.time_msg(0))
-    start = time.perf_counter()
-    for _ in range(200):
-        serialize_message(msg)
-    serialize = (time.perf_counter() - start) / 200
-    return ("Path built only while subscribed (100 inputs, N=27)",
-            f"building a Path costs {1e3 * per_path:.2f} ms (+ {1e3 * serialize:.2f} ms to serialize it for "
-            f"a subscriber); without subscribers 100 Paths skipped, "
-            f"{1e3 * 100 * (per_path + serialize):.0f} ms saved")  # fmt: skip
+    sol = model.solve({"distal_axial": 0.1, "proximal_axial": -0.05, "distal_side_y": 0.1}, FIELD)
+    stamp, frame = conversions.time_msg(0), "catheter_base"
+    buffer = conversions.PathBuffer(frame, len(sol.positions))
+    scene = markers.CatheterMarkers(model.catheter, model.arc_lengths, frame)
+    positions, rotations = sol.positions, sol.rotations
+    builds = {
+        "Path (28 poses), a new message per shape": lambda: conversions.path(positions, rotations, frame, stamp),
+        "Path, one message refilled in place":
+            lambda: buffer.fill(positions, quaternion_from_rotation(rotations), stamp),
+        f"markers ({len(scene.msg.markers)}), a new MarkerArray per shape":
+            lambda: markers.CatheterMarkers(model.catheter, model.arc_lengths, frame).fill(sol, stamp),
+        "markers, one MarkerArray refilled in place": lambda: scene.fill(sol, stamp),
+    }  # fmt: skip
+    rows = []
+    for name, build in builds.items():
+        msg = build()
+        rows.append((name, 1e3 * per_call(build), 1e3 * per_call(lambda msg=msg: serialize_message(msg))))
+    return rows
+
+
+def update_costs(inputs: int = 100) -> list[tuple[str, float, float, float]]:
+    """(set-up, publish ms per update, Path fill ms, markers fill ms) with and without subscribers."""
+    rows = []
+    for label, path_sub, markers_sub in (("no subscriber", False, False), ("a Path subscriber", True, False),
+                                         ("Path and marker subscribers", True, True)):  # fmt: skip
+        rig = Rig(path_subscriber=path_sub, markers_subscriber=markers_sub)
+        try:
+            rig.run([field_js(1)])
+            before = rig.node.stats.publish_seconds, rig.node.stats.solves
+            rig.run([conversions_js(current_at(i), i + 2) for i in range(inputs)])
+            s = rig.node.stats
+            updates = s.solves - before[1]
+            rows.append((label, 1e3 * (s.publish_seconds - before[0]) / updates,
+                         1e3 * s.path_seconds / max(s.paths, 1) if s.paths else 0.0,
+                         1e3 * s.markers_seconds / max(s.markers, 1) if s.markers else 0.0))  # fmt: skip
+        finally:
+            rig.close()
+    return rows
+
+
+def print_costs() -> None:
+    print("Building and serialising the outputs (N=27, median of 5 batches):\n")
+    print("| message | build (ms) | serialise (ms) |\n|---|---:|---:|")
+    for name, build, serialise in message_costs():
+        print(f"| {name} | {build:.3f} | {serialise:.3f} |")
+    print("\nPublishing one update's outputs in the model node (tip, Path, markers, diagnostics; "
+          "100 inputs, each a new 1 mA step):\n")  # fmt: skip
+    print("| subscribers | publishing per update (ms) | of which filling the Path (ms) | filling the markers (ms) |"
+          "\n|---|---:|---:|---:|")  # fmt: skip
+    for label, publish, path_fill, markers_fill in update_costs():
+        print(f"| {label} | {publish:.3f} | {path_fill:.3f} | {markers_fill:.3f} |")
 
 
 def rule_coalescing() -> tuple[str, str]:
@@ -360,7 +416,11 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=300, help="latency samples per set-up")
     parser.add_argument("--rates", type=float, nargs="+", default=[50, 100, 200, 400, 800], help="input rates, Hz")
     parser.add_argument("--duration", type=float, default=3.0, help="s per input rate")
+    parser.add_argument("--only", choices=["costs"], help="run only the per-update output costs")
     args = parser.parse_args()
+    if args.only == "costs":
+        print_costs()
+        return
 
     local = percentiles(in_process(args.samples))
     remote_lat, sweep = two_processes(args.samples, args.rates, args.duration)
@@ -380,9 +440,11 @@ def main() -> None:
               f" | {row['median']:.2f} | {row['p95']:.2f} | {row['first']:.2f} / {row['last']:.2f} "
               f"| {'yes' if grows else 'no'} |")  # fmt: skip
     print("\nWork-skipping rules:\n\n| rule | effect |\n|---|---|")
-    for rule in (rule_unchanged, rule_path_subscribers, rule_coalescing, rule_warm_start):
+    for rule in (rule_unchanged, rule_coalescing, rule_warm_start):
         name, effect = rule()
         print(f"| {name} | {effect} |")
+    print()
+    print_costs()
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ catheter_inverse:
     field_topic: magnetic_field                 # sensor_msgs/MagneticField, T
     command_topic: coil_currents_cmd            # sensor_msgs/JointState, name = coil, effort = A (latched)
     reached_topic: catheter/target_tip_reached  # geometry_msgs/PoseStamped: the tip the command gives (latched)
+    markers_topic: catheter/target_markers      # visualization_msgs/MarkerArray: target and reached tip by status
     diagnostics_topic: diagnostics              # diagnostic_msgs/DiagnosticArray
     qos_depth: 10                               # keep-last depth of the inputs and diagnostics
     use_target_orientation: false               # true: the target pose's z axis is the target tip axis

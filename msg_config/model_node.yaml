@@ -10,6 +10,7 @@ catheter_model:
     field_topic: magnetic_field    # sensor_msgs/MagneticField, T
     path_topic: catheter/path      # nav_msgs/Path (built only while subscribed)
     tip_topic: catheter/tip        # geometry_msgs/PoseStamped
+    markers_topic: catheter/markers # visualization_msgs/MarkerArray for RViz/Foxglove (built only while subscribed)
     diagnostics_topic: diagnostics # diagnostic_msgs/DiagnosticArray
     qos_depth: 10                  # keep-last depth of the inputs and diagnostics (shapes: latched, depth 1)
     rtol: 1.0e-10                  # solver residual tolerance, relative to the largest moment

@@ -8,7 +8,7 @@ from collections.abc import Sequence
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Pose, PoseStamped
+from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 from sensor_msgs.msg import JointState, MagneticField
 
@@ -20,42 +20,53 @@ def stamp_ns(stamp: Time) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
-def poses(positions: np.ndarray, rotations: np.ndarray) -> list[Pose]:
-    """Poses (m, base frame) of positions (K, 3) and rotations (K, 3, 3)."""
-    quaternions = quaternion_from_rotation(rotations)
-    out = []
-    for p, q in zip(positions.tolist(), quaternions.tolist(), strict=True):
-        pose = Pose()
-        pose.position.x, pose.position.y, pose.position.z = p
-        pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = q
-        out.append(pose)
-    return out
-
-
 def pose_stamped(position: np.ndarray, rotation: np.ndarray, frame_id: str, stamp: Time) -> PoseStamped:
+    """A PoseStamped of a position (3,) m and a rotation (3, 3)."""
+    return pose_stamped_of(position, quaternion_from_rotation(rotation[None])[0], frame_id, stamp)
+
+
+def pose_stamped_of(position: np.ndarray, quaternion: np.ndarray, frame_id: str, stamp: Time) -> PoseStamped:
+    """A PoseStamped of a position (3,) m and a quaternion (x, y, z, w) already converted."""
     msg = PoseStamped()
     msg.header.frame_id = frame_id
     msg.header.stamp = stamp
-    msg.pose = poses(position[None], rotation[None])[0]
+    position_msg, orientation = msg.pose.position, msg.pose.orientation
+    position_msg.x, position_msg.y, position_msg.z = position.tolist()
+    orientation.x, orientation.y, orientation.z, orientation.w = quaternion.tolist()
     return msg
 
 
 def path(positions: np.ndarray, rotations: np.ndarray, frame_id: str, stamp: Time) -> Path:
-    """A nav_msgs/Path of the segment end points, clamp to tip."""
-    msg = Path()
-    msg.header.frame_id = frame_id
-    msg.header.stamp = stamp
-    quaternions = quaternion_from_rotation(rotations)
-    items = []
-    for p, q in zip(positions.tolist(), quaternions.tolist(), strict=True):
-        item = PoseStamped()  # filled in place: one message per pose, no temporary Pose
-        item.header = msg.header
-        position, orientation = item.pose.position, item.pose.orientation
-        position.x, position.y, position.z = p
-        orientation.x, orientation.y, orientation.z, orientation.w = q
-        items.append(item)
-    msg.poses = items
-    return msg
+    """A new nav_msgs/Path of the segment end points, clamp to tip."""
+    return PathBuffer(frame_id, len(positions)).fill(positions, quaternion_from_rotation(rotations), stamp)
+
+
+class PathBuffer:
+    """One nav_msgs/Path of ``count`` poses, refilled in place for every shape.
+
+    Building a Path allocates a PoseStamped (with its Header, Pose, Point and
+    Quaternion) per pose; refilling one message sets only the numbers. Reuse is
+    safe: ``Publisher.publish`` converts and serialises the message before it
+    returns (the middleware keeps its own copy), so the next :meth:`fill` cannot
+    change what was sent. Every pose shares the Path's header object.
+    """
+
+    def __init__(self, frame_id: str, count: int) -> None:
+        self.msg = Path()
+        self.msg.header.frame_id = frame_id
+        self.msg.poses = [PoseStamped(header=self.msg.header) for _ in range(count)]
+        self._fields = [(item.pose.position, item.pose.orientation) for item in self.msg.poses]
+
+    def fill(self, positions: np.ndarray, quaternions: np.ndarray, stamp: Time) -> Path:
+        """The Path of positions (count, 3) m and quaternions (count, 4) (x, y, z, w), stamped ``stamp``."""
+        if len(positions) != len(self._fields) or len(quaternions) != len(self._fields):
+            raise ValueError(f"{len(positions)} positions and {len(quaternions)} quaternions for a Path of "
+                             f"{len(self._fields)} poses")  # fmt: skip
+        self.msg.header.stamp = stamp
+        for (position, orientation), p, q in zip(self._fields, positions.tolist(), quaternions.tolist(), strict=True):
+            position.x, position.y, position.z = p
+            orientation.x, orientation.y, orientation.z, orientation.w = q
+        return self.msg
 
 
 def pose_arrays(msg: Path | PoseStamped) -> tuple[np.ndarray, np.ndarray]:

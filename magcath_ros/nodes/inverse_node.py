@@ -18,6 +18,11 @@ Publishes (stamped with the target's stamp, frame = base frame):
     ``catheter/target_tip_reached`` (geometry_msgs/PoseStamped): the tip those currents
     give (a forward solve from the equilibrium of the last command, as the model node
     computes it). Same QoS.
+    ``catheter/target_markers`` (visualization_msgs/MarkerArray): after every solve, the
+    target and the tip the command reaches (or, uncommanded, the nearest tip found) as
+    spheres coloured by status: green reached, orange closest, red failed
+    (:class:`~magcath_ros.nodes.markers.TargetMarkers`); a DELETEALL when the node starts.
+    Same QoS as the command.
     ``diagnostics`` (diagnostic_msgs/DiagnosticArray): status, position error,
     iterations, forward solves, solve time; OK reached, WARN closest (out of reach),
     ERROR failed or rejected input, with the reason. Reliable, volatile, keep-last.
@@ -54,9 +59,10 @@ from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import ParameterType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, MagneticField
+from visualization_msgs.msg import MarkerArray
 
 from magcath_ros.model import InverseResult, InverseSolver, Solution
-from magcath_ros.nodes import conversions
+from magcath_ros.nodes import conversions, markers
 from magcath_ros.nodes.common import (
     MODEL_PARAMETERS,
     ParameterSpec,
@@ -77,6 +83,8 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     ("command_topic", "coil_currents_cmd", "output sensor_msgs/JointState (effort = A)",
      ParameterType.PARAMETER_STRING),
     ("reached_topic", "catheter/target_tip_reached", "output geometry_msgs/PoseStamped: the tip the command gives",
+     ParameterType.PARAMETER_STRING),
+    ("markers_topic", "catheter/target_markers", "output visualization_msgs/MarkerArray: target and reached tip",
      ParameterType.PARAMETER_STRING),
     ("use_target_orientation", False, "use the target pose's z axis as the target direction of the tip axis",
      ParameterType.PARAMETER_BOOL),
@@ -109,6 +117,7 @@ class InverseStats:
     limited: int = 0  # commands cut by max_current_step
     not_commanded: int = 0  # solves that published no command (out of reach, failed)
     diagnostics: int = 0
+    markers: int = 0  # target MarkerArrays published
     solve_seconds: float = 0.0
 
 
@@ -178,6 +187,9 @@ class InverseNode(Node):
         depth = self._qos_depth
         self.command_publisher = self.create_publisher(JointState, self._value("command_topic"), state_qos())
         self.reached_publisher = self.create_publisher(PoseStamped, self._value("reached_topic"), state_qos())
+        self.markers_publisher = self.create_publisher(MarkerArray, self._value("markers_topic"), state_qos())
+        self._markers = markers.TargetMarkers(self._base_frame)
+        self.markers_publisher.publish(markers.delete_all(self._base_frame, self.get_clock().now().to_msg()))
         self.diagnostics_publisher = self.create_publisher(
             DiagnosticArray, self._value("diagnostics_topic"), input_qos(depth)
         )
@@ -250,6 +262,7 @@ class InverseNode(Node):
             self.get_logger().error(f"the inverse raised for target {target.position.tolist()} m: {exc!r}")
             self.inverse.last_solution = previous
             self._publish_diagnostics(DiagnosticStatus.ERROR, f"inverse raised: {exc!r}", target.stamp, None)
+            self._publish_markers(target, None, "failed", "the inverse raised")
             return
         self.stats.solves += 1
         self.stats.solve_seconds += result.solve_time
@@ -264,6 +277,8 @@ class InverseNode(Node):
                 f"{what}, last command kept: {result.reason}; nearest tip {result.position_error * 1e3:.3f} mm away"
             )
             self._publish_diagnostics(level, message, target.stamp, result)
+            nearest = result.tip_position if result.status == "closest" else None
+            self._publish_markers(target, nearest, result.status, f"{what}, {result.position_error * 1e3:.3f} mm")
             return
         currents, solution, limited = self._limited(result, previous, field)
         if solution is None:
@@ -271,6 +286,7 @@ class InverseNode(Node):
             self.stats.not_commanded += 1
             message = "the forward model did not converge for the rate-limited currents; last command kept"
             self._publish_diagnostics(DiagnosticStatus.ERROR, message, target.stamp, result)
+            self._publish_markers(target, None, "failed", "rate-limited currents did not converge")
             return
         self._publish_command(currents, solution, target.stamp)
         error = float(np.linalg.norm(solution.tip_position - target.position))
@@ -283,6 +299,8 @@ class InverseNode(Node):
         else:
             message = result.reason
         self._publish_diagnostics(level, message, target.stamp, result, limited=limited, error=error)
+        note = f"{error * 1e3:.3f} mm" + (", currents rate-limited" if limited else "")
+        self._publish_markers(target, solution.tip_position, result.status, note)
 
     def _limited(
         self, result: InverseResult, previous: Solution | None, field: np.ndarray
@@ -314,6 +332,11 @@ class InverseNode(Node):
         self._command = np.array(currents, dtype=float)
         self._commanded = True
         self.stats.commands += 1
+
+    def _publish_markers(self, target: _Target, reached: np.ndarray | None, status: str, note: str) -> None:
+        msg = self._markers.fill(target.position, reached, status, target.stamp, note)
+        self.markers_publisher.publish(msg)  # serialised here: the buffer may be refilled afterwards
+        self.stats.markers += 1
 
     def _publish_diagnostics(
         self,

@@ -11,6 +11,11 @@ Publishes (stamped with the newest input that produced them, frame = base frame)
     ``catheter/path`` (nav_msgs/Path): one pose per segment end point, clamp to tip,
     orientation the segment frame. Built only while it has subscribers.
     ``catheter/tip`` (geometry_msgs/PoseStamped): the tip pose, always.
+    ``catheter/markers`` (visualization_msgs/MarkerArray): the tube at its outer diameter,
+    the coil sets coloured by their axial currents, the side-coil moments, the field and
+    the tip frame, for RViz and Foxglove (:class:`~magcath_ros.nodes.markers.CatheterMarkers`).
+    Built only while it has subscribers; a DELETEALL when the node starts. After a failed
+    solve the last good shape is sent again, grey and marked STALE.
     ``diagnostics`` (diagnostic_msgs/DiagnosticArray): converged, iterations, residual,
     solve time, input age, rejected inputs; ERROR with the reason when a solve fails,
     WARN when the equilibrium found is unstable (``Solution.stable``).
@@ -24,7 +29,11 @@ Every solve warm-starts from the last converged solution.
 Bad input (non-finite values, unknown coil, mismatched lengths, a current beyond its
 limit, a field in another frame) is rejected with a throttled warning, counted, and
 the last good input stays. A solve that does not converge publishes no shape: the
-last converged shape stays the published state (latched) and diagnostics say ERROR.
+last converged shape stays the published state (latched), diagnostics say ERROR and
+the markers turn grey (stale) until a solve converges again.
+
+The Path and the markers are refilled in place (one preallocated message each) rather
+than built anew for every shape; rclpy serialises a message inside ``publish``.
 
 Run with ``magcath model-node``, ``model_node`` or ``python -m magcath_ros.nodes.model_node``,
 parameters from ``--ros-args --params-file msg_config/model_node.yaml``.
@@ -46,9 +55,11 @@ from rcl_interfaces.msg import ParameterType
 from rclpy.node import Node
 from rclpy.subscription import Subscription
 from sensor_msgs.msg import JointState, MagneticField
+from visualization_msgs.msg import MarkerArray
 
 from magcath_ros.model import Solution
-from magcath_ros.nodes import conversions
+from magcath_ros.model.so3 import quaternion_from_rotation
+from magcath_ros.nodes import conversions, markers
 from magcath_ros.nodes.common import (
     MODEL_PARAMETERS,
     ParameterSpec,
@@ -61,7 +72,7 @@ from magcath_ros.nodes.process import console_main, run_node
 
 NODE_NAME = "catheter_model"
 DIAGNOSTIC_NAME = "catheter_model: deflection model"
-_PATH_CATCH_UP_PERIOD_S = 0.25
+_CATCH_UP_PERIOD_S = 0.25
 
 
 #: The model node's parameters (read-only): the shared model parameters and its own.
@@ -70,6 +81,8 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     ("currents_topic", "coil_currents", "input sensor_msgs/JointState (effort = A)", ParameterType.PARAMETER_STRING),
     ("path_topic", "catheter/path", "output nav_msgs/Path", ParameterType.PARAMETER_STRING),
     ("tip_topic", "catheter/tip", "output geometry_msgs/PoseStamped", ParameterType.PARAMETER_STRING),
+    ("markers_topic", "catheter/markers", "output visualization_msgs/MarkerArray (RViz, Foxglove)",
+     ParameterType.PARAMETER_STRING),
     ("max_iterations", 200, "Newton iterations allowed per solve", ParameterType.PARAMETER_INTEGER),
     ("current_tolerance", 1e-6, "A; currents within it of the last solve's count as unchanged (<0: never)",
      ParameterType.PARAMETER_DOUBLE),
@@ -91,9 +104,13 @@ class ModelStats:
     tips: int = 0
     paths: int = 0
     paths_skipped: int = 0  # shapes published without building a Path (no subscriber)
+    markers: int = 0  # MarkerArrays published (fresh or stale)
+    markers_skipped: int = 0  # marker updates not built (no subscriber)
     diagnostics: int = 0
     solve_seconds: float = 0.0
-    path_seconds: float = 0.0
+    path_seconds: float = 0.0  # filling the Path (not publishing it)
+    markers_seconds: float = 0.0  # filling the MarkerArray (not publishing it)
+    publish_seconds: float = 0.0  # publishing the outputs of each update (tip, Path, markers, diagnostics)
 
 
 class ModelNode(Node):
@@ -136,6 +153,8 @@ class ModelNode(Node):
         self._attempt: Solution | None = None  # the last solve, converged or not
         self._last_good: Solution | None = None  # the last converged solve
         self._path_stale = False  # the last good shape was not published as a Path
+        self._markers_stale = False  # the published markers do not show the current state
+        self._stale_reason = ""  # why the last good shape is not current (a failed solve), "" if it is
         self._good_stamp: Time | None = None
         self._last_rejection = ""
         self._solver_error = ""
@@ -144,6 +163,10 @@ class ModelNode(Node):
         depth = self._qos_depth
         self.path_publisher = self.create_publisher(PathMsg, self._value("path_topic"), state_qos())
         self.tip_publisher = self.create_publisher(PoseStamped, self._value("tip_topic"), state_qos())
+        self.markers_publisher = self.create_publisher(MarkerArray, self._value("markers_topic"), state_qos())
+        self._path_buffer = conversions.PathBuffer(self._base_frame, self.model.segments + 1)
+        self._markers = markers.CatheterMarkers(self.model.catheter, self.model.arc_lengths, self._base_frame)
+        self.markers_publisher.publish(markers.delete_all(self._base_frame, self.get_clock().now().to_msg()))
         self.diagnostics_publisher = self.create_publisher(
             DiagnosticArray, self._value("diagnostics_topic"), input_qos(depth)
         )
@@ -154,7 +177,7 @@ class ModelNode(Node):
         self._field_sub = self.create_subscription(
             MagneticField, self._value("field_topic"), self._on_field, input_qos(depth)
         )
-        self._catch_up_timer = self.create_timer(_PATH_CATCH_UP_PERIOD_S, self._catch_up_path)
+        self._catch_up_timer = self.create_timer(_CATCH_UP_PERIOD_S, self._catch_up)
 
     # -- input callbacks: store, mark pending, nothing else
 
@@ -220,12 +243,14 @@ class ModelNode(Node):
         self._pending = 0
         stamp = conversions.time_msg(self._newest_stamp())
         inputs = (self._currents.copy(), self._field.copy())
-        if self._unchanged(inputs):
+        reused = self._unchanged(inputs)
+        if reused:
             self.stats.reused += 1
-            self._publish_result(stamp, reused=True)
-            return
-        self._solve(inputs)
-        self._publish_result(stamp, reused=False)
+        else:
+            self._solve(inputs)
+        start = time.perf_counter()
+        self._publish_result(stamp, reused=reused)
+        self.stats.publish_seconds += time.perf_counter() - start
 
     def _newest_stamp(self) -> int:
         return max(s for s in (self._currents_stamp, self._field_stamp) if s is not None)
@@ -264,9 +289,12 @@ class ModelNode(Node):
         attempt = self._attempt
         if attempt is None or not attempt.converged:
             reason = attempt.message if attempt is not None else self._solver_error
-            self._publish_diagnostics(DiagnosticStatus.ERROR, f"solve did not converge: {reason}", stamp, reused)
+            self._stale_reason = f"solve did not converge: {reason}"
+            self._update_markers()
+            self._publish_diagnostics(DiagnosticStatus.ERROR, self._stale_reason, stamp, reused)
             return
         self._good_stamp = stamp
+        self._stale_reason = ""
         self._publish_shape(attempt, stamp)
         message = "unchanged input: last shape reused" if reused else "converged"
         level = DiagnosticStatus.OK
@@ -275,28 +303,54 @@ class ModelNode(Node):
         self._publish_diagnostics(level, message, stamp, reused)
 
     def _publish_shape(self, solution: Solution, stamp: Time) -> None:
-        frame = self._base_frame
-        self.tip_publisher.publish(conversions.pose_stamped(solution.tip_position, solution.tip_rotation, frame, stamp))
+        # One conversion for every frame: it costs what the tip's alone would (numpy per-call overhead).
+        quaternions = quaternion_from_rotation(solution.rotations)
+        tip = conversions.pose_stamped_of(solution.tip_position, quaternions[-1], self._base_frame, stamp)
+        self.tip_publisher.publish(tip)
         self.stats.tips += 1
         if self.path_publisher.get_subscription_count() > 0:
-            self._publish_path(solution, stamp)
+            self._publish_path(solution, stamp, quaternions)
         else:
             self.stats.paths_skipped += 1
             self._path_stale = True
+        self._update_markers()
 
-    def _publish_path(self, solution: Solution, stamp: Time) -> None:
+    def _publish_path(self, solution: Solution, stamp: Time, quaternions: np.ndarray | None = None) -> None:
         start = time.perf_counter()
-        msg = conversions.path(solution.positions, solution.rotations, self._base_frame, stamp)
+        if quaternions is None:
+            quaternions = quaternion_from_rotation(solution.rotations)
+        msg = self._path_buffer.fill(solution.positions, quaternions, stamp)
         self.stats.path_seconds += time.perf_counter() - start
-        self.path_publisher.publish(msg)
+        self.path_publisher.publish(msg)  # serialised here: the buffer may be refilled afterwards
         self.stats.paths += 1
         self._path_stale = False
 
-    def _catch_up_path(self) -> None:
-        """A Path subscriber appeared after the last shape: give it that shape."""
-        ready = self._path_stale and self._last_good is not None and self._good_stamp is not None
-        if ready and self.path_publisher.get_subscription_count() > 0:
+    def _update_markers(self) -> None:
+        """Publish the markers of the last good shape (grey if stale) if anyone listens."""
+        if self._last_good is None or self._good_stamp is None:
+            return
+        if self.markers_publisher.get_subscription_count() > 0:
+            self._publish_markers()
+        else:
+            self.stats.markers_skipped += 1
+            self._markers_stale = True
+
+    def _publish_markers(self) -> None:
+        start = time.perf_counter()
+        msg = self._markers.fill(self._last_good, self._good_stamp, stale=self._stale_reason)
+        self.stats.markers_seconds += time.perf_counter() - start
+        self.markers_publisher.publish(msg)
+        self.stats.markers += 1
+        self._markers_stale = False
+
+    def _catch_up(self) -> None:
+        """A Path or marker subscriber appeared after the last update: give it the current state."""
+        if self._last_good is None or self._good_stamp is None:
+            return
+        if self._path_stale and self.path_publisher.get_subscription_count() > 0:
             self._publish_path(self._last_good, self._good_stamp)
+        if self._markers_stale and self.markers_publisher.get_subscription_count() > 0:
+            self._publish_markers()
 
     def _publish_diagnostics(self, level: bytes, message: str, stamp: Time, reused: bool = False) -> None:
         attempt = self._attempt

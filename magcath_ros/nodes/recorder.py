@@ -55,6 +55,9 @@ DEFAULT_TOPICS: tuple[str, ...] = (
     "catheter/target_tip_reached",  # geometry_msgs/msg/PoseStamped
     "coil_currents_cmd",  # sensor_msgs/msg/JointState
     "catheter/measured_path",  # nav_msgs/msg/Path
+    "catheter/markers",  # visualization_msgs/msg/MarkerArray
+    "catheter/target_markers",  # visualization_msgs/msg/MarkerArray
+    "catheter/measured_markers",  # visualization_msgs/msg/MarkerArray
 )
 
 #: Graph topics never recorded with ``all_topics``.
