@@ -20,11 +20,13 @@ import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Path as PathMsg
 from rosbags.highlevel import AnyReader
 from test_model_node import FIELD, FRAME, Rig, currents_msg, field_msg
 from visualization_msgs.msg import Marker, MarkerArray
 
 from magcath_ros.model import DeflectionModel, load_catheter
+from magcath_ros.model.so3 import quaternion_from_rotation, rotation_from_quaternion
 from magcath_ros.nodes import conversions, markers
 from magcath_ros.nodes.common import state_qos
 from magcath_ros.nodes.inverse_node import InverseNode
@@ -49,8 +51,6 @@ def xyz(points: Any) -> np.ndarray:
 
 def cylinder_ends(marker: Any) -> np.ndarray:
     """The two end centres of a CYLINDER marker (its axis is its z axis)."""
-    from magcath_ros.model.so3 import rotation_from_quaternion
-
     o, p = marker.pose.orientation, marker.pose.position
     axis = rotation_from_quaternion(np.array([[o.x, o.y, o.z, o.w]]))[0][:, 2]
     centre = np.array([p.x, p.y, p.z])
@@ -86,6 +86,29 @@ class Markers:
         self.received: list[MarkerArray] = []
         rig.probe.create_subscription(MarkerArray, "catheter/markers", self.received.append, state_qos())
         assert rig.wait(lambda: rig.node.markers_publisher.get_subscription_count() > 0)
+
+
+def test_a_refilled_message_does_not_change_what_was_published(executor, make_node, spin_until, model) -> None:
+    """Publish, refill, publish, and only then deliver: each message arrives as it was when published."""
+    node = make_node("refiller")
+    path_pub = node.create_publisher(PathMsg, "path", 10)
+    markers_pub = node.create_publisher(MarkerArray, "markers", 10)
+    paths: list[PathMsg] = []
+    arrays: list[MarkerArray] = []
+    node.create_subscription(PathMsg, "path", paths.append, 10)
+    node.create_subscription(MarkerArray, "markers", arrays.append, 10)
+    assert spin_until(executor, lambda: path_pub.get_subscription_count() and markers_pub.get_subscription_count())
+    path_buffer = conversions.PathBuffer(FRAME, SEGMENTS + 1)
+    scene = markers.CatheterMarkers(model.catheter, model.arc_lengths, FRAME)
+    solutions = [model.solve({"distal_axial": level}, FIELD) for level in (0.05, -0.1)]
+    for k, solution in enumerate(solutions):  # both published before the executor delivers either
+        stamp = conversions.time_msg(k * 10**9)
+        path_pub.publish(path_buffer.fill(solution.positions, quaternion_from_rotation(solution.rotations), stamp))
+        markers_pub.publish(scene.fill(solution, stamp))
+    assert spin_until(executor, lambda: len(paths) == 2 and len(arrays) == 2)
+    for solution, path, array in zip(solutions, paths, arrays, strict=True):
+        np.testing.assert_array_equal(conversions.pose_arrays(path)[0], solution.positions)
+        np.testing.assert_array_equal(xyz(by_key(array)[(markers.NS_TUBE_JOINTS, 0)].points), solution.positions)
 
 
 def test_markers_are_built_only_while_subscribed(executor, make_node, spin_until, model) -> None:
@@ -271,7 +294,9 @@ def test_recorded_demo_session_holds_decodable_markers(tmp_path: Path) -> None:
         deadline = time.monotonic() + 20
         while "recording to" not in recorder.stderr.readline():
             assert recorder.poll() is None and time.monotonic() < deadline, "recorder did not start"
-        demo = subprocess.run([*cli, "demo", "--out-dir", str(tmp_path), "--rate", "1"], env=env,
+        # Half speed: 5.3 s of playback, so that the recorder finds the demo's model node (discovery
+        # between processes sometimes takes 2-3 s) while most of the session is still to come.
+        demo = subprocess.run([*cli, "demo", "--out-dir", str(tmp_path), "--rate", "0.5"], env=env,
                               capture_output=True, text=True, timeout=120)  # fmt: skip
         assert demo.returncode == 0, demo.stderr
         recorder.send_signal(signal.SIGINT)
