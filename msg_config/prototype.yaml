@@ -18,6 +18,14 @@ coil_sets:
     # the clamp (58 mm proximal of the tip) leaves the 18.55 mm proximal set and the
     # 19.05 mm distal set about 20 mm apart.
     position: 0.100
+    # The set is a winding 18.55 mm long (Section IV-A) ending at its position: its torque
+    # and weight are spread along it (beyond the paper, which lumps them at a point; set
+    # length to 0 for the paper's point set).
+    length: 0.01855
+    # ASSUMPTION: the copper and epoxy of the winding stiffen the tube there by a factor the
+    # text does not measure; 1 = no stiffening. `magcath fit --fit sections` estimates it
+    # from sessions (the synthetic sample sessions were made with 3).
+    stiffness_factor: 1.0
     # ASSUMPTION: not measured in the text. 130 turns of 38 AWG copper (0.10 mm
     # bare, 8.1e-9 m^2) on a 4.45 mm former is 1.8 m of wire, 1.3e-4 kg; the two
     # 30-turn side coils and the epoxy bring the set to about 3e-4 kg.
@@ -33,7 +41,9 @@ coil_sets:
       - {name: proximal_side_x, turns: 30, area: 3.11e-5, axis: [1.0, 0.0, 0.0], max_current: 0.2}
       - {name: proximal_side_y, turns: 30, area: 3.11e-5, axis: [0.0, 1.0, 0.0], max_current: 0.2}
   - name: distal
-    position: 0.158        # m, the distal set's torque and weight act at the tip (frame N+1, eq. (3)-(4))
+    position: 0.158        # m, the distal set ends at the tip (frame N+1 of eq. (3)-(4) for a point set)
+    length: 0.01905        # m, Section IV-A: its torque and weight are spread along the last 19.05 mm
+    stiffness_factor: 1.0  # ASSUMPTION as for the proximal set
     mass: 3.0e-4           # kg, ASSUMPTION as for the proximal set
     coils:
       - {name: distal_axial, turns: 130, area: 1.555e-5, axis: [0.0, 0.0, 1.0], max_current: 0.2}

@@ -92,6 +92,29 @@ BAD = [
     (("coil_sets", 0, "mass"), -1e-4, r"coil_sets\[0\]\.mass: must not be negative"),
     (("coil_sets", 0, "coils", 0, "wire"), "copper", r"coil_sets\[0\]\.coils\[0\]: unknown key"),
     (("external_loads", "tip_torque"), [0, 0, 0], r"external_loads: unknown key"),
+    # Coil sections and rest curvature (issue 13).
+    (("coil_sets", 0, "length"), 0.2, r"coil_sets\[0\]\.length: the section .* reaches past the clamp"),
+    (("coil_sets", 0, "length"), -0.01, r"coil_sets\[0\]\.length: must not be negative"),
+    (("coil_sets", 1, "length"), 0.07, r"coil_sets\[1\]\.length: section 'distal' .* overlaps coil set 'proximal'"),
+    (("coil_sets", 0, "stiffness_factor"), 0.0, r"coil_sets\[0\]\.stiffness_factor: must be positive"),
+    (("coil_sets", 0, "stiffness_factor"), "stiff", r"coil_sets\[0\]\.stiffness_factor: expected a number"),
+    (("catheter", "rest_curvature"), [1.0, 2.0], r"catheter\.rest_curvature: expected 3 numbers"),
+    (("catheter", "rest_curvature"), "bent", r"catheter\.rest_curvature: expected 3 numbers"),
+    (
+        ("catheter", "rest_curvature"),
+        [{"from": 0.1, "to": 0.2, "curvature": [0, 1, 0]}],
+        r"catheter\.rest_curvature\[0\]: must satisfy 0 <= from < to <= length",
+    ),
+    (
+        ("catheter", "rest_curvature"),
+        [{"from": 0.0, "to": 0.1, "curvature": [0, 1, 0]}, {"from": 0.05, "to": 0.15, "curvature": [0, 0, 1]}],
+        r"catheter\.rest_curvature: pieces .* overlap",
+    ),
+    (
+        ("catheter", "rest_curvature"),
+        [{"from": 0.0, "to": 0.1, "kappa": [0, 1, 0]}],
+        r"catheter\.rest_curvature\[0\]: unknown key",
+    ),
 ]
 
 
@@ -115,15 +138,57 @@ def test_unreadable_and_invalid_yaml(tmp_path: Path) -> None:
         load_catheter(f)
 
 
-@pytest.mark.parametrize("segments", [2, 3, 5, 8, 27, 100, 201])
-def test_segment_boundaries_fall_on_every_coil_set(segments: int) -> None:
+@pytest.mark.parametrize("segments", [4, 5, 8, 27, 100, 201])
+def test_segment_boundaries_fall_on_every_coil_set_and_section_end(segments: int) -> None:
     cat = load_catheter(PROTOTYPE)
+    assert all(s.length > 0.0 for s in cat.coil_sets)  # the prototype's sets are sections
     s = node_arc_lengths(cat, segments)
     assert len(s) == segments + 1
     assert s[0] == 0.0 and s[-1] == cat.tube.length
     assert np.all(np.diff(s) > 0)
     for coil_set in cat.coil_sets:
         assert coil_set.position in s  # exactly a node, not snapped
+        assert coil_set.start in s
+
+
+def test_segment_boundaries_fall_on_every_rest_curvature_piece(prototype_dict: dict) -> None:
+    d = copy.deepcopy(prototype_dict)
+    d["catheter"]["rest_curvature"] = [
+        {"from": 0.0, "to": 0.031, "curvature": [0.0, 1.0, 0.0]},
+        {"from": 0.05, "to": 0.0777, "curvature": [0.5, 0.0, 0.1]},
+    ]
+    cat = catheter_from_dict(d)
+    s = node_arc_lengths(cat, 27)
+    for x in (0.031, 0.05, 0.0777):
+        assert np.any(s == x)
+    model = DeflectionModel(cat, 27)
+    inside = (s[:-1] >= 0.05) & (s[1:] <= 0.0777)
+    np.testing.assert_allclose(model.rod.rest_angles[inside], np.diff(s)[inside, None] * [0.5, 0.0, 0.1])
+    between = (s[:-1] >= 0.031) & (s[1:] <= 0.05)
+    assert np.all(model.rod.rest_angles[between] == 0.0)  # straight between the pieces
+
+
+def test_a_uniform_rest_curvature_and_its_round_trip(prototype_dict: dict) -> None:
+    d = copy.deepcopy(prototype_dict)
+    d["catheter"]["rest_curvature"] = [0.0, 0.6, 0.0]
+    cat = catheter_from_dict(d)
+    assert len(cat.rest_curvature) == 1
+    piece = cat.rest_curvature[0]
+    assert (piece.start, piece.end, piece.curvature) == (0.0, cat.tube.length, (0.0, 0.6, 0.0))
+    assert catheter_from_dict(catheter_to_dict(cat)) == cat
+
+
+def test_point_sets_and_no_curvature_are_the_default(prototype_dict: dict) -> None:
+    """Files without the new keys describe point sets (the paper's model) on a straight tube."""
+    d = copy.deepcopy(prototype_dict)
+    for s in d["coil_sets"]:
+        s.pop("length", None)
+        s.pop("stiffness_factor", None)
+    cat = catheter_from_dict(d)
+    assert all(s.length == 0.0 and s.stiffness_factor == 1.0 for s in cat.coil_sets)
+    assert cat.rest_curvature == ()
+    assert set(node_arc_lengths(cat, 27)) >= {0.1, 0.158}
+    assert len(node_arc_lengths(cat, 2)) == 3  # two intervals only
 
 
 def test_too_few_segments_for_the_coil_sets_is_a_clear_error() -> None:

@@ -20,7 +20,7 @@ from scipy.optimize import brentq
 from scipy.spatial.transform import Rotation
 
 from magcath_ros.model import SCHEMES, DeflectionModel, catheter_from_dict, load_catheter
-from magcath_ros.model.catheter import catheter_to_dict
+from magcath_ros.model.catheter import CurvaturePiece, catheter_to_dict
 
 PROTOTYPE = Path(__file__).resolve().parent.parent / "msg_config" / "prototype.yaml"
 FIELD = (-3.0, 0.0, 0.0)
@@ -180,56 +180,91 @@ def segment_points(theta: np.ndarray, dz: float, t: float) -> np.ndarray:
     )
 
 
+def point_sets(catheter):
+    """The catheter with every coil set a point at its position (the paper's model)."""
+    sets = tuple(dataclasses.replace(c, length=0.0, stiffness_factor=1.0) for c in catheter.coil_sets)
+    return dataclasses.replace(catheter, coil_sets=sets)
+
+
+def sections_and_curvature(catheter):
+    """The catheter with stiffer coil sections and rest curvature in two pieces (beyond the paper)."""
+    sets = tuple(dataclasses.replace(c, stiffness_factor=2.5) for c in catheter.coil_sets)
+    rest = (CurvaturePiece(0.0, 0.05, (0.0, 1.5, 0.2)), CurvaturePiece(0.07, 0.158, (-0.8, 0.3, 0.0)))
+    return dataclasses.replace(catheter, coil_sets=sets, rest_curvature=rest)
+
+
+@pytest.mark.parametrize("variant", [point_sets, sections_and_curvature])
 @pytest.mark.parametrize("scheme", SCHEMES)
-def test_force_and_moment_balance_recomputed_on_the_returned_shape(prototype, scheme: str) -> None:
+def test_force_and_moment_balance_recomputed_on_the_returned_shape(prototype, scheme: str, variant) -> None:
     """Kinematics (21)-(23) and equilibrium (3)-(12) checked from scratch:
     every segment's end frame from its angles, and every cut's elastic moment
-    against the moment of all loads distal of it, summed independently."""
-    cat = dataclasses.replace(prototype, tip_force=(2e-4, -1e-4, 0.0), tip_moment=(0.0, 1e-5, 2e-5))
+    against the moment of all loads distal of it, summed independently. For a
+    coil section: its moment and weight shared over the segments inside it in
+    proportion to their length, each share at the segment's arc midpoint (the
+    moment in the midpoint frame), the stiffness times its factor; and
+    K (theta - kappa_rest dz) / dz on the left."""
+    cat = dataclasses.replace(variant(prototype), tip_force=(2e-4, -1e-4, 0.0), tip_moment=(0.0, 1e-5, 2e-5))
     model = DeflectionModel(cat, 12, scheme)
     currents = np.array([0.2, -0.1, 0.15, 0.18, 0.05, -0.2])
-    sol = model.solve(currents, (-3.0, 0.4, 0.3))
+    field = np.array([-3.0, 0.4, 0.3])
+    sol = model.solve(currents, field)
     assert sol.converged
     s, dz = model.arc_lengths, np.diff(model.arc_lengths)
     R, p = sol.rotations, sol.positions
     for k, theta in enumerate(sol.angles):
         np.testing.assert_allclose(R[k + 1], R[k] @ Rotation.from_rotvec(theta).as_matrix(), atol=1e-13)
         np.testing.assert_allclose(p[k + 1], p[k] + R[k] @ segment_points(theta, dz[k], 1.0), atol=1e-13)
+    centres = [p[k] + R[k] @ segment_points(sol.angles[k], dz[k], 0.5) for k in range(len(dz))]
+    R_mid = [R[k] @ Rotation.from_rotvec(sol.angles[k] / 2).as_matrix() for k in range(len(dz))]
 
-    # Loads: coil torques (R mu) x B and weights at their nodes, tip loads, Delta W at segment centres.
-    field = np.array([-3.0, 0.4, 0.3])
+    # Loads: point sets' torques (R mu) x B and weights at their nodes, tip loads; per segment
+    # Delta W at its centre, plus its share of a section's weight there and of its torque.
     g = np.array(cat.gravity)
-    point_loads = []  # (position, force, couple)
+    point_loads = []  # (arc length, position, force, couple)
+    segment_force = [cat.distributed_load * dz[k] for k in range(len(dz))]
+    segment_couple = [np.zeros(3) for _ in range(len(dz))]
+    factor = np.ones(len(dz))
     column = 0
     for cs in cat.coil_sets:
-        k = int(np.flatnonzero(s == cs.position)[0])
         mu = sum(c.turns * c.area * currents[column + j] * np.array(c.axis) for j, c in enumerate(cs.coils))
         column += len(cs.coils)
-        point_loads.append((s[k], p[k], cs.mass * g, np.cross(R[k] @ mu, field)))
+        if cs.length == 0.0:
+            k = int(np.flatnonzero(s == cs.position)[0])
+            point_loads.append((s[k], p[k], cs.mass * g, np.cross(R[k] @ mu, field)))
+            continue
+        for k in range(len(dz)):
+            share = max(0.0, min(s[k + 1], cs.position) - max(s[k], cs.position - cs.length)) / cs.length
+            if share > 0.0:
+                segment_force[k] = segment_force[k] + share * cs.mass * g
+                segment_couple[k] = segment_couple[k] + share * np.cross(R_mid[k] @ mu, field)
+                factor[k] = cs.stiffness_factor
     point_loads.append((s[-1], p[-1], np.array(cat.tip_force), np.array(cat.tip_moment)))
-    weight = cat.distributed_load
-    centres = [p[k] + R[k] @ segment_points(sol.angles[k], dz[k], 0.5) for k in range(len(dz))]
+    rest = np.zeros((len(dz), 3))
+    for piece in cat.rest_curvature:
+        for k in range(len(dz)):
+            if piece.start <= s[k] and s[k + 1] <= piece.end:
+                rest[k] = np.array(piece.curvature) * dz[k]
 
     stiffness = np.diag([cat.tube.bending_stiffness, cat.tube.bending_stiffness, cat.tube.torsional_stiffness])
     for k, theta in enumerate(sol.angles):
         if scheme == "paper":
             s_cut, x_cut, R_cut = s[k], p[k], R[k]
-            distributed = [(centres[j], weight * dz[j]) for j in range(k, len(dz))]
+            distributed = [(centres[j], segment_force[j], segment_couple[j]) for j in range(k, len(dz))]
         else:
             s_cut = s[k] + dz[k] / 2
             x_cut = centres[k]
-            R_cut = R[k] @ Rotation.from_rotvec(theta / 2).as_matrix()
+            R_cut = R_mid[k]
             quarter = 0.5 * (centres[k] + p[k + 1])
-            distributed = [(quarter, weight * dz[k] / 2)] + [
-                (centres[j], weight * dz[j]) for j in range(k + 1, len(dz))
+            distributed = [(quarter, segment_force[k] / 2, segment_couple[k] / 2)] + [
+                (centres[j], segment_force[j], segment_couple[j]) for j in range(k + 1, len(dz))
             ]
         moment = np.zeros(3)
         for s_load, x, f, c in point_loads:
             if s_load > s_cut:
                 moment += c + np.cross(x - x_cut, f)
-        for x, f in distributed:
-            moment += np.cross(x - x_cut, f)
-        elastic = stiffness @ theta / dz[k]
+        for x, f, c in distributed:
+            moment += c + np.cross(x - x_cut, f)
+        elastic = factor[k] * stiffness @ (theta - rest[k]) / dz[k]
         np.testing.assert_allclose(elastic, R_cut.T @ moment, atol=1e-12 * np.abs(elastic).max() + 1e-16)
 
 
@@ -351,3 +386,70 @@ def test_an_unconverged_solve_says_so_and_holds_no_nan(prototype) -> None:
     for array in (sol.positions, sol.rotations, sol.angles):
         assert np.all(np.isfinite(array))
     assert np.isfinite(sol.residual)
+
+
+# -- coil sections and rest curvature (issue 13) --------------------------------------
+
+
+@pytest.mark.parametrize("scheme", SCHEMES)
+@pytest.mark.parametrize("segments", [1, 7, 40])
+def test_a_uniform_rest_curvature_without_load_is_a_circular_arc(scheme: str, segments: int) -> None:
+    """The unloaded catheter with rest curvature kappa (bending and twist) is the helix
+    of constant body curvature kappa: here in-plane, an arc of radius 1 / |kappa|."""
+    kappa = np.array([0.0, 6.0, 0.0])  # 1/m, about the local y axis: bends towards +x
+    cat = dataclasses.replace(bare_rod(), rest_curvature=(CurvaturePiece(0.0, 0.158, tuple(kappa)),))
+    sol = DeflectionModel(cat, segments, scheme).solve([], (0.0, 0.0, 0.0))
+    assert sol.converged and sol.stable
+    length, k = 0.158, kappa[1]
+    s = np.linspace(0.0, length, segments + 1)
+    expected = np.stack([(1.0 - np.cos(k * s)) / k, np.zeros_like(s), np.sin(k * s) / k], axis=1)
+    np.testing.assert_allclose(sol.positions, expected, atol=1e-12 * length)
+
+
+@pytest.mark.parametrize("scheme", SCHEMES)
+def test_a_stiffer_section_under_a_pure_couple_bends_k_times_less(scheme: str) -> None:
+    """A dead tip couple M bends the bare tube at curvature M / EI and a section of
+    stiffness factor k at M / (k EI): arcs of those radii, exactly at any N."""
+    cat = bare_rod(tip_moment=(1.0e-4, 0.0, 0.0))
+    section = {"name": "s", "position": 0.1, "mass": 0.0, "length": 0.04, "stiffness_factor": 3.0, "coils": []}
+    d = catheter_to_dict(cat)
+    d["coil_sets"] = [section]
+    model = DeflectionModel(catheter_from_dict(d), 20, scheme)
+    sol = model.solve([], (0.0, 0.0, 0.0))
+    assert sol.converged
+    curvature = sol.angles[:, 0] / model.segment_lengths
+    inside = (model.arc_lengths[:-1] >= 0.06 - 1e-12) & (model.arc_lengths[1:] <= 0.1 + 1e-12)
+    free = 1.0e-4 / cat.tube.bending_stiffness
+    np.testing.assert_allclose(curvature[inside], free / 3.0, rtol=1e-10)
+    np.testing.assert_allclose(curvature[~inside], free, rtol=1e-10)
+    np.testing.assert_allclose(sol.angles[:, 1:], 0.0, atol=1e-14)
+
+
+def test_sections_and_rest_curvature_converge_to_the_continuum_at_the_schemes_orders() -> None:
+    """Against the independent Kirchhoff rod with the same sections (3x stiffer, torque and
+    weight spread along them) and rest curvature: the tip error falls as N^-2 (midpoint) and
+    N^-1 (paper), and is below 0.05 mm at N = 27 for the midpoint scheme."""
+    from bench.reference.kirchhoff import rod_with_sections_from_yaml, solve_reference
+
+    lengths = {"proximal": 0.01855, "distal": 0.01905}
+    currents = {"proximal_axial": 0.2, "distal_axial": 0.15}
+    curvature = (0.0, 0.6, 0.0)
+    spec = rod_with_sections_from_yaml(
+        PROTOTYPE, currents, FIELD, lengths, 3.0, rest_curvature=curvature, tip_force=(0, 0, 0), tip_moment=(0, 0, 0)
+    )
+    ref = solve_reference(spec, rtol=1e-11, segments=4)
+    assert ref.converged
+    base = load_catheter(PROTOTYPE)
+    sets = tuple(dataclasses.replace(c, length=lengths[c.name], stiffness_factor=3.0) for c in base.coil_sets)
+    cat = dataclasses.replace(base, coil_sets=sets, rest_curvature=(CurvaturePiece(0.0, 0.158, curvature),))
+    for scheme, order in (("midpoint", 2.0), ("paper", 1.0)):
+        errors = []
+        for n in (27, 54, 108):
+            model = DeflectionModel(cat, n, scheme)
+            sol = model.solve(currents, FIELD)
+            assert sol.converged and sol.stable
+            errors.append(float(np.linalg.norm(sol.tip_position - ref.positions([0.158])[0])))
+        observed = np.log2(errors[0] / errors[1]), np.log2(errors[1] / errors[2])
+        assert all(abs(o - order) < 0.25 for o in observed), (scheme, errors, observed)
+        if scheme == "midpoint":
+            assert errors[0] < 5e-5, errors

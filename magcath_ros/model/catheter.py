@@ -324,10 +324,10 @@ def _rest_curvature(check: _Checker, data: Any, length: float) -> tuple[Curvatur
     where = "catheter.rest_curvature"
     if data is None:
         return ()
-    if isinstance(data, list) and len(data) == 3 and not any(isinstance(v, Mapping) for v in data):
-        return (CurvaturePiece(0.0, length, check.vector(where, data)),)
-    if not isinstance(data, list):
-        raise check.fail(where, f"expected 3 numbers (uniform, 1/m) or a list of pieces, got {data!r}")
+    if not isinstance(data, list) or not any(isinstance(v, Mapping) for v in data):
+        if isinstance(data, list) and len(data) == 3:
+            return (CurvaturePiece(0.0, length, check.vector(where, data)),)
+        raise check.fail(where, f"expected 3 numbers (uniform, 1/m) or a list of {{from, to, curvature}}, got {data!r}")
     pieces: list[CurvaturePiece] = []
     for i, piece in enumerate(data):
         pw = f"{where}[{i}]"

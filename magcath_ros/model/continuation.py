@@ -27,8 +27,11 @@ from magcath_ros.model.state import Equilibrium, Factorisation, LoadCase
 # the branch, not meet the final tolerance.
 PATH_RTOL = 1e-6
 # Tip turn (rad) of the linear response that the first load step of a cold
-# solve aims at.
-FIRST_TURN = 1.0
+# solve aims at. At 1 rad the first step of a very soft catheter (1 mm tube,
+# 4 MPa, 5 cm, a tip coil across the field) converged, by rounding-level luck,
+# onto another stable branch than the ramp follows (the stress suite's rotated
+# copy of it did not); 0.7 rad costs about 4 % more iterations on the prototype.
+FIRST_TURN = 0.7
 # Newton iterations allowed for one continuation step before it is halved.
 STEP_ITERATIONS = 10
 # The smallest continuation step, as a fraction of the load change.

@@ -87,7 +87,7 @@ def layout_loads(catheter: Catheter, arc_lengths: np.ndarray) -> LoadLayout:
     column = 0
     for coil_set in catheter.coil_sets:
         columns = slice(column, column + len(coil_set.coils))
-        per_ampere = np.stack([coil.moment_per_ampere for coil in coil_set.coils], axis=1).reshape(3, -1)
+        per_ampere = np.array([coil.moment_per_ampere for coil in coil_set.coils]).reshape(-1, 3).T
         column += len(coil_set.coils)
         if coil_set.length > 0.0:
             share = section_shares(coil_set.start, coil_set.position, arc_lengths)

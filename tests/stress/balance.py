@@ -10,10 +10,14 @@ description, the currents and the field alone, it
    the solution's positions and frames;
 2. lists every load (coil torques (R mu) x B and set weights at their nodes,
    the tube's lumped net weight Delta W at each segment's arc midpoint, the dead
-   tip force and couple) and, for each segment's cut, sums the moment of the
-   loads distal of it about the cut point directly (an O(N^2) double sum, not a
-   recursion);
-3. compares that with the elastic moment K theta / dz in the cut's frame.
+   tip force and couple; a coil set of real length, a section, spreads its
+   moment and weight over the segments inside it, each segment's share acting
+   at its arc midpoint, the moment in the midpoint frame) and, for each
+   segment's cut, sums the moment of the loads distal of it about the cut
+   point directly (an O(N^2) double sum, not a recursion);
+3. compares that with the elastic moment K (theta - theta_rest) / dz in the
+   cut's frame, K the tube's stiffness times a section's stiffness factor and
+   theta_rest the rest curvature times dz.
 
 The cut is the scheme's: ``paper`` at the segment's proximal node in its
 proximal frame; ``midpoint`` at the segment's arc midpoint in the midpoint
@@ -73,9 +77,11 @@ class Loads:
     node_moment_local: np.ndarray  # (N+1, 3) A m^2, node frame
     node_force: np.ndarray  # (N+1, 3) N
     node_couple: np.ndarray  # (N+1, 3) N m, dead couples
-    segment_force: np.ndarray  # (N, 3) N, Delta W
+    segment_force: np.ndarray  # (N, 3) N, Delta W (tube and sections)
+    segment_moment_local: np.ndarray  # (N, 3) A m^2, a section's share, midpoint frame
     field: np.ndarray  # (3,) T
-    stiffness: np.ndarray  # (3,) EI, EI, GJ
+    stiffness: np.ndarray  # (N, 3) EI, EI, GJ of each segment
+    rest_angles: np.ndarray  # (N, 3) rad
 
 
 def build_loads(
@@ -103,20 +109,40 @@ def build_loads(
         amps = dict(zip(names, np.asarray(currents, dtype=float).tolist(), strict=True))
 
     n_nodes = len(arc_lengths)
+    lo, hi = arc_lengths[:-1], arc_lengths[1:]
     moment = np.zeros((n_nodes, 3))
     force = np.zeros((n_nodes, 3))
     couple = np.zeros((n_nodes, 3))
+    segment_force = np.diff(arc_lengths)[:, None] * per_length[None, :]
+    segment_moment = np.zeros((n_nodes - 1, 3))
+    factor = np.ones(n_nodes - 1)
     for s in description["coil_sets"]:
         pos = float(s["position"])
+        set_moment = np.zeros(3)
+        for c in s["coils"]:
+            axis = np.asarray(c["axis"], dtype=float)
+            set_moment += float(c["turns"]) * float(c["area"]) * amps[c["name"]] * axis / np.linalg.norm(axis)
+        section = float(s.get("length", 0.0))
+        if section > 0.0:
+            share = np.clip(np.minimum(hi, pos) - np.maximum(lo, pos - section), 0.0, None) / section
+            segment_moment += share[:, None] * set_moment[None, :]
+            segment_force += share[:, None] * (float(s["mass"]) * gravity)[None, :]
+            factor[share > 0.0] = float(s.get("stiffness_factor", 1.0))
+            continue
         if pos <= 0.0:
             continue  # a set at the clamp loads only the clamp
         k = int(np.argmin(np.abs(arc_lengths - pos)))
         if abs(arc_lengths[k] - pos) > 1e-12 * length:
             raise AssertionError(f"coil set {s['name']!r} at {pos} m is not on a node")
-        for c in s["coils"]:
-            axis = np.asarray(c["axis"], dtype=float)
-            moment[k] += float(c["turns"]) * float(c["area"]) * amps[c["name"]] * axis / np.linalg.norm(axis)
+        moment[k] += set_moment
         force[k] += float(s["mass"]) * gravity
+    rest = np.zeros((n_nodes - 1, 3))
+    pieces = tube.get("rest_curvature") or []
+    if len(pieces) == 3 and not isinstance(pieces[0], Mapping):
+        pieces = [{"from": 0.0, "to": length, "curvature": pieces}]
+    for piece in pieces:
+        inside = (lo >= float(piece["from"]) - 1e-12 * length) & (hi <= float(piece["to"]) + 1e-12 * length)
+        rest[inside] = np.diff(arc_lengths)[inside, None] * np.asarray(piece["curvature"], dtype=float)[None, :]
     loads = description.get("external_loads") or {}
     force[-1] += np.asarray(loads.get("tip_force", [0.0, 0.0, 0.0]), dtype=float)
     couple[-1] += np.asarray(loads.get("tip_moment", [0.0, 0.0, 0.0]), dtype=float)
@@ -124,9 +150,11 @@ def build_loads(
         node_moment_local=moment,
         node_force=force,
         node_couple=couple,
-        segment_force=np.diff(arc_lengths)[:, None] * per_length[None, :],
+        segment_force=segment_force,
+        segment_moment_local=segment_moment,
         field=np.asarray(field, dtype=float),
-        stiffness=np.array([e * second, e * second, g_mod * 2.0 * second]),
+        stiffness=factor[:, None] * np.array([e * second, e * second, g_mod * 2.0 * second])[None, :],
+        rest_angles=rest,
     )
 
 
@@ -165,6 +193,8 @@ def cut_moments(
     n = len(theta)
     centre = p[:-1] + np.einsum("kab,kb->ka", R[:-1], arc_offsets(theta, 0.5) * dz[:, None])
     torque = np.cross(np.einsum("kab,kb->ka", R, loads.node_moment_local), loads.field) + loads.node_couple
+    R_mid = R[:-1] @ rodrigues(0.5 * theta)
+    segment_torque = np.cross(np.einsum("kab,kb->ka", R_mid, loads.segment_moment_local), loads.field)
     W = loads.segment_force
     k = np.arange(n)[:, None]
     node_distal = np.arange(n + 1)[None, :] > k  # nodes k+1..N for every scheme
@@ -173,10 +203,10 @@ def cut_moments(
         seg_distal = np.arange(n)[None, :] >= k
         extra = np.zeros((n, 3))
     elif scheme == "midpoint":
-        x_cut, R_cut = centre, R[:-1] @ rodrigues(0.5 * theta)
+        x_cut, R_cut = centre, R_mid
         seg_distal = np.arange(n)[None, :] > k
         quarter = 0.5 * (centre + p[1:])
-        extra = np.cross(quarter - x_cut, 0.5 * W)
+        extra = np.cross(quarter - x_cut, 0.5 * W) + 0.5 * segment_torque
     else:
         raise ValueError(f"unknown scheme {scheme!r}")
     arm_nodes = p[None, :, :] - x_cut[:, None, :]  # (N, N+1, 3)
@@ -185,12 +215,14 @@ def cut_moments(
         np.einsum("kj,kja->ka", node_distal, np.cross(arm_nodes, loads.node_force[None, :, :]))
         + node_distal.astype(float) @ torque
         + np.einsum("kj,kja->ka", seg_distal, np.cross(arm_segs, W[None, :, :]))
+        + seg_distal.astype(float) @ segment_torque
         + extra
     )
     length = float(np.sum(dz))
     # |mu| |B| rather than |mu x B|: the torque's size under a small rotation, so that a
     # nearly aligned coil (torque ~ 0) does not make the tolerance vanish.
-    magnetic = np.sum(np.linalg.norm(loads.node_moment_local, axis=1)) * np.linalg.norm(loads.field)
+    moments = np.concatenate([loads.node_moment_local, loads.segment_moment_local])
+    magnetic = np.sum(np.linalg.norm(moments, axis=1)) * np.linalg.norm(loads.field)
     scale = float(
         magnetic
         + np.sum(np.linalg.norm(loads.node_couple, axis=1))
@@ -221,7 +253,7 @@ def check_equilibrium(
     R_rebuilt, p_rebuilt = rebuild_kinematics(theta, dz)
     R, p = np.asarray(rotations, dtype=float), np.asarray(positions, dtype=float)
     M_cut, load_scale = cut_moments(theta, dz, R, p, loads, scheme)
-    elastic = theta * loads.stiffness[None, :] / dz[:, None]
+    elastic = (theta - loads.rest_angles) * loads.stiffness / dz[:, None]
     return Check(
         position_error=float(np.max(np.abs(p_rebuilt - p))),
         rotation_error=float(np.max(np.abs(R_rebuilt - R))),
@@ -238,8 +270,9 @@ def potential_energy(
     angles: np.ndarray,
 ) -> float:
     """Potential energy of the discrete rod at ``angles``, J: elastic energy
-    sum theta K theta / (2 dz), minus (R mu) . B of each coil set, minus the work of the
-    dead forces (weights at their nodes and arc midpoints, the tip force).
+    sum (theta - theta_rest) K (theta - theta_rest) / (2 dz), minus (R mu) . B of each
+    coil set (a section's shares in their midpoint frames), minus the work of the dead
+    forces (weights at their nodes and arc midpoints, the tip force).
 
     Conservative loads only: a dead tip couple (not conservative in 3D) must be zero.
     """
@@ -251,8 +284,13 @@ def potential_energy(
     dz = np.diff(arc_lengths)
     R, p = rebuild_kinematics(theta, dz)
     centre = p[:-1] + np.einsum("kab,kb->ka", R[:-1], arc_offsets(theta, 0.5) * dz[:, None])
-    elastic = 0.5 * float(np.sum(theta**2 * loads.stiffness[None, :] / dz[:, None]))
-    magnetic = -float(np.sum(np.einsum("kab,kb->ka", R, loads.node_moment_local) @ loads.field))
+    bend = theta - loads.rest_angles
+    elastic = 0.5 * float(np.sum(bend**2 * loads.stiffness / dz[:, None]))
+    R_mid = R[:-1] @ rodrigues(0.5 * theta)
+    magnetic = -float(
+        np.sum(np.einsum("kab,kb->ka", R, loads.node_moment_local) @ loads.field)
+        + np.sum(np.einsum("kab,kb->ka", R_mid, loads.segment_moment_local) @ loads.field)
+    )
     work = float(np.sum(loads.node_force * p) + np.sum(loads.segment_force * centre))
     return elastic + magnetic - work
 

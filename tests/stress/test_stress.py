@@ -91,8 +91,10 @@ standard_axes = [[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]
 
 
 @st.composite
-def descriptions(draw: st.DrawFn, two_sets: bool) -> dict[str, Any]:
-    """A catheter 20 mm to 1 m long, E 1-50 MPa, gravity on or off, one or two coil sets."""
+def descriptions(draw: st.DrawFn, two_sets: bool, sections: bool = False) -> dict[str, Any]:
+    """A catheter 20 mm to 1 m long, E 1-50 MPa, gravity on or off, one or two coil sets;
+    with ``sections``, maybe coil sections of real length, stiffer or softer than the
+    tube, and a uniform rest curvature of up to 2 rad over the length."""
     length = math.exp(draw(st.floats(math.log(0.02), math.log(1.0))))
     outer = draw(st.sampled_from([1.0e-3, 3.18e-3, 5.0e-3]))
     gravity = draw(
@@ -113,16 +115,24 @@ def descriptions(draw: st.DrawFn, two_sets: bool) -> dict[str, Any]:
     if two_sets:
         fraction = draw(st.floats(0.15, 0.9))
         sets.insert(0, coil_set("mid", fraction * length, axes(), mass))
+    tube: dict[str, Any] = {
+        "length": length,
+        "outer_diameter": outer,
+        "inner_diameter": 0.62 * outer,
+        "youngs_modulus": draw(st.floats(1.0e6, 50.0e6)),
+        "poisson_ratio": 0.47,
+        "density": draw(st.sampled_from([1000.0, 1120.0, 2000.0])),
+    }
+    if sections and draw(st.booleans()):
+        room = [s["position"] - (sets[i - 1]["position"] if i else 0.0) for i, s in enumerate(sets)]
+        for s, space in zip(sets, room, strict=True):
+            s["length"] = draw(st.floats(0.05, 0.9)) * space
+            s["stiffness_factor"] = draw(st.floats(0.5, 5.0))
+    if sections and draw(st.booleans()):
+        tube["rest_curvature"] = [draw(st.floats(-2.0, 2.0)) / length for _ in range(3)]
     tip_force = draw(st.sampled_from([[0.0, 0.0, 0.0], [1e-3, 0.0, 0.0], [0.0, -2e-3, 1e-3]]))
     return {
-        "catheter": {
-            "length": length,
-            "outer_diameter": outer,
-            "inner_diameter": 0.62 * outer,
-            "youngs_modulus": draw(st.floats(1.0e6, 50.0e6)),
-            "poisson_ratio": 0.47,
-            "density": draw(st.sampled_from([1000.0, 1120.0, 2000.0])),
-        },
+        "catheter": tube,
         "environment": {"fluid_density": draw(st.sampled_from([0.0, 1000.0])), "gravity": gravity},
         "coil_sets": sets,
         "external_loads": {"tip_force": tip_force, "tip_moment": [0.0, 0.0, 0.0]},
@@ -151,7 +161,7 @@ def fields(draw: st.DrawFn, axes: np.ndarray) -> np.ndarray:
 @st.composite
 def cases(draw: st.DrawFn, beyond: bool = False, max_segments: int = 500) -> Case:
     segments = draw(st.one_of(st.integers(1, 40), st.integers(41, max_segments)))
-    description = draw(descriptions(two_sets=segments > 1 and draw(st.booleans())))
+    description = draw(descriptions(two_sets=segments > 1 and draw(st.booleans()), sections=segments >= 4))
     case = Case(description, segments, draw(st.sampled_from(["midpoint", "paper"])), np.zeros(0), np.zeros(3))
     case.currents = np.array([draw(current_values(lim, beyond)) for lim in case.limits()])
     case.field = draw(fields(case.coil_axes()))
@@ -255,9 +265,15 @@ def test_field_along_each_coil_axis(scheme: str, sign: float, coil: int, tilt: f
     solve_and_check(case)
 
 
-@pytest.mark.parametrize("segments", [1, 2, 3, 500])
+@pytest.mark.parametrize("segments", [1, 2, 3, 4, 500])
 def test_extreme_segment_counts(segments: int) -> None:
+    """The fewest segments a description allows, and many: point sets from N = 1, the
+    prototype's sections (four intervals) from N = 4."""
     description = prototype_description()
+    if segments < 4:
+        for s in description["coil_sets"]:
+            s.pop("length", None)
+            s.pop("stiffness_factor", None)
     if segments == 1:
         description["coil_sets"] = description["coil_sets"][1:]  # only the tip set
     currents = np.full(len([c for s in description["coil_sets"] for c in s["coils"]]), 0.2)
@@ -329,9 +345,12 @@ MIRROR_X = np.diag([-1.0, 1.0, 1.0])
 
 
 def transformed(description: dict[str, Any], Q: np.ndarray, pseudo_sign: float) -> dict[str, Any]:
-    """The description with coil axes and loads mapped by Q (a rotation, or a reflection
-    with ``pseudo_sign=-1`` for the pseudovectors: coil moments and couples)."""
+    """The description with coil axes, rest curvature and loads mapped by Q (a rotation,
+    or a reflection with ``pseudo_sign=-1`` for the pseudovectors: coil moments, couples
+    and the curvature, an angular rate of the body frame along the tube)."""
     out = copy.deepcopy(description)
+    if "rest_curvature" in out["catheter"]:
+        out["catheter"]["rest_curvature"] = (pseudo_sign * Q @ np.asarray(out["catheter"]["rest_curvature"])).tolist()
     for s in out["coil_sets"]:
         for c in s["coils"]:
             c["axis"] = (pseudo_sign * Q @ np.asarray(c["axis"])).tolist()
