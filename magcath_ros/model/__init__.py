@@ -1,4 +1,4 @@
-"""The quasi-static 3D deflection model (Liu et al., IEEE TBME), numpy/scipy only.
+"""The quasi-static 3D deflection model (Liu et al., IEEE TBME): numpy, scipy and numba, no ROS.
 
 Units are SI (m, kg, s, N, Pa, A, T); vectors are in the base frame (the clamp)
 unless a name says otherwise.
@@ -8,6 +8,7 @@ unless a name says otherwise.
 >>> sol = model.solve(currents={"distal_axial": 0.2}, field=(-3.0, 0.0, 0.0))
 """
 
+from magcath_ros.model import compile_notice  # noqa: F401  (before any kernel: says when they compile)
 from magcath_ros.model.catheter import Catheter, Coil, CoilSet, Tube, catheter_from_dict, load_catheter
 from magcath_ros.model.equilibrium import SCHEMES
 from magcath_ros.model.inverse import InverseResult, InverseSolver

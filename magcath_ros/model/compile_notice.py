@@ -1,0 +1,42 @@
+"""One line on stderr while the compiled kernels are being compiled.
+
+The kernels (numba, ``cache=True``) compile once, on the first use after an
+install or an upgrade, in about 40 s on this project's 2-core machine; every
+later process loads them from the cache in about half a second. So that the
+first run does not look hung, the first compilation in a process prints one
+line saying so and where the cache goes: ``__pycache__`` beside the sources
+when that is writable, otherwise numba's per-user cache directory (for a
+read-only install such as a ROS install under /opt); ``NUMBA_CACHE_DIR``
+overrides both.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from numba.core import event
+
+
+class _CompileNotice(event.Listener):
+    """Prints the notice at the first compilation it sees, then stays quiet."""
+
+    def __init__(self) -> None:
+        self.told = False
+
+    def on_start(self, ev: event.Event) -> None:
+        if self.told:
+            return
+        self.told = True
+        cache = getattr(getattr(ev.data.get("dispatcher"), "_cache", None), "_cache_path", None)
+        where = f" in {cache}" if cache else ""
+        print(
+            f"magcath_ros: compiling the model's kernels, once (about 40 s); later runs load them from the cache{where}",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    def on_end(self, ev: event.Event) -> None:
+        pass
+
+
+event.register("numba:compile", _CompileNotice())

@@ -1,0 +1,96 @@
+"""Compiling the kernels: one line says so, the cache serves later processes, and a
+read-only install (a ROS install under /opt) caches in the user's cache directory (issue 9).
+
+Each check runs a fresh Python process that compiles one small kernel, so that it
+costs seconds, not the whole model's compilation (about 40 s, measured in the README).
+"""
+
+from __future__ import annotations
+
+import os
+import shlex
+import shutil
+import stat
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+# Compiles (or loads) one kernel of the model package and prints where numba caches it.
+PROGRAM = """
+import numpy as np
+from magcath_ros.model import linalg3
+out = np.empty(3)
+linalg3.cross(np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]), out)
+assert out.tolist() == [0.0, 0.0, 1.0]
+print(linalg3.__file__)
+print(linalg3.cross._cache._cache_path)
+"""
+
+
+def run(program: Path, package_root: Path, env: dict[str, str], read_only: Path | None = None) -> list[str]:
+    """(stdout lines, notice lines) of the program in a fresh process; with ``read_only``,
+    that directory is read-only for it (a read-only bind mount when running as root,
+    whom file modes do not stop)."""
+    clean = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
+    command = [sys.executable, str(program)]
+    if read_only is not None and os.geteuid() == 0:
+        d = shlex.quote(str(read_only))
+        mount = f"mount --bind {d} {d} && mount -o remount,ro,bind {d} && exec {shlex.join(command)}"
+        command = ["unshare", "-m", "sh", "-c", mount]
+    result = subprocess.run(
+        command,
+        env={**clean, "PYTHONPATH": str(package_root), **env},
+        cwd=program.parent,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=True,
+    )
+    notices = [line for line in result.stderr.splitlines() if "compiling the model's kernels" in line]
+    return [*result.stdout.splitlines(), *notices]
+
+
+@pytest.fixture
+def program(tmp_path: Path) -> Path:
+    path = tmp_path / "work" / "compile_one_kernel.py"
+    path.parent.mkdir()
+    path.write_text(PROGRAM)
+    return path
+
+
+def test_the_first_compilation_says_so_once_and_the_next_process_loads_the_cache(
+    tmp_path: Path, program: Path
+) -> None:
+    env = {"NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    source, cache, *notices = run(program, ROOT, env)
+    assert Path(source).is_relative_to(ROOT)
+    assert len(notices) == 1 and str(tmp_path / "cache") in notices[0], notices  # it says where the cache goes
+    assert Path(cache).is_relative_to(tmp_path / "cache")
+    _, _, *notices = run(program, ROOT, env)
+    assert notices == []  # loaded from the cache, not compiled
+
+
+def test_a_read_only_install_caches_in_the_users_cache_directory(tmp_path: Path, program: Path) -> None:
+    if os.geteuid() == 0 and shutil.which("unshare") is None:
+        pytest.skip("running as root without unshare: no way to make a directory read-only for the test")
+    install = tmp_path / "opt"
+    shutil.copytree(ROOT / "magcath_ros", install / "magcath_ros", ignore=shutil.ignore_patterns("__pycache__"))
+    for path in [install, *install.rglob("*")]:
+        path.chmod(path.stat().st_mode & ~(stat.S_IWUSR | stat.S_IWGRP | stat.S_IWOTH))
+    home = tmp_path / "home"
+    env = {"HOME": str(home), "XDG_CACHE_HOME": str(home / ".cache")}
+    try:
+        source, cache, *notices = run(program, install, env, read_only=install)
+        assert Path(source).is_relative_to(install)  # the read-only copy was imported
+        assert Path(cache).is_relative_to(home / ".cache"), cache  # not beside the read-only sources
+        assert any(Path(cache).glob("linalg3.cross-*.nbi")), list(Path(cache).iterdir())
+        assert not any((install / "magcath_ros").rglob("__pycache__"))
+        assert len(notices) == 1
+        _, _, *notices = run(program, install, env, read_only=install)
+        assert notices == []  # the next process loads it from there
+    finally:
+        for path in [install, *install.rglob("*")]:
+            path.chmod(path.stat().st_mode | stat.S_IWUSR)
