@@ -30,7 +30,8 @@ class _CompileNotice(event.Listener):
         cache = getattr(getattr(ev.data.get("dispatcher"), "_cache", None), "_cache_path", None)
         where = f" in {cache}" if cache else ""
         print(
-            f"magcath_ros: compiling the model's kernels, once (about 40 s); later runs load them from the cache{where}",
+            "magcath_ros: compiling the model's kernels, once (about 40 s); "
+            f"later runs load them from the cache{where}",
             file=sys.stderr,
             flush=True,
         )

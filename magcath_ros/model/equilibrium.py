@@ -112,14 +112,12 @@ def segment_frames(theta: np.ndarray, segment_lengths: np.ndarray, frames: Frame
             R[0, i, j] = 1.0 if i == j else 0.0
     for k in range(len(segment_lengths)):
         dz = segment_lengths[k]
-        so3.rotation(theta[k], 1.0, E)
+        so3.segment_map(theta[k], 1.0, E, chord)
         la.matmul(R[k], E, R[k + 1])
-        so3.chord(theta[k], 1.0, chord)
         for i in range(3):
             p[k + 1, i] = p[k, i] + dz * (R[k, i, 0] * chord[0] + R[k, i, 1] * chord[1] + R[k, i, 2] * chord[2])
-        so3.rotation(theta[k], 0.5, E)
+        so3.segment_map(theta[k], 0.5, E, chord)
         la.matmul(R[k], E, R_mid[k])
-        so3.chord(theta[k], 0.5, chord)
         for i in range(3):
             p_mid[k, i] = p[k, i] + 0.5 * dz * (R[k, i, 0] * chord[0] + R[k, i, 1] * chord[1] + R[k, i, 2] * chord[2])
 

@@ -68,6 +68,7 @@ def jacobian_blocks(
     Cj = np.empty((3, 3))
     W_mid = np.empty((3, 3))
     E = np.empty((3, 3))
+    E2 = np.empty((3, 3))
     turn = np.empty((3, 3))  # rotation derivative of the loads distal of the cut, about the cut
     dm = np.empty((3, 3))
     moment_in_base(R[n], rod.node_moment_per_ampere[n], currents, A_mag)
@@ -79,14 +80,12 @@ def jacobian_blocks(
         moment_in_base(R_mid[j], rod.segment_moment_per_ampere[j], currents, a_seg)
         # W_j = R_j J_l(theta_j), P_j = R_j dchord(theta_j) dz,
         # C_j = R_j dchord(theta_j / 2) dz / 4, W_mid = R_j J_l(theta_j / 2) / 2.
-        so3.left_jacobian(theta[j], 1.0, E)
+        so3.segment_map_derivative(theta[j], 1.0, E, E2)
         la.matmul(R[j], E, Wj)
-        so3.chord_derivative(theta[j], 1.0, E)
-        la.matmul(R[j], E, Pj)
-        so3.chord_derivative(theta[j], 0.5, E)
-        la.matmul(R[j], E, Cj)
-        so3.left_jacobian(theta[j], 0.5, E)
+        la.matmul(R[j], E2, Pj)
+        so3.segment_map_derivative(theta[j], 0.5, E, E2)
         la.matmul(R[j], E, W_mid)
+        la.matmul(R[j], E2, Cj)
         for r in range(3):
             for c in range(3):
                 Pj[r, c] *= dz
@@ -217,14 +216,14 @@ def tip_sensitivity(theta: np.ndarray, segment_lengths: np.ndarray, frames: Fram
     R, p, _, _ = frames
     n = len(theta)
     E = np.empty((3, 3))
+    E2 = np.empty((3, 3))
     Wj = np.empty((3, 3))
     Pj = np.empty((3, 3))
     arm = np.empty(3)
     for j in range(n):
-        so3.left_jacobian(theta[j], 1.0, E)
+        so3.segment_map_derivative(theta[j], 1.0, E, E2)
         la.matmul(R[j], E, Wj)
-        so3.chord_derivative(theta[j], 1.0, E)
-        la.matmul(R[j], E, Pj)
+        la.matmul(R[j], E2, Pj)
         for i in range(3):
             arm[i] = p[n, i] - p[j + 1, i]
         for r in range(3):

@@ -74,37 +74,24 @@ def _add_series(t0: float, t1: float, t2: float, first: float, second: float, ou
 
 
 @njit(cache=True, inline="always")
-def rotation(theta: np.ndarray, s: float, out: np.ndarray) -> None:
-    """exp(hat(s theta)) = I + a K + b K^2, eq. (23): the segment's distal frame in its proximal one."""
+def segment_map(theta: np.ndarray, s: float, R: np.ndarray, chord: np.ndarray) -> None:
+    """Eq. (22)-(23) for ``s theta``: the rotation exp(K) = I + a K + b K^2 of the piece's
+    distal frame in its proximal one (Rodrigues, eq. (23)) into ``R``, and the chord of a
+    unit-length piece J_l e_z = e_z + b K e_z + c K^2 e_z (eq. (22)) into ``chord``, with
+    K e_z = (t1, -t0, 0) and K^2 e_z = (t0 t2, t1 t2, -(t0^2 + t1^2))."""
     t0, t1, t2 = s * theta[0], s * theta[1], s * theta[2]
-    a, b, _ = coefficients(t0 * t0 + t1 * t1 + t2 * t2)
-    _add_series(t0, t1, t2, a, b, out)
+    a, b, c = coefficients(t0 * t0 + t1 * t1 + t2 * t2)
+    _add_series(t0, t1, t2, a, b, R)
+    chord[0] = b * t1 + c * t0 * t2
+    chord[1] = -b * t0 + c * t1 * t2
+    chord[2] = 1.0 - c * (t0 * t0 + t1 * t1)
 
 
 @njit(cache=True, inline="always")
-def left_jacobian(theta: np.ndarray, s: float, out: np.ndarray) -> None:
-    """J_l(s theta) = I + b K + c K^2: maps d(s theta) to the rotation increment in the proximal frame."""
-    t0, t1, t2 = s * theta[0], s * theta[1], s * theta[2]
-    _, b, c = coefficients(t0 * t0 + t1 * t1 + t2 * t2)
-    _add_series(t0, t1, t2, b, c, out)
-
-
-@njit(cache=True, inline="always")
-def chord(theta: np.ndarray, s: float, out: np.ndarray) -> None:
-    """J_l(s theta) e_z: the chord of a unit-length piece, proximal frame, eq. (22).
-
-    K e_z = (t1, -t0, 0) and K^2 e_z = (t0 t2, t1 t2, -(t0^2 + t1^2)).
-    """
-    t0, t1, t2 = s * theta[0], s * theta[1], s * theta[2]
-    _, b, c = coefficients(t0 * t0 + t1 * t1 + t2 * t2)
-    out[0] = b * t1 + c * t0 * t2
-    out[1] = -b * t0 + c * t1 * t2
-    out[2] = 1.0 - c * (t0 * t0 + t1 * t1)
-
-
-@njit(cache=True, inline="always")
-def chord_derivative(theta: np.ndarray, s: float, out: np.ndarray) -> None:
-    """d(J_l(t) e_z)/dt at t = s theta, (3, 3).
+def segment_map_derivative(theta: np.ndarray, s: float, J_l: np.ndarray, d_chord: np.ndarray) -> None:
+    """The derivatives of :func:`segment_map` in t = s theta: the left Jacobian
+    J_l = I + b K + c K^2 (it maps d(t) to the rotation increment in the proximal frame)
+    into ``J_l``, and d(J_l e_z)/dt into ``d_chord``.
 
     With e = e_z: d(t x e)/dt = -hat(e), d(t x (t x e))/dt = t e^T + (t . e) I - 2 e t^T,
     and db/dt = (b'/phi) t^T, dc/dt = (c'/phi) t^T.
@@ -112,23 +99,21 @@ def chord_derivative(theta: np.ndarray, s: float, out: np.ndarray) -> None:
     t0, t1, t2 = s * theta[0], s * theta[1], s * theta[2]
     phi2 = t0 * t0 + t1 * t1 + t2 * t2
     _, b, c = coefficients(phi2)
+    _add_series(t0, t1, t2, b, c, J_l)
     db, dc = derivative_coefficients(phi2)
     # u = db (t x e) + dc (t x (t x e)), the column that multiplies t^T
-    u0 = db * t1 + dc * t0 * t2
-    u1 = -db * t0 + dc * t1 * t2
-    u2 = -dc * (t0 * t0 + t1 * t1)
+    u = (db * t1 + dc * t0 * t2, -db * t0 + dc * t1 * t2, -dc * (t0 * t0 + t1 * t1))
     t = (t0, t1, t2)
-    u = (u0, u1, u2)
     for i in range(3):
         for j in range(3):
-            out[i, j] = u[i] * t[j]
+            d_chord[i, j] = u[i] * t[j]
     for i in range(3):
-        out[i, i] += c * t2
-        out[i, 2] += c * t[i]
-        out[2, i] -= 2.0 * c * t[i]
+        d_chord[i, i] += c * t2
+        d_chord[i, 2] += c * t[i]
+        d_chord[2, i] -= 2.0 * c * t[i]
     # b d(t x e)/dt = -b hat(e_z) = b [[0, 1, 0], [-1, 0, 0], [0, 0, 0]]
-    out[0, 1] += b
-    out[1, 0] -= b
+    d_chord[0, 1] += b
+    d_chord[1, 0] -= b
 
 
 def quaternion_from_rotation(R: np.ndarray) -> np.ndarray:
