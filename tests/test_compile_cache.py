@@ -61,9 +61,7 @@ def program(tmp_path: Path) -> Path:
     return path
 
 
-def test_the_first_compilation_says_so_once_and_the_next_process_loads_the_cache(
-    tmp_path: Path, program: Path
-) -> None:
+def test_the_first_compilation_says_so_once_and_the_next_process_loads_the_cache(tmp_path: Path, program: Path) -> None:
     env = {"NUMBA_CACHE_DIR": str(tmp_path / "cache")}
     source, cache, *notices = run(program, ROOT, env)
     assert Path(source).is_relative_to(ROOT)
