@@ -332,8 +332,12 @@ def near_antialignment(model: DeflectionModel, currents: np.ndarray, field: np.n
     below -0.5): the straight state is, or is near, an unstable torque-free one,
     a bifurcation where solutions need not depend smoothly on the inputs."""
     magnitude = float(np.linalg.norm(field))
-    for coil_set in model.layout.node_moment_per_ampere:
-        mu = coil_set @ currents
+    column = 0
+    for coil_set in model.catheter.coil_sets:  # point sets and sections alike
+        mu = sum(
+            (coil.moment_per_ampere * currents[column + i] for i, coil in enumerate(coil_set.coils)), np.zeros(3)
+        )
+        column += len(coil_set.coils)
         if np.linalg.norm(mu) > 0.0 and mu @ field <= -0.5 * np.linalg.norm(mu) * magnitude:
             return True
     return False
