@@ -334,9 +334,7 @@ def near_antialignment(model: DeflectionModel, currents: np.ndarray, field: np.n
     magnitude = float(np.linalg.norm(field))
     column = 0
     for coil_set in model.catheter.coil_sets:  # point sets and sections alike
-        mu = sum(
-            (coil.moment_per_ampere * currents[column + i] for i, coil in enumerate(coil_set.coils)), np.zeros(3)
-        )
+        mu = sum((coil.moment_per_ampere * currents[column + i] for i, coil in enumerate(coil_set.coils)), np.zeros(3))
         column += len(coil_set.coils)
         if np.linalg.norm(mu) > 0.0 and mu @ field <= -0.5 * np.linalg.norm(mu) * magnitude:
             return True
