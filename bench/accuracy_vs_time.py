@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.reference.kirchhoff import rod_from_yaml, solve_reference
+from bench.reference.kirchhoff import rod_with_sections_from_yaml, solve_reference
 from magcath_ros.model import DeflectionModel, load_catheter
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -83,10 +83,15 @@ def median_time(fn: Callable[[], object], repeats: int) -> float:
 
 
 def references(cases: Mapping[str, Mapping[str, float]]) -> dict[str, object]:
-    """The continuum reference of each case, solved to rtol 1e-12."""
+    """The continuum reference of each case, solved to rtol 1e-12: the same rod, its coil
+    sets the prototype's sections (their real lengths and stiffness factors)."""
+    catheter = load_catheter(PROTOTYPE)
+    lengths = {s.name: s.length for s in catheter.coil_sets if s.length > 0.0}
+    factors = {s.name: s.stiffness_factor for s in catheter.coil_sets if s.length > 0.0}
     out = {}
     for name, currents in cases.items():
-        ref = solve_reference(rod_from_yaml(PROTOTYPE, currents, FIELD), rtol=1e-12)
+        spec = rod_with_sections_from_yaml(PROTOTYPE, currents, FIELD, lengths, factors)
+        ref = solve_reference(spec, rtol=1e-12, segments=4)
         if not ref.converged:
             raise RuntimeError(f"reference of case {name} did not converge: {ref.message}")
         out[name] = ref

@@ -77,7 +77,7 @@ class DampedLeastSquares:
                 return point, iterations, f"no progress in {STALL_ITERATIONS} iterations"
             step = self.step(point, ref, mu, radius)
             size = float(np.max(np.abs(step)))
-            if size <= 1e-2 * self.current_tolerance:
+            if size <= 1e-2 * self.current_tolerance or self.stationary(point, ref, mu):
                 # Stationary for this mu: cut the regularisation, which may
                 # hold the tip off the target; else the target is out of reach.
                 if stage + 1 < len(MU_STAGES):
@@ -108,6 +108,12 @@ class DampedLeastSquares:
                 if radius <= 1e-2 * self.current_tolerance:
                     return point, iterations, "no descent direction within the current limits"
             history.append(point.position_error)
+
+    def stationary(self, point: Point, ref: np.ndarray, mu: float) -> bool:
+        """Whether even the largest step the limits allow is predicted to lower the cost by
+        less than 0.1 %: the nearest point the linearised tip can reach."""
+        full = self.step(point, ref, mu, self.max_step)
+        return point.cost - model_cost(point, full, ref, mu) < 1e-3 * point.cost
 
     def step(self, point: Point, ref: np.ndarray, mu: float, radius: float) -> np.ndarray:
         """The bounded damped least squares step (A), within the limits and the trust radius."""
