@@ -74,7 +74,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("-o", "--output", default=str(Path(__file__).with_name("demo_case_1a.mcap")))
     args = parser.parse_args()
-    paths = write_messages(args.output, messages())
+    paths = write_messages(args.output, messages(), overwrite=True)
     print(f"wrote {', '.join(str(p) for p in paths)}: {len(steps())} steps, {2 * len(steps()) * 3} messages")
 
 

@@ -138,7 +138,7 @@ def main() -> None:
         for currents in case_steps(name):
             last = truth_shape(name, currents, initial=last)
             records.append(StepRecord(currents=currents, field=FIELD_T, measured=pick(last, rng, phase)))
-        out = write_session(args.out_dir / f"{name}.mcap", records, COILS)
+        out = write_session(args.out_dir / f"{name}.mcap", records, COILS, overwrite=True)
         truth["cases"][name] = {
             "rest_curvature": [0.0, CASES[name][4], 0.0],
             "steps_mA": [{k: round(v * 1e3, 3) for k, v in c.items()} for c in case_steps(name)],

@@ -200,23 +200,25 @@ def write_session(
     start_ns: int = 1_700_000_000_000_000_000,
     step_s: float = 5.0,
     samples: int = 2,
+    overwrite: bool = False,
 ) -> Path:
     """Write an experiment session: per step ``samples`` currents and field messages
     (1 s apart, the field 50 ms after the currents), then the measured path 3 s after
     the step began (the scanner waits for the vibrations to die down, Section IV-C).
-    Deterministic: the stamps follow from ``start_ns``. Returns the file written."""
+    Deterministic: the stamps follow from ``start_ns``. Returns the file written; an
+    existing file is a ``FileExistsError`` unless ``overwrite``."""
     from sensor_msgs.msg import JointState, MagneticField
 
     from magcath_ros.bag.cdr import serialize
     from magcath_ros.bag.msgdefs import type_name_of
+    from magcath_ros.bag.qos import default_offered_yaml
     from magcath_ros.nodes.conversions import path as path_msg
     from magcath_ros.nodes.conversions import time_msg
-    from magcath_ros.nodes.qos import default_offered_yaml
 
     qos = default_offered_yaml()
     names = list(coil_names)
     out = Path(path)
-    with SessionWriter(out, flush_interval_s=None) as writer:
+    with SessionWriter(out, flush_interval_s=None, overwrite=overwrite) as writer:
         for k, step in enumerate(steps):
             t0 = start_ns + round(k * step_s * 1e9)
             for i in range(samples):

@@ -14,14 +14,15 @@ flushed is rescued by :func:`recover`. :class:`SessionReader` yields
 messages are (de)serialized.
 
 Bad files raise :class:`ValueError` naming the file and the problem (not MCAP,
-truncated, wrong profile); a missing file raises :class:`FileNotFoundError`.
+truncated, wrong profile, a damaged summary record or chunk with its byte offset, see
+:mod:`.records`); a missing file raises :class:`FileNotFoundError`. A writer never
+replaces an existing file unless asked (``overwrite=True``): :class:`FileExistsError`.
 """
 
 from __future__ import annotations
 
 import heapq
-import io
-import struct
+import re
 import threading
 import time
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -31,27 +32,21 @@ from os import PathLike
 from pathlib import Path
 from typing import IO, Any, NamedTuple
 
-from mcap.data_stream import ReadDataStream
-from mcap.exceptions import McapError
-from mcap.opcode import Opcode
-from mcap.reader import SeekingReader
-from mcap.records import Channel, Chunk, DataEnd, Footer, Header, McapRecord, Message, Schema
-from mcap.stream_reader import breakup_chunk
+from mcap.records import Channel, Header, Message, Schema, Statistics
 from mcap.summary import Summary
 from mcap.writer import CompressionType, Writer
 
-from . import msgdefs
+from magcath_ros.version import package_version
 
-PROFILE = "ros2"
+from . import msgdefs, records
+from .qos import QOS_METADATA_KEY, default_offered_yaml
+from .records import PROFILE
+
 MESSAGE_ENCODING = "cdr"
 SCHEMA_ENCODING = "ros2msg"
 LIBRARY = "magcath_ros"
-MAGIC = bytes([137, 77, 67, 65, 80, 48, 13, 10])
-QOS_METADATA_KEY = "offered_qos_profiles"
 
 _COMPRESSION = {"none": CompressionType.NONE, "lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD}
-# Errors the mcap library raises on malformed bytes.
-_PARSE_ERRORS = (McapError, struct.error, EOFError, UnicodeDecodeError, ValueError, KeyError, MemoryError)
 
 StrPath = str | PathLike[str]
 
@@ -172,6 +167,9 @@ class SessionWriter:
             log time (``None``: only when ``chunk_size`` is reached).
         compression: ``"zstd"``, ``"lz4"`` or ``"none"``.
         chunk_size: chunk size limit in bytes (uncompressed).
+        overwrite: replace existing files; otherwise an existing output (with splitting,
+            any ``<stem>_<n>.mcap``) is a :class:`FileExistsError`, raised before anything
+            is written.
 
     Use :meth:`add_topic` once per topic, then :meth:`write`; call :meth:`maybe_flush`
     from a timer so a quiet topic's last messages reach the disk; :meth:`close` (or a
@@ -187,6 +185,7 @@ class SessionWriter:
         flush_interval_s: float | None = 1.0,
         compression: str = "zstd",
         chunk_size: int = 1 << 20,
+        overwrite: bool = False,
     ) -> None:
         if compression not in _COMPRESSION:
             raise ValueError(f"compression must be one of {sorted(_COMPRESSION)}, not {compression!r}")
@@ -197,6 +196,9 @@ class SessionWriter:
         self._flush_interval = flush_interval_s
         self._compression = _COMPRESSION[compression]
         self._chunk_size = chunk_size
+        self._overwrite = overwrite
+        if not overwrite:
+            refuse_existing(self.existing_outputs())
         self._topics: dict[str, _TopicSpec] = {}
         self._lock = threading.RLock()
         self._paths: list[Path] = []
@@ -321,6 +323,12 @@ class SessionWriter:
         if self._closed:
             raise ValueError(f"session {self._base} is closed")
 
+    def existing_outputs(self) -> list[Path]:
+        """Files this writer would write that exist already."""
+        if not self._split:
+            return [self._base] if self._base.exists() else []
+        return split_files(self._base)
+
     def _next_path(self) -> Path:
         if not self._split:
             return self._base
@@ -329,7 +337,11 @@ class SessionWriter:
     def _open_file(self) -> _OpenFile:
         path = self._next_path()
         path.parent.mkdir(parents=True, exist_ok=True)
-        stream = open(path, "wb")  # noqa: SIM115 - closed in _finish
+        try:
+            stream = open(path, "wb" if self._overwrite else "xb")  # noqa: SIM115 - closed in _finish
+        except FileExistsError:
+            refuse_existing([path])
+            raise
         writer = Writer(stream, chunk_size=self._chunk_size, compression=self._compression)
         writer.start(profile=PROFILE, library=_library_identifier())
         stream.flush()  # the header is on disk at once: a killed writer leaves a recoverable file
@@ -382,16 +394,28 @@ class SessionWriter:
             out.stream.close()
 
 
+def split_files(base: StrPath) -> list[Path]:
+    """The existing files of a split session written to ``base``: ``<stem>_<n><suffix>``."""
+    base = Path(base)
+    suffix = base.suffix or ".mcap"
+    pattern = re.compile(rf"{re.escape(base.stem)}_\d+{re.escape(suffix)}")
+    if not base.parent.is_dir():
+        return []
+    return sorted(p for p in base.parent.iterdir() if pattern.fullmatch(p.name))
+
+
+def refuse_existing(paths: Sequence[Path]) -> None:
+    """``FileExistsError`` naming ``paths`` (if any) and how to replace them."""
+    if paths:
+        names = ", ".join(str(p) for p in paths[:3]) + (f" and {len(paths) - 3} more" if len(paths) > 3 else "")
+        verb = "exists" if len(paths) == 1 else "exist"
+        raise FileExistsError(f"{names} already {verb}: not replaced without --overwrite (or give another name)")
+
+
 def _library_identifier() -> str:
     from mcap.writer import LIBRARY_IDENTIFIER
 
-    try:
-        from importlib.metadata import version
-
-        ours = version(LIBRARY)
-    except Exception:  # not installed as a distribution (e.g. run from the source tree)
-        ours = "dev"
-    return f"{LIBRARY}/{ours} {LIBRARY_IDENTIFIER}"
+    return f"{LIBRARY}/{package_version()} {LIBRARY_IDENTIFIER}"
 
 
 def write_messages(
@@ -413,8 +437,6 @@ def write_messages(
             reliable, volatile, keep-last-10 publisher.
         writer_options: passed on to :class:`SessionWriter`.
     """
-    from magcath_ros.nodes.qos import default_offered_yaml
-
     from .cdr import serialize
 
     qos = dict(qos or {})
@@ -432,45 +454,6 @@ def write_messages(
 # --------------------------------------------------------------------------- reading
 
 
-def _read_header(path: Path, stream: IO[bytes]) -> Header:
-    """The Header record; ValueError if the file is not a ros2-profile MCAP."""
-    if stream.read(len(MAGIC)) != MAGIC:
-        raise ValueError(f"{path}: not an MCAP file (it does not start with the MCAP magic bytes)")
-    try:
-        record = _read_one_record(stream)
-    except _PARSE_ERRORS:
-        record = None
-    if not isinstance(record, Header):
-        raise ValueError(f"{path}: truncated or corrupt MCAP file: no complete header record")
-    if record.profile != PROFILE:
-        raise ValueError(f"{path}: MCAP profile is {record.profile!r}, expected {PROFILE!r} (a ROS 2 session)")
-    return record
-
-
-def _read_one_record(stream: IO[bytes]) -> McapRecord | None:
-    """The next record of a stream, ``None`` for an unknown opcode; EOFError if incomplete."""
-    prefix = stream.read(9)
-    if len(prefix) < 9:
-        raise EOFError("incomplete record prefix")
-    opcode, length = struct.unpack("<BQ", prefix)
-    body = stream.read(length)
-    if len(body) < length:
-        raise EOFError(f"incomplete record (opcode 0x{opcode:02x}, {len(body)} of {length} bytes)")
-    return _parse_record(opcode, body)
-
-
-def _parse_record(opcode: int, body: bytes) -> McapRecord | None:
-    stream = ReadDataStream(io.BytesIO(body))
-    if opcode == Opcode.MESSAGE:
-        return Message.read(stream, len(body))
-    kinds: dict[int, Any] = {
-        Opcode.HEADER: Header, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel,
-        Opcode.CHUNK: Chunk, Opcode.DATA_END: DataEnd, Opcode.FOOTER: Footer,
-    }  # fmt: skip
-    kind = kinds.get(opcode)
-    return kind.read(stream) if kind is not None else None
-
-
 def _open_checked(path: StrPath) -> tuple[Path, Header, Summary | None]:
     """Check a session file and read its header and summary (``None`` if it has none)."""
     path = Path(path)
@@ -479,36 +462,27 @@ def _open_checked(path: StrPath) -> tuple[Path, Header, Summary | None]:
     if path.stat().st_size == 0:
         raise ValueError(f"{path}: empty file, not an MCAP session")
     with open(path, "rb") as stream:
-        header = _read_header(path, stream)
-        stream.seek(-len(MAGIC), io.SEEK_END)
-        if stream.read(len(MAGIC)) != MAGIC or path.stat().st_size < 2 * len(MAGIC) + 30:
-            raise ValueError(
-                f"{path}: truncated MCAP file: no footer (the writer was not closed); "
-                f"`magcath bag recover {path} FIXED.mcap` keeps its complete messages"
-            )
-        try:
-            stream.seek(0)
-            summary = SeekingReader(stream).get_summary()
-        except _PARSE_ERRORS as exc:
-            raise ValueError(f"{path}: corrupt MCAP summary section ({exc!r})") from exc
+        header = records.read_header(path, stream)
+        summary = records.read_summary(path, stream)
     return path, header, summary
 
 
 def _scan_summary(path: Path) -> Summary:
     """Build schemas, channels and statistics by reading a file without a summary section."""
-    from mcap.records import Statistics
-
     summary = Summary()
     counts: dict[int, int] = {}
     times: list[int] = []
-    for record in _iter_records(path):
-        if isinstance(record, Schema):
-            summary.schemas[record.id] = record
-        elif isinstance(record, Channel):
-            summary.channels[record.id] = record
-        elif isinstance(record, Message):
-            counts[record.channel_id] = counts.get(record.channel_id, 0) + 1
-            times.append(record.log_time)
+    with open(path, "rb") as stream:
+        for record in records.scan(path, stream):
+            if isinstance(record, records.Damage):
+                raise ValueError(f"{path}: at byte {record.offset}: {record.problem}")
+            if isinstance(record, Schema):
+                summary.schemas[record.id] = record
+            elif isinstance(record, Channel):
+                summary.channels[record.id] = record
+            elif isinstance(record, Message):
+                counts[record.channel_id] = counts.get(record.channel_id, 0) + 1
+                times.append(record.log_time)
     summary.statistics = Statistics(
         message_count=len(times), schema_count=len(summary.schemas), channel_count=len(summary.channels),
         attachment_count=0, metadata_count=0, chunk_count=0,
@@ -521,7 +495,9 @@ def _scan_summary(path: Path) -> Summary:
 class SessionReader:
     """Read one session (one file, or the numbered files of a split session).
 
-    Opening checks every file (see the module docstring for the errors).
+    Opening checks every file and reads its summary (see the module docstring for the
+    errors); :meth:`messages` decompresses and CRC-checks each chunk as it reaches it,
+    and raises ``ValueError`` naming the file and the byte offset of a damaged one.
     """
 
     def __init__(self, paths: StrPath | Sequence[StrPath]) -> None:
@@ -564,7 +540,7 @@ class SessionReader:
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
         """Every message (of ``topics``, if given) in log-time order, over all files."""
         wanted = None if topics is None else set(topics)
-        streams = [_iter_file_messages(p, wanted) for p in self.paths]
+        streams = [_iter_file_messages(p, s, wanted) for p, s in zip(self.paths, self._summaries, strict=True)]
         if len(streams) == 1:
             yield from streams[0]
         else:
@@ -588,20 +564,43 @@ class SessionReader:
         )
 
 
-def _iter_file_messages(path: Path, topics: set[str] | None) -> Iterator[BagMessage]:
+def _iter_file_messages(path: Path, summary: Summary, topics: set[str] | None) -> Iterator[BagMessage]:
+    """The messages of one file in log-time order (file order among equal times).
+
+    Chunks are opened in the order of their first message time and their messages
+    held in a heap until no unopened chunk can hold an earlier one, as the mcap
+    library's indexed reader does. A file without chunk indexes is read from the start.
+    """
+    channels = {cid: c for cid, c in summary.channels.items() if topics is None or c.topic in topics}
+
+    def bag_message(record: Message) -> BagMessage:
+        channel = channels[record.channel_id]
+        schema = summary.schemas.get(channel.schema_id)
+        return BagMessage(channel.topic, schema.name if schema else "", record.log_time, record.publish_time,
+                          record.data)  # fmt: skip
+
     with open(path, "rb") as stream:
-        reader = SeekingReader(stream)
-        try:
-            for schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
-                yield BagMessage(
-                    topic=channel.topic,
-                    type_name=schema.name if schema is not None else "",
-                    log_time_ns=message.log_time,
-                    publish_time_ns=message.publish_time,
-                    data=message.data,
-                )
-        except _PARSE_ERRORS as exc:
-            raise ValueError(f"{path}: corrupt MCAP data ({exc!r})") from exc
+        if not summary.chunk_indexes:
+            found = []
+            for record in records.scan(path, stream):
+                if isinstance(record, records.Damage):
+                    raise ValueError(f"{path}: at byte {record.offset}: {record.problem}")
+                if isinstance(record, Message) and record.channel_id in channels:
+                    found.append(record)
+            yield from (bag_message(r) for r in sorted(found, key=lambda r: r.log_time))
+            return
+        queue: list[tuple[int, int, int, int, Any]] = []
+        for index in summary.chunk_indexes:
+            if not index.message_index_offsets or channels.keys() & index.message_index_offsets.keys():
+                heapq.heappush(queue, (index.message_start_time, 0, index.chunk_start_offset, 0, None))
+        while queue:
+            _time, kind, offset, _position, record = heapq.heappop(queue)
+            if kind == 1:
+                yield bag_message(record)
+                continue
+            for i, inner in enumerate(records.read_chunk(path, stream, offset)):
+                if isinstance(inner, Message) and inner.channel_id in channels:
+                    heapq.heappush(queue, (inner.log_time, 1, offset, i, inner))
 
 
 def read_messages(paths: StrPath | Sequence[StrPath], topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
@@ -632,54 +631,74 @@ def info(path: StrPath | Sequence[StrPath]) -> SessionInfo:
 # --------------------------------------------------------------------------- recovery
 
 
+@dataclass(frozen=True)
+class Skipped:
+    """A part of the broken file that :func:`recover` could not read."""
+
+    offset: int | None  # byte offset in the broken file (None: not one place)
+    problem: str
+    lost: dict[str, int]  # topic -> messages it held (empty when unknown)
+
+    def format(self) -> str:
+        where = f"skipped byte {self.offset}" if self.offset is not None else "skipped"
+        held = ", ".join(f"{t} {n}" for t, n in self.lost.items())
+        return f"{where}: {self.problem}" + (f"; it held {held}" if held else "")
+
+
 @dataclass
 class RecoverReport:
-    """What :func:`recover` rescued."""
+    """What :func:`recover` rescued, and what it skipped."""
 
     fixed: Path
     message_count: int
     topics: dict[str, int]
-    complete: bool
-    stopped_because: str
+    skipped: list[Skipped]
+
+    @property
+    def complete(self) -> bool:
+        """Whether every part of the broken file was read."""
+        return not self.skipped
+
+    @property
+    def lost(self) -> dict[str, int]:
+        """Topic -> messages known to be lost (from the message indexes of damaged chunks)."""
+        out: dict[str, int] = {}
+        for part in self.skipped:
+            for topic, count in part.lost.items():
+                out[topic] = out.get(topic, 0) + count
+        return out
 
     def format(self) -> str:
-        state = "the file was complete" if self.complete else f"stopped: {self.stopped_because}"
         per_topic = ", ".join(f"{t}: {n}" for t, n in self.topics.items()) or "none"
-        return f"recovered {self.message_count} messages into {self.fixed} ({state}); per topic: {per_topic}"
+        state = "the file was complete" if self.complete else f"{len(self.skipped)} damaged part(s) skipped"
+        lines = [f"recovered {self.message_count} messages into {self.fixed} ({state}); per topic: {per_topic}"]
+        lines += [f"  {part.format()}" for part in self.skipped]
+        return "\n".join(lines)
 
 
-def _iter_records(path: Path, status: dict[str, str] | None = None) -> Iterator[McapRecord]:
-    """Records of a file read as a stream, chunks opened, up to the first incomplete one.
-
-    ``status['stopped_because']`` tells why reading stopped (``''`` at a clean end).
-    """
-    status = status if status is not None else {}
-    status["stopped_because"] = ""
-    with open(path, "rb") as stream:
-        _read_header(path, stream)
-        while True:
-            offset = stream.tell()
-            try:
-                record = _read_one_record(stream)
-                inner = breakup_chunk(record, validate_crc=True) if isinstance(record, Chunk) else [record]
-            except _PARSE_ERRORS as exc:
-                status["stopped_because"] = f"incomplete or corrupt record at byte {offset} ({exc})"
-                return
-            if isinstance(record, (DataEnd, Footer)):
-                return
-            yield from (r for r in inner if r is not None)
+def _readable_summary(path: Path) -> Summary | None:
+    """The summary section if it can be read, else ``None`` (recovery does without it)."""
+    try:
+        with open(path, "rb") as stream:
+            return records.read_summary(path, stream)
+    except (ValueError, OSError):
+        return None
 
 
-def recover(broken: StrPath, fixed: StrPath) -> RecoverReport:
-    """Rewrite every complete message of a (possibly truncated) session into ``fixed``.
+def recover(broken: StrPath, fixed: StrPath, *, overwrite: bool = False) -> RecoverReport:
+    """Rewrite every readable message of a truncated or damaged session into ``fixed``.
 
-    ``broken`` is read as a stream up to its first incomplete or corrupt record, so a
-    file whose writer was killed yields all the chunks it flushed. Schemas, channels,
-    QoS metadata and times are kept; ``fixed`` gets fresh indexes and a summary.
+    ``broken`` is read from the start (:func:`.records.scan`): a file whose writer was
+    killed yields every chunk it flushed; a chunk that does not decompress or fails its
+    CRC is skipped with the topics and counts of its messages, and reading goes on. The
+    summary section, when readable, supplies the schemas and channels of a damaged first
+    chunk and where the next chunk starts after damaged framing. Schemas, channels, QoS
+    metadata and times are kept; ``fixed`` gets fresh indexes and a summary.
 
     Raises:
         ValueError: ``broken`` is not a ros2-profile MCAP file, or is ``fixed`` itself.
         FileNotFoundError: ``broken`` does not exist.
+        FileExistsError: ``fixed`` exists and ``overwrite`` is false.
     """
     broken, fixed = Path(broken), Path(fixed)
     if not broken.is_file():
@@ -687,29 +706,40 @@ def recover(broken: StrPath, fixed: StrPath) -> RecoverReport:
     if fixed.exists() and fixed.resolve() == broken.resolve():
         raise ValueError(f"{broken}: recover needs a different output file")
     with open(broken, "rb") as stream:
-        _read_header(broken, stream)
-    status: dict[str, str] = {}
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
+        records.read_header(broken, stream)
+    summary = _readable_summary(broken)
+    schemas: dict[int, Schema] = dict(summary.schemas) if summary else {}
+    channels: dict[int, Channel] = dict(summary.channels) if summary else {}
+    resync = [c.chunk_start_offset for c in summary.chunk_indexes] if summary else []
     counts: dict[str, int] = {}
-    with SessionWriter(fixed) as writer:
-        for record in _iter_records(broken, status):
-            if isinstance(record, Schema):
+    damages: list[records.Damage] = []
+    orphans = 0  # messages whose channel is defined nowhere readable
+    with SessionWriter(fixed, overwrite=overwrite) as writer, open(broken, "rb") as stream:
+        for record in records.scan(broken, stream, resync):
+            if isinstance(record, records.Damage):
+                damages.append(record)
+            elif isinstance(record, Schema):
                 schemas[record.id] = record
             elif isinstance(record, Channel):
                 channels[record.id] = record
             elif isinstance(record, Message):
                 topic = _recover_topic(writer, record, channels, schemas)
-                if topic is not None:
-                    writer.write(topic, record.data, record.log_time, record.publish_time, record.sequence)
-                    counts[topic] = counts.get(topic, 0) + 1
-    return RecoverReport(
-        fixed=fixed,
-        message_count=sum(counts.values()),
-        topics=counts,
-        complete=not status["stopped_because"],
-        stopped_because=status["stopped_because"],
-    )
+                if topic is None:
+                    orphans += 1
+                    continue
+                writer.write(topic, record.data, record.log_time, record.publish_time, record.sequence)
+                counts[topic] = counts.get(topic, 0) + 1
+    skipped = [
+        Skipped(d.offset, d.problem, {_topic_name(cid, channels): n for cid, n in d.lost.items()}) for d in damages
+    ]
+    if orphans:
+        skipped.append(Skipped(None, f"{orphans} message(s) whose channel is defined in no readable record", {}))
+    return RecoverReport(fixed=fixed, message_count=sum(counts.values()), topics=counts, skipped=skipped)
+
+
+def _topic_name(channel_id: int, channels: Mapping[int, Channel]) -> str:
+    channel = channels.get(channel_id)
+    return channel.topic if channel is not None else f"(channel {channel_id})"
 
 
 def _recover_topic(

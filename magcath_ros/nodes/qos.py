@@ -1,23 +1,11 @@
-"""QoS profiles <-> the rosbag2 ``offered_qos_profiles`` YAML, and the rosbag2 QoS rules.
+"""rclpy QoS profiles <-> the rosbag2 ``offered_qos_profiles`` mappings, and the rosbag2 QoS rules.
 
-An MCAP channel written by rosbag2 carries, in its metadata key ``offered_qos_profiles``,
-a YAML list with one complete profile per publisher seen while recording. The layout
-is rosbag2's bag version 9 (Jazzy): policies as strings, durations as ``sec``/``nsec``::
-
-    - history: keep_last
-      depth: 10
-      reliability: reliable
-      durability: volatile
-      deadline: {sec: 9223372036, nsec: 854775807}
-      lifespan: {sec: 9223372036, nsec: 854775807}
-      liveliness: automatic
-      liveliness_lease_duration: {sec: 9223372036, nsec: 854775807}
-      avoid_ros_namespace_conventions: false
-
-Reading also accepts the integer policies of older bags (version 8 and before) and the
-Foxy-era "infinite" durations. The recorder requests what all publishers offer
-(:func:`request_for_offers`), the replay offers what was recorded
-(:func:`offer_for_recorded`), as rosbag2 does.
+The YAML text itself (bag version 9, Jazzy) is read and written by
+:mod:`magcath_ros.bag.qos`, which needs no rclpy; this module converts its mappings
+to and from ``QoSProfile``. Reading also accepts the integer policies of older bags
+(version 8 and before) and the Foxy-era "infinite" durations. The recorder requests
+what all publishers offer (:func:`request_for_offers`), the replay offers what was
+recorded (:func:`offer_for_recorded`), as rosbag2 does.
 """
 
 from __future__ import annotations
@@ -25,7 +13,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-import yaml
 from rclpy.duration import Duration, Infinite
 from rclpy.qos import (
     DurabilityPolicy,
@@ -35,10 +22,11 @@ from rclpy.qos import (
     ReliabilityPolicy,
 )
 
+from magcath_ros.bag.qos import DEFAULT_DEPTH, dump_profiles, load_profiles
+
 INT64_MAX = 2**63 - 1
 # Durations at or above this many seconds are the "infinite" values of older RMWs.
 _FOXY_INFINITE_SEC = 0x7FFFFFFF
-DEFAULT_DEPTH = 10
 
 _POLICIES: dict[str, type] = {
     "history": HistoryPolicy,
@@ -111,7 +99,7 @@ def profile_from_dict(node: dict[str, Any]) -> QoSProfile:
 
 def profiles_to_yaml(profiles: Sequence[QoSProfile]) -> str:
     """The ``offered_qos_profiles`` YAML of a list of profiles."""
-    return yaml.safe_dump([profile_to_dict(p) for p in profiles], default_flow_style=False, sort_keys=False)
+    return dump_profiles([profile_to_dict(p) for p in profiles])
 
 
 def profiles_from_yaml(text: str) -> list[QoSProfile]:
@@ -120,15 +108,7 @@ def profiles_from_yaml(text: str) -> list[QoSProfile]:
     Raises:
         ValueError: the text is not a YAML list of complete profiles.
     """
-    if not text.strip():
-        return []
-    try:
-        nodes = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ValueError(f"offered_qos_profiles is not YAML: {exc}") from exc
-    if not isinstance(nodes, list):
-        raise ValueError(f"offered_qos_profiles is not a YAML list: {text!r}")
-    return [profile_from_dict(node) for node in nodes]
+    return [profile_from_dict(node) for node in load_profiles(text)]
 
 
 def request_for_offers(offers: Sequence[QoSProfile], depth: int = 100) -> QoSProfile:
@@ -179,8 +159,3 @@ def offer_for_recorded(recorded: Sequence[QoSProfile], depth: int = DEFAULT_DEPT
         liveliness_lease_duration=first.liveliness_lease_duration,
         avoid_ros_namespace_conventions=first.avoid_ros_namespace_conventions,
     )
-
-
-def default_offered_yaml(depth: int = DEFAULT_DEPTH) -> str:
-    """``offered_qos_profiles`` of one default publisher (reliable, volatile, keep-last)."""
-    return profiles_to_yaml([QoSProfile(depth=depth)])
