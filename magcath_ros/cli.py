@@ -4,14 +4,35 @@ Each subcommand lives in its own module, imported only when it runs, so that
 ``magcath solve`` never imports rclpy. A subcommand module provides
 ``add_arguments(parser)`` and ``run(args, ros_args) -> int``; ``ros_args`` are
 the ``--ros-args ...`` tokens, passed on to ``rclpy.init`` by the nodes.
+
+Exit codes, the same for every subcommand (:data:`EXIT_CODES`): 0 success (a solve
+converged to a stable equilibrium, a target reached); 1 an error, said in one line on
+stderr; 2 a usage error (one line, ``--help`` says more); 3 a result that is there but
+unsound (a converged but unstable equilibrium, a target out of reach, a fit whose
+residual the data's noise does not explain); 4 no result (not converged, failed).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import re
 import sys
+import textwrap
+from collections.abc import Callable
+from typing import NoReturn
+
+from magcath_ros.version import package_version
+
+EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_UNSOUND, EXIT_FAILED = 0, 1, 2, 3, 4
+
+#: The exit codes as the --help texts state them.
+EXIT_CODES = (
+    "exit codes: 0 success; 1 error (one line on stderr); 2 usage error; "
+    "3 a result that is unsound (unstable, out of reach, or a poor fit: the output says why); "
+    "4 no result (not converged / failed)"
+)
 
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "solve": ("magcath_ros.commands.solve", "solve the deflection model once and print the shape"),
@@ -50,10 +71,34 @@ def join_negative_values(argv: list[str]) -> list[str]:
     return out
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="magcath", description="MRI-actuated steerable catheter: model, nodes and sessions."
+class HelpFormatter(argparse.HelpFormatter):
+    """Wraps each line of a description or epilog on its own (so line breaks stay);
+    an indented line (a row of a list) wraps with a hanging indent."""
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        lines = []
+        for line in text.splitlines():
+            lead = line[: len(line) - len(line.lstrip())]
+            later = indent + lead + ("    " if lead else "")
+            lines.append(textwrap.fill(line.strip(), width, initial_indent=indent + lead, subsequent_indent=later))
+        return "\n".join(lines)
+
+
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line (and exit code 2)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def build_parser() -> Parser:
+    parser = Parser(
+        prog="magcath",
+        description="MRI-actuated steerable catheter: model, nodes and sessions.",
+        epilog=EXIT_CODES,
+        formatter_class=HelpFormatter,
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name, (_module, help_text) in SUBCOMMANDS.items():
@@ -61,18 +106,31 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def subcommand_parser(prog: str, description: str, add_arguments: Callable[[argparse.ArgumentParser], None]) -> Parser:
+    """The parser of one subcommand (or console script), the exit codes in its epilog
+    unless ``add_arguments`` set one of its own."""
+    parser = Parser(prog=prog, description=description, formatter_class=HelpFormatter)
+    add_arguments(parser)
+    if parser.epilog is None:
+        parser.epilog = EXIT_CODES
+    return parser
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     own, ros_args = split_ros_args(argv)
     if not own or own[0] not in SUBCOMMANDS:
-        build_parser().parse_args(own)  # prints usage / help and exits
-        return 2
+        build_parser().parse_args(own)  # prints usage, help or the version and exits
+        return EXIT_USAGE
     name = own[0]
     module = importlib.import_module(SUBCOMMANDS[name][0])
-    parser = argparse.ArgumentParser(prog=f"magcath {name}", description=SUBCOMMANDS[name][1])
-    module.add_arguments(parser)
+    parser = subcommand_parser(f"magcath {name}", SUBCOMMANDS[name][1], module.add_arguments)
     args = parser.parse_args(join_negative_values(own[1:]))
-    return int(module.run(args, ros_args) or 0)
+    try:
+        return int(module.run(args, ros_args) or 0)
+    except BrokenPipeError:  # stdout closed early (e.g. `| head`): not an error of ours
+        sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - replaces the closed stream until exit
+        return EXIT_OK
 
 
 if __name__ == "__main__":

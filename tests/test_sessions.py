@@ -198,9 +198,9 @@ def test_evaluate_and_fit_commands(tmp_path: Path, capsys: pytest.CaptureFixture
     fitted = tmp_path / "fitted.yaml"
     args = ["--segments", "10", "--quiet"]
     sessions = [str(BAGS / "case_1a.mcap"), str(BAGS / "case_2b.mcap")]
-    assert cli.main(["fit", *sessions, "--steps", "2", "-o", str(fitted), *args]) == 0
+    assert cli.main(["fit", *sessions, "--steps", "2", "-o", str(fitted), *args]) == 3  # a sound fit is 0
     out = capsys.readouterr().out
-    assert "youngs_modulus" in out and "held-out steps" in out
+    assert "youngs_modulus" in out and "held-out steps" in out and "warning: the data hardly determine" in out
     assert load_catheter(fitted).tube.youngs_modulus > 1e6
     report = tmp_path / "fitted.sessions.yaml"
     assert cli.main(["evaluate", *sessions, "--fit-report", str(report), "-o", str(tmp_path / "ev.mcap"), *args]) == 0
@@ -209,5 +209,5 @@ def test_evaluate_and_fit_commands(tmp_path: Path, capsys: pytest.CaptureFixture
     predicted = [m for m in read_messages(tmp_path / "ev_case_1a.mcap") if m.topic == "/catheter/path"]
     assert len(predicted) == 9
     assert (tmp_path / "case_2b.png").stat().st_size > 1000
-    assert cli.main(["evaluate", str(BAGS / "demo_case_1a.mcap"), "--no-plot", "--quiet"]) == 2
+    assert cli.main(["evaluate", str(BAGS / "demo_case_1a.mcap"), "--no-plot", "--quiet"]) == 1
     assert "no measured shape" in capsys.readouterr().err

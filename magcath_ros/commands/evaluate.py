@@ -10,12 +10,18 @@ lateral distances over the segment end points, and the largest of them (rules in
 :mod:`magcath_ros.model.evaluation`). The table gives them per step, per case (the
 maxima the paper reports, Section V-C, and the means) and over all sessions.
 
-``-o OUT.mcap`` writes the recorded messages with the predictions (``catheter/path``,
-``catheter/tip``, stamped like each measured path) beside them; with several sessions
-one file each, ``OUT_<session>.mcap``. A PNG per session overlays the measured and the
-predicted shapes step by step (in ``--plot-dir``, default the output's directory or
-``out/evaluate``). ``--fit-report`` takes the Young's modulus and each session's rest
-force from a ``magcath fit`` report. Progress goes to stderr.
+Outputs, settled before anything is solved: ``-o OUT.mcap`` writes the recorded
+messages with the predictions (``catheter/path``, ``catheter/tip``, stamped like each
+measured path) beside them; with several sessions one file each, ``OUT_<session>.mcap``
+beside OUT. A PNG per session, ``<session>.png``, overlays the measured and the
+predicted shapes step by step: in ``--plot-dir DIR`` if given, else in the directory of
+``-o``, else in ``out/evaluate/`` (or the first free ``out/evaluate_<n>/``, so an
+earlier run's pictures stay). Files at a location you gave (``-o``, ``--plot-dir``) are
+refused if they exist, unless ``--overwrite``. ``--fit-report`` takes the Young's
+modulus and each session's rest force from a ``magcath fit`` report (the
+``.sessions.yaml`` file). Progress and the files written go to stderr. Exit codes: 0
+every step converged to a stable equilibrium; 3 a step's equilibrium is unstable; 4 a
+step did not converge; 1 an error (one line on stderr); 2 a usage error.
 """
 
 from __future__ import annotations
@@ -29,8 +35,10 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from magcath_ros.commands.solve import add_model_arguments
-from magcath_ros.model import Catheter, DeflectionModel, Solution, load_catheter
+from magcath_ros.cli import EXIT_ERROR, EXIT_FAILED, EXIT_OK, EXIT_UNSOUND
+from magcath_ros.commands.outputs import claim, fresh, numbered
+from magcath_ros.commands.solve import add_model_arguments, read_catheter
+from magcath_ros.model import Catheter, DeflectionModel, Solution
 from magcath_ros.model.calibration import predict, with_parameters
 from magcath_ros.model.evaluation import ErrorSummary, StepErrors, deflection, step_errors
 from magcath_ros.sessions import PATH_TOPIC, TIP_TOPIC, Session, read_sessions, session_data
@@ -44,10 +52,48 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--fit-report", type=Path, default=None, help="YAML report of `magcath fit`: its modulus and rest forces"
     )
-    parser.add_argument("-o", "--output", type=Path, default=None, help="output MCAP with the predictions")
-    parser.add_argument("--plot-dir", type=Path, default=None, help="where the PNGs go")
+    parser.add_argument(
+        "-o", "--output", type=Path, default=None,
+        help="output MCAP with the predictions (several sessions: OUT_<session>.mcap beside it)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--plot-dir", type=Path, default=None,
+        help=f"where the PNGs go (default: the directory of -o, else {DEFAULT_PLOT_DIR}/ or the next free "
+        f"{DEFAULT_PLOT_DIR}_<n>/)",
+    )  # fmt: skip
     parser.add_argument("--no-plot", action="store_true", help="write no PNG")
+    parser.add_argument("--overwrite", action="store_true", help="replace existing files at -o / --plot-dir")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    parser.epilog = (
+        "Outputs: -o OUT.mcap (OUT_<session>.mcap for several sessions) and <session>.png per session; files at a "
+        "location you gave are refused if they exist unless --overwrite, the default picture directory never "
+        "replaces an earlier run's.\n"
+        "exit codes: 0 every step converged and stable; 3 a step unstable; 4 a step not converged; 1 error (one "
+        "line on stderr); 2 usage error"
+    )
+
+
+DEFAULT_PLOT_DIR = Path("out/evaluate")
+
+
+def settle_outputs(args: argparse.Namespace, sessions: Sequence[Session]) -> tuple[dict[str, Path], dict[str, Path]]:
+    """(session -> predictions MCAP, session -> PNG) of this run, checked before any work."""
+    mcaps: dict[str, Path] = {}
+    if args.output is not None:
+        for s in sessions:
+            out = args.output if len(sessions) == 1 else args.output.with_name(f"{args.output.stem}_{s.name}.mcap")
+            if out.resolve() == s.path.resolve():
+                raise ValueError(f"{out}: the output would overwrite its input session")
+            mcaps[s.name] = out
+    pngs: dict[str, Path] = {}
+    if not args.no_plot:
+        if args.plot_dir is not None or args.output is not None:
+            plot_dir = args.plot_dir or args.output.parent
+        else:
+            plot_dir = numbered(DEFAULT_PLOT_DIR, fresh(lambda n: [numbered(DEFAULT_PLOT_DIR, n)]))
+        pngs = {s.name: plot_dir / f"{s.name}.png" for s in sessions}
+    claim([*mcaps.values(), *pngs.values()], args.overwrite)
+    return mcaps, pngs
 
 
 # -- formatting (shared with `magcath fit` and bench/session_results.py) ----------
@@ -117,12 +163,23 @@ def read_fit_report(path: Path) -> tuple[float, dict[str, tuple[float, float, fl
     try:
         with open(path) as stream:
             data = yaml.safe_load(stream)
-        modulus = float(data["youngs_modulus"]["value"])
-        forces = {name: tuple(float(v) for v in s["tip_force"]) for name, s in data["sessions"].items()}
     except OSError as exc:
         raise ValueError(f"{path}: cannot read the fit report: {exc}") from exc
-    except (yaml.YAMLError, KeyError, TypeError, ValueError) as exc:
-        raise ValueError(f"{path}: not a `magcath fit` report ({exc!r})") from exc
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: not a `magcath fit` report: not YAML text ({type(exc).__name__})") from None
+    if isinstance(data, dict) and "catheter" in data and "sessions" not in data:
+        report = path.with_name(f"{path.stem}.sessions.yaml")
+        hint = f"; its report is {report}" if report.is_file() else " (the report is <stem>.sessions.yaml)"
+        raise ValueError(f"{path}: a catheter YAML (the -o output of `magcath fit`), not a fit report{hint}")
+    try:
+        modulus = float(data["youngs_modulus"]["value"])
+        forces = {name: tuple(float(v) for v in s["tip_force"]) for name, s in data["sessions"].items()}
+    except (KeyError, TypeError, ValueError) as exc:
+        what = f"no {exc.args[0]!r} entry" if isinstance(exc, KeyError) else f"a malformed entry ({exc})"
+        raise ValueError(
+            f"{path}: not a `magcath fit` report: {what} (a report has youngs_modulus.value and sessions.<name>."
+            "tip_force)"
+        ) from None
     return modulus, forces  # type: ignore[return-value]
 
 
@@ -158,42 +215,42 @@ def run(args: argparse.Namespace, ros_args: list[str]) -> int:
             print(f"magcath evaluate: {text}", file=sys.stderr, flush=True)
 
     try:
-        base = load_catheter(args.config)
+        base = read_catheter(args.config)
         report = read_fit_report(args.fit_report) if args.fit_report else None
         sessions = read_sessions(args.sessions, base.coil_names)
         for s in sessions:
             if not s.steps:
                 raise ValueError(f"{s.path}: the session has no steps")
             session_catheter(base, s.name, report)
+        mcaps, pngs = settle_outputs(args, sessions)
     except (ValueError, OSError) as exc:
-        print(f"magcath evaluate: {exc}", file=sys.stderr)
-        return 2
+        print(f"magcath evaluate: error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
     errors: dict[str, dict[int, StepErrors]] = {}
     failed: list[str] = []
+    unstable: list[str] = []
     outputs: list[Path] = []
     for i, s in enumerate(sessions):
         start = time.perf_counter()
         model, sols, errors[s.name] = evaluate_session(
             session_catheter(base, s.name, report), s, args.segments, args.scheme
         )
-        failed += [
-            f"{s.name} step {st.index}: {sol.message}"
-            for st, sol in zip(s.steps, sols, strict=True)
-            if not sol.converged
-        ]
+        for st, sol in zip(s.steps, sols, strict=True):
+            if not sol.converged:
+                failed.append(f"{s.name} step {st.index}: {sol.message}")
+            elif not sol.stable:
+                unstable.append(f"{s.name} step {st.index}: {sol.message}")
         progress(
             f"{s.name} ({i + 1}/{len(sessions)}): {len(s.steps)} steps solved in {time.perf_counter() - start:.2f} s"
         )
         try:
-            if args.output is not None:
-                out = args.output if len(sessions) == 1 else args.output.with_name(f"{args.output.stem}_{s.name}.mcap")
-                outputs.append(write_predictions(s, sols, out))
-            if not args.no_plot:
-                plot_dir = args.plot_dir or (args.output.parent if args.output is not None else Path("out/evaluate"))
-                outputs.append(plot_session(s, sols, model, plot_dir / f"{s.name}.png"))
+            if s.name in mcaps:
+                outputs.append(write_predictions(s, sols, mcaps[s.name], overwrite=args.overwrite))
+            if s.name in pngs:
+                outputs.append(plot_session(s, sols, model, pngs[s.name]))
         except (ValueError, OSError) as exc:
-            print(f"magcath evaluate: {exc}", file=sys.stderr)
-            return 2
+            print(f"magcath evaluate: error: {exc}", file=sys.stderr)
+            return EXIT_ERROR
     print(f"{args.segments} segments, scheme {args.scheme}, catheter {args.config}"
           + (f", modulus and rest forces from {args.fit_report}" if report else ""))  # fmt: skip
     print(step_table(sessions, errors))
@@ -203,15 +260,19 @@ def run(args: argparse.Namespace, ros_args: list[str]) -> int:
         progress(f"wrote {path}")
     for text in failed:
         print(f"magcath evaluate: NOT converged: {text}", file=sys.stderr)
-    return 1 if failed else 0
+    for text in unstable:
+        print(f"magcath evaluate: UNSTABLE equilibrium: {text}", file=sys.stderr)
+    if failed:
+        return EXIT_FAILED
+    return EXIT_UNSOUND if unstable else EXIT_OK
 
 
-def write_predictions(session: Session, solutions: Sequence[Solution], out: Path) -> Path:
+def write_predictions(session: Session, solutions: Sequence[Solution], out: Path, *, overwrite: bool = False) -> Path:
     """Copy the session and add ``catheter/path`` and ``catheter/tip`` at each measured step."""
     from magcath_ros.bag.cdr import serialize
     from magcath_ros.bag.mcap_io import SessionReader, SessionWriter
+    from magcath_ros.bag.qos import default_offered_yaml
     from magcath_ros.nodes import conversions
-    from magcath_ros.nodes.qos import default_offered_yaml
 
     out.parent.mkdir(parents=True, exist_ok=True)
     if out.resolve() == session.path.resolve():
@@ -220,7 +281,7 @@ def write_predictions(session: Session, solutions: Sequence[Solution], out: Path
     topics = reader.topics
     predicted = {st.stamp_ns: sol for st, sol in zip(session.steps, solutions, strict=True)}
     qos = default_offered_yaml()
-    with SessionWriter(out, flush_interval_s=None) as writer:
+    with SessionWriter(out, flush_interval_s=None, overwrite=overwrite) as writer:
         for name, info in topics.items():
             writer.add_topic(name, info.type_name, info.offered_qos_profiles, schema_text=info.schema_text)
         writer.add_topic(f"/{PATH_TOPIC}", "nav_msgs/msg/Path", qos)
@@ -268,6 +329,6 @@ def plot_session(session: Session, solutions: Sequence[Solution], model: Deflect
 
 
 if __name__ == "__main__":
-    parser = argparse.ArgumentParser(prog="magcath evaluate")
-    add_arguments(parser)
-    sys.exit(run(parser.parse_args(), []))
+    from magcath_ros.cli import main
+
+    sys.exit(main(["evaluate", *sys.argv[1:]]))

@@ -2,6 +2,12 @@
 
     magcath solve --config msg_config/prototype.yaml --segments 27 --scheme paper \\
         --current distal_axial=0.2 --field -3,0,0 [--tip-force x,y,z] [--json]
+
+Prints the tip pose and the centreline (or the solution as JSON) on stdout; writes no
+file. The status line and the JSON say whether the solve converged and whether the
+equilibrium is stable, and why not. Exit codes (shared with ``magcath inverse``): 0
+converged to a stable equilibrium, 3 converged to an unstable one (the real catheter
+would leave it), 4 not converged, 1 an error (one line on stderr), 2 a usage error.
 """
 
 from __future__ import annotations
@@ -10,9 +16,18 @@ import argparse
 import dataclasses
 import json
 import sys
+from pathlib import Path
 
-from magcath_ros.model import SCHEMES, DeflectionModel, Solution, load_catheter
+from magcath_ros.cli import EXIT_ERROR, EXIT_FAILED, EXIT_OK, EXIT_UNSOUND
+from magcath_ros.model import SCHEMES, Catheter, DeflectionModel, Solution, load_catheter
 from magcath_ros.resources import default_catheter_path
+
+#: The exit codes of ``magcath solve`` and ``magcath inverse``, as their --help states them.
+RESULT_EXIT_CODES = (
+    "exit codes: 0 converged and stable (inverse: reached); 3 converged but unstable (inverse: closest, "
+    "i.e. out of reach, or reached on an unstable equilibrium); 4 not converged (inverse: failed); "
+    "1 error (one line on stderr); 2 usage error"
+)
 
 
 def vector3(text: str) -> tuple[float, float, float]:
@@ -45,7 +60,21 @@ def add_model_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scheme", choices=SCHEMES, default="midpoint", help="discretisation (default midpoint)")
 
 
+def read_catheter(path: str | Path) -> Catheter:
+    """:func:`load_catheter`, with a ``ValueError`` naming the file for one that is not YAML text."""
+    try:
+        return load_catheter(path)
+    except UnicodeDecodeError:
+        with open(path, "rb") as stream:
+            start = stream.read(8)
+        what = "an MCAP session" if start.startswith(b"\x89MCAP") else "a binary file"
+        raise ValueError(
+            f"{path}: not a catheter YAML: it is {what}, not UTF-8 text (--config takes a .yaml)"
+        ) from None
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.epilog = f"Output: stdout only (text, or JSON with --json: SI units, see its 'units').\n{RESULT_EXIT_CODES}"
     add_model_arguments(parser)
     parser.add_argument(
         "--current", type=coil_current, action="append", default=[], metavar="COIL=A", help="a coil current (repeat)"
@@ -58,27 +87,42 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace, ros_args: list[str]) -> int:
     try:
-        catheter = load_catheter(args.config)
+        catheter = read_catheter(args.config)
         if args.tip_force is not None:
             catheter = dataclasses.replace(catheter, tip_force=args.tip_force)
         model = DeflectionModel(catheter, segments=args.segments, scheme=args.scheme)
         sol = model.solve(dict(args.current), args.field, enforce_limits=not args.allow_over_limit)
-    except ValueError as exc:
-        print(f"magcath solve: {exc}", file=sys.stderr)
-        return 2
+    except (ValueError, OSError) as exc:
+        print(f"magcath solve: error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
     if args.json:
         print(json.dumps(sol.to_dict(), indent=1))
     else:
         print(format_solution(model, sol))
-    return 0 if sol.converged else 1
+    return solution_exit_code(sol)
+
+
+def solution_exit_code(sol: Solution) -> int:
+    """0 converged and stable, 3 converged but unstable, 4 not converged."""
+    if not sol.converged:
+        return EXIT_FAILED
+    return EXIT_OK if sol.stable else EXIT_UNSOUND
+
+
+def solution_status(sol: Solution) -> str:
+    """``converged``, ``converged but UNSTABLE ...: why`` or ``NOT converged (why)``."""
+    if not sol.converged:
+        return f"NOT converged ({sol.message})"
+    if not sol.stable:
+        return f"converged but UNSTABLE, the real catheter would leave this shape: {sol.message}"
+    return f"converged ({sol.message})" if sol.message else "converged"
 
 
 def format_solution(model: DeflectionModel, sol: Solution) -> str:
     """A human-readable tip pose and centreline (mm)."""
-    status = "converged" if sol.converged else f"NOT converged ({sol.message})"
     tip_axis = sol.tip_rotation[:, 2]
     lines = [
-        f"{model.segments} segments, scheme {model.scheme}: {status} in {sol.iterations} iterations, "
+        f"{model.segments} segments, scheme {model.scheme}: {solution_status(sol)}; {sol.iterations} iterations, "
         f"residual {sol.residual:.2e} N m, {sol.solve_time * 1e3:.2f} ms",
         "tip position [mm]: " + " ".join(f"{v:9.3f}" for v in sol.tip_position * 1e3),
         "tip axis:          " + " ".join(f"{v:9.5f}" for v in tip_axis),
@@ -90,6 +134,6 @@ def format_solution(model: DeflectionModel, sol: Solution) -> str:
 
 
 if __name__ == "__main__":
-    parser = argparse.ArgumentParser(prog="magcath solve")
-    add_arguments(parser)
-    sys.exit(run(parser.parse_args(), []))
+    from magcath_ros.cli import main
+
+    sys.exit(main(["solve", *sys.argv[1:]]))

@@ -28,6 +28,10 @@ does that with :func:`scipy.optimize.least_squares`:
   sample is computed as well; the reported standard deviation is the larger of the
   two. A (numerically) rank-deficient J, an interval wider than the parameter
   allows, or a modulus on its bound give a message naming the parameter.
+* **Residual check.** :func:`check_residual` compares the fit's residual with the
+  picking noise the measured points themselves show (:func:`measurement_noise`) and,
+  when it is far above it, names the likely cause: a force axis left out, steps that
+  disagree, or a model that does not describe the shapes.
 
 No ROS imports; SI units in the results (Pa, N, m).
 """
@@ -447,3 +451,184 @@ def evaluate_all(
         }
         solutions[s.name] = {o.index: sol for o, sol in zip(s.steps, sols, strict=True)}
     return errors, solutions
+
+
+# -- judging a fit's residual against the noise the data show -------------------------
+
+#: A fit is sound when its residual RMS is at most this many times the picking noise.
+RESIDUAL_NOISE_LIMIT = 2.0
+_NOISE_FLOOR = 1.0e-6  # m: below this a residual is numerical, whatever the noise estimate
+_FIRST_ORDER = 0.01  # a force column this much smaller than the largest is taken as no first-order effect
+_D4 = np.array([1.0, -4.0, 6.0, -4.0, 1.0])  # fourth difference: var = 70 sigma^2 for white noise
+_MAD_TO_STD = 1.0 / 0.6744897501960817  # a Gaussian's std over its median absolute deviation
+
+
+def measurement_noise(sessions: Sequence[SessionData], plane_axes: Sequence[int] = IMAGE_PLANE_AXES) -> float:
+    """The picking noise of the measured points (m, std per image-plane component).
+
+    From the data alone: the fourth differences of successive picked points cancel a
+    smooth centreline (to O(h^4)) and leave 70 times the noise variance; their median
+    absolute value makes the estimate robust to the odd kink. Assumes points picked at
+    roughly even spacing along the catheter. NaN with fewer than 5 points per shape.
+    """
+    values = [
+        np.apply_along_axis(lambda c: np.convolve(c, _D4, mode="valid"), 0, project(o.measured, plane_axes)).ravel()
+        for s in sessions
+        for o in s.steps
+        if len(o.measured) >= len(_D4)
+    ]
+    if not values:
+        return float("nan")
+    return float(np.median(np.abs(np.concatenate(values))) * _MAD_TO_STD / np.sqrt(np.sum(_D4**2)))
+
+
+@dataclass(frozen=True)
+class ResidualCheck:
+    """A fit's residual against the picking noise the measured points show (m).
+
+    ``residual_rms`` is the RMS per image-plane component of the differences at the
+    segment end points 1..N over the steps used in the fit; ``noise`` the estimate of
+    :func:`measurement_noise`; the fit is ``consistent`` when the residual is at most
+    ``limit`` times the noise. When it is not, ``warnings`` say so and name the likely
+    causes: a force axis the fit left out (with about the residual fitting it would
+    leave, ``with_all_axes_rms``, from one Gauss-Newton step), steps that disagree with
+    the others, or a model that does not describe the shapes.
+    """
+
+    noise: float
+    residual_rms: float
+    limit: float
+    step_rms: dict[str, dict[int, float]]
+    with_all_axes_rms: float | None = None
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def ratio(self) -> float:
+        return self.residual_rms / max(self.noise, _NOISE_FLOOR) if np.isfinite(self.noise) else float("nan")
+
+    @property
+    def consistent(self) -> bool:
+        """True unless the residual is far above the noise (also True when the noise is unknown)."""
+        return not (self.ratio > self.limit)
+
+    def summary(self) -> str:
+        if not np.isfinite(self.noise):
+            return "residual check: the measured shapes have too few points to estimate their noise"
+        verdict = "explained by the picking noise" if self.consistent else "FAR ABOVE the picking noise"
+        return (
+            f"residual {self.residual_rms * 1e3:.3f} mm per component at the segment end points, "
+            f"{self.ratio:.2f} times the picking noise the data show ({self.noise * 1e3:.3f} mm): {verdict}"
+        )
+
+    def to_dict(self) -> dict:
+        return {
+            "noise": float(self.noise),
+            "residual_rms": float(self.residual_rms),
+            "ratio": float(self.ratio),
+            "limit": float(self.limit),
+            "consistent": bool(self.consistent),
+            "with_all_force_axes_rms": None if self.with_all_axes_rms is None else float(self.with_all_axes_rms),
+            "step_rms": {name: {int(i): float(v) for i, v in steps.items()} for name, steps in self.step_rms.items()},
+            "units": "m",
+        }
+
+
+def check_residual(
+    result: FitResult,
+    base: Catheter,
+    sessions: Sequence[SessionData],
+    segments: int,
+    scheme: str,
+    force_axes: str,
+    *,
+    plane_axes: Sequence[int] = IMAGE_PLANE_AXES,
+    limit: float = RESIDUAL_NOISE_LIMIT,
+) -> ResidualCheck:
+    """Judge ``result`` (of :func:`fit` with these arguments) against the data's noise.
+
+    See :class:`ResidualCheck`. Costs one forward solve per used step when the fit is
+    consistent; otherwise, to name the causes, a finite-difference Jacobian with every
+    force axis (four solves per used step more).
+    """
+    noise = measurement_noise(sessions, plane_axes)
+    problem = _Problem(base, sessions, result.used, segments, scheme, (0, 1, 2), 0.0, plane_axes, None)
+    problem.cache = {
+        s.name: [result.solutions.get(s.name, {}).get(o.index) for o in problem.steps[s.name]] for s in sessions
+    }
+    x = np.concatenate(
+        [[result.youngs_modulus.value / _E_UNIT], *[result.tip_forces[s.name] / _F_UNIT for s in sessions]]
+    )
+    r = np.concatenate([problem.session_residuals(x, k, True) for k in range(len(sessions))]) * _RESIDUAL_UNIT
+    d = len(problem.plane_axes)
+    per_step = d * (segments + 1)
+    points = np.concatenate([np.arange(i, i + d * segments) for i in range(0, len(r), per_step)])
+    residual_rms = float(np.sqrt(np.mean(r[points] ** 2)))
+    step_rms: dict[str, dict[int, float]] = {}
+    row = 0
+    for s in sessions:
+        step_rms[s.name] = {}
+        for o in problem.steps[s.name]:
+            step_rms[s.name][o.index] = float(np.sqrt(np.mean(r[row : row + d * segments] ** 2)))
+            row += per_step
+    check = ResidualCheck(noise, residual_rms, limit, step_rms)
+    if check.consistent:
+        return check
+    warnings = [f"the fit does not explain the data: {check.summary()}"]
+    with_all, axes_warning = _omitted_axes(problem, x, r, points, force_axes, residual_rms)
+    if axes_warning:
+        warnings.append(axes_warning)
+        if with_all is not None and with_all <= limit * max(noise, _NOISE_FLOOR):  # the axes explain it all
+            return dataclasses.replace(check, with_all_axes_rms=with_all, warnings=tuple(warnings))
+    steps = sorted(((v, name, i) for name, rows in step_rms.items() for i, v in rows.items()), reverse=True)
+    median = float(np.median([v for v, _, _ in steps]))
+    odd = [(v, name, i) for v, name, i in steps if v > limit * max(noise, _NOISE_FLOOR) and v > 2.0 * median][:3]
+    if odd:
+        listed = ", ".join(f"{name} step {i} ({v * 1e3:.2f} mm)" for v, name, i in odd)
+        warnings.append(
+            f"steps that disagree with the others: {listed}, against a median step RMS of {median * 1e3:.2f} mm "
+            "(a shape picked wrongly, or a step the model does not describe)"
+        )
+    if not axes_warning and not odd:
+        warnings.append(
+            "every step is off by more than the noise: the model does not describe these shapes "
+            "(unmodelled effects, e.g. the coils' own length and stiffness, or the rest curvature)"
+        )
+    return dataclasses.replace(check, with_all_axes_rms=with_all, warnings=tuple(warnings))
+
+
+def _omitted_axes(
+    problem: _Problem, x: np.ndarray, r: np.ndarray, points: np.ndarray, force_axes: str, residual_rms: float
+) -> tuple[float | None, str]:
+    """(RMS with every force axis fitted, by one Gauss-Newton step; a warning naming the
+    left-out axes that would lower the residual markedly, or "")."""
+    omitted = [a for a in "xyz" if a not in force_axes]
+    if not omitted:
+        return None, ""
+    J = problem.jacobian(x) * _RESIDUAL_UNIT
+    n_sessions = len(problem.sessions)
+    # A component the shapes do not depend on to first order (y, out of the image plane, for
+    # planar shapes) has a column of finite-difference noise: a linear step along it means nothing.
+    force_cols = [1 + 3 * k + j for k in range(n_sessions) for j in range(3)]
+    scale = max(float(np.linalg.norm(J[points, c])) for c in force_cols)
+    sensitive = {c for c in force_cols if np.linalg.norm(J[points, c]) >= _FIRST_ORDER * scale}
+    omitted = [a for a in omitted if any(1 + 3 * k + _AXES[a] in sensitive for k in range(n_sessions))]
+    if not omitted:
+        return None, ""
+
+    def rms_with(axes: str) -> float:
+        cols = [0] + [c for k in range(n_sessions) for a in axes if (c := 1 + 3 * k + _AXES[a]) in sensitive]
+        step, *_ = np.linalg.lstsq(J[np.ix_(points, cols)], -r[points], rcond=None)
+        return float(np.sqrt(np.mean((r[points] + J[np.ix_(points, cols)] @ step) ** 2)))
+
+    fitted = rms_with(force_axes)
+    helpful = [a for a in omitted if rms_with(force_axes + a) <= 0.75 * fitted]
+    with_all = rms_with("xyz")
+    if not helpful:
+        return with_all, ""
+    axes = "".join(sorted(force_axes + "".join(helpful), key="xyz".index))
+    several = len(helpful) > 1
+    return with_all, (
+        f"the rest force's {' and '.join(helpful)} component{'s were' if several else ' was'} left out "
+        f"(--force-axes {force_axes}): fitting {'them' if several else 'it'} too (--force-axes {axes}) would "
+        f"bring the residual from {residual_rms * 1e3:.3f} mm to about {rms_with(axes) * 1e3:.3f} mm"
+    )

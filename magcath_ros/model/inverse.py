@@ -114,10 +114,14 @@ class InverseResult:
         return self.tip_rotation[:, 2]
 
     def to_dict(self) -> dict:
-        """A JSON-ready summary (lists of floats)."""
+        """A JSON-ready summary (lists of floats, SI units as its ``units`` entry says).
+
+        ``stable`` is whether the equilibrium of the returned currents is stable
+        (``None`` for a failed solve, which has none)."""
         return {
             "status": self.status,
             "reason": self.reason,
+            "stable": self.solution.stable if self.solution is not None else None,
             "currents": dict(self.currents),
             "tip_position": self.tip_position.tolist(),
             "tip_axis": self.tip_axis.tolist(),
@@ -127,6 +131,15 @@ class InverseResult:
             "iterations": self.iterations,
             "forward_solves": self.forward_solves,
             "solve_time": self.solve_time,
+            "units": {
+                "currents": "A",
+                "tip_position": "m, base frame",
+                "tip_axis": "unit vector, base frame",
+                "tip_rotation": "rotation matrix R_base_tip (columns: tip axes in the base frame)",
+                "position_error": "m",
+                "direction_error": "rad",
+                "solve_time": "s",
+            },
         }
 
 

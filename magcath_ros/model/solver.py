@@ -81,16 +81,27 @@ class Solution:
         return self.rotations[-1]
 
     def to_dict(self) -> dict:
-        """A JSON-ready summary (lists of floats)."""
+        """A JSON-ready summary (lists of floats, SI units as its ``units`` entry says).
+
+        ``stable`` is False for an equilibrium the real catheter would leave; ``message``
+        says why, or why the solve did not converge."""
         return {
             "positions": self.positions.tolist(),
             "tip_position": self.tip_position.tolist(),
             "tip_rotation": self.tip_rotation.tolist(),
             "converged": self.converged,
+            "stable": self.stable,
             "iterations": self.iterations,
             "residual": self.residual,
             "solve_time": self.solve_time,
             "message": self.message,
+            "units": {
+                "positions": "m, base frame, clamp to tip",
+                "tip_position": "m, base frame",
+                "tip_rotation": "rotation matrix R_base_tip (columns: tip axes in the base frame)",
+                "residual": "N m",
+                "solve_time": "s",
+            },
         }
 
 
