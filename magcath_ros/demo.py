@@ -1,17 +1,23 @@
-"""``magcath demo``: replay the bundled Case 1-a session through the model node.
+"""``magcath demo``: replay a session through the model node (default: the bundled Case 1-a inputs).
 
 Three real nodes run on one context and one executor, talking over the middleware
-(loopback): :class:`~magcath_ros.nodes.replay.Replay` plays ``bags/demo_case_1a.mcap``
-(coil currents and the 3 T field, with ``/clock``), :class:`~magcath_ros.nodes.model_node.ModelNode`
+(loopback): :class:`~magcath_ros.nodes.replay.Replay` plays the session (by default
+``bags/demo_case_1a.mcap``: coil currents and the 3 T field; any session of ``bags/``
+works, with ``/clock``), :class:`~magcath_ros.nodes.model_node.ModelNode`
 (``use_sim_time``) predicts the shapes, and :class:`~magcath_ros.nodes.recorder.Recorder`
-records inputs and predictions to ``OUT/demo.mcap``. Playback starts once discovery
-has matched every publisher with its subscribers; no fixed sleeps.
+records inputs, measured shapes (when the session has them) and predictions to
+``OUT/demo.mcap``. Playback starts once discovery has matched every publisher with its
+subscribers; no fixed sleeps.
 
 Afterwards the demo reads ``OUT/demo.mcap`` back, prints a summary (steps, tip
-positions, solve times, rejected inputs), checks it (every input recorded, a Path and
-a tip for every step, tips equal to a direct solve of the model) and draws the
-predicted shapes step by step in the x-z plane into ``OUT/demo.png``. Exit status 0
-when everything was written and checked.
+positions, the tip error against the measured shape where there is one, solve times,
+rejected inputs), checks it (every input and measured shape recorded, a Path and a tip
+for every step, tips equal to the model solved step by step) and draws the predicted
+shapes step by step, beside the measured ones where the session has them, into
+``OUT/demo.png``: the x-z plane, and a y-z view when a shape leaves it; the title states
+the field. ``OUT/demo.mcap`` and ``OUT/demo.png`` are the demo's own: an earlier run's
+are replaced, and the demo says so. Exit status 0 when everything was written and
+checked, 1 otherwise (one line on stderr per problem).
 """
 
 from __future__ import annotations
@@ -30,8 +36,10 @@ import numpy as np
 PACKAGE = "magcath_ros"
 SESSION_NAME = "demo_case_1a.mcap"
 INPUT_TOPICS = ("/coil_currents", "/magnetic_field")
+MEASURED_TOPIC = "/catheter/measured_path"
 OUTPUT_TOPICS = ("/catheter/path", "/catheter/tip", "/diagnostics")
 DISCOVERY_TIMEOUT_S = 30.0
+OUT_OF_PLANE_M = 0.5e-3  # a y-z view is drawn when a shape leaves the x-z plane by more than this
 
 
 def default_session() -> Path:
@@ -48,10 +56,21 @@ def default_session() -> Path:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``magcath demo``."""
-    parser.add_argument("--session", type=Path, default=None, help=f"the session to replay (default: {SESSION_NAME})")
+    parser.epilog = (
+        "Outputs: OUT/demo.mcap and OUT/demo.png (OUT = --out-dir, default out/); they are the demo's own and are "
+        "replaced on every run, which the demo prints. Exit codes: 0 written and verified, 1 not (one line per "
+        "problem on stderr), 2 usage error."
+    )
+    parser.add_argument(
+        "--session", type=Path, default=None,
+        help=f"the session to replay, e.g. bags/case_1a.mcap (default: {SESSION_NAME})",
+    )  # fmt: skip
     parser.add_argument("--out-dir", type=Path, default=Path("out"), help="where demo.mcap and demo.png go")
     parser.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1.0)")
-    parser.add_argument("--timeout", type=float, default=60.0, help="give up after this many seconds")
+    parser.add_argument(
+        "--timeout", type=float, default=None, help="give up after this many seconds (default: the session's "
+        "duration at --rate, plus 30 s)",
+    )  # fmt: skip
 
 
 # --------------------------------------------------------------------------- running the nodes
@@ -61,20 +80,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 class RunResult:
     """What the nodes did, by their own counters."""
 
-    replayed: int
+    replayed: dict[str, int]  # topic -> messages the replay published
     recorded: int
     stats: Any
     model: Any
     wall_s: float
 
 
-def _matched(replay: Any, model: Any, recorder: Any) -> bool:
+def _matched(replay: Any, model: Any, recorder: Any, record_topics: Sequence[str]) -> bool:
     """Every replayed topic reaches the model and the recorder; the recorder hears the model."""
-    wanted = set(OUTPUT_TOPICS) | set(INPUT_TOPICS)
-    if not wanted <= set(recorder.recorded_topics):
+    if not set(record_topics) <= set(recorder.recorded_topics):
         return False
     for publisher in replay.publishers:
-        needed = {"/clock": 1, **dict.fromkeys(INPUT_TOPICS, 2)}.get(publisher.topic_name, 0)
+        needed = {"/clock": 1, MEASURED_TOPIC: 1, **dict.fromkeys(INPUT_TOPICS, 2)}.get(publisher.topic_name, 0)
         if publisher.get_subscription_count() < needed:
             return False
     outputs = (model.tip_publisher, model.path_publisher, model.diagnostics_publisher)
@@ -82,32 +100,37 @@ def _matched(replay: Any, model: Any, recorder: Any) -> bool:
 
 
 def run_nodes(session: Path, output: Path, rate: float, ros_args: Sequence[str], timeout: float) -> RunResult:
-    """Replay ``session`` into the model node, recording to ``output``; raises ``RuntimeError`` on a timeout."""
+    """Replay ``session`` into the model node, recording to ``output`` (replaced if it
+    exists); raises ``RuntimeError`` on a timeout."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
+    from magcath_ros.bag.mcap_io import SessionReader
     from magcath_ros.nodes.model_node import ModelNode
     from magcath_ros.nodes.process import spin_until
     from magcath_ros.nodes.recorder import Recorder
     from magcath_ros.nodes.replay import Replay
 
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    measured = [MEASURED_TOPIC] if MEASURED_TOPIC in SessionReader(session).topics else []
+    record_topics = [*INPUT_TOPICS, *measured, *OUTPUT_TOPICS]
     context = rclpy.Context()
     rclpy.init(args=["magcath_demo", *ros_args], context=context)
     executor = SingleThreadedExecutor(context=context)
     nodes: list[Any] = []
     start = time.monotonic()
     try:
-        topics = [t.lstrip("/") for t in INPUT_TOPICS + OUTPUT_TOPICS]
-        recorder = Recorder(str(output), topics, context=context)
+        recorder = Recorder(str(output), [t.lstrip("/") for t in record_topics], overwrite=True, context=context)
+        nodes.append(recorder)
         model = ModelNode(context=context, parameter_overrides=[Parameter("use_sim_time", value=True)])
+        nodes.append(model)
         # Built now so discovery sees its publishers; spun only once everything matched.
-        replay = Replay(str(session), rate=rate, clock=True, context=context)
-        nodes += [recorder, model, replay]
+        replay = Replay(str(session), rate=rate, clock=True, topics=[*INPUT_TOPICS, *measured], context=context)
+        nodes.append(replay)
         executor.add_node(recorder)
         executor.add_node(model)
-        if not spin_until(executor, lambda: _matched(replay, model, recorder), DISCOVERY_TIMEOUT_S):
+        if not spin_until(executor, lambda: _matched(replay, model, recorder, record_topics), DISCOVERY_TIMEOUT_S):
             raise RuntimeError(f"discovery did not match the nodes within {DISCOVERY_TIMEOUT_S} s")
         executor.add_node(replay)
         remaining = timeout - (time.monotonic() - start)
@@ -116,21 +139,23 @@ def run_nodes(session: Path, output: Path, rate: float, ros_args: Sequence[str],
 
         def settled() -> bool:
             stats = model.stats
-            handled = stats.inputs + stats.rejected == replay.published
+            inputs = sum(replay.published_by_topic.get(t, 0) for t in INPUT_TOPICS)
             produced = stats.tips + stats.paths + stats.diagnostics
+            handled = stats.inputs + stats.rejected == inputs
             return handled and not model.pending and recorder.message_count >= replay.published + produced
 
         if not spin_until(executor, settled, max(2.0, timeout - (time.monotonic() - start))):
             raise RuntimeError(
-                f"the nodes did not settle: replayed {replay.published}, model {model.stats}, "
+                f"the nodes did not settle: replayed {replay.published_by_topic}, model {model.stats}, "
                 f"recorded {recorder.message_count}"
             )
         recorder.close()
-        return RunResult(replay.published, recorder.message_count, model.stats, model.model,
+        return RunResult(dict(replay.published_by_topic), recorder.message_count, model.stats, model.model,
                          time.monotonic() - start)  # fmt: skip
     finally:
         for node in reversed(nodes):
-            executor.remove_node(node)
+            if node in executor.get_nodes():
+                executor.remove_node(node)
             node.destroy_node()
         executor.shutdown(timeout_sec=1.0)
         if context.ok():
@@ -152,6 +177,7 @@ class Step:
     solve_times: list[float] = field(default_factory=list)
     iterations: list[int] = field(default_factory=list)
     inputs: int = 0
+    measured: list[np.ndarray] = field(default_factory=list)  # (K, 3) m, the session's measured shapes
 
 
 @dataclass
@@ -183,7 +209,7 @@ def read_recording(path: Path, coil_names: Sequence[str]) -> Recording:
     recording = Recording(counts=counts, steps=steps)
     starts = [s.start_ns for s in steps]
     for topic, msg in decoded:
-        if topic not in OUTPUT_TOPICS:
+        if topic not in (*OUTPUT_TOPICS, MEASURED_TOPIC):
             continue
         index = int(np.searchsorted(starts, _stamp(msg), side="right")) - 1
         step = steps[index] if index >= 0 else None
@@ -191,6 +217,8 @@ def read_recording(path: Path, coil_names: Sequence[str]) -> Recording:
             _read_diagnostics(msg, step, recording)
         elif step is not None and topic == "/catheter/tip":
             step.tips.append(pose_arrays(msg)[0][0])
+        elif step is not None and topic == MEASURED_TOPIC:
+            step.measured.append(pose_arrays(msg)[0])
         elif step is not None:
             step.paths.append(pose_arrays(msg)[0])
     return recording
@@ -239,10 +267,12 @@ def verify(recording: Recording, result: RunResult) -> list[str]:
     stats = result.stats
     expected = {
         "/catheter/tip": stats.tips, "/catheter/path": stats.paths, "/diagnostics": stats.diagnostics,
+        **{t: n for t, n in result.replayed.items() if t not in INPUT_TOPICS},
     }  # fmt: skip
     inputs = sum(recording.counts.get(t, 0) for t in INPUT_TOPICS)
-    if inputs != result.replayed:
-        problems.append(f"{inputs} inputs recorded, {result.replayed} replayed")
+    replayed_inputs = sum(result.replayed.get(t, 0) for t in INPUT_TOPICS)
+    if inputs != replayed_inputs:
+        problems.append(f"{inputs} inputs recorded, {replayed_inputs} replayed")
     for topic, count in expected.items():
         if recording.counts.get(topic, 0) != count:
             problems.append(f"{topic}: {recording.counts.get(topic, 0)} recorded, {count} published")
@@ -255,14 +285,50 @@ def verify(recording: Recording, result: RunResult) -> list[str]:
 
 
 def tip_deviation(recording: Recording, model: Any) -> float:
-    """Largest distance (m) between a recorded tip and a cold solve of the same inputs."""
+    """Largest distance (m) between a recorded tip and the model solved step by step,
+    each step warm-started from the one before (as the model node solves them)."""
     worst = 0.0
+    last = None
     for step in recording.steps:
-        if not step.tips or step.field_t is None:
+        if step.field_t is None:
             continue
-        direct = model.solve(step.currents, step.field_t)
-        worst = max(worst, float(np.linalg.norm(step.tips[-1] - direct.tip_position)))
+        last = model.solve(step.currents, step.field_t, initial=last)
+        if step.tips:
+            worst = max(worst, float(np.linalg.norm(step.tips[-1] - last.tip_position)))
     return worst
+
+
+def measured_tip_error(step: Step, model: Any) -> float | None:
+    """The lateral tip error (m, Section IV-D) of the step's last prediction against its measured shape."""
+    from magcath_ros.model.evaluation import step_errors
+
+    if not step.measured or not step.paths:
+        return None
+    return step_errors(step.measured[-1], step.paths[-1], model.arc_lengths).tip_error
+
+
+def describe_field(field_t: np.ndarray | None) -> str:
+    """``3.00 T along -x`` or ``2.50 T along (0.60, 0.00, -0.80)``."""
+    if field_t is None:
+        return "no field"
+    magnitude = float(np.linalg.norm(field_t))
+    if magnitude == 0.0:
+        return "zero field"
+    unit = field_t / magnitude
+    axis = int(np.argmax(np.abs(unit)))
+    if abs(abs(unit[axis]) - 1.0) < 1e-9:
+        return f"{magnitude:.2f} T along {'-' if unit[axis] < 0 else '+'}{'xyz'[axis]}"
+    return f"{magnitude:.2f} T along ({unit[0]:.2f}, {unit[1]:.2f}, {unit[2]:.2f})"
+
+
+def session_field(steps: Sequence[Step]) -> str:
+    """The field of the session's steps, stated once (or its range, when it changes)."""
+    fields = [s.field_t for s in steps if s.field_t is not None]
+    if not fields:
+        return "no field"
+    if all(np.allclose(f, fields[0]) for f in fields):
+        return describe_field(fields[0])
+    return "field varies: " + ", ".join(dict.fromkeys(describe_field(f) for f in fields))
 
 
 def _varied_coils(steps: Sequence[Step]) -> list[str]:
@@ -278,20 +344,27 @@ def summary(recording: Recording, result: RunResult, session: Path, output: Path
     """The text ``magcath demo`` prints."""
     coils = _varied_coils(recording.steps)
     model = result.model
+    measured = any(step.measured for step in recording.steps)
+    inputs = sum(result.replayed.get(t, 0) for t in INPUT_TOPICS)
     lines = [
-        f"replayed {session} ({result.replayed} inputs) through the model node "
+        f"replayed {session} ({inputs} inputs, {session_field(recording.steps)}) through the model node "
         f"(N={model.segments}, {model.scheme}) in {result.wall_s:.1f} s",
         "",
-        "| step | " + " | ".join(f"{c} (mA)" for c in coils) + " | tip x (mm) | tip y (mm) | tip z (mm) "
-        "| solves | solve time (ms) | iterations |",
-        "|---:|" + "---:|" * (len(coils) + 6),
+        "| step | "
+        + " | ".join(f"{c} (mA)" for c in coils)
+        + " | tip x (mm) | tip y (mm) | tip z (mm) "
+        + ("| tip error to measured (mm) " if measured else "")
+        + "| solves | solve time (ms) | iterations |",
+        "|---:|" + "---:|" * (len(coils) + 6 + measured),
     ]
     for k, step in enumerate(recording.steps, 1):
         tip = 1e3 * step.tips[-1] if step.tips else np.full(3, np.nan)
         times = " / ".join(f"{1e3 * t:.1f}" for t in step.solve_times) or "-"
         iterations = " / ".join(str(i) for i in step.iterations) or "-"
         currents = " | ".join(f"{1e3 * step.currents[c]:.0f}" for c in coils)
-        lines.append(f"| {k} | {currents} | {tip[0]:.2f} | {tip[1]:.2f} | {tip[2]:.2f} "
+        error = measured_tip_error(step, model)
+        against = (f"| {1e3 * error:.2f} " if error is not None else "| - ") if measured else ""
+        lines.append(f"| {k} | {currents} | {tip[0]:.2f} | {tip[1]:.2f} | {tip[2]:.2f} {against}"
                      f"| {len(step.solve_times)} | {times} | {iterations} |")  # fmt: skip
     stats = result.stats
     lines += [
@@ -309,28 +382,40 @@ def summary(recording: Recording, result: RunResult, session: Path, output: Path
 
 
 def plot(recording: Recording, path: Path, title: str) -> None:
-    """The last predicted Path of each step, x-z plane, mm, clamp at the top."""
+    """The last predicted Path of each step (lines) and its measured shape (dots), in mm:
+    the x-z plane, clamp at the top, and a y-z view beside it when a shape leaves that plane."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     coils = _varied_coils(recording.steps)
-    fig, ax = plt.subplots(figsize=(6.0, 6.5), dpi=120)
+    shapes = [p for step in recording.steps for p in (step.paths[-1:] + step.measured[-1:])]
+    out_of_plane = any(np.max(np.abs(p[:, 1])) > OUT_OF_PLANE_M for p in shapes)
+    views = [(0, "x (mm)")] + ([(1, "y (mm)")] if out_of_plane else [])
+    fig, axes = plt.subplots(1, len(views), figsize=(6.0 * len(views), 6.5), dpi=120, squeeze=False)
     colours = plt.get_cmap("viridis")(np.linspace(0.0, 0.9, max(len(recording.steps), 1)))
-    for k, (step, colour) in enumerate(zip(recording.steps, colours, strict=True), 1):
-        if not step.paths:
-            continue
-        xyz = 1e3 * step.paths[-1]
-        ax.plot(xyz[:, 0], xyz[:, 2], "-o", ms=2.5, lw=1.5, color=colour, label=f"{k}: {_step_label(step, coils)}")
-    ax.plot([0.0], [0.0], "ks", ms=8, label="clamp (base frame origin)")
-    ax.set_xlabel("x (mm)")
-    ax.set_ylabel("z (mm), along the clamped catheter")
-    ax.invert_yaxis()
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.grid(True, lw=0.3)
-    ax.set_title(title, fontsize=10)
-    ax.legend(fontsize=7, loc="upper left")
+    measured_any = any(step.measured for step in recording.steps)
+    for ax, (axis, label) in zip(axes[0], views, strict=True):
+        for k, (step, colour) in enumerate(zip(recording.steps, colours, strict=True), 1):
+            if step.paths:
+                xyz = 1e3 * step.paths[-1]
+                ax.plot(xyz[:, axis], xyz[:, 2], "-o", ms=2.5, lw=1.5, color=colour,
+                        label=f"{k}: {_step_label(step, coils)}")  # fmt: skip
+            if step.measured:
+                m = 1e3 * step.measured[-1]
+                ax.plot(m[:, axis], m[:, 2], "x", ms=4, mew=1.0, color=colour)
+        ax.plot([0.0], [0.0], "ks", ms=8, label="clamp (base frame origin)")
+        if measured_any:
+            ax.plot([], [], "kx", ms=4, label="measured (session)")
+        ax.set_xlabel(label)
+        ax.set_ylabel("z (mm), along the clamped catheter")
+        ax.invert_yaxis()
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(True, lw=0.3)
+        ax.set_title(f"{'x-z' if axis == 0 else 'y-z'} plane", fontsize=9)
+    axes[0][0].legend(fontsize=7, loc="upper left")
+    fig.suptitle(f"{title}\n{session_field(recording.steps)}", fontsize=10)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
@@ -342,15 +427,21 @@ def plot(recording: Recording, path: Path, title: str) -> None:
 
 def run(args: argparse.Namespace, ros_args: list[str]) -> int:
     """Run the demo; 0 when the outputs were written and verified."""
+    from magcath_ros.bag.mcap_io import SessionReader
+
     session = args.session or default_session()
-    if not session.is_file():
-        print(f"magcath demo: error: {session}: no such session file", file=sys.stderr)
-        return 1
     out_dir: Path = args.out_dir
-    out_dir.mkdir(parents=True, exist_ok=True)
     output, picture = out_dir / "demo.mcap", out_dir / "demo.png"
     try:
-        result = run_nodes(session, output, args.rate, ros_args, args.timeout)
+        duration_s = SessionReader(session).info().duration_ns / 1e9
+        if args.rate <= 0:
+            raise ValueError(f"--rate must be positive, not {args.rate}")
+        earlier = [str(p) for p in (output, picture) if p.exists()]
+        if earlier:
+            print(f"magcath demo: replacing {' and '.join(earlier)} of an earlier run")
+        out_dir.mkdir(parents=True, exist_ok=True)
+        timeout = args.timeout if args.timeout is not None else duration_s / args.rate + 30.0
+        result = run_nodes(session, output, args.rate, ros_args, timeout)
     except (RuntimeError, ValueError, OSError) as exc:
         print(f"magcath demo: error: {exc}", file=sys.stderr)
         return 1
@@ -359,15 +450,17 @@ def run(args: argparse.Namespace, ros_args: list[str]) -> int:
     problems = verify(recording, result)
     deviation = tip_deviation(recording, result.model)
     if deviation > 1e-9:
-        problems.append(f"a recorded tip differs from a direct solve by {deviation:.3g} m")
-    plot(recording, picture, f"{session.stem}: predicted shapes step by step (N={result.model.segments})")
+        problems.append(f"a recorded tip differs from the model solved step by step by {deviation:.3g} m")
+    measured = any(step.measured for step in recording.steps)
+    what = "predicted (lines) and measured (crosses) shapes" if measured else "predicted shapes"
+    plot(recording, picture, f"{session.stem}: {what} step by step (N={result.model.segments})")
     if problems:
         print("NOT verified:\n  " + "\n  ".join(problems), file=sys.stderr)
         return 1
     print(
-        f"verified: re-read {output}: every input recorded, every output the model node published recorded, "
-        f"a Path and a tip for each of the {len(recording.steps)} steps, tips equal to a direct solve "
-        f"to {deviation:.1e} m"
+        f"verified: re-read {output}: every input{' and measured shape' if measured else ''} recorded, every "
+        f"output the model node published recorded, a Path and a tip for each of the {len(recording.steps)} steps, "
+        f"tips equal to the model solved step by step to {deviation:.1e} m"
     )
     print(f"wrote {picture}")
     return 0

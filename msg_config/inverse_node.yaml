@@ -22,4 +22,4 @@ catheter_inverse:
     solve_period: 0.01                          # s: timer that solves the newest pending target
     rtol: 1.0e-10                               # forward solver residual tolerance, relative to the largest moment
     model_max_iterations: 200                   # Newton iterations per forward solve
-    warn_throttle_period: 1.0                   # s between warnings about rejected input
+    warn_throttle_period: 1.0                   # s between two warnings of one kind (rejected input, out of reach)

@@ -16,4 +16,4 @@ catheter_model:
     max_iterations: 200            # Newton iterations per solve
     current_tolerance: 1.0e-6      # A: currents this close to the last solve's reuse its result (<0: never)
     field_tolerance: 1.0e-6        # T: the same for the field
-    warn_throttle_period: 1.0      # s between warnings about rejected input
+    warn_throttle_period: 1.0      # s between two warnings of one kind of rejected input

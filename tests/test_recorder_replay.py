@@ -177,7 +177,7 @@ def test_replay_offers_recorded_qos_and_publishes_clock(session, executor, make_
     assert times == sorted(times) and times[-1] == T0 + 19 * 40_000_000
     assert {t for _, t, _ in got} == {"/coil_currents"}
 
-    latched = make_node(Replay, str(session), topics=["/catheter/path"], rate=100.0)
+    latched = make_node(Replay, str(session), topics=["/catheter/path"], rate=100.0, wait_for_subscribers=False)
     (info,) = probe.get_publishers_info_by_topic("/catheter/path")
     assert info.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
     assert info.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL

@@ -1,8 +1,12 @@
 """What the model node and the inverse node share: the catheter-model
-parameters, their declaration, and the QoS of inputs and of state outputs."""
+parameters, their declaration and their ``--help`` text, the QoS of inputs and of
+state outputs, and a log throttle per reason."""
 
 from __future__ import annotations
 
+import re
+import time
+from collections.abc import Hashable
 from typing import Any
 
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
@@ -27,7 +31,8 @@ MODEL_PARAMETERS: tuple[ParameterSpec, ...] = (
     ("qos_depth", 10, "keep-last depth of the inputs and of diagnostics", ParameterType.PARAMETER_INTEGER),
     ("rtol", 1e-10, "forward solver residual tolerance, relative to the largest moment",
      ParameterType.PARAMETER_DOUBLE),
-    ("warn_throttle_period", 1.0, "s between two warnings about rejected input", ParameterType.PARAMETER_DOUBLE),
+    ("warn_throttle_period", 1.0, "s between two warnings of the same kind (each kind of rejection, out of reach)",
+     ParameterType.PARAMETER_DOUBLE),
 )  # fmt: skip
 
 
@@ -70,3 +75,75 @@ def state_qos() -> QoSProfile:
         reliability=ReliabilityPolicy.RELIABLE,
         durability=DurabilityPolicy.TRANSIENT_LOCAL,
     )
+
+
+class ReasonThrottle:
+    """Whether a log line is due, per reason.
+
+    rclpy's ``throttle_duration_sec`` throttles per call site, so one kind of rejected
+    input (an unknown coil) would silence every other kind (a current over its limit)
+    for the period. This keeps one period per reason instead.
+    """
+
+    def __init__(self, period_s: float) -> None:
+        self._period_s = period_s
+        self._last: dict[Hashable, float] = {}
+
+    def due(self, *reason: Hashable) -> bool:
+        """True (and the period restarts) if ``reason`` was not logged within the period."""
+        now = time.monotonic()
+        last = self._last.get(reason)
+        if last is not None and now - last < self._period_s:
+            return False
+        self._last[reason] = now
+        return True
+
+
+_DETAILS = re.compile(r"'[^']*'|\"[^\"]*\"|\[[^\]]*\]|[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|nan|inf")
+
+
+def reason_of(error: BaseException | str) -> str:
+    """The kind of an error message, its values and names left out: every
+    ``current 0.3 A of coil 'x' exceeds its limit 0.2 A`` is one reason."""
+    return _DETAILS.sub("#", str(error))
+
+
+def _type_name(kind: int) -> str:
+    names = {v: k for k, v in vars(ParameterType).items() if k.startswith("PARAMETER_")}
+    return names.get(kind, str(kind)).removeprefix("PARAMETER_").lower()
+
+
+def _yaml_value(value: Any) -> str:
+    """A default as it is written after ``-p name:=`` (strings quoted, booleans lower case)."""
+    if isinstance(value, bool):
+        return str(value).lower()
+    return repr(value) if isinstance(value, str) else str(value)
+
+
+_TOPIC_TYPE = re.compile(r"^(input|output) ([A-Za-z0-9_]+/[A-Za-z0-9_]+)")
+
+
+def node_help(node_name: str, specs: tuple[ParameterSpec, ...], params_file: str) -> str:
+    """The ``--help`` epilog of a node: its topics with their types and its parameters
+    with defaults and descriptions, all from ``specs`` (topics are the ``*_topic``
+    parameters, whose descriptions start with ``input pkg/Type`` or ``output pkg/Type``)."""
+    lines = [f"Node {node_name}. Topics (rename with -p NAME:=topic):"]
+    for name, default, description, _kind in specs:
+        match = _TOPIC_TYPE.match(description) if name.endswith("_topic") else None
+        if match:
+            lines.append(f"  {match.group(1):6s} {default:28s} {match.group(2):32s} (parameter {name})")
+    lines.append(
+        f"Parameters (all read-only; --ros-args --params-file {params_file} or -p NAME:=VALUE; "
+        "an unknown name or a value of the wrong type is an error):"
+    )
+    for name, default, description, kind in specs:
+        shown = (
+            repr(default)
+            if isinstance(default, str)
+            else str(default).lower()
+            if isinstance(default, bool)
+            else default
+        )
+        lines.append(f"  {name} ({_type_name(kind)}, default {shown}): {description}")
+    lines.append("Exit codes: 0 stopped by Ctrl-C or SIGTERM, 1 error (one line on stderr), 2 usage error.")
+    return "\n".join(lines)

@@ -60,9 +60,12 @@ from magcath_ros.nodes import conversions
 from magcath_ros.nodes.common import (
     MODEL_PARAMETERS,
     ParameterSpec,
+    ReasonThrottle,
     declare_read_only,
     input_qos,
     load_model,
+    node_help,
+    reason_of,
     state_qos,
 )
 from magcath_ros.nodes.process import console_main, run_node
@@ -159,7 +162,7 @@ class InverseNode(Node):
         self._solve_period = float(value("solve_period"))
         if not (np.isfinite(self._solve_period) and self._solve_period > 0.0):
             raise ValueError(f"solve_period must be > 0 s, not {self._solve_period}")
-        self._warn_period = float(value("warn_throttle_period"))
+        self._warn_throttle = ReasonThrottle(float(value("warn_throttle_period")))
 
     def _value(self, name: str) -> Any:
         return self.get_parameter(name).value
@@ -228,10 +231,8 @@ class InverseNode(Node):
     def _reject(self, topic: str, error: ValueError, stamp: Time) -> None:
         self.stats.rejected += 1
         self._last_rejection = f"{topic}: {error}"
-        self.get_logger().warning(
-            f"rejected a message on {topic}: {error}; the last good command stays",
-            throttle_duration_sec=self._warn_period,
-        )
+        if self._warn_throttle.due(topic, reason_of(error)):  # throttled per kind of rejection
+            self.get_logger().warning(f"rejected a message on {topic}: {error}; the last good command stays")
         self._publish_diagnostics(DiagnosticStatus.ERROR, f"rejected input on {topic}: {error}", stamp, None)
 
     # -- solving, from the timer
@@ -263,6 +264,8 @@ class InverseNode(Node):
             message = (
                 f"{what}, last command kept: {result.reason}; nearest tip {result.position_error * 1e3:.3f} mm away"
             )
+            if self._warn_throttle.due(result.status):
+                self.get_logger().warning(f"target {target.position.tolist()} m: {message}")
             self._publish_diagnostics(level, message, target.stamp, result)
             return
         currents, solution, limited = self._limited(result, previous, field)
@@ -282,6 +285,11 @@ class InverseNode(Node):
             message = "reached"
         else:
             message = result.reason
+        if result.status == "closest" and self._warn_throttle.due(result.status):
+            self.get_logger().warning(
+                f"target {target.position.tolist()} m out of reach: commanding the closest tip, {error * 1e3:.3f} mm "
+                f"away ({result.reason})"
+            )
         self._publish_diagnostics(level, message, target.stamp, result, limited=limited, error=error)
 
     def _limited(
@@ -374,7 +382,7 @@ class InverseNode(Node):
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """``magcath inverse-node`` takes only ROS arguments (``--ros-args --params-file F``)."""
-    parser.epilog = "parameters: --ros-args --params-file msg_config/inverse_node.yaml (or -p name:=value)"
+    parser.epilog = node_help(NODE_NAME, PARAMETERS, "msg_config/inverse_node.yaml")
 
 
 def run(args: argparse.Namespace, ros_args: list[str]) -> int:

@@ -22,7 +22,7 @@ unchanged within ``current_tolerance`` / ``field_tolerance`` reuse the last resu
 Every solve warm-starts from the last converged solution.
 
 Bad input (non-finite values, unknown coil, mismatched lengths, a current beyond its
-limit, a field in another frame) is rejected with a throttled warning, counted, and
+limit, a field in another frame) is rejected with a warning (throttled per kind), counted, and
 the last good input stays. A solve that does not converge publishes no shape: the
 last converged shape stays the published state (latched) and diagnostics say ERROR.
 
@@ -52,9 +52,12 @@ from magcath_ros.nodes import conversions
 from magcath_ros.nodes.common import (
     MODEL_PARAMETERS,
     ParameterSpec,
+    ReasonThrottle,
     declare_read_only,
     input_qos,
     load_model,
+    node_help,
+    reason_of,
     state_qos,
 )
 from magcath_ros.nodes.process import console_main, run_node
@@ -121,7 +124,7 @@ class ModelNode(Node):
         self._qos_depth = int(value("qos_depth"))
         self._current_tolerance = float(value("current_tolerance"))
         self._field_tolerance = float(value("field_tolerance"))
-        self._warn_period = float(value("warn_throttle_period"))
+        self._warn_throttle = ReasonThrottle(float(value("warn_throttle_period")))
 
     def _value(self, name: str) -> Any:
         return self.get_parameter(name).value
@@ -196,10 +199,8 @@ class ModelNode(Node):
     def _reject(self, topic: str, error: ValueError, stamp: Time) -> None:
         self.stats.rejected += 1
         self._last_rejection = f"{topic}: {error}"
-        self.get_logger().warning(
-            f"rejected a message on {topic}: {error}; the last good input stays",
-            throttle_duration_sec=self._warn_period,
-        )
+        if self._warn_throttle.due(topic, reason_of(error)):  # throttled per kind of rejection
+            self.get_logger().warning(f"rejected a message on {topic}: {error}; the last good input stays")
         self._publish_diagnostics(DiagnosticStatus.WARN, f"rejected input on {topic}: {error}", stamp)
 
     # -- processing, after the callbacks
@@ -351,7 +352,7 @@ def _take_queued(subscription: Subscription) -> list[Any]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """``magcath model-node`` takes only ROS arguments (``--ros-args --params-file F``)."""
-    parser.epilog = "parameters: --ros-args --params-file msg_config/model_node.yaml (or -p name:=value)"
+    parser.epilog = node_help(NODE_NAME, PARAMETERS, "msg_config/model_node.yaml")
 
 
 def run(args: argparse.Namespace, ros_args: list[str]) -> int:

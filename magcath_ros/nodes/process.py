@@ -8,10 +8,14 @@ import time
 from collections.abc import Callable
 
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.context import Context
+from rclpy.exceptions import ParameterException
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+
+from magcath_ros.nodes import parameter_checks
 
 
 def spin_until(executor: Executor, predicate: Callable[[], bool], timeout: float = 5.0, step: float = 0.01) -> bool:
@@ -38,27 +42,46 @@ def run_node(
 ) -> int:
     """Init a context with ``ros_args``, spin ``make_node(context)`` until
     Ctrl-C, SIGTERM or ``spin`` returns, then clean up. Returns the exit code:
-    1 with a message naming ``command`` for a bad parameter or file."""
+    1 with one line naming ``command`` for bad ROS arguments or parameters (a missing
+    or broken ``--params-file``, a value of the wrong type, an unknown parameter, a
+    params file for another node: :mod:`.parameter_checks`) or a bad file."""
+
+    def fail(text: str) -> int:
+        print(f"magcath {command}: error: {text}", file=sys.stderr)
+        return 1
+
+    try:
+        files = parameter_checks.params_files(ros_args)
+    except ValueError as exc:
+        return fail(str(exc))
     context = rclpy.Context()
-    # A non-default context gets no signal handlers unless asked: SIGINT/SIGTERM shut it down.
-    rclpy.init(args=[node_name, *ros_args], context=context, signal_handler_options=SignalHandlerOptions.ALL)
+    try:
+        # A non-default context gets no signal handlers unless asked: SIGINT/SIGTERM shut it down.
+        rclpy.init(args=[node_name, *ros_args], context=context, signal_handler_options=SignalHandlerOptions.ALL)
+    except RCLError as exc:
+        return fail(parameter_checks.rcl_error_line(exc))
     node = None
+    checked = False  # on_exit runs only for a node that passed the checks
     try:
         node = make_node(context)
+        parameter_checks.check_parameters(node, files)
+        checked = True
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         spin(executor, node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except ParameterException as exc:
+        return fail(parameter_checks.parameter_error_line(exc))
     except (ValueError, OSError) as exc:
-        print(f"magcath {command}: error: {exc}", file=sys.stderr)
-        return 1
+        return fail(str(exc))
     except Exception:
         if context.ok():
             raise  # a real error; otherwise a signal shut the context down during setup
     finally:
         if node is not None:
-            on_exit(node)
+            if checked:
+                on_exit(node)
             node.destroy_node()
         if context.ok():
             rclpy.shutdown(context=context)
@@ -72,9 +95,8 @@ def console_main(
     run: Callable[[argparse.Namespace, list[str]], int],
 ) -> None:
     """A node's console script: our options before ``--ros-args``, ROS's after."""
-    from magcath_ros.cli import split_ros_args
+    from magcath_ros.cli import split_ros_args, subcommand_parser
 
     own, ros_args = split_ros_args(sys.argv[1:])
-    parser = argparse.ArgumentParser(prog=prog, description=doc.splitlines()[0])
-    add_arguments(parser)
+    parser = subcommand_parser(prog, doc.splitlines()[0], add_arguments)
     sys.exit(run(parser.parse_args(own), ros_args))

@@ -10,19 +10,23 @@ killed hard loses about the last second (``magcath bag recover`` rescues the res
 
 Usage::
 
-    magcath record -o SESSION.mcap [TOPIC ...] [--all] [--split-size MB] [--split-duration S]
+    magcath record -o SESSION.mcap [TOPIC ...] [--all] [--split-size MB] [--split-duration S] [--overwrite]
 
 With no topics, every topic of this package is recorded (:data:`DEFAULT_TOPICS`).
-SIGINT and SIGTERM close the file properly. In-process use (tests, demo)::
+The output is ``SESSION.mcap``, or with splitting ``SESSION_0.mcap``,
+``SESSION_1.mcap``, ... beside it; an existing output (any of those) is refused at
+start unless ``--overwrite``. SIGINT and SIGTERM close the file properly. A replay
+started after the recorder loses nothing: ``magcath replay`` waits for its
+subscribers by default (see :mod:`.replay`). In-process use (tests, demo)::
 
     recorder = Recorder("session.mcap", ["coil_currents"], context=context)
     executor.add_node(recorder)
     ...  # spin
     recorder.close()  # or recorder.destroy_node()
 
-Parameters: ``output`` (string), ``topics`` (string array), ``all_topics`` (bool),
-``discovery_period`` (s), ``split_size_mb``, ``split_duration`` (s, 0 = no split),
-``queue_depth`` (subscription history depth).
+Parameters: ``output`` (string), ``overwrite`` (bool), ``topics`` (string array),
+``all_topics`` (bool), ``discovery_period`` (s), ``split_size_mb``, ``split_duration``
+(s, 0 = no split), ``queue_depth`` (subscription history depth).
 """
 
 from __future__ import annotations
@@ -40,6 +44,7 @@ from rclpy.qos import QoSProfile
 from magcath_ros.bag import msgdefs
 from magcath_ros.bag.mcap_io import SessionWriter
 from magcath_ros.nodes import qos as qos_yaml
+from magcath_ros.nodes.parameter_checks import check_declared
 from magcath_ros.nodes.process import console_main, run_node
 
 NODE_NAME = "magcath_recorder"
@@ -76,10 +81,12 @@ class Recorder(Node):
         all_topics: bool = False,
         split_size_mb: float = 0.0,
         split_duration: float = 0.0,
+        overwrite: bool = False,
         **node_kwargs: Any,
     ) -> None:
         super().__init__(NODE_NAME, **node_kwargs)
-        self._declare(output, topics, all_topics, split_size_mb, split_duration)
+        self._declare(output, topics, all_topics, split_size_mb, split_duration, overwrite)
+        check_declared(self)  # before the output file is created
         output = self.get_parameter("output").value
         if not output:
             raise ValueError("no output file: give -o SESSION.mcap (parameter 'output')")
@@ -93,6 +100,7 @@ class Recorder(Node):
             output,
             split_size_bytes=int(split_mb * 1e6) or None,
             split_duration_ns=int(split_s * 1e9) or None,
+            overwrite=bool(self.get_parameter("overwrite").value),
         )
         self._raw_subscriptions: dict[str, Any] = {}
         self._skipped: set[str] = set()
@@ -113,10 +121,12 @@ class Recorder(Node):
         all_topics: bool,
         split_size_mb: float,
         split_duration: float,
+        overwrite: bool,
     ) -> None:
         string, array = ParameterType.PARAMETER_STRING, ParameterType.PARAMETER_STRING_ARRAY
         double, boolean = ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_BOOL
         self.declare_parameter("output", output, _descriptor("MCAP file to write", string))
+        self.declare_parameter("overwrite", overwrite, _descriptor("replace an existing output file", boolean))
         self.declare_parameter(
             "topics",
             list(topics or []),
@@ -215,7 +225,13 @@ class Recorder(Node):
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``magcath record``."""
-    parser.add_argument("-o", "--output", required=True, help="the MCAP file to write")
+    parser.epilog = (
+        "Output: -o SESSION.mcap, or SESSION_0.mcap, SESSION_1.mcap ... beside it when splitting; refused at "
+        "start if it exists, unless --overwrite. SIGINT/SIGTERM close it. Exit codes: 0 recorded and closed, "
+        "1 error (one line on stderr), 2 usage error."
+    )
+    parser.add_argument("-o", "--output", required=True, help="the MCAP file to write (must not exist)")
+    parser.add_argument("--overwrite", action="store_true", help="replace the output file(s) if they exist")
     parser.add_argument("topics", nargs="*", help="topics to record (default: every topic of magcath_ros)")
     parser.add_argument("-a", "--all", action="store_true", help="record every topic discovered")
     parser.add_argument("--split-size", type=float, default=0.0, metavar="MB", help="start a new file every MB")
@@ -228,7 +244,7 @@ def run(args: argparse.Namespace, ros_args: list[str]) -> int:
     def make(context: Context) -> Recorder:
         return Recorder(
             args.output, args.topics, all_topics=args.all, split_size_mb=args.split_size,
-            split_duration=args.split_duration, context=context,
+            split_duration=args.split_duration, overwrite=args.overwrite, context=context,
         )  # fmt: skip
 
     def close(recorder: Recorder) -> None:

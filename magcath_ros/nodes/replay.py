@@ -9,12 +9,19 @@ in any executor next to others.
 Usage::
 
     magcath replay SESSION.mcap [MORE.mcap ...] [--rate R] [--loop] [--topics T ...]
-                   [--clock] [--wait-for-subscribers] [--wait-timeout S]
+                   [--clock] [--no-wait-for-subscribers] [--wait-timeout S]
 
 ``--clock`` publishes ``/clock`` (rosgraph_msgs/Clock) with the recorded time, before
-every message and at ``clock_frequency`` Hz. ``--wait-for-subscribers`` holds playback
-until every replayed topic has a subscriber (by discovery, at most ``wait_timeout`` s),
-so a chain of nodes gets every message. In-process::
+every message and at ``clock_frequency`` Hz.
+
+By default playback waits until every replayed topic has a subscriber (by discovery,
+at most ``--wait-timeout`` s, 10 s by default, saying what it waits for): DDS drops
+what is published before a subscriber has matched, and discovery takes up to a few
+seconds, so without the wait a recorder or a node started just before would miss the
+first messages. ``--no-wait-for-subscribers`` starts at once. At the end the process
+waits (at most ``--wait-timeout`` s) until every subscriber has acknowledged every
+reliable message before it exits, so the last messages are not lost either. The
+replay writes no file. In-process::
 
     replay = Replay("session.mcap", rate=2.0, context=context)
     executor.add_node(replay)
@@ -26,6 +33,7 @@ so a chain of nodes gets every message. In-process::
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from collections.abc import Iterator, Sequence
 from typing import Any
@@ -33,6 +41,7 @@ from typing import Any
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.clock import Clock, ClockType
 from rclpy.context import Context
+from rclpy.duration import Duration
 from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -66,7 +75,7 @@ class Replay(Node):
         loop: bool = False,
         topics: Sequence[str] | None = None,
         clock: bool = False,
-        wait_for_subscribers: bool = False,
+        wait_for_subscribers: bool = True,
         wait_timeout: float = 10.0,
         **node_kwargs: Any,
     ) -> None:
@@ -79,6 +88,7 @@ class Replay(Node):
         self._clock_publisher = self.create_publisher(ClockMsg, "/clock", CLOCK_QOS) if self._clock_enabled else None
         self.done: Future = Future()
         self.published = 0
+        self.published_by_topic: dict[str, int] = dict.fromkeys(self._publishers_by_topic, 0)
         self._messages: Iterator[BagMessage] = iter(())
         self._next: BagMessage | None = None
         self._start_mono_ns = 0
@@ -93,6 +103,11 @@ class Replay(Node):
         self.get_logger().info(
             f"replaying {', '.join(self._paths)} at rate {self._rate}: {', '.join(self._publishers_by_topic)}"
         )
+        if self._wait:
+            self.get_logger().info(
+                f"waiting up to {self._wait_timeout:g} s for a subscriber on each of "
+                f"{', '.join(self._publishers_by_topic)} (--no-wait-for-subscribers starts at once)"
+            )
 
     # -- setup
 
@@ -117,7 +132,8 @@ class Replay(Node):
              kind.PARAMETER_DOUBLE),
             ("wait_for_subscribers", wait, "hold playback until every topic has a subscriber",
              kind.PARAMETER_BOOL),
-            ("wait_timeout", float(wait_timeout), "s to wait for subscribers before starting anyway",
+            ("wait_timeout", float(wait_timeout),
+             "s to wait for subscribers before starting anyway (and for the acknowledgements at the end)",
              kind.PARAMETER_DOUBLE),
         ]  # fmt: skip
         for name, default, description, type_ in specs:
@@ -182,6 +198,8 @@ class Replay(Node):
 
     def _wait_step(self) -> None:
         if self.subscribers_ready():
+            waited = time.monotonic() - self._wait_started
+            self.get_logger().info(f"every topic has a subscriber after {waited:.2f} s: starting")
             self._state = "starting"
         elif time.monotonic() - self._wait_started > self._wait_timeout:
             lonely = [t for t, p in self._publishers_by_topic.items() if p.get_subscription_count() == 0]
@@ -223,6 +241,11 @@ class Replay(Node):
             self._clock_publisher.publish(self._clock_message(message.log_time_ns))
         self._publishers_by_topic[message.topic].publish(message.data)
         self.published += 1
+        self.published_by_topic[message.topic] += 1
+
+    def wait_for_delivery(self, timeout: float) -> bool:
+        """Block until every subscriber acknowledged every reliable message (at most ``timeout`` s each)."""
+        return all(p.wait_for_all_acked(Duration(seconds=timeout)) for p in self._publishers_by_topic.values())
 
     def playback_time_ns(self) -> int:
         """The recorded time playback has reached (the session start before it starts)."""
@@ -256,15 +279,25 @@ class Replay(Node):
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``magcath replay``."""
+    parser.epilog = (
+        "By default playback waits (at most --wait-timeout s) until every replayed topic has a subscriber, and "
+        "exits once every reliable message is acknowledged, so a recorder or node started before loses nothing. "
+        "Writes no file. Exit codes: 0 replayed, 1 error (one line on stderr), 2 usage error."
+    )
     parser.add_argument("session", nargs="+", help="the .mcap file(s) of one session")
     parser.add_argument("-r", "--rate", type=float, default=1.0, help="speed factor (default 1.0)")
     parser.add_argument("-l", "--loop", action="store_true", help="start again at the end")
     parser.add_argument("--topics", nargs="+", default=[], metavar="TOPIC", help="replay only these topics")
     parser.add_argument("--clock", action="store_true", help="publish /clock with the recorded time")
     parser.add_argument(
-        "--wait-for-subscribers", action="store_true", help="start once every replayed topic has a subscriber"
-    )
-    parser.add_argument("--wait-timeout", type=float, default=10.0, metavar="S", help="give up waiting after S s")
+        "--wait-for-subscribers", action=argparse.BooleanOptionalAction, default=True,
+        help="start once every replayed topic has a subscriber (default: wait; --no-wait-for-subscribers: start "
+        "at once)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--wait-timeout", type=float, default=10.0, metavar="S",
+        help="give up waiting for subscribers (and for acknowledgements at the end) after S s (default 10)",
+    )  # fmt: skip
 
 
 def run(args: argparse.Namespace, ros_args: list[str]) -> int:
@@ -278,6 +311,11 @@ def run(args: argparse.Namespace, ros_args: list[str]) -> int:
 
     def until_done(executor: Executor, replay: Replay) -> None:
         executor.spin_until_future_complete(replay.done)
+        if replay.finished and not replay.wait_for_delivery(args.wait_timeout):
+            print(
+                f"magcath replay: not every subscriber acknowledged every message within {args.wait_timeout:g} s",
+                file=sys.stderr,
+            )
 
     return run_node("replay", "magcath_replay", ros_args, make, spin=until_done)
 
