@@ -71,7 +71,11 @@ def _descriptor(description: str, kind: int) -> ParameterDescriptor:
 
 
 class Recorder(Node):
-    """Records wanted topics, subscribing as their publishers are discovered."""
+    """Records wanted topics, subscribing as their publishers are discovered.
+
+    ``strict_parameters`` (as ``magcath record`` runs it): a parameter given for this
+    node that it does not declare is a ``ValueError`` before the output file is created.
+    """
 
     def __init__(
         self,
@@ -82,11 +86,13 @@ class Recorder(Node):
         split_size_mb: float = 0.0,
         split_duration: float = 0.0,
         overwrite: bool = False,
+        strict_parameters: bool = False,
         **node_kwargs: Any,
     ) -> None:
         super().__init__(NODE_NAME, **node_kwargs)
         self._declare(output, topics, all_topics, split_size_mb, split_duration, overwrite)
-        check_declared(self)  # before the output file is created
+        if strict_parameters:  # a parameter given for this node that it does not have: an error, before the file
+            check_declared(self)
         output = self.get_parameter("output").value
         if not output:
             raise ValueError("no output file: give -o SESSION.mcap (parameter 'output')")
@@ -244,7 +250,7 @@ def run(args: argparse.Namespace, ros_args: list[str]) -> int:
     def make(context: Context) -> Recorder:
         return Recorder(
             args.output, args.topics, all_topics=args.all, split_size_mb=args.split_size,
-            split_duration=args.split_duration, overwrite=args.overwrite, context=context,
+            split_duration=args.split_duration, overwrite=args.overwrite, strict_parameters=True, context=context,
         )  # fmt: skip
 
     def close(recorder: Recorder) -> None:
