@@ -98,9 +98,9 @@ def test_evaluate_and_fit_refuse_named_outputs_and_number_default_ones(tmp_path,
     assert (tmp_path / "out/evaluate/case_2b.png").is_file() and (tmp_path / "out/evaluate_2/case_2b.png").is_file()
     capsys.readouterr()
 
-    fit = ["fit", session, "--steps", "1", "--segments", "10", "--quiet"]
+    fit = ["fit", session, "--steps", "1", "--segments", "10", "--force-axes", "xz", "--quiet"]
     (tmp_path / "out/fitted.yaml").write_text("# an earlier fit\n")
-    assert magcath(fit) == 3  # two parameters from two steps: not determined, and the fit says so
+    assert magcath(fit) == 3  # a force along the hanging catheter from two steps: not determined, and it says so
     assert "wrote out/fitted_2.yaml and out/fitted_2.sessions.yaml" in capsys.readouterr().out
     assert (tmp_path / "out/fitted.yaml").read_text() == "# an earlier fit\n"
     assert magcath([*fit, "-o", "out/fitted.yaml"]) == 1  # refused before the fit runs

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import Log
 from rclpy.node import Node
@@ -23,6 +24,7 @@ from bench.record_replay_loss import private_ros_env, record_replay_once
 from magcath_ros.cli import main as magcath
 from magcath_ros.demo import Recording, Step, plot
 from magcath_ros.model import DeflectionModel, load_catheter
+from magcath_ros.model.catheter import catheter_to_dict
 from magcath_ros.nodes import conversions
 from magcath_ros.nodes.inverse_node import InverseNode
 from magcath_ros.nodes.model_node import ModelNode
@@ -163,7 +165,13 @@ def test_the_demo_picture_adds_a_y_z_view_when_the_shape_leaves_the_x_z_plane(tm
 
 
 def test_a_fit_that_leaves_out_a_force_axis_says_so(tmp_path, capsys) -> None:
-    catheter = load_catheter(CONFIG)
+    # The paper's point sets: evenly spaced nodes, as the noise estimate assumes of picked points.
+    prototype = load_catheter(CONFIG)
+    catheter = dataclasses.replace(
+        prototype, coil_sets=tuple(dataclasses.replace(c, length=0.0) for c in prototype.coil_sets)
+    )
+    config = tmp_path / "points.yaml"
+    config.write_text(yaml.safe_dump(catheter_to_dict(catheter)))
     truth = dataclasses.replace(catheter, tube=dataclasses.replace(catheter.tube, youngs_modulus=12.3e6),
                                 tip_force=(0.3e-3, 0.0, 0.5e-3))  # fmt: skip
     model = DeflectionModel(truth, 10)
@@ -173,7 +181,7 @@ def test_a_fit_that_leaves_out_a_force_axis_says_so(tmp_path, capsys) -> None:
         last = model.solve(currents, (-3.0, 0.0, 0.0), initial=last)
         records.append(StepRecord(currents, (-3.0, 0.0, 0.0), last.positions))
     session = write_session(tmp_path / "own.mcap", records, catheter.coil_names)
-    fit = ["fit", str(session), "--segments", "10", "--steps", "3", "--quiet"]
+    fit = ["fit", str(session), "--config", str(config), "--segments", "10", "--steps", "3", "--quiet"]
     assert magcath([*fit, "-o", str(tmp_path / "x.yaml")]) == 3
     out = capsys.readouterr().out
     assert "FAR ABOVE the picking noise" in out

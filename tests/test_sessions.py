@@ -198,9 +198,10 @@ def test_evaluate_and_fit_commands(tmp_path: Path, capsys: pytest.CaptureFixture
     fitted = tmp_path / "fitted.yaml"
     args = ["--segments", "10", "--quiet"]
     sessions = [str(BAGS / "case_1a.mcap"), str(BAGS / "case_2b.mcap")]
-    assert cli.main(["fit", *sessions, "--steps", "2", "-o", str(fitted), *args]) == 3  # a sound fit is 0
+    # With the prototype's coil sections the model describes these shapes: a sound fit, exit 0.
+    assert cli.main(["fit", *sessions, "--steps", "2", "-o", str(fitted), *args]) == 0
     out = capsys.readouterr().out
-    assert "youngs_modulus" in out and "held-out steps" in out and "warning: the data hardly determine" in out
+    assert "youngs_modulus" in out and "held-out steps" in out and "warning" not in out
     assert load_catheter(fitted).tube.youngs_modulus > 1e6
     report = tmp_path / "fitted.sessions.yaml"
     assert cli.main(["evaluate", *sessions, "--fit-report", str(report), "-o", str(tmp_path / "ev.mcap"), *args]) == 0
