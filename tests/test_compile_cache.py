@@ -92,3 +92,14 @@ def test_a_read_only_install_caches_in_the_users_cache_directory(tmp_path: Path,
     finally:
         for path in [install, *install.rglob("*")]:
             path.chmod(path.stat().st_mode | stat.S_IWUSR)
+
+
+def test_another_packages_compilation_is_not_announced(tmp_path: Path) -> None:
+    program = tmp_path / "work" / "other.py"
+    program.parent.mkdir()
+    program.write_text(
+        "import magcath_ros.model\nfrom numba import njit\n\n@njit\ndef twice(x):\n    return 2 * x\n\n"
+        "print(twice(21))\n"
+    )
+    out, *notices = run(program, ROOT, {"NUMBA_CACHE_DIR": str(tmp_path / "cache")})
+    assert out == "42" and notices == []

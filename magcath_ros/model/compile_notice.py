@@ -24,10 +24,12 @@ class _CompileNotice(event.Listener):
         self.told = False
 
     def on_start(self, ev: event.Event) -> None:
-        if self.told:
-            return
+        dispatcher = ev.data.get("dispatcher")
+        module = getattr(getattr(dispatcher, "py_func", None), "__module__", "") or ""
+        if self.told or not module.startswith("magcath_ros."):
+            return  # another package's numba code (e.g. a peer solver's) is none of ours
         self.told = True
-        cache = getattr(getattr(ev.data.get("dispatcher"), "_cache", None), "_cache_path", None)
+        cache = getattr(getattr(dispatcher, "_cache", None), "_cache_path", None)
         where = f" in {cache}" if cache else ""
         print(
             "magcath_ros: compiling the model's kernels, once (about 40 s); "

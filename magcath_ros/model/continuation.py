@@ -1,27 +1,33 @@
 """Following the loads: from an equilibrium under one load case to the equilibrium
-under another, along the path that changing the loads slowly would take.
+under another, along the path that changing the loads slowly would take; compiled.
 
 "Given the coil currents, the simultaneous numerical solution of deflection
 model equations (20) [...] together with the mechanical equilibrium equations
 (3-12)" (Section III-B) has more than one solution for large loads (the
 catheter bends up to about 4.5 rad, and the coil torques depend on the shape).
-:class:`LoadPath` picks the one a real catheter reaches: load continuation
-from the start, each step a compiled Newton run (:func:`newton.newton`)
-accepted only if it converges cleanly to a stable equilibrium, and where the
-path folds (the catheter would snap), pseudo-transient relaxation
-(:func:`newton.relax`) along the catheter's own motion.
+:func:`follow` picks the one a real catheter reaches: load continuation from
+the start, each step a Newton run (:func:`newton.newton`) accepted only if it
+converges cleanly to a stable equilibrium, and where the path folds (the
+catheter would snap), pseudo-transient relaxation (:func:`newton.relax`) along
+the catheter's own motion.
+
+A load path is the straight line from (currents c0, field b0, dead-load scale
+s0) at lam = 0 to (c1, b1, s1) at lam = 1. From rest, c0 = 0, b0 = b1 and
+s0 = 0: the dead loads (weights, tip loads) ramp up with the currents, so that
+lam = 0 is the unloaded catheter, in equilibrium at its rest angles.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
-from magcath_ros.model import newton
-from magcath_ros.model.equilibrium import Rod
-from magcath_ros.model.state import Equilibrium, Factorisation, LoadCase
+from magcath_ros.model import blocksolve, newton
+from magcath_ros.model.equilibrium import Rod, evaluate, new_balance, new_frames
+from magcath_ros.model.jacobian import jacobian_blocks, new_blocks
+from magcath_ros.model.state import Factorisation
 
 # Points on the continuation path short of the full load need only stay on
 # the branch, not meet the final tolerance.
@@ -36,17 +42,159 @@ FIRST_TURN = 0.7
 STEP_ITERATIONS = 10
 # The smallest continuation step, as a fraction of the load change.
 SMALLEST_STEP = 1e-4
+# How a path ended: on its end, out of iterations, or at a fold it could not pass.
+REACHED, BUDGET_EXHAUSTED, FOLD = 0, 1, 2
 
 _NO_BLOCKS = np.empty((0, 5, 3, 3))
 _NO_FACTOR = np.empty((0, 3, 3, 3))
 
 
+@njit(cache=True)
+def _at(lam: float, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+    return start + lam * (end - start)
+
+
+@njit(cache=True)
+def factorisation_sign(run: newton.Run, given_sign: int, rod: Rod, currents, field, scale) -> int:
+    """The sign of det J that belongs to a run: its own factorisation's, the given one's,
+    or, when it used none (converged at once), that of a fresh Jacobian at its angles."""
+    if run.factor_from == newton.OWN:
+        return run.sign
+    if run.factor_from == newton.GIVEN:
+        return given_sign
+    n = len(run.theta)
+    blocks, factor = new_blocks(n), blocksolve.new_factor(n)
+    jacobian_blocks(run.theta, rod, currents, field, scale, run.frames, run.balance, blocks)
+    return blocksolve.factorize(blocks, factor)
+
+
+@njit(cache=True)
+def first_step(rod: Rod, currents: np.ndarray, field: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, int]:
+    """The first load step of a cold solve, from the linear response; and the factorised
+    Jacobian at rest (blocks, factor, sign), which serves the first chord step.
+
+    At the unloaded catheter the solve is linear: the Newton step is the
+    small-deflection beam solution. Its tip turn (the sum of the segment angles)
+    says how nonlinear the full load is; the first step is sized to turn the tip
+    by about ``FIRST_TURN`` rad, so a large load is not first tried whole and failed.
+    """
+    n = len(rod.rest_angles)
+    frames, state = new_frames(n), new_balance(n)
+    evaluate(rod.rest_angles, rod, currents, field, 1.0, frames, state)
+    blocks, factor = new_blocks(n), blocksolve.new_factor(n)
+    jacobian_blocks(rod.rest_angles, rod, currents, field, 1.0, frames, state, blocks)
+    sign = blocksolve.factorize(blocks, factor)
+    linear = np.empty((n, 3))
+    blocksolve.solve(blocks, factor, sign, state.residual, linear)
+    turn = np.sqrt(np.sum(linear.sum(axis=0) ** 2))
+    if not np.isfinite(turn) or turn <= FIRST_TURN:
+        return 1.0, blocks, factor, sign
+    return FIRST_TURN / turn, blocks, factor, sign
+
+
+@njit(cache=True)
+def follow(
+    theta0: np.ndarray,
+    rod: Rod,
+    start: np.ndarray,
+    end: np.ndarray,
+    budget: int,
+    rtol: float,
+    stable_sign: int,
+    given_blocks: np.ndarray,
+    given_factor: np.ndarray,
+    given_sign: int,
+    use_given: bool,
+    first: float,
+) -> tuple[newton.Run, int, int, float, int, bool]:
+    """Follow the loads from lam = 0 (where ``theta0`` is in equilibrium) to 1.
+
+    ``start`` and ``end`` are the load cases at lam = 0 and 1, each the currents
+    (A) followed by the field (T) and the dead-load scale. Each step is accepted
+    only if Newton converges cleanly (steps that contract without damping) to a
+    stable equilibrium (det J keeps the unloaded catheter's sign,
+    ``stable_sign``), which keeps the path on one branch; the step halves on
+    failure and grows on success. The first attempt is ``first`` of the way;
+    the given factorisation (of ``theta0``) serves it. Where the path folds or
+    bifurcates (the catheter would snap) or the budget runs out, it relaxes
+    from the last equilibrium on the path, at full load.
+
+    Returns (the last run, Newton iterations, accepted steps, the load fraction
+    reached, how it ended: ``REACHED``/``BUDGET_EXHAUSTED``/``FOLD``, whether
+    the sign of det J at the last run is the stable one).
+    """
+    n_coils = len(start) - 4
+    lam, step, used, steps = 0.0, first, 0, 0
+    theta = theta0.copy()
+    previous, previous_lam = theta0.copy(), -1.0  # for the secant predictor, once a step is accepted
+    guess = np.empty_like(theta0)
+    while True:
+        target = min(1.0, lam + step)
+        if previous_lam < 0.0:
+            guess[:, :] = theta
+        else:
+            guess[:, :] = theta + (theta - previous) * ((target - lam) / (lam - previous_lam))
+        loads = _at(target, start, end)
+        currents, field, scale = loads[:n_coils], loads[n_coils : n_coils + 3], loads[n_coils + 3]
+        step_rtol = rtol if target >= 1.0 else max(rtol, PATH_RTOL)
+        run = newton.newton(
+            guess, rod, currents, field, scale, min(STEP_ITERATIONS, budget - used), True, step_rtol,
+            given_blocks, given_factor, given_sign, use_given,
+        )  # fmt: skip
+        used += run.iterations
+        if run.converged:
+            stable = factorisation_sign(run, given_sign, rod, currents, field, scale) == stable_sign
+        else:
+            stable = False
+        use_given = False  # the secant predictor beats a chord step from the last Jacobian
+        if run.converged and stable:
+            steps += 1
+            if target >= 1.0:
+                return run, used, steps, 1.0, REACHED, True
+            previous[:, :] = theta
+            previous_lam = lam
+            theta[:, :] = run.theta
+            lam = target
+            if run.iterations <= STEP_ITERATIONS // 2:
+                step = min(1.0, 2.0 * step)
+            continue
+        step *= 0.5
+        if used >= budget or step < SMALLEST_STEP:
+            break
+    loads = end
+    currents, field, scale = loads[:n_coils], loads[n_coils : n_coils + 3], loads[n_coils + 3]
+    final = newton.relax(theta, rod, currents, field, scale, max(1, budget - used), rtol)
+    used += final.iterations
+    stable = factorisation_sign(final, 0, rod, currents, field, scale) == stable_sign
+    if final.converged:
+        return final, used, steps, lam, REACHED, stable
+    return final, used, steps, lam, BUDGET_EXHAUSTED if used >= budget else FOLD, stable
+
+
+@njit(cache=True)
+def from_rest(
+    rod: Rod, currents: np.ndarray, field: np.ndarray, budget: int, rtol: float, stable_sign: int
+) -> tuple[newton.Run, int, int, float, int, bool]:
+    """Continuation from the unloaded catheter to ``currents`` (A) in ``field`` (T): the
+    currents and the dead loads ramp up together from zero, the field stays; see :func:`follow`."""
+    n_coils = len(currents)
+    start, end = np.zeros(n_coils + 4), np.empty(n_coils + 4)
+    end[:n_coils] = currents
+    end[n_coils : n_coils + 3] = field
+    end[n_coils + 3] = 1.0
+    start[n_coils : n_coils + 3] = field
+    first, blocks, factor, sign = first_step(rod, currents, field)
+    return follow(rod.rest_angles, rod, start, end, budget, rtol, stable_sign, blocks, factor, sign, True, first)
+
+
 @dataclass(frozen=True)
 class Outcome:
-    """One compiled run (:class:`newton.Run`) and the factorisation it ended with."""
+    """A compiled run (:class:`newton.Run`), the factorisation it ended with (reused by
+    warm starts), and whether its equilibrium is stable (det J has the unloaded sign)."""
 
     run: newton.Run
     factorisation: Factorisation | None
+    stable: bool
 
     @property
     def converged(self) -> bool:
@@ -62,7 +210,7 @@ class Outcome:
 
 
 class LoadPath:
-    """Newton runs, relaxation and load continuation on one discretised rod.
+    """Load continuation on one discretised rod, from rest or from an equilibrium.
 
     ``rtol`` is the residual tolerance relative to the largest load or elastic
     moment; ``stable_sign`` the sign of det J of the unloaded catheter, which
@@ -74,133 +222,52 @@ class LoadPath:
         self.rtol = rtol
         self.stable_sign = stable_sign
 
-    def newton(
-        self,
-        theta: np.ndarray,
-        loads: LoadCase,
-        max_iterations: int,
-        strict: bool,
-        given: Factorisation | None,
-        rtol: float,
-    ) -> Outcome:
-        blocks, factor, sign = (given.blocks, given.factor, given.sign) if given else (_NO_BLOCKS, _NO_FACTOR, 0)
-        run = newton.newton(
-            theta, self.rod, loads.currents, loads.field, loads.scale, max_iterations, strict, rtol,
-            blocks, factor, sign, given is not None,
-        )  # fmt: skip
-        return Outcome(run, self._factorisation(run, given))
+    def from_rest(self, currents: np.ndarray, field: np.ndarray, budget: int) -> tuple[Outcome, int, int, str]:
+        """Continuation from the unloaded catheter to ``currents`` (A) in ``field`` (T):
+        (outcome, Newton iterations, accepted steps, message: empty when it converged)."""
+        result = from_rest(self.rod, currents, field, budget, self.rtol, self.stable_sign)
+        return self._outcome(result, None)
 
-    def relax(self, theta: np.ndarray, loads: LoadCase, max_iterations: int) -> Outcome:
-        run = newton.relax(theta, self.rod, loads.currents, loads.field, loads.scale, max_iterations, self.rtol)
-        return Outcome(run, self._factorisation(run, None))
+    def from_equilibrium(
+        self,
+        theta0: np.ndarray,
+        currents0: np.ndarray,
+        field0: np.ndarray,
+        given: Factorisation | None,
+        currents: np.ndarray,
+        field: np.ndarray,
+        budget: int,
+    ) -> tuple[Outcome, int, int, str]:
+        """Continuation from the equilibrium ``theta0`` under ``currents0`` in ``field0``
+        (``given``: its factorised Jacobian, if kept) to ``currents`` in ``field``."""
+        start = np.concatenate([currents0, field0, [1.0]])
+        end = np.concatenate([currents, field, [1.0]])
+        blocks, factor, sign = (given.blocks, given.factor, given.sign) if given else (_NO_BLOCKS, _NO_FACTOR, 0)
+        result = follow(
+            theta0, self.rod, start, end, budget, self.rtol, self.stable_sign, blocks, factor, sign,
+            given is not None, 1.0,
+        )  # fmt: skip
+        return self._outcome(result, given)
+
+    def relax(self, theta: np.ndarray, currents: np.ndarray, field: np.ndarray, budget: int) -> Outcome:
+        """Relaxation (:func:`newton.relax`) from ``theta`` under ``currents`` in ``field``."""
+        run = newton.relax(theta, self.rod, currents, field, 1.0, budget, self.rtol)
+        stable = factorisation_sign(run, 0, self.rod, currents, field, 1.0) == self.stable_sign
+        return Outcome(run, self._factorisation(run, None), stable)
+
+    def _outcome(self, result: tuple, given: Factorisation | None) -> tuple[Outcome, int, int, str]:
+        run, iterations, steps, lam, ended, stable = result
+        outcome = Outcome(run, self._factorisation(run, given), bool(stable))
+        if ended == REACHED:
+            return outcome, int(iterations), int(steps), ""
+        why = (
+            "iteration budget exhausted" if ended == BUDGET_EXHAUSTED else "no convergence past a fold of the load path"
+        )
+        message = f"{why}: reached load fraction {lam:.4g}; residual {run.residual_norm:.3g} N m"
+        return outcome, int(iterations), int(steps), message
 
     @staticmethod
     def _factorisation(run: newton.Run, given: Factorisation | None) -> Factorisation | None:
         if run.factor_from == newton.OWN:
             return Factorisation(run.blocks, run.factor, int(run.sign))
         return given if run.factor_from == newton.GIVEN else None
-
-    def is_stable(self, outcome: Outcome, loads: LoadCase) -> bool:
-        """Whether det(J) at the outcome has the unloaded catheter's sign."""
-        factorisation = outcome.factorisation
-        if factorisation is None:
-            factorisation = Equilibrium(self.rod, outcome.theta, loads).jacobian().factor()
-        return factorisation.sign == self.stable_sign
-
-    def first_step(self, loads: LoadCase) -> tuple[float, Factorisation]:
-        """The first load step of a cold solve, from the linear response.
-
-        At the unloaded catheter the solve is linear: the Newton step is the
-        small-deflection beam solution. Its tip turn (the sum of the segment
-        angles) says how nonlinear the full load is; the first step is sized to
-        turn the tip by about ``FIRST_TURN`` rad, so a large load is not first
-        tried whole and failed. The factorised Jacobian serves the first chord step.
-        """
-        state = Equilibrium(self.rod, self.rod.rest_angles, loads)
-        factorisation = state.jacobian().factor()
-        linear = factorisation.solve(-state.residual.reshape(-1)).reshape(-1, 3)
-        turn = float(np.linalg.norm(linear.sum(axis=0)))
-        if not np.isfinite(turn) or turn <= FIRST_TURN:
-            return 1.0, factorisation
-        return FIRST_TURN / turn, factorisation
-
-    def follow(
-        self,
-        theta0: np.ndarray,
-        loads_at: Callable[[float], LoadCase],
-        budget: int,
-        given: Factorisation | None,
-        first_step: float = 1.0,
-    ) -> tuple[Outcome, int, int, str]:
-        """Follow the loads from lam = 0 (where ``theta0`` is in equilibrium) to 1.
-
-        Each step is accepted only if Newton converges cleanly (steps that
-        contract without damping) to a stable equilibrium (det J keeps its
-        sign), which keeps the path on one branch; the step halves on failure
-        and grows on success. The first attempt is the whole way, or
-        ``first_step``; ``given`` (a factorisation at ``theta0``) serves that
-        first attempt. Returns (last outcome, iterations, steps, message).
-        """
-        lam, step, used, steps = 0.0, first_step, 0, 0
-        theta, previous = theta0, None  # previous: (lam, theta) for the secant predictor
-        while True:
-            target = min(1.0, lam + step)
-            guess = theta
-            if previous is not None:
-                guess = theta + (theta - previous[1]) * (target - lam) / (lam - previous[0])
-            rtol = self.rtol if target >= 1.0 else max(self.rtol, PATH_RTOL)
-            loads = loads_at(target)
-            attempt = self.newton(guess, loads, min(STEP_ITERATIONS, budget - used), True, given, rtol)
-            used += attempt.iterations
-            given = None  # the secant predictor beats a chord step from the last Jacobian
-            if attempt.converged and self.is_stable(attempt, loads):
-                steps += 1
-                if target >= 1.0:
-                    return attempt, used, steps, ""
-                previous, theta, lam = (lam, theta), attempt.theta, target
-                if attempt.iterations <= STEP_ITERATIONS // 2:
-                    step = min(1.0, 2.0 * step)
-                continue
-            step *= 0.5
-            if used >= budget or step < SMALLEST_STEP:
-                break
-        # The path folds or bifurcates (the catheter would snap) or the budget ran
-        # out: relax from the last equilibrium on the path, at full load.
-        final = self.relax(theta, loads_at(1.0), max(1, budget - used))
-        used += final.iterations
-        if final.converged:
-            return final, used, steps, ""
-        why = "iteration budget exhausted" if used >= budget else "no convergence past a fold of the load path"
-        message = f"{why}: reached load fraction {lam:.4g}; residual {final.run.residual_norm:.3g} N m"
-        return final, used, steps, message
-
-    def from_rest(self, currents: np.ndarray, field: np.ndarray, budget: int) -> tuple[Outcome, int, int, str]:
-        """Continuation from the unloaded catheter to ``currents`` (A) in ``field`` (T).
-
-        The dead loads (weights, tip loads) ramp up with the currents, so that
-        lam = 0 is the unloaded catheter, in equilibrium at its rest angles.
-        """
-
-        def loads_at(lam: float) -> LoadCase:
-            return LoadCase(lam * currents, field, lam)
-
-        first_step, factorisation = self.first_step(loads_at(1.0))
-        rest = self.rod.rest_angles.copy()
-        return self.follow(rest, loads_at, budget, factorisation, first_step)
-
-    def from_equilibrium(
-        self,
-        theta0: np.ndarray,
-        start: LoadCase,
-        given: Factorisation | None,
-        currents: np.ndarray,
-        field: np.ndarray,
-        budget: int,
-    ) -> tuple[Outcome, int, int, str]:
-        """Continuation from the equilibrium ``theta0`` under ``start`` to ``currents`` in ``field``."""
-        c0, b0 = start.currents, start.field
-
-        def loads_at(lam: float) -> LoadCase:
-            return LoadCase(c0 + lam * (currents - c0), b0 + lam * (field - b0), 1.0)
-
-        return self.follow(theta0, loads_at, budget, given)

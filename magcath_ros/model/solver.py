@@ -241,13 +241,13 @@ class DeflectionModel:
         if initial is not None and initial.angles.shape != (n, 3):
             raise ValueError(f"initial has {len(initial.angles)} segments, this model has {n}")
 
-        path, loads = self.path, LoadCase(c1, b1)
+        path = self.path
         if initial is None:
             outcome, iterations, steps, message = path.from_rest(c1, b1, self.max_iterations)
         else:
             # Half the budget: the rest is for the solve from rest if this path folds.
             outcome, iterations, steps, message = path.from_equilibrium(
-                initial.angles, LoadCase(initial.currents, initial.field), initial._factor, c1, b1,
+                initial.angles, initial.currents, initial.field, initial._factor, c1, b1,
                 max(1, self.max_iterations // 2),
             )  # fmt: skip
             if not outcome.converged and iterations < self.max_iterations:
@@ -258,10 +258,10 @@ class DeflectionModel:
                 if cold.converged:
                     outcome = cold
                     message = "the load path from the initial state folds (the catheter snaps): solved from rest"
-        stable = path.is_stable(outcome, loads)
-        if outcome.converged and stable and buckling.may_buckle_straight(path, outcome, loads):
+        stable = outcome.stable
+        if outcome.converged and stable and buckling.may_buckle_straight(path, outcome, c1, b1):
             outcome, stable, buckled = buckling.leave_unstable_straight(
-                path, outcome, loads, self.max_iterations - iterations
+                path, outcome, c1, b1, self.max_iterations - iterations
             )
             if buckled:
                 iterations += outcome.iterations
