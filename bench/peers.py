@@ -18,8 +18,9 @@ section, so the sets' torque and weight act at their positions here, for every s
 For each case and accuracy (0.1 mm and 0.01 mm of tip error against the truth) the
 smallest N of our midpoint scheme and the smallest element count of OpenSeesPy that
 meet it are found by an upward scan (the first count that meets it), then every
-solver's time is measured in one loop, interleaved (each round calls every solver
-once, in a rotated order; medians over the rounds; each solver called once first):
+solver's time is measured in one loop, interleaved (each round times every solver
+once, in a rotated order, each timed call right after an untimed one of the same
+solver; medians over the rounds):
 
 * ours, cold (from the straight catheter) and warm (from the equilibrium at 95 % of
   the currents; case (ii) has no currents: its tip load is part of the catheter, not
@@ -418,16 +419,20 @@ class Timed:
 
 
 def time_interleaved(items: list[Timed], rounds: int) -> None:
-    """Each round calls every item once, the order rotated by one each round; one untimed call first."""
-    for item in items:
-        if item.setup:
-            item.setup()
-        item.run()
+    """Each round times every item once, the order rotated by one each round.
+
+    Before each timed call: the item's setup and one untimed call, so that every
+    solver is timed with its own code and data in the caches. On this shared machine
+    a solve timed right after another solver (or a pause) took 2-5 times as long as
+    back to back, the most for the shortest solves; the warm call gives every solver
+    the same footing, and the interleaving spreads the machine's load over all alike.
+    """
     for r in range(rounds):
         for k in range(len(items)):
             item = items[(k + r) % len(items)]
             if item.setup:
                 item.setup()
+            item.run()
             start = time.perf_counter()
             item.run()
             item.times.append(time.perf_counter() - start)
@@ -691,7 +696,8 @@ def render(
         "",
         "Command: `PYTHONPATH=. .venv-bench/bin/python bench/peers.py` (its docstring says what is measured).",
         f"Python {platform.python_version()}, {platform.machine()}, {os.cpu_count()} cores (shared); medians over "
-        f"{rounds} interleaved rounds, each calling every solver once. Every coil set is a point (length 0) for "
+        f"{rounds} interleaved rounds, each timing every solver once right after an untimed call of it (warm "
+        "caches for all alike; see `time_interleaved`). Every coil set is a point (length 0) for "
         "every solver. Errors: the tip's distance from the truth.",
         "",
     ]
@@ -708,7 +714,7 @@ def render(
         "rebuilt: `wipe` and rebuild, then one load step from straight, for every secant step (ENVIRONMENT.md), "
         "all inside the timer. Ratios: OpenSeesPy (built once) over ours.",
         "",
-        "| case | accuracy | ours N | ours error (mm) | ours cold (ms) | its iterations (steps) | ours warm (ms) "
+        "| case | accuracy | ours N | ours error (mm) | ours cold (ms) | ours iterations (steps) | ours warm (ms) "
         "| OpenSeesPy elements | its error (mm) | its solves | OpenSeesPy (ms) | rebuilt (ms) | ratio to ours cold "
         "| ratio to ours warm |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
