@@ -24,7 +24,7 @@ import time
 
 import numpy as np
 
-from magcath_ros.model import DeflectionModel, InverseSolver, load_catheter
+from magcath_ros.model import DeflectionModel, InverseResult, InverseSolver, Solution, load_catheter
 
 FIELD = (-3.0, 0.0, 0.0)
 
@@ -52,18 +52,7 @@ def run(targets: int, legs: int, seed: int, config: str) -> dict[str, dict[str, 
             moved = target - 1e-3 * offset / np.linalg.norm(offset)
         warm = inverse.solve(moved, FIELD)
         for name, result, goal, start in (("cold", cold, target, None), ("warm", warm, moved, cold.solution)):
-            check = model.solve(result.current_vector, FIELD, initial=start)
-            error = float(np.linalg.norm(check.tip_position - goal)) if check.converged else np.inf
-            row = rows[name]
-            for key, value in (
-                ("time", result.solve_time),
-                ("error", error),
-                ("ok", float(error <= 1e-4 and result.status == "reached")),
-                ("forward", result.forward_solves),
-                ("iterations", result.iterations),
-                ("within_limits", float(np.all(np.abs(result.current_vector) <= model.max_currents))),
-            ):
-                row.setdefault(key, []).append(value)
+            record(rows[name], model, result, goal, start)
     rows["walk"] = walk(model, inverse, rng, legs)
     return rows  # type: ignore[return-value]
 
@@ -85,19 +74,26 @@ def walk(model: DeflectionModel, inverse: InverseSolver, rng: np.random.Generato
             if goal[2] <= 0.0:
                 continue
             start = inverse.last_solution
-            result = inverse.solve(goal, FIELD)
-            check = model.solve(result.current_vector, FIELD, initial=start)
-            error = float(np.linalg.norm(check.tip_position - goal)) if check.converged else np.inf
-            for key, value in (
-                ("time", result.solve_time),
-                ("error", error),
-                ("ok", float(error <= 1e-4 and result.status == "reached")),
-                ("forward", result.forward_solves),
-                ("iterations", result.iterations),
-                ("within_limits", float(np.all(np.abs(result.current_vector) <= model.max_currents))),
-            ):
-                row.setdefault(key, []).append(value)
+            record(row, model, inverse.solve(goal, FIELD), goal, start)
     return row
+
+
+def record(
+    row: dict[str, list[float]], model: DeflectionModel, result: InverseResult, goal: np.ndarray, start: Solution | None
+) -> None:
+    """Append one inverse's figures to ``row``, checked by an independent forward solve
+    from the start the inverse had (the model's semantics)."""
+    check = model.solve(result.current_vector, FIELD, initial=start)
+    error = float(np.linalg.norm(check.tip_position - goal)) if check.converged else np.inf
+    for key, value in (
+        ("time", result.solve_time),
+        ("error", error),
+        ("ok", float(error <= 1e-4 and result.status == "reached")),
+        ("forward", result.forward_solves),
+        ("iterations", result.iterations),
+        ("within_limits", float(np.all(np.abs(result.current_vector) <= model.max_currents))),
+    ):
+        row.setdefault(key, []).append(value)
 
 
 def table(rows: dict) -> str:
