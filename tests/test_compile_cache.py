@@ -103,3 +103,26 @@ def test_another_packages_compilation_is_not_announced(tmp_path: Path) -> None:
     )
     out, *notices = run(program, ROOT, {"NUMBA_CACHE_DIR": str(tmp_path / "cache")})
     assert out == "42" and notices == []
+
+
+def test_a_change_to_a_kernel_a_cached_kernel_calls_compiles_it_again(tmp_path: Path) -> None:
+    """Numba keys a cache on the defining file only; a kernel that inlines another file's
+    kernel (equilibrium.segment_frames calls so3.segment_map) must not keep the old code
+    after that file changes."""
+    copy = tmp_path / "src"
+    shutil.copytree(ROOT / "magcath_ros", copy / "magcath_ros", ignore=shutil.ignore_patterns("__pycache__"))
+    program = tmp_path / "work" / "frames.py"
+    program.parent.mkdir()
+    program.write_text(
+        "import numpy as np\nfrom magcath_ros.model import equilibrium as eq\n"
+        "f = eq.Frames(np.empty((2, 3, 3)), np.empty((2, 3)), np.empty((1, 3, 3)), np.empty((1, 3)))\n"
+        "eq.segment_frames(np.zeros((1, 3)), np.ones(1), f)\nprint(f.p_base_node[-1].tolist())\n"
+    )
+    env = {"NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    out, *notices = run(program, copy, env)
+    assert out == "[0.0, 0.0, 1.0]" and len(notices) == 1
+    assert run(program, copy, env)[1:] == []  # unchanged: loaded
+    so3 = copy / "magcath_ros" / "model" / "so3.py"
+    so3.write_text(so3.read_text() + "\n# an edit elsewhere in the kernels\n")
+    out, *notices = run(program, copy, env)
+    assert out == "[0.0, 0.0, 1.0]" and len(notices) == 1  # compiled again, not the stale cache

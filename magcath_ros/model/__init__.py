@@ -8,7 +8,8 @@ unless a name says otherwise.
 >>> sol = model.solve(currents={"distal_axial": 0.2}, field=(-3.0, 0.0, 0.0))
 """
 
-from magcath_ros.model import compile_notice  # noqa: F401  (before any kernel: says when they compile)
+# Before any kernel is defined: the cache key of every kernel, and the notice while they compile.
+from magcath_ros.model import compile_notice, kernel_cache  # noqa: F401
 from magcath_ros.model.catheter import Catheter, Coil, CoilSet, Tube, catheter_from_dict, load_catheter
 from magcath_ros.model.equilibrium import SCHEMES
 from magcath_ros.model.inverse import InverseResult, InverseSolver
