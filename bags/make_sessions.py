@@ -29,7 +29,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from pathlib import Path
 
@@ -40,78 +39,22 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from bench.reference.kirchhoff import rod_with_sections_from_yaml, solve_reference  # noqa: E402
+from bench.synthetic import (  # noqa: E402
+    CASES,
+    COILS,
+    FIELD_T,
+    NOISE,
+    PICKS,
+    PIXEL,
+    SECTION_LENGTHS,
+    SECTION_STIFFNESS,
+    SEED,
+    YOUNGS_MODULUS,
+    case_steps,
+    pick,
+    truth_shape,
+)
 from magcath_ros.sessions import StepRecord, write_session  # noqa: E402
-
-CONFIG = ROOT / "msg_config" / "prototype.yaml"
-COILS = ("proximal_axial", "proximal_side_x", "proximal_side_y", "distal_axial", "distal_side_x", "distal_side_y")
-FIELD_T = (-3.0, 0.0, 0.0)  # 3 T, against the base x axis (Section IV-B)
-SEED = 20160614
-YOUNGS_MODULUS = 10.15e6  # Pa, the tube's modulus in the truth model (the paper's fitted value)
-SECTION_LENGTHS = {"proximal": 18.55e-3, "distal": 19.05e-3}  # m, Section IV-A
-# ASSUMPTION: copper windings and epoxy make a coil set's section 3 times as stiff as the bare tube.
-SECTION_STIFFNESS = 3.0
-PIXEL = 2.19e-3  # m, in-plane resolution (Section IV-C)
-PICKS = 19  # points picked per image, clamp to tip (every 8.8 mm of arc, about 4 pixels)
-# Gaussian noise per axis; with the pixel rounding (PIXEL^2 / 12 per axis) the picking error is
-# one pixel RMS in the plane: 2 (NOISE^2 + PIXEL^2 / 12) = PIXEL^2.
-NOISE = PIXEL * math.sqrt(0.5 - 1.0 / 12.0)
-RAMP_A = (0.05, 0.10, 0.15, 0.20)  # gradually increased currents up to the 200 mA limit
-
-# Case -> (first coil, its sign, second coil, its sign, rest curvature about body y in 1/m).
-# Signs as in Section V-A; the rest curvatures are this generator's choice.
-CASES: dict[str, tuple[str, int, str, int, float]] = {
-    "case_1a": ("proximal_axial", +1, "distal_axial", +1, 0.6),
-    "case_1b": ("proximal_axial", -1, "distal_axial", +1, -0.4),
-    "case_1c": ("proximal_axial", +1, "distal_axial", -1, 0.8),
-    "case_1d": ("proximal_axial", -1, "distal_axial", -1, -0.7),
-    "case_2a": ("distal_axial", +1, "distal_side_x", +1, 0.5),
-    "case_2b": ("distal_axial", +1, "distal_side_x", -1, -0.3),
-}
-
-
-def case_steps(name: str) -> list[dict[str, float]]:
-    """The coil currents (A) of each step of a case; step 0 is the rest shape.
-
-    Group 1: the first axial coil ramps to 200 mA, then the second with the first held.
-    Group 2: the distal axial coil goes to 100 and 200 mA, then, held at 200 mA, the
-    distal side pair (net moment along the local x axis, coil ``distal_side_x``) ramps.
-    """
-    first, s1, second, s2, _ = CASES[name]
-    ramp1 = (0.10, 0.20) if name.startswith("case_2") else RAMP_A
-    steps = [{}]
-    steps += [{first: s1 * a} for a in ramp1]
-    steps += [{first: s1 * ramp1[-1], second: s2 * a} for a in RAMP_A]
-    return steps
-
-
-def truth_shape(name: str, currents: dict[str, float], initial=None):
-    """The higher-fidelity rod's equilibrium for one step (a ReferenceSolution)."""
-    curvature = CASES[name][4]
-    spec = rod_with_sections_from_yaml(
-        CONFIG,
-        currents,
-        FIELD_T,
-        SECTION_LENGTHS,
-        SECTION_STIFFNESS,
-        youngs_modulus=YOUNGS_MODULUS,
-        rest_curvature=(0.0, curvature, 0.0),
-        tip_force=(0.0, 0.0, 0.0),
-        tip_moment=(0.0, 0.0, 0.0),
-    )
-    sol = solve_reference(spec, rtol=1e-9, initial=initial)
-    if not sol.converged:
-        raise RuntimeError(f"{name} {currents}: the reference rod did not converge: {sol.message}")
-    return sol
-
-
-def pick(sol, rng: np.random.Generator, phase: np.ndarray) -> np.ndarray:
-    """Picked points (PICKS, 3) of a true centreline: in-plane, noisy, on pixel centres, y = 0."""
-    length = sol.spec.length
-    true = sol.positions(np.linspace(0.0, length, PICKS))[:, [0, 2]]
-    noisy = true + rng.normal(0.0, NOISE, size=true.shape)
-    on_grid = (np.floor((noisy - phase) / PIXEL) + 0.5) * PIXEL + phase
-    return np.column_stack([on_grid[:, 0], np.zeros(PICKS), on_grid[:, 1]])
 
 
 def main() -> None:
@@ -137,7 +80,8 @@ def main() -> None:
         records, last = [], None
         for currents in case_steps(name):
             last = truth_shape(name, currents, initial=last)
-            records.append(StepRecord(currents=currents, field=FIELD_T, measured=pick(last, rng, phase)))
+            measured = pick(last.positions, last.spec.length, rng, phase)
+            records.append(StepRecord(currents=currents, field=FIELD_T, measured=measured))
         out = write_session(args.out_dir / f"{name}.mcap", records, COILS)
         truth["cases"][name] = {
             "rest_curvature": [0.0, CASES[name][4], 0.0],

@@ -14,8 +14,8 @@ maxima the paper reports, Section V-C, and the means) and over all sessions.
 ``catheter/tip``, stamped like each measured path) beside them; with several sessions
 one file each, ``OUT_<session>.mcap``. A PNG per session overlays the measured and the
 predicted shapes step by step (in ``--plot-dir``, default the output's directory or
-``out/evaluate``). ``--fit-report`` takes the Young's modulus and each session's rest
-force from a ``magcath fit`` report. Progress goes to stderr.
+``out/evaluate``). ``--fit-report`` takes what a ``magcath fit`` report fitted (the Young's
+modulus, the coil sections' stiffness, each session's rest force or rest curvature). Progress goes to stderr.
 """
 
 from __future__ import annotations
@@ -27,12 +27,12 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from magcath_ros.commands.solve import add_model_arguments
 from magcath_ros.model import Catheter, DeflectionModel, Solution, load_catheter
-from magcath_ros.model.calibration import predict, with_parameters
+from magcath_ros.model.calibration import predict
 from magcath_ros.model.evaluation import ErrorSummary, StepErrors, deflection, step_errors
+from magcath_ros.model.fit_report import FitReport, read_report
 from magcath_ros.sessions import PATH_TOPIC, TIP_TOPIC, Session, read_sessions, session_data
 
 _SHORT = {"proximal": "p", "distal": "d", "axial": "ax", "side_x": "sx", "side_y": "sy"}
@@ -42,7 +42,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("sessions", nargs="+", type=Path, help="session MCAP files with measured shapes")
     add_model_arguments(parser)
     parser.add_argument(
-        "--fit-report", type=Path, default=None, help="YAML report of `magcath fit`: its modulus and rest forces"
+        "--fit-report",
+        type=Path,
+        default=None,
+        help="YAML report of `magcath fit`: its modulus, section stiffness and each session's rest force or curvature",
     )
     parser.add_argument("-o", "--output", type=Path, default=None, help="output MCAP with the predictions")
     parser.add_argument("--plot-dir", type=Path, default=None, help="where the PNGs go")
@@ -112,30 +115,9 @@ def summary_table(groups: Sequence[tuple[str, Sequence[StepErrors]]]) -> str:
 # -- running ----------------------------------------------------------------------
 
 
-def read_fit_report(path: Path) -> tuple[float, dict[str, tuple[float, float, float]]]:
-    """(Young's modulus in Pa, session -> tip force in N) of a ``magcath fit`` report."""
-    try:
-        with open(path) as stream:
-            data = yaml.safe_load(stream)
-        modulus = float(data["youngs_modulus"]["value"])
-        forces = {name: tuple(float(v) for v in s["tip_force"]) for name, s in data["sessions"].items()}
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read the fit report: {exc}") from exc
-    except (yaml.YAMLError, KeyError, TypeError, ValueError) as exc:
-        raise ValueError(f"{path}: not a `magcath fit` report ({exc!r})") from exc
-    return modulus, forces  # type: ignore[return-value]
-
-
-def session_catheter(
-    base: Catheter, session: str, report: tuple[float, dict[str, tuple[float, float, float]]] | None
-) -> Catheter:
-    """The catheter for one session: ``base``, or the fitted modulus and the session's rest force."""
-    if report is None:
-        return base
-    modulus, forces = report
-    if session not in forces:
-        raise ValueError(f"the fit report has no rest force for session {session!r} (it has {sorted(forces)})")
-    return with_parameters(base, modulus, forces[session])
+def session_catheter(base: Catheter, session: str, report: FitReport | None) -> Catheter:
+    """The catheter for one session: ``base``, or with the report's values for that session."""
+    return base if report is None else report.catheter(base, session)
 
 
 def evaluate_session(
@@ -159,7 +141,7 @@ def run(args: argparse.Namespace, ros_args: list[str]) -> int:
 
     try:
         base = load_catheter(args.config)
-        report = read_fit_report(args.fit_report) if args.fit_report else None
+        report = read_report(args.fit_report) if args.fit_report else None
         sessions = read_sessions(args.sessions, base.coil_names)
         for s in sessions:
             if not s.steps:
@@ -195,7 +177,7 @@ def run(args: argparse.Namespace, ros_args: list[str]) -> int:
             print(f"magcath evaluate: {exc}", file=sys.stderr)
             return 2
     print(f"{args.segments} segments, scheme {args.scheme}, catheter {args.config}"
-          + (f", modulus and rest forces from {args.fit_report}" if report else ""))  # fmt: skip
+          + (f", fitted values from {args.fit_report}" if report else ""))  # fmt: skip
     print(step_table(sessions, errors))
     print()
     print(summary_table([(s.name, list(errors[s.name].values())) for s in sessions]))

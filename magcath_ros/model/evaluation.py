@@ -47,25 +47,46 @@ def project(points: np.ndarray, plane_axes: Sequence[int] = IMAGE_PLANE_AXES) ->
     return p[:, list(plane_axes)]
 
 
-def resample_polyline(points: np.ndarray, fractions: np.ndarray) -> np.ndarray:
-    """The points of the polyline through ``points`` (K, d) at ``fractions`` (M,) of its length.
-
-    Fraction 0 is the first point, 1 the last; in between, linear interpolation along
-    the cumulative chord length. ``ValueError`` for fewer than two points or a
-    polyline of zero length.
-    """
+def chord_fractions(points: np.ndarray) -> np.ndarray:
+    """Cumulative chord length of the polyline through ``points`` (K, d) at each point, as a
+    fraction of its length (K,): 0 at the first point, 1 at the last. ``ValueError`` for
+    fewer than two points, non-finite points or a polyline of zero length."""
     p = np.asarray(points, dtype=float)
     if p.ndim != 2 or len(p) < 2:
         raise ValueError(f"a measured shape needs at least 2 points, got {len(p) if p.ndim == 2 else p.shape}")
     if not np.all(np.isfinite(p)):
         raise ValueError("measured points must be finite")
-    chord = np.linalg.norm(np.diff(p, axis=0), axis=1)
-    cumulative = np.concatenate([[0.0], np.cumsum(chord)])
-    total = cumulative[-1]
-    if total <= 0.0:
+    cumulative = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    if cumulative[-1] <= 0.0:
         raise ValueError("the measured shape has zero length")
-    f = np.clip(np.asarray(fractions, dtype=float), 0.0, 1.0) * total
-    return np.column_stack([np.interp(f, cumulative, p[:, j]) for j in range(p.shape[1])])
+    return cumulative / cumulative[-1]
+
+
+def resample_polyline(points: np.ndarray, fractions: np.ndarray) -> np.ndarray:
+    """The points of the polyline through ``points`` (K, d) at ``fractions`` (M,) of its length.
+
+    Fraction 0 is the first point, 1 the last; in between, linear interpolation along
+    the cumulative chord length (:func:`chord_fractions`, whose errors it raises).
+    """
+    p = np.asarray(points, dtype=float)
+    at = chord_fractions(p)
+    f = np.clip(np.asarray(fractions, dtype=float), 0.0, 1.0)
+    return np.column_stack([np.interp(f, at, p[:, j]) for j in range(p.shape[1])])
+
+
+def resample_weights(points: np.ndarray, fractions: np.ndarray) -> np.ndarray:
+    """W (M, K) with ``W @ points`` = :func:`resample_polyline` (``points``, ``fractions``): how
+    each resampled point depends on the picked points, the chord lengths held fixed."""
+    at = chord_fractions(points)
+    f = np.clip(np.asarray(fractions, dtype=float), 0.0, 1.0)
+    i = np.clip(np.searchsorted(at, f, side="right") - 1, 0, len(at) - 2)
+    span = at[i + 1] - at[i]
+    w = np.divide(f - at[i], span, out=np.zeros_like(f), where=span > 0.0)
+    W = np.zeros((len(f), len(at)))
+    rows = np.arange(len(f))
+    W[rows, i] = 1.0 - w
+    W[rows, i + 1] += w
+    return W
 
 
 def match_measured(

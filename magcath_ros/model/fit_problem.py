@@ -1,0 +1,224 @@
+"""The least-squares problem of a fit: sessions, the steps used, residuals and their Jacobian.
+
+* **Steps.** Per session the rest step and ``steps`` others spread evenly over the session
+  (:func:`select_steps`); the rest are held out.
+* **Residuals.** Per used step, the image-plane differences (x and z, in mm) between the
+  measured points matched to the segment end points 1..N (Section IV-D, see
+  :mod:`magcath_ros.model.evaluation`) and the model's end points; the tip's difference
+  enters once more, times ``tip_weight`` (the tip error of Section IV-D).
+* **Solves.** Each session's steps are solved in time order, each warm-started from the
+  same step's last converged solution (or the step before), as the currents were ramped
+  (:func:`predict`).
+* **Jacobian.** Forward differences of warm-started solves, column by column; a session's
+  rows depend only on the shared parameters and its own, and the residuals at the point
+  itself are reused from the evaluation the optimiser has just made there.
+
+No ROS imports; residuals in mm, parameters in the optimiser's units
+(:mod:`magcath_ros.model.fit_parameters`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from magcath_ros.model.discretisation import node_arc_lengths
+from magcath_ros.model.evaluation import chord_fractions, match_measured, project, resample_weights
+from magcath_ros.model.fit_parameters import Parameterisation
+from magcath_ros.model.solver import DeflectionModel, Solution
+
+RESIDUAL_UNIT = 1.0e-3  # residuals in mm
+
+
+@dataclass(frozen=True)
+class Observation:
+    """One step of a session: inputs (model coil order) and the measured points."""
+
+    index: int
+    currents: np.ndarray  # (n_coils,) A
+    field: np.ndarray  # (3,) T, base frame
+    measured: np.ndarray  # (K, 3) m, base frame, clamp to tip
+    is_rest: bool = False
+
+
+@dataclass(frozen=True)
+class SessionData:
+    """The steps of one session, in time order."""
+
+    name: str
+    steps: tuple[Observation, ...]
+
+
+def select_steps(steps: Sequence[Observation], count: int) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """(used, held out) step indices: the first rest step plus ``count`` others evenly spread.
+
+    ``ValueError`` if the session has no rest step (the rest shape fixes its rest force or curvature).
+    """
+    if count < 0:
+        raise ValueError(f"--steps must not be negative, got {count}")
+    rest = next((s.index for s in steps if s.is_rest), None)
+    if rest is None:
+        raise ValueError("no rest step (all currents zero): the session's rest shape cannot be fitted")
+    others = [s.index for s in steps if s.index != rest]
+    if count >= len(others):
+        chosen = others
+    elif count == 1:
+        chosen = others[-1:]  # the largest excitation
+    else:
+        picks = np.unique(np.round(np.linspace(0, len(others) - 1, count)).astype(int))
+        chosen = [others[i] for i in picks]
+    used = tuple(sorted([rest, *chosen]))
+    held = tuple(s.index for s in steps if s.index not in used)
+    return used, held
+
+
+def predict(
+    model: DeflectionModel, steps: Sequence[Observation], initial: Sequence[Solution | None] | None = None
+) -> list[Solution]:
+    """Solve each step, warm-started from ``initial[i]`` if given, else from the step before.
+
+    Steps are taken in order, as the currents were ramped in the session (Section V-A),
+    so each solve stays on the branch the catheter followed.
+    """
+    out: list[Solution] = []
+    last: Solution | None = None
+    for i, step in enumerate(steps):
+        start = initial[i] if initial is not None and initial[i] is not None else last
+        sol = model.solve(step.currents, step.field, initial=start, enforce_limits=False)
+        if not sol.converged and start is not None:
+            sol = model.solve(step.currents, step.field, enforce_limits=False)
+        out.append(sol)
+        if sol.converged:
+            last = sol
+    return out
+
+
+class FitProblem:
+    """Residuals (mm) of the used steps at a parameter vector, and their Jacobian."""
+
+    def __init__(
+        self,
+        parameters: Parameterisation,
+        sessions: Sequence[SessionData],
+        used: dict[str, tuple[int, ...]],
+        segments: int,
+        scheme: str,
+        tip_weight: float,
+        plane_axes: Sequence[int],
+        progress: Callable[[str], None] | None = None,
+    ) -> None:
+        self.parameters = parameters
+        self.segments, self.scheme = segments, scheme
+        self.tip_weight, self.plane_axes = tip_weight, tuple(plane_axes)
+        self.progress = progress
+        self.sessions = list(sessions)
+        self.steps = {s.name: [o for o in s.steps if o.index in used[s.name]] for s in sessions}
+        # The split depends on where the sections and pieces are, not on the values.
+        arcs = node_arc_lengths(parameters.catheter(np.zeros(len(parameters.specs)), 0), segments)
+        self.arc_lengths = arcs
+        self.matched = {
+            name: [match_measured(o.measured, arcs, plane_axes)[1:] for o in obs] for name, obs in self.steps.items()
+        }
+        self.cache: dict[str, list[Solution | None]] = {n: [None] * len(o) for n, o in self.steps.items()}
+        self.evaluations = 0
+        self.failures: list[str] = []
+        self._last: tuple[np.ndarray, list[np.ndarray]] | None = None
+
+    def model(self, x: np.ndarray, k: int) -> DeflectionModel:
+        """Session ``k``'s model at ``x``."""
+        return DeflectionModel(self.parameters.catheter(x, k), self.segments, self.scheme)
+
+    def session_residuals(self, x: np.ndarray, k: int, keep: bool) -> np.ndarray:
+        """Residuals (mm) of session k at ``x``; ``keep`` stores the solutions as warm starts."""
+        s = self.sessions[k]
+        sols = predict(self.model(x, k), self.steps[s.name], self.cache[s.name])
+        parts = []
+        for sol, matched, obs in zip(sols, self.matched[s.name], self.steps[s.name], strict=True):
+            if not sol.converged:
+                self.failures.append(f"{s.name} step {obs.index}: {sol.message}")
+            diff = (matched - project(sol.positions, self.plane_axes)[1:]) / RESIDUAL_UNIT
+            parts += [diff.reshape(-1), self.tip_weight * diff[-1]]
+        if keep:
+            self.cache[s.name] = [sol if sol.converged else None for sol in sols]
+        return np.concatenate(parts)
+
+    def _blocks(self, x: np.ndarray) -> list[np.ndarray]:
+        if self._last is not None and np.array_equal(self._last[0], x):
+            return self._last[1]
+        blocks = [self.session_residuals(x, k, True) for k in range(len(self.sessions))]
+        self._last = (x.copy(), blocks)
+        return blocks
+
+    def residuals(self, x: np.ndarray) -> np.ndarray:
+        """All residuals (mm) at ``x``, session after session, step after step."""
+        self.evaluations += 1
+        r = np.concatenate(self._blocks(x))
+        if self.progress is not None:
+            self.progress(f"evaluation {self.evaluations}: RMS residual {np.sqrt(np.mean(r**2)):.4f} mm")
+        return r
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        """Forward differences (mm per optimiser unit); a session's rows move with the
+        shared parameters and its own only."""
+        blocks = self._blocks(x)
+        J = np.zeros((sum(len(b) for b in blocks), len(x)))
+        row = 0
+        for k, r0 in enumerate(blocks):
+            rows = slice(row, row + len(r0))
+            row += len(r0)
+            for j in self.parameters.columns(k):
+                h = self.parameters.specs[j].fd_step
+                xj = x.copy()
+                xj[j] += h
+                J[rows, j] = (self.session_residuals(xj, k, False) - r0) / h
+        return J
+
+    def pick_maps(self) -> list[np.ndarray]:
+        """Per used step, d(its residual rows, mm)/d(its picked points' image-plane coordinates,
+        mm), the chord lengths held fixed: how picking errors enter the residuals (each
+        matched point interpolates the two picks around it)."""
+        eye = np.eye(len(self.plane_axes))
+        out = []
+        for obs in self.steps.values():
+            for o in obs:
+                W = resample_weights(project(o.measured, self.plane_axes), self.arc_lengths / self.arc_lengths[-1])[1:]
+                out.append(np.kron(np.vstack([W, self.tip_weight * W[-1:]]), eye))
+        return out
+
+    def systematic_residuals(self, x: np.ndarray, refine: int = 2) -> np.ndarray:
+        """The residuals (mm) that a noise-free measurement would leave at ``x``: each used
+        step's shape solved ``refine`` times finer (the model's own discretisation error),
+        picked at the measured points' arc fractions and matched like the data (the error of
+        sampling a centreline at K points), against this model's prediction at ``x``."""
+        parts = []
+        for k, s in enumerate(self.sessions):
+            fine_model = DeflectionModel(self.parameters.catheter(x, k), refine * self.segments, self.scheme)
+            fine = predict(fine_model, self.steps[s.name])
+            coarse = predict(self.model(x, k), self.steps[s.name], self.cache[s.name])
+            for o, f, c in zip(self.steps[s.name], fine, coarse, strict=True):
+                s_picks = chord_fractions(project(o.measured, self.plane_axes)) * fine_model.arc_lengths[-1]
+                arcs = fine_model.arc_lengths
+                picks = np.column_stack([np.interp(s_picks, arcs, f.positions[:, j]) for j in range(3)])
+                matched = match_measured(picks, self.arc_lengths, self.plane_axes)[1:]
+                diff = (matched - project(c.positions, self.plane_axes)[1:]) / RESIDUAL_UNIT
+                parts += [diff.reshape(-1), self.tip_weight * diff[-1]]
+        return np.concatenate(parts)
+
+    def step_rows(self) -> list[slice]:
+        """The residual rows of each used step, in order."""
+        out, row = [], 0
+        per_step = len(self.plane_axes) * (self.segments + 1)  # N end points and the tip once more
+        for s in self.sessions:
+            for _ in self.steps[s.name]:
+                out.append(slice(row, row + per_step))
+                row += per_step
+        return out
+
+    def observation_count(self) -> int:
+        """The independent measured coordinates behind the residuals: per used step, the
+        picked points after the clamp (at most N, the points matched), times the plane's axes."""
+        return sum(
+            len(self.plane_axes) * min(len(o.measured) - 1, self.segments) for obs in self.steps.values() for o in obs
+        )
