@@ -6,7 +6,7 @@ from "four experimental data points selected from each case together with the
 corresponding rest shapes", "by minimizing the errors between the actual deflection
 and the estimated deflection, including the tip deflection errors and the shape
 estimation errors" (Section V-B). :func:`fit` does that by default, and fits more when
-asked, with :func:`scipy.optimize.least_squares` (trust region, bounds):
+asked, by bounded Levenberg-Marquardt (:mod:`magcath_ros.model.levenberg_marquardt`):
 
 * **What is fitted** (``groups``, :mod:`magcath_ros.model.fit_parameters`): ``modulus``
   (one E for all sessions, 1-50 MPa), ``forces`` (the paper's virtual tip force per
@@ -39,7 +39,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import optimize
 
 from magcath_ros.model.catheter import Catheter
 from magcath_ros.model.evaluation import IMAGE_PLANE_AXES, StepErrors, step_errors
@@ -51,6 +50,7 @@ from magcath_ros.model.fit_parameters import (
 )
 from magcath_ros.model.fit_problem import RESIDUAL_UNIT, FitProblem, Observation, SessionData, predict, select_steps
 from magcath_ros.model.fit_uncertainty import Parameter, uncertainty
+from magcath_ros.model.levenberg_marquardt import least_squares
 from magcath_ros.model.solver import DeflectionModel, Solution
 
 __all__ = [
@@ -140,12 +140,9 @@ def fit(
     problem = FitProblem(parameters, sessions, used, segments, scheme, tip_weight, plane_axes, progress)
     rest_tips = [next(o for o in problem.steps[s.name] if o.is_rest).measured[-1] for s in sessions]
     x0 = parameters.initial(rest_tips, initial_modulus)
-    result = optimize.least_squares(
-        problem.residuals, x0, jac=problem.jacobian, bounds=parameters.bounds, x_scale="jac", tr_solver="lsmr",
-        xtol=1e-8, ftol=1e-8, gtol=1e-8, max_nfev=100,
-    )  # fmt: skip
-    # least_squares returns the residuals and the Jacobian at its solution.
-    x, r, J = result.x, result.fun, result.jac
+    lower, upper = parameters.bounds
+    result = least_squares(problem.residuals, problem.jacobian, x0, lower, upper)
+    x, r, J = result.x, result.r, result.J
     estimates, cov, warnings = uncertainty(problem, x, J, r)
     if problem.failures:
         warnings.append(f"{len(problem.failures)} solve(s) did not converge during the fit, e.g. {problem.failures[0]}")
