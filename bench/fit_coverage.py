@@ -15,9 +15,9 @@ modulus,sections,rest-curvature``), and the script counts how often each 95 % in
 contains the truth: the fit's interval, and for comparison the naive one
 (value +- 1.96 s (J^T J)^-1/2), picking noise alone, and the scatter between steps alone.
 
-    PYTHONPATH=. python bench/fit_coverage.py [--trials 50] [--segments 27] [--steps 4]
+    PYTHONPATH=. python bench/fit_coverage.py [--trials 50] [--segments 27] [--steps 4] [--seed N]
 
-Writes ``bench/results/fit_coverage.md``.
+Writes ``bench/results/fit_coverage.md`` (another ``--seed``: ``fit_coverage_<seed>.md``).
 """
 
 from __future__ import annotations
@@ -57,6 +57,8 @@ def main() -> None:
     parser.add_argument("--trials", type=int, default=50)
     parser.add_argument("--segments", type=int, default=27)
     parser.add_argument("--steps", type=int, default=4)
+    parser.add_argument("--seed", type=int, default=SEED, help=f"trials draw from default_rng([seed, trial, session]) "
+                        f"(default {SEED})")  # fmt: skip
     args = parser.parse_args()
     catheter = load_catheter(ROOT / "msg_config" / "prototype.yaml")
     start = time.perf_counter()
@@ -72,7 +74,7 @@ def main() -> None:
     rows: dict[str, list[tuple[float, ...]]] = {name: [] for name in truth}
     fit_times = []
     for trial in range(args.trials):
-        sessions = measured_sessions(truths, catheter.coil_names, catheter.tube.length, [SEED, trial])
+        sessions = measured_sessions(truths, catheter.coil_names, catheter.tube.length, [args.seed, trial])
         t0 = time.perf_counter()
         result = fit(catheter, sessions, steps=args.steps, segments=args.segments, groups=GROUPS)
         fit_times.append(time.perf_counter() - t0)
@@ -87,7 +89,8 @@ def main() -> None:
     lines = report(rows, truth, args, fit_times)
     print("\n".join(lines))
     RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "fit_coverage.md").write_text("\n".join(lines) + "\n")
+    name = "fit_coverage.md" if args.seed == SEED else f"fit_coverage_{args.seed}.md"
+    (RESULTS / name).write_text("\n".join(lines) + "\n")
 
 
 def coverage(values: np.ndarray, truth: float, kind: str) -> float:
@@ -102,7 +105,7 @@ def report(rows, truth, args, fit_times) -> list[str]:
     lines = [
         f"{args.trials} trials like the sample sessions (true shapes from the reference rod, fresh picking noise "
         f"per trial), each fitted with `--fit {','.join(GROUPS)}` at N = {args.segments} from the rest shape and "
-        f"{args.steps} steps per session; median fit {np.median(fit_times):.2f} s.",
+        f"{args.steps} steps per session; seed {args.seed}; median fit {np.median(fit_times):.2f} s.",
         "",
         "| parameter | truth | mean fitted | sd over trials | mean std (fit) | 95 % interval of the fit "
         "| naive s^2 (J^T J)^-1 | picking noise alone | scatter between steps alone |",

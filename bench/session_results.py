@@ -78,14 +78,14 @@ def main() -> None:
     first = time.perf_counter()
     fit(catheter, data, steps=args.steps, segments=args.segments)  # the kernels load on the first solves
     first = time.perf_counter() - first
-    costs: dict[tuple[str, bool], list[float]] = {}  # (groups, with sections) -> times
+    costs: dict[tuple[str, bool], list[tuple[float, float]]] = {}  # (groups, with sections) -> (wall, CPU) s
 
     def fit_variant(base, groups):
         times = []
         for _ in range(args.repeats):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             result = fit(base, data, steps=args.steps, segments=args.segments, groups=groups)
-            times.append(time.perf_counter() - t0)
+            times.append((time.perf_counter() - t0, time.process_time() - c0))
         costs[",".join(groups), any(s.length > 0.0 for s in base.coil_sets)] = times
         return result
 
@@ -101,14 +101,12 @@ def main() -> None:
         f"Cost of one fit (median of {args.repeats}, kernels loaded; the first fit in a process took {first:.2f} s):"
     )
     lines.append("")
-    lines += ["| fit | median (s) | evaluations |", "|---|---:|---:|"]
-    lines.append(
-        f"| `magcath fit` default (the prototype file's sections, E and forces) "
-        f"| {statistics.median(costs['modulus,forces', True]):.3f} | {default.evaluations} |"
-    )
-    for v in VARIANTS:
-        times = costs[",".join(v.groups), v.name != PAPERS_MODEL]
-        lines.append(f"| {v.name} | {statistics.median(times):.3f} | {scores[v.name].result.evaluations} |")
+    lines += ["| fit | median wall (s) | median CPU (s) | evaluations |", "|---|---:|---:|---:|"]
+    rows = [("`magcath fit` default (the prototype file's sections; E, forces)", ("modulus,forces", True), default)]
+    rows += [(v.name, (",".join(v.groups), v.name != PAPERS_MODEL), scores[v.name].result) for v in VARIANTS]
+    for label, key, result in rows:
+        wall, cpu = (statistics.median(t[i] for t in costs[key]) for i in (0, 1))
+        lines.append(f"| {label} | {wall:.3f} | {cpu:.3f} | {result.evaluations} |")
     print("\n".join(lines))
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "sessions.md").write_text("\n".join(lines) + "\n")

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.synthetic import FIELD_T, measured_sessions
+from bench.synthetic import FIELD_T, case_steps, measured_sessions
 from magcath_ros import cli
 from magcath_ros.model import DeflectionModel, load_catheter
 from magcath_ros.model.calibration import Observation, SessionData, fit
@@ -21,12 +21,7 @@ from magcath_ros.model.fit_report import read_report, report_document
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "msg_config" / "prototype.yaml"
 BAGS = ROOT / "bags"
-STEPS = {
-    "own_1": [{}, {"proximal_axial": 0.1}, {"proximal_axial": 0.2}, {"proximal_axial": 0.2, "distal_axial": -0.1},
-              {"proximal_axial": 0.2, "distal_axial": -0.2}],
-    "own_2": [{}, {"distal_axial": 0.1}, {"distal_axial": 0.2}, {"distal_axial": 0.2, "distal_side_x": 0.1},
-              {"distal_axial": 0.2, "distal_side_x": 0.2}],
-}  # fmt: skip
+STEPS = {"own_1": case_steps("case_1c"), "own_2": case_steps("case_2a")}  # the sample sessions' excitations
 TRUE_E = 12.3e6
 TRUE_FACTOR = 3.0
 TRUE_CURVATURE = {"own_1": 0.6, "own_2": -0.4}  # 1/m, about body y
@@ -144,18 +139,18 @@ def test_interval_covers_the_bias_of_sampling_clean_shapes(catheter) -> None:
 
 
 def test_95_percent_intervals_cover_the_truth_in_noisy_trials(catheter) -> None:
-    # 20 trials with picking noise like the sample sessions' (10 picks per step, N = 20): the
-    # fit's interval of E must cover the truth in at least 16; the naive one covers 13 of them.
+    # 20 trials with picking noise like the sample sessions' (8 picks per step, N = 20): the
+    # fit's interval of E must cover the truth in at least 16 (it covers 19); the naive one covers 8.
     fitted = truth(catheter, 0.0, modulus=catheter.tube.youngs_modulus)  # the section stiffness known
     shapes = centrelines(catheter, 40)
     covered = naive = 0
     for trial in range(20):
-        sessions = measured_sessions(shapes, catheter.coil_names, catheter.tube.length, [77, trial], picks=10)
+        sessions = measured_sessions(shapes, catheter.coil_names, catheter.tube.length, [77, trial], picks=8)
         e = fit(fitted, sessions, steps=2, segments=20, groups=("modulus", "rest-curvature")).youngs_modulus
         covered += e.low <= TRUE_E <= e.high
         naive += abs(e.value - TRUE_E) <= 1.96 * e.std_plain
     assert covered >= 16, covered
-    assert naive < 16, naive  # the test can fail: with the naive intervals it would
+    assert naive < 12, naive  # the test can fail: with the naive intervals it would
 
 
 def test_fit_validation_errors(catheter, capsys: pytest.CaptureFixture[str]) -> None:

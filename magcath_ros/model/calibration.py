@@ -14,17 +14,18 @@ asked, by bounded Levenberg-Marquardt (:mod:`magcath_ros.model.levenberg_marquar
   by default, ``sections="per-set"`` for one each) and ``rest-curvature`` (per session,
   uniform or ``rest_pieces`` pieces). The default is the paper's ``modulus, forces``.
   One shared factor is the default because the sample sessions cannot tell two apart:
-  fitted separately they come out 3.6 and 3.0 with interval half-widths near 1, shared
-  3.3 +- 0.8 (95 %), and the information criterion prefers the shared one.
+  fitted separately they come out 3.6 (95 %: 2.4-5.2) and 3.0 (1.9-4.6), shared 3.3
+  (2.1-5.2), and the information criterion prefers the shared one.
 * **Steps, residuals, Jacobian** (:mod:`magcath_ros.model.fit_problem`): the rest step and
   ``steps`` others per session, the rest held out; image-plane differences at the
   segment end points (Section IV-D) with the tip counted ``1 + tip_weight`` times;
   forward differences of warm-started solves.
 * **Intervals** (:mod:`magcath_ros.model.fit_uncertainty`): the picking noise carried
-  through the matching of picks to segment end points, plus the bias that the model's
-  discretisation and the sampling of each centreline at K picks cause. The naive
-  s^2 (J^T J)^-1 is kept as ``std_plain`` for comparison only: in the 50 trials of
-  ``bench/fit_coverage.py`` its 95 % interval of E covered the truth 84 % of the time.
+  through the matching of picks to segment end points, the bias that the model's
+  discretisation and the sampling of each centreline at K picks cause, and the scatter
+  between steps where it exceeds what picking noise explains (a model discrepancy). The
+  naive s^2 (J^T J)^-1 is kept as ``std_plain`` for comparison only: in the 50 trials of
+  ``bench/fit_coverage.py`` its 95 % interval of E covers the truth far less often.
 * **Model comparison** (:mod:`magcath_ros.model.fit_comparison`): the paper's point sets
   with forces against sections with forces or rest curvature, on the same steps, by
   residual, held-out errors and BIC.

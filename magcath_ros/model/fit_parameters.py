@@ -165,7 +165,7 @@ class Parameterisation:
                 else [f"stiffness_factor_{self.base.coil_sets[i].name}" for i in self.sectioned]
             )
             for name in names:
-                add(ParameterSpec(name, "sections", "1", 1.0, None, 0.25, True, True, bounds=STIFFNESS_FACTOR_BOUNDS))
+                add(ParameterSpec(name, "sections", "", 1.0, None, 0.25, True, True, bounds=STIFFNESS_FACTOR_BOUNDS))
         for k, session in enumerate(self.session_names):
             for a in self.force_axes:
                 # 0.25 mN moves the free tip of the prototype by about 4 mm.

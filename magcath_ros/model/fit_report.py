@@ -31,7 +31,7 @@ import yaml
 
 from magcath_ros.model.catheter import Catheter, CurvaturePiece
 
-_SI_UNITS = {"MPa": "Pa", "mN": "N"}  # the printed unit -> the SI unit the report uses
+_SI_UNITS = {"MPa": "Pa", "mN": "N", "": "1"}  # the printed unit -> the SI unit the report uses
 
 
 def parameter_entry(p: Any) -> dict[str, Any]:

@@ -7,9 +7,13 @@ normal equations (J^T J + lambda D) d = -J^T r with Marquardt's scaling D = diag
 the cost, and lambda then shrinks by the gain ratio's verdict, else it grows and the step
 is tried again. Bounds are kept by clipping each step into them (projected steps): they
 are safety limits of the physical parameters, and a parameter that ends on one is
-flagged by the fit. It stops when the next step would lower the cost by less than
-``tolerance`` times the cost (or move no parameter by more than ``tolerance`` of itself),
-or after ``max_evaluations`` residual evaluations.
+flagged by the fit. It stops when the next step is shorter than ``precision`` standard
+deviations of the parameters: its predicted cost reduction, d^T J^T J d / 2, below
+``precision^2`` s^2 / 2 with s^2 = |r|^2 / (m - n) the residual variance (or when it moves
+no parameter by more than ``tolerance`` of itself), or after ``max_evaluations``
+residual evaluations. A large residual (a model that misses the data) makes the
+Gauss-Newton steps converge only linearly; the precision rule stops them once the
+parameters are settled to a small fraction of their uncertainty.
 
 It replaces :func:`scipy.optimize.least_squares` here, whose import alone took 0.5 s of
 each ``magcath fit`` run and whose trust-region step takes an SVD of the m x n Jacobian
@@ -45,7 +49,8 @@ def least_squares(
     lower: np.ndarray,
     upper: np.ndarray,
     *,
-    tolerance: float = 1e-8,
+    precision: float = 0.01,
+    tolerance: float = 1e-10,
     max_evaluations: int = 100,
 ) -> LeastSquaresResult:
     """Minimise |residuals(x)|^2 / 2 over lower <= x <= upper from ``x0`` (module docstring)."""
@@ -62,9 +67,10 @@ def least_squares(
         x_new = np.clip(x + step, lower, upper)
         step = x_new - x
         predicted = -(g @ step + 0.5 * step @ A @ step)
-        if predicted <= tolerance * cost or np.all(np.abs(step) <= tolerance * (np.abs(x) + tolerance)):
-            # Nothing to gain above the solves' own noise (relative 1e-9 or so).
-            return LeastSquaresResult(x, r, J, cost, evaluations, True, "converged: no step lowers the cost further")
+        if predicted <= precision**2 * cost / max(len(r) - len(x), 1) or np.all(
+            np.abs(step) <= tolerance * (np.abs(x) + tolerance)
+        ):
+            return LeastSquaresResult(x, r, J, cost, evaluations, True, "converged: the next step is below precision")
         r_new = residuals(x_new)
         evaluations += 1
         cost_new = 0.5 * float(r_new @ r_new)
