@@ -23,7 +23,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "bag": ("magcath_ros.bag.cli", "inspect and recover MCAP sessions"),
     "demo": ("magcath_ros.demo", "replay the bundled session through the model node"),
     "evaluate": ("magcath_ros.commands.evaluate", "compare the model with a session's measured shapes"),
-    "fit": ("magcath_ros.commands.fit", "fit Young's modulus and rest-shape forces to sessions"),
+    "fit": ("magcath_ros.commands.fit", "fit the modulus, rest forces or curvature, section stiffness to sessions"),
 }
 
 

@@ -185,11 +185,12 @@ def uncertainty(
         value = spec.value(x[j])
         std, robust = si_std(c.interval, j), si_std(c.robust, j)
         ok = bool(finite[j])
-        shown = f"{value * spec.display:.4g} +- {std * spec.display:.2g} {spec.unit}"
+        unit = f" {spec.unit}" if spec.unit else ""
+        shown = f"{value * spec.display:.4g} +- {std * spec.display:.2g}{unit}"
         limit = spec.std_limit * (abs(value) if spec.relative else 1.0)
         if ok and std > limit:
             ok = False
-            bound = f"{spec.std_limit:.0%}" if spec.relative else f"{spec.std_limit * spec.display:g} {spec.unit}"
+            bound = f"{spec.std_limit:.0%}" if spec.relative else f"{spec.std_limit * spec.display:g}{unit}"
             warnings.append(
                 f"the data hardly determine {spec.name}: {shown} (more than {bound}): the shapes barely "
                 "depend on it, or it trades off against another parameter; use more or larger steps"
@@ -198,7 +199,7 @@ def uncertainty(
         if np.isfinite(lo) and min(value / lo, hi / value) <= 1.0 + 1e-6:
             ok = False
             warnings.append(
-                f"{spec.name} sits on its bound {value * spec.display:.4g} {spec.unit} (allowed "
+                f"{spec.name} sits on its bound {value * spec.display:.4g}{unit} (allowed "
                 f"{lo * spec.display:g}-{hi * spec.display:g}): the data ask for a value outside it; "
                 "its interval is not meaningful"
             )
@@ -206,7 +207,7 @@ def uncertainty(
         if c.discrepant[j]:
             warnings.append(
                 f"the steps disagree about {spec.name} more than picking noise explains (+- "
-                f"{robust * spec.display:.2g} {spec.unit} from the scatter between steps, +- "
+                f"{robust * spec.display:.2g}{unit} from the scatter between steps, +- "
                 f"{noise * spec.display:.2g} from picking noise; noise alone exceeds a ratio of "
                 f"{c.threshold[j]:.2f} once in 100): the model misses an effect the data show, or the parameter "
                 "acts nonlinearly; its interval uses the scatter between steps"
