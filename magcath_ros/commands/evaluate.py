@@ -15,7 +15,8 @@ maxima the paper reports, Section V-C, and the means) and over all sessions.
 one file each, ``OUT_<session>.mcap``. A PNG per session overlays the measured and the
 predicted shapes step by step (in ``--plot-dir``, default the output's directory or
 ``out/evaluate``). ``--fit-report`` takes what a ``magcath fit`` report fitted (the Young's
-modulus, the coil sections' stiffness, each session's rest force or rest curvature). Progress goes to stderr.
+modulus, the coil sections' stiffness, each session's rest force or rest curvature).
+Progress goes to stderr.
 """
 
 from __future__ import annotations

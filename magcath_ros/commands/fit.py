@@ -11,11 +11,12 @@ force per session), ``sections`` (the coil sections' stiffness factor, one share
 ``rest-curvature`` (per session, uniform or ``--rest-pieces`` pieces). The default,
 ``modulus,forces``, is the paper's. The fit uses each session's rest step and ``--steps``
 others and minimises the tip and shape errors of Section IV-D. It prints the values with
-standard deviations and 95 % intervals (picking noise and discretisation), a message for
-each parameter the data do not determine, and the errors on the steps used and on the
-held-out steps. ``--compare`` also fits the paper's model (point coil sets, forces) and the
-sections with forces and with rest curvature on the same steps, and prints their
-residuals, held-out errors and BIC.
+standard deviations and 95 % intervals (picking noise, discretisation and, where the steps
+disagree more than picking noise explains, their scatter), a message for each parameter
+the data do not determine, and the errors on the steps used and on the held-out steps.
+``--compare`` also fits the paper's model (point coil sets, forces) and the sections with
+forces and with rest curvature on the same steps, and prints their residuals, held-out
+errors and BIC.
 
 Writes the fitted catheter YAML (``-o``: the ``--config`` catheter with the fitted modulus
 and section stiffness) and a report (``--report``, default ``<output stem>.sessions.yaml``)
