@@ -198,10 +198,10 @@ def test_evaluate_and_fit_commands(tmp_path: Path, capsys: pytest.CaptureFixture
     fitted = tmp_path / "fitted.yaml"
     args = ["--segments", "10", "--quiet"]
     sessions = [str(BAGS / "case_1a.mcap"), str(BAGS / "case_2b.mcap")]
-    # With the prototype's coil sections the model describes these shapes: a sound fit, exit 0.
-    assert cli.main(["fit", *sessions, "--steps", "2", "-o", str(fitted), *args]) == 0
+    # Two steps per session disagree about the modulus more than picking noise explains: said, exit 3.
+    assert cli.main(["fit", *sessions, "--steps", "2", "-o", str(fitted), *args]) == 3
     out = capsys.readouterr().out
-    assert "youngs_modulus" in out and "held-out steps" in out and "warning" not in out
+    assert "youngs_modulus" in out and "held-out steps" in out and "warning: the steps disagree" in out
     assert load_catheter(fitted).tube.youngs_modulus > 1e6
     report = tmp_path / "fitted.sessions.yaml"
     assert cli.main(["evaluate", *sessions, "--fit-report", str(report), "-o", str(tmp_path / "ev.mcap"), *args]) == 0

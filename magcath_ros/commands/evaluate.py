@@ -17,11 +17,12 @@ beside OUT. A PNG per session, ``<session>.png``, overlays the measured and the
 predicted shapes step by step: in ``--plot-dir DIR`` if given, else in the directory of
 ``-o``, else in ``out/evaluate/`` (or the first free ``out/evaluate_<n>/``, so an
 earlier run's pictures stay). Files at a location you gave (``-o``, ``--plot-dir``) are
-refused if they exist, unless ``--overwrite``. ``--fit-report`` takes the Young's
-modulus and each session's rest force from a ``magcath fit`` report (the
-``.sessions.yaml`` file). Progress and the files written go to stderr. Exit codes: 0
-every step converged to a stable equilibrium; 3 a step's equilibrium is unstable; 4 a
-step did not converge; 1 an error (one line on stderr); 2 a usage error.
+refused if they exist, unless ``--overwrite``. ``--fit-report`` takes what a
+``magcath fit`` report (the ``.sessions.yaml`` file) fitted: the Young's modulus, the
+coil sections' stiffness, each session's rest force or rest curvature. Progress and
+the files written go to stderr. Exit codes: 0 every step converged to a stable
+equilibrium; 3 a step's equilibrium is unstable; 4 a step did not converge; 1 an error
+(one line on stderr); 2 a usage error.
 """
 
 from __future__ import annotations
@@ -33,14 +34,14 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from magcath_ros.cli import EXIT_ERROR, EXIT_FAILED, EXIT_OK, EXIT_UNSOUND
 from magcath_ros.commands.outputs import claim, fresh, numbered
 from magcath_ros.commands.solve import add_model_arguments, read_catheter
 from magcath_ros.model import Catheter, DeflectionModel, Solution
-from magcath_ros.model.calibration import predict, with_parameters
+from magcath_ros.model.calibration import predict
 from magcath_ros.model.evaluation import ErrorSummary, StepErrors, deflection, step_errors
+from magcath_ros.model.fit_report import FitReport, read_report
 from magcath_ros.sessions import PATH_TOPIC, TIP_TOPIC, Session, read_sessions, session_data
 
 _SHORT = {"proximal": "p", "distal": "d", "axial": "ax", "side_x": "sx", "side_y": "sy"}
@@ -50,7 +51,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("sessions", nargs="+", type=Path, help="session MCAP files with measured shapes")
     add_model_arguments(parser)
     parser.add_argument(
-        "--fit-report", type=Path, default=None, help="YAML report of `magcath fit`: its modulus and rest forces"
+        "--fit-report",
+        type=Path,
+        default=None,
+        help="YAML report of `magcath fit`: its modulus, section stiffness and each session's rest force or curvature",
     )
     parser.add_argument(
         "-o", "--output", type=Path, default=None,
@@ -158,41 +162,9 @@ def summary_table(groups: Sequence[tuple[str, Sequence[StepErrors]]]) -> str:
 # -- running ----------------------------------------------------------------------
 
 
-def read_fit_report(path: Path) -> tuple[float, dict[str, tuple[float, float, float]]]:
-    """(Young's modulus in Pa, session -> tip force in N) of a ``magcath fit`` report."""
-    try:
-        with open(path) as stream:
-            data = yaml.safe_load(stream)
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read the fit report: {exc}") from exc
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path}: not a `magcath fit` report: not YAML text ({type(exc).__name__})") from None
-    if isinstance(data, dict) and "catheter" in data and "sessions" not in data:
-        report = path.with_name(f"{path.stem}.sessions.yaml")
-        hint = f"; its report is {report}" if report.is_file() else " (the report is <stem>.sessions.yaml)"
-        raise ValueError(f"{path}: a catheter YAML (the -o output of `magcath fit`), not a fit report{hint}")
-    try:
-        modulus = float(data["youngs_modulus"]["value"])
-        forces = {name: tuple(float(v) for v in s["tip_force"]) for name, s in data["sessions"].items()}
-    except (KeyError, TypeError, ValueError) as exc:
-        what = f"no {exc.args[0]!r} entry" if isinstance(exc, KeyError) else f"a malformed entry ({exc})"
-        raise ValueError(
-            f"{path}: not a `magcath fit` report: {what} (a report has youngs_modulus.value and sessions.<name>."
-            "tip_force)"
-        ) from None
-    return modulus, forces  # type: ignore[return-value]
-
-
-def session_catheter(
-    base: Catheter, session: str, report: tuple[float, dict[str, tuple[float, float, float]]] | None
-) -> Catheter:
-    """The catheter for one session: ``base``, or the fitted modulus and the session's rest force."""
-    if report is None:
-        return base
-    modulus, forces = report
-    if session not in forces:
-        raise ValueError(f"the fit report has no rest force for session {session!r} (it has {sorted(forces)})")
-    return with_parameters(base, modulus, forces[session])
+def session_catheter(base: Catheter, session: str, report: FitReport | None) -> Catheter:
+    """The catheter for one session: ``base``, or with the report's values for that session."""
+    return base if report is None else report.catheter(base, session)
 
 
 def evaluate_session(
@@ -216,7 +188,7 @@ def run(args: argparse.Namespace, ros_args: list[str]) -> int:
 
     try:
         base = read_catheter(args.config)
-        report = read_fit_report(args.fit_report) if args.fit_report else None
+        report = read_report(args.fit_report) if args.fit_report else None
         sessions = read_sessions(args.sessions, base.coil_names)
         for s in sessions:
             if not s.steps:
@@ -252,7 +224,7 @@ def run(args: argparse.Namespace, ros_args: list[str]) -> int:
             print(f"magcath evaluate: error: {exc}", file=sys.stderr)
             return EXIT_ERROR
     print(f"{args.segments} segments, scheme {args.scheme}, catheter {args.config}"
-          + (f", modulus and rest forces from {args.fit_report}" if report else ""))  # fmt: skip
+          + (f", fitted values from {args.fit_report}" if report else ""))  # fmt: skip
     print(step_table(sessions, errors))
     print()
     print(summary_table([(s.name, list(errors[s.name].values())) for s in sessions]))
