@@ -45,6 +45,7 @@ setup(
             "inverse_node = magcath_ros.nodes.inverse_node:main",
             "recorder = magcath_ros.nodes.recorder:main",
             "replay = magcath_ros.nodes.replay:main",
+            "scanner_sim = magcath_ros.nodes.scanner_sim:main",
         ],
     },
 )

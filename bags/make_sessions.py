@@ -29,7 +29,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from pathlib import Path
 
@@ -41,6 +40,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from bench.reference.kirchhoff import rod_with_sections_from_yaml, solve_reference  # noqa: E402
+from magcath_ros.control.tracking import Picking  # noqa: E402
 from magcath_ros.sessions import StepRecord, write_session  # noqa: E402
 
 CONFIG = ROOT / "msg_config" / "prototype.yaml"
@@ -51,11 +51,11 @@ YOUNGS_MODULUS = 10.15e6  # Pa, the tube's modulus in the truth model (the paper
 SECTION_LENGTHS = {"proximal": 18.55e-3, "distal": 19.05e-3}  # m, Section IV-A
 # ASSUMPTION: copper windings and epoxy make a coil set's section 3 times as stiff as the bare tube.
 SECTION_STIFFNESS = 3.0
-PIXEL = 2.19e-3  # m, in-plane resolution (Section IV-C)
-PICKS = 19  # points picked per image, clamp to tip (every 8.8 mm of arc, about 4 pixels)
-# Gaussian noise per axis; with the pixel rounding (PIXEL^2 / 12 per axis) the picking error is
-# one pixel RMS in the plane: 2 (NOISE^2 + PIXEL^2 / 12) = PIXEL^2.
-NOISE = PIXEL * math.sqrt(0.5 - 1.0 / 12.0)
+# The picking of Section IV-D (magcath_ros.control.tracking, which the scanner simulator shares):
+# 19 points on 2.19 mm pixels, with Gaussian noise per axis such that, with the pixel rounding
+# (PIXEL^2 / 12 per axis), the picking error is one pixel RMS in the plane.
+PICKING = Picking()
+PIXEL, PICKS, NOISE = PICKING.pixel, PICKING.picks, PICKING.noise
 RAMP_A = (0.05, 0.10, 0.15, 0.20)  # gradually increased currents up to the 200 mA limit
 
 # Case -> (first coil, its sign, second coil, its sign, rest curvature about body y in 1/m).
@@ -107,11 +107,7 @@ def truth_shape(name: str, currents: dict[str, float], initial=None):
 
 def pick(sol, rng: np.random.Generator, phase: np.ndarray) -> np.ndarray:
     """Picked points (PICKS, 3) of a true centreline: in-plane, noisy, on pixel centres, y = 0."""
-    length = sol.spec.length
-    true = sol.positions(np.linspace(0.0, length, PICKS))[:, [0, 2]]
-    noisy = true + rng.normal(0.0, NOISE, size=true.shape)
-    on_grid = (np.floor((noisy - phase) / PIXEL) + 0.5) * PIXEL + phase
-    return np.column_stack([on_grid[:, 0], np.zeros(PICKS), on_grid[:, 1]])
+    return PICKING.pick(sol.positions(np.linspace(0.0, sol.spec.length, PICKS)), rng, phase)
 
 
 def main() -> None:
@@ -133,7 +129,7 @@ def main() -> None:
     }
     for i, name in enumerate(CASES):
         rng = np.random.default_rng([SEED, i])
-        phase = rng.uniform(0.0, PIXEL, size=2)
+        phase = PICKING.grid_phase(rng)
         records, last = [], None
         for currents in case_steps(name):
             last = truth_shape(name, currents, initial=last)

@@ -24,6 +24,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("magcath_ros.demo", "replay the bundled session through the model node"),
     "evaluate": ("magcath_ros.commands.evaluate", "compare the model with a session's measured shapes"),
     "fit": ("magcath_ros.commands.fit", "fit Young's modulus and rest-shape forces to sessions"),
+    "scanner-sim": ("magcath_ros.nodes.scanner_sim", "run the scanner simulator (the catheter as built, tracked)"),
+    "bringup": ("magcath_ros.bringup", "start the model, inverse (and simulator, recorder) nodes as processes"),
+    "target": ("magcath_ros.nodes.target", "publish one tip target to the inverse node"),
+    "targets": ("magcath_ros.nodes.targets", "play a list of tip targets with dwell times"),
 }
 
 

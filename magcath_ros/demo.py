@@ -52,6 +52,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out-dir", type=Path, default=Path("out"), help="where demo.mcap and demo.png go")
     parser.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1.0)")
     parser.add_argument("--timeout", type=float, default=60.0, help="give up after this many seconds")
+    parser.add_argument("--closed-loop", action="store_true",
+                        help="instead: the stack with the scanner simulator, open then closed loop "
+                             "(out/closed_loop.mcap, out/closed_loop.png)")  # fmt: skip
 
 
 # --------------------------------------------------------------------------- running the nodes
@@ -342,6 +345,10 @@ def plot(recording: Recording, path: Path, title: str) -> None:
 
 def run(args: argparse.Namespace, ros_args: list[str]) -> int:
     """Run the demo; 0 when the outputs were written and verified."""
+    if args.closed_loop:
+        from magcath_ros import closed_loop_demo
+
+        return closed_loop_demo.run(args, ros_args)
     session = args.session or default_session()
     if not session.is_file():
         print(f"magcath demo: error: {session}: no such session file", file=sys.stderr)

@@ -55,6 +55,8 @@ DEFAULT_TOPICS: tuple[str, ...] = (
     "catheter/target_tip_reached",  # geometry_msgs/msg/PoseStamped
     "coil_currents_cmd",  # sensor_msgs/msg/JointState
     "catheter/measured_path",  # nav_msgs/msg/Path
+    "catheter/measured_tip",  # geometry_msgs/msg/PoseStamped
+    "catheter/true_tip",  # geometry_msgs/msg/PoseStamped (the scanner simulator's ground truth)
 )
 
 #: Graph topics never recorded with ``all_topics``.

@@ -1,0 +1,353 @@
+"""Closed-loop tip control against the as-built catheter, offline (simulated time, no ROS).
+
+The controller (:class:`magcath_ros.control.FeedbackController`) runs on the nominal
+model (``msg_config/prototype.yaml``, N = 27) and steers the simulated as-built catheter
+(:class:`magcath_ros.control.ScannerSim`, N = 100) through a sequence of targets, each
+held for ``--frames`` images; the same run with the controller's feedback off is the
+open loop (the model's currents for the target, the same rate limit). Errors are the
+*true* tip errors in each image (which only a simulation knows), against frames since
+the target was set (frame 1 is the first image after it).
+
+* **Workspace sweep** (default as-built catheter, 5 Hz, 0.5 mm noise): ``--targets``
+  reachable targets across the workspace, the as-built catheter's own tips for currents
+  of a scrambled Halton sample at 70 % of the limits (cold solves: the ramp-from-zero
+  branch). Frames to settle within 1 mm and within 2 sigma of the noise (settled: every
+  later image of the dwell within), the steady-state error (mean of the last 5 images),
+  commands with a current at its limit, and the controller's final status.
+* **Robustness sweep** (``--robustness``): one departure at a time over E -30..+30 %,
+  rest force 0-1 mN, the proximal set 0-5 mm off, noise 0.2-1 mm, 1-10 Hz, then the
+  corners, then beyond the ranges until the loop stops converging; per setting the
+  first ``--robust-targets`` targets. The controller keeps its defaults (it assumes
+  0.5 mm of noise whatever the scanner's), except ``stale_after``, which a user sets
+  above the latency: 2.5 frame periods.
+
+Writes ``closed_loop.md`` (the tables), ``closed_loop.json`` (every error) and
+``closed_loop.png`` (error against frames) to ``--out-dir``; prints the tables.
+
+    PYTHONPATH=. python bench/closed_loop.py [--targets 20] [--frames 30] [--robustness]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import qmc
+
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from magcath_ros.control import (  # noqa: E402
+    FeedbackConfig,
+    FeedbackController,
+    ScannerConfig,
+    ScannerSim,
+    TargetStep,
+)
+from magcath_ros.control.feedback import SETTLED  # noqa: E402
+from magcath_ros.control.loop import TargetRun, run_loop, settle_frame  # noqa: E402
+from magcath_ros.model import Catheter, DeflectionModel, InverseSolver, load_catheter  # noqa: E402
+from magcath_ros.model.catheter import catheter_to_dict  # noqa: E402
+
+NOMINAL = ROOT / "msg_config" / "prototype.yaml"
+AS_BUILT = ROOT / "msg_config" / "prototype_as_built.yaml"
+FIELD = (-3.0, 0.0, 0.0)
+MODEL_SEGMENTS, SIM_SEGMENTS = 27, 100
+TARGET_SCALE = 0.7  # targets: tips of currents within 70 % of the limits
+SETTLE_WITHIN = 10  # frames: the target is to settle within 1 mm in at most this many
+
+
+@dataclass(frozen=True)
+class Setting:
+    """How the simulated catheter and scanner depart from the nominal model (SI units)."""
+
+    name: str
+    youngs_factor: float = 1.2
+    rest_force: float = 3e-4  # N, along +x
+    proximal_shift: float = 3e-3  # m, distal
+    noise: float = 5e-4  # m per axis
+    frame_rate: float = 5.0  # Hz
+
+    def catheter(self, nominal: Catheter) -> Catheter:
+        tube = dataclasses.replace(nominal.tube, youngs_modulus=nominal.tube.youngs_modulus * self.youngs_factor)
+        sets = tuple(
+            dataclasses.replace(s, position=s.position + self.proximal_shift) if s.name == "proximal" else s
+            for s in nominal.coil_sets
+        )
+        return dataclasses.replace(nominal, tube=tube, coil_sets=sets, tip_force=(self.rest_force, 0.0, 0.0))
+
+
+DEFAULT = Setting("default as-built")
+
+
+def robustness_settings() -> list[Setting]:
+    one_at_a_time = (
+        [Setting(f"E x {f:g}", youngs_factor=f) for f in (0.7, 0.85, 1.0, 1.15, 1.3)]
+        + [Setting(f"rest force {1e3 * f:g} mN", rest_force=f) for f in (0.0, 2.5e-4, 5e-4, 7.5e-4, 1e-3)]
+        + [Setting(f"proximal +{1e3 * d:g} mm", proximal_shift=d) for d in (0.0, 1.25e-3, 2.5e-3, 3.75e-3, 5e-3)]
+        + [Setting(f"noise {1e3 * n:g} mm", noise=n) for n in (2e-4, 1e-3)]
+        + [Setting(f"{r:g} Hz", frame_rate=r) for r in (1.0, 2.0, 10.0)]
+    )
+    corners = [
+        Setting("corner: E x 0.7, 1 mN, +5 mm, 1 mm, 1 Hz", 0.7, 1e-3, 5e-3, 1e-3, 1.0),
+        Setting("corner: E x 1.3, 1 mN, +5 mm, 1 mm, 1 Hz", 1.3, 1e-3, 5e-3, 1e-3, 1.0),
+        Setting("corner: E x 0.7, 1 mN, +5 mm, 0.5 mm, 5 Hz", 0.7, 1e-3, 5e-3),
+    ]
+    beyond = (
+        [Setting(f"beyond: E x {f:g}", youngs_factor=f) for f in (0.5, 2.0)]
+        + [Setting(f"beyond: rest force {1e3 * f:g} mN", rest_force=f) for f in (2e-3, 4e-3)]
+        + [Setting(f"beyond: proximal +{1e3 * d:g} mm", proximal_shift=d) for d in (1e-2, 2e-2)]
+        + [Setting(f"beyond: noise {1e3 * n:g} mm", noise=n) for n in (2e-3, 4e-3)]
+    )
+    return one_at_a_time + corners + beyond
+
+
+def workspace_targets(as_built: DeflectionModel, count: int, frames: int, frame_rate: float) -> list[TargetStep]:
+    """``count`` tips of the as-built catheter for Halton currents at 70 % of the limits that
+    the nominal model reaches too (a cold inverse within its tolerance): targets the model
+    cannot reach are the out-of-reach case, not a test of the loop."""
+    nominal = InverseSolver(DeflectionModel(load_catheter(NOMINAL), MODEL_SEGMENTS))
+    sample = qmc.Halton(d=len(as_built.coil_names), scramble=True, seed=11).random(4 * count)
+    targets = []
+    for currents in (2.0 * sample - 1.0) * TARGET_SCALE * as_built.max_currents:
+        solution = as_built.solve(currents, FIELD)
+        if not (solution.converged and solution.stable):
+            raise RuntimeError(f"the as-built catheter does not solve at {currents.tolist()} A: {solution.message}")
+        nominal.reset()
+        if nominal.solve(solution.tip_position, FIELD).status == "reached":
+            targets.append(TargetStep(solution.tip_position.copy(), frames / frame_rate))
+        if len(targets) == count:
+            return targets
+    raise RuntimeError(f"only {len(targets)} of {4 * count} sampled targets are reachable by the nominal model")
+
+
+def run_setting(
+    setting: Setting, targets: Sequence[TargetStep], feedback: bool, seed: int, overrides: dict[str, float]
+) -> list[TargetRun]:
+    catheter = setting.catheter(load_catheter(NOMINAL))
+    sim = ScannerSim(
+        DeflectionModel(catheter, SIM_SEGMENTS),
+        ScannerConfig(field=FIELD, frame_rate=setting.frame_rate, tracking_noise=setting.noise, seed=seed),
+    )
+    config = FeedbackConfig(feedback=feedback, stale_after=2.5 / setting.frame_rate, **overrides)
+    controller = FeedbackController(InverseSolver(DeflectionModel(load_catheter(NOMINAL), MODEL_SEGMENTS)), config)
+    steps = [dataclasses.replace(t, dwell=t.dwell * DEFAULT.frame_rate / setting.frame_rate) for t in targets]
+    return run_loop(sim, controller, steps)
+
+
+@dataclass
+class Summary:
+    """The figures of one run of a target sequence."""
+
+    settle_1mm: list[int | None]  # frames (1 = the first image after the target), None: not within the dwell
+    settle_2sigma: list[int | None]
+    steady: np.ndarray  # m
+    limit_hits: int
+    commands: int
+    max_rate: float  # A/s
+    statuses: Counter
+    silent: int  # final status "settled" while the true error is above 2 mm
+    errors: list[list[float]]  # m, per target, per frame
+
+    @property
+    def met(self) -> float:
+        """Fraction of targets settled within 1 mm in at most SETTLE_WITHIN frames."""
+        return float(np.mean([s is not None and s <= SETTLE_WITHIN for s in self.settle_1mm]))
+
+
+def summarise(runs: Sequence[TargetRun], noise: float) -> Summary:
+    def settle(errors: np.ndarray, threshold: float) -> int | None:
+        k = settle_frame(errors, threshold)
+        return None if k is None else k + 1
+
+    steady = np.array([r.steady_error() for r in runs])
+    return Summary(
+        settle_1mm=[settle(r.true_errors, 1e-3) for r in runs],
+        settle_2sigma=[settle(r.true_errors, 2.0 * noise) for r in runs],
+        steady=steady,
+        limit_hits=sum(r.limit_hits for r in runs),
+        commands=sum(r.commands for r in runs),
+        max_rate=max(r.max_rate for r in runs),
+        statuses=Counter(r.final.status for r in runs if r.final is not None),
+        silent=sum(
+            int(r.final is not None and r.final.status == SETTLED and e > 2e-3)
+            for r, e in zip(runs, steady, strict=True)
+        ),
+        errors=[r.true_errors.tolist() for r in runs],
+    )
+
+
+def _frames(values: Sequence[int | None]) -> str:
+    settled = [v for v in values if v is not None]
+    never = len(values) - len(settled)
+    if not settled:
+        return f"never ({never})"
+    text = f"{np.median(settled):.0f} / {max(settled)}"
+    return text + (f", {never} never" if never else "")
+
+
+def _statuses(counts: Counter) -> str:
+    return ", ".join(f"{name} {n}" for name, n in counts.most_common())
+
+
+def workspace_table(open_loop: Summary, closed_loop: Summary, noise: float) -> str:
+    lines = [
+        "| loop | settled within 1 mm in <= 10 frames | frames to 1 mm (median / max) "
+        f"| frames to 2 sigma = {2e3 * noise:g} mm (median / max) | steady-state error median / max (mm) "
+        "| commands at a current limit | fastest current change (A/s) | final status |",
+        "|---|---:|---|---|---|---:|---:|---|",
+    ]
+    for name, s in (("open loop", open_loop), ("closed loop", closed_loop)):
+        lines.append(
+            f"| {name} | {100 * s.met:.0f} % | {_frames(s.settle_1mm)} | {_frames(s.settle_2sigma)} "
+            f"| {1e3 * np.median(s.steady):.2f} / {1e3 * s.steady.max():.2f} | {s.limit_hits} of {s.commands} "
+            f"| {s.max_rate:.3f} | {_statuses(s.statuses)} |"
+        )
+    return "\n".join(lines)
+
+
+def per_target_table(targets: Sequence[TargetStep], open_loop: Summary, closed_loop: Summary) -> str:
+    lines = [
+        "| target | position (mm) | open-loop steady error (mm) | closed loop: frames to 1 mm "
+        "| closed-loop steady error (mm) | error in frames 1..10 (mm) |",
+        "|---:|---|---:|---:|---:|---|",
+    ]
+    for k, target in enumerate(targets):
+        errors = " ".join(f"{1e3 * e:.1f}" for e in closed_loop.errors[k][:10])
+        frames = closed_loop.settle_1mm[k]
+        lines.append(
+            f"| {k + 1} | {np.round(1e3 * target.position, 1).tolist()} | {1e3 * open_loop.steady[k]:.2f} "
+            f"| {'never' if frames is None else frames} | {1e3 * closed_loop.steady[k]:.2f} | {errors} |"
+        )
+    return "\n".join(lines)
+
+
+def robustness_table(rows: Sequence[tuple[Setting, Summary, Summary]]) -> str:
+    lines = [
+        "| setting | open-loop steady error median / max (mm) | closed: within 1 mm in <= 10 frames "
+        "| frames to 1 mm (median / max) | frames to 2 sigma (median / max) "
+        "| closed-loop steady error median / max (mm) | current-limit commands | final status | silent failures |",
+        "|---|---|---:|---|---|---|---:|---|---:|",
+    ]
+    for setting, open_loop, closed in rows:
+        lines.append(
+            f"| {setting.name} | {1e3 * np.median(open_loop.steady):.2f} / {1e3 * open_loop.steady.max():.2f} "
+            f"| {100 * closed.met:.0f} % | {_frames(closed.settle_1mm)} | {_frames(closed.settle_2sigma)} "
+            f"| {1e3 * np.median(closed.steady):.2f} / {1e3 * closed.steady.max():.2f} "
+            f"| {closed.limit_hits} of {closed.commands} | {_statuses(closed.statuses)} | {closed.silent} |"
+        )
+    return "\n".join(lines)
+
+
+def plot(open_loop: Summary, closed_loop: Summary, path: Path, frames: int) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.0, 4.2), dpi=120)
+    for name, s, colour in (("open loop", open_loop, "tab:red"), ("closed loop", closed_loop, "tab:blue")):
+        e = 1e3 * np.array([row[:frames] + [row[-1]] * (frames - len(row)) for row in s.errors])
+        x = np.arange(1, e.shape[1] + 1)
+        for row in e:
+            ax.plot(x, row, color=colour, lw=0.4, alpha=0.35)
+        ax.plot(x, np.median(e, axis=0), color=colour, lw=2.0, label=f"{name}: median")
+        ax.plot(x, np.percentile(e, 95, axis=0), color=colour, lw=1.2, ls="--", label=f"{name}: 95th percentile")
+    ax.axhline(1.0, color="k", lw=0.8, ls=":", label="1 mm")
+    ax.axvline(SETTLE_WITHIN, color="grey", lw=0.8, ls=":")
+    ax.set_yscale("log")
+    ax.set_ylim(0.05, 200)
+    ax.set_xlabel("frames since the target was set (5 Hz)")
+    ax.set_ylabel("true tip error (mm)")
+    ax.set_title("20 targets, as-built catheter (E +20 %, 0.3 mN rest force, proximal set +3 mm)", fontsize=9)
+    ax.grid(True, which="both", lw=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _same(a: object, b: object) -> bool:
+    """Equal structures, numbers to 1e-12 relative."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(a, float) or isinstance(b, float):
+        return bool(np.isclose(a, b, rtol=1e-12, atol=0.0))
+    return a == b
+
+
+def _overrides(items: Sequence[str]) -> dict[str, float]:
+    fields = {f.name for f in dataclasses.fields(FeedbackConfig)}
+    out = {}
+    for item in items:
+        name, _, value = item.partition("=")
+        if name not in fields:
+            raise SystemExit(f"--set: {name!r} is not a FeedbackConfig field ({', '.join(sorted(fields))})")
+        out[name] = float(value)
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--targets", type=int, default=20)
+    parser.add_argument("--frames", type=int, default=30, help="images per target (the dwell)")
+    parser.add_argument("--seed", type=int, default=0, help="the scanner's noise seed")
+    parser.add_argument("--robustness", action="store_true", help="run the robustness sweep too")
+    parser.add_argument("--robust-targets", type=int, default=10)
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                        help="override a FeedbackConfig field (tuning)")  # fmt: skip
+    parser.add_argument("--out-dir", type=Path, default=ROOT / "bench" / "results")
+    args = parser.parse_args()
+    overrides = _overrides(args.set)
+    clock = time.perf_counter()
+    as_built = DeflectionModel(load_catheter(AS_BUILT), SIM_SEGMENTS)
+    if not _same(catheter_to_dict(as_built.catheter), catheter_to_dict(DEFAULT.catheter(load_catheter(NOMINAL)))):
+        raise SystemExit(f"{AS_BUILT} is not the default setting {DEFAULT}")
+    targets = workspace_targets(as_built, args.targets, args.frames, DEFAULT.frame_rate)
+    open_loop = summarise(run_setting(DEFAULT, targets, False, args.seed, overrides), DEFAULT.noise)
+    closed_loop = summarise(run_setting(DEFAULT, targets, True, args.seed, overrides), DEFAULT.noise)
+    report = [
+        f"## Workspace sweep: {len(targets)} targets, {args.frames} frames each, 5 Hz, 0.5 mm noise, "
+        f"latency 1 frame (seed {args.seed}{', ' + str(overrides) if overrides else ''})",
+        "",
+        workspace_table(open_loop, closed_loop, DEFAULT.noise),
+        "",
+        per_target_table(targets, open_loop, closed_loop),
+    ]
+    print("\n".join(report), flush=True)
+    raw = {"targets": [t.position.tolist() for t in targets], "open_loop": open_loop.errors,
+           "closed_loop": closed_loop.errors}  # fmt: skip
+    if args.robustness:
+        rows = []
+        for setting in robustness_settings():
+            subset = targets[: args.robust_targets]
+            rows.append((
+                setting,
+                summarise(run_setting(setting, subset, False, args.seed, overrides), setting.noise),
+                summarise(run_setting(setting, subset, True, args.seed, overrides), setting.noise),
+            ))  # fmt: skip
+            print(f"{setting.name}: done ({time.perf_counter() - clock:.0f} s)", file=sys.stderr, flush=True)
+        table = robustness_table(rows)
+        report += ["", f"## Robustness sweep: the first {args.robust_targets} targets per setting", "", table]
+        print("\n" + table)
+        raw["robustness"] = {s.name: {"open_loop": o.errors, "closed_loop": c.errors} for s, o, c in rows}
+    args.out_dir.mkdir(parents=True, exist_ok=True)
+    (args.out_dir / "closed_loop.md").write_text("\n".join(report) + "\n")
+    (args.out_dir / "closed_loop.json").write_text(json.dumps(raw))
+    plot(open_loop, closed_loop, args.out_dir / "closed_loop.png", args.frames)
+    print(f"\nwall time {time.perf_counter() - clock:.0f} s; wrote {args.out_dir}/closed_loop.{{md,json,png}}")
+
+
+if __name__ == "__main__":
+    main()

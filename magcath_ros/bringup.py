@@ -1,0 +1,191 @@
+"""``magcath bringup``: the whole stack, one process per node, stopped by one Ctrl-C.
+
+There is no ``ros2 launch`` on PyPI, so this starts the nodes as separate processes
+(``python -m magcath_ros.cli <node> --ros-args --params-file <params-dir>/<node>.yaml``):
+
+* ``model``: the model node (``model_node.yaml``);
+* ``inverse``: the inverse node (``inverse_node.yaml``), with ``feedback`` on when
+  ``--sim`` or ``--feedback`` is given (a measured tip is expected), else as its file says;
+* ``sim``, with ``--sim``: the scanner simulator (``scanner_sim.yaml``), which also
+  publishes the field and the delivered currents;
+* ``record``, with ``--record FILE``: the recorder (every topic of the package), started
+  first and stopped last, so that it records the whole session.
+
+Every line a node writes is printed prefixed by its name (``[inverse] ...``). Ctrl-C
+(SIGINT) or SIGTERM stops every node with SIGINT (the recorder closes its file), then
+SIGTERM and SIGKILL for any that does not exit within ``--stop-timeout`` s. A node that
+exits by itself is reported and stops the rest; the exit status is then 1. Exit status
+0 after a clean stop, 1 when a node failed, 2 for a missing parameter file.
+
+    magcath bringup [--sim] [--record FILE] [--params-dir DIR] [--feedback] [--stop-timeout S]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import ctypes
+import os
+import signal
+import subprocess
+import sys
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO
+
+from magcath_ros.resources import share_path
+
+_PR_SET_PDEATHSIG = 1  # prctl option: a signal for the child when its parent dies (Linux)
+
+
+@dataclass
+class NodeProcess:
+    """One node of the stack: its name (the log prefix), command line and process."""
+
+    name: str
+    argv: list[str]
+    process: subprocess.Popen | None = None
+    reader: threading.Thread | None = None
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``magcath bringup``."""
+    parser.add_argument("--sim", action="store_true", help="start the scanner simulator too (feedback on)")
+    parser.add_argument("--record", type=Path, default=None, metavar="FILE", help="record every topic to FILE")
+    parser.add_argument("--params-dir", type=Path, default=None, metavar="DIR",
+                        help="where model_node.yaml, inverse_node.yaml, scanner_sim.yaml are "
+                             "(default: the installed msg_config)")  # fmt: skip
+    parser.add_argument("--feedback", action="store_true", help="close the loop on a measured tip (implied by --sim)")
+    parser.add_argument("--stop-timeout", type=float, default=10.0, help="s a node gets to stop (default 10)")
+
+
+def _params(directory: Path | None, name: str) -> Path:
+    path = (directory / name) if directory is not None else share_path(f"msg_config/{name}")
+    if not path.is_file():
+        raise FileNotFoundError(f"no parameter file {path}")
+    return path
+
+
+def plan(args: argparse.Namespace, ros_args: list[str]) -> list[NodeProcess]:
+    """The nodes to start, in start order; ``FileNotFoundError`` for a missing parameter file."""
+    python = [sys.executable, "-u", "-m", "magcath_ros.cli"]
+
+    def node(name: str, command: str, params: str, *extra: str) -> NodeProcess:
+        path = _params(args.params_dir, params)
+        return NodeProcess(name, [*python, command, "--ros-args", "--params-file", str(path), *extra, *ros_args[1:]])
+
+    nodes = []
+    if args.record is not None:
+        nodes.append(NodeProcess("record", [*python, "record", "-o", str(args.record), *ros_args]))
+    if args.sim:
+        nodes.append(node("sim", "scanner-sim", "scanner_sim.yaml"))
+    nodes.append(node("model", "model-node", "model_node.yaml"))
+    feedback = ("-p", "feedback:=true") if args.sim or args.feedback else ()
+    nodes.append(node("inverse", "inverse-node", "inverse_node.yaml", *feedback))
+    return nodes
+
+
+def _die_with_parent() -> None:
+    """In the child: SIGTERM when bringup dies, however it dies (Linux; elsewhere a no-op)."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+class Stack:
+    """The running processes, their prefixed logs, and stopping them."""
+
+    def __init__(self, nodes: list[NodeProcess], out: IO[str] = sys.stdout) -> None:
+        self.nodes = nodes
+        self._out = out
+        self._lock = threading.Lock()
+        self.stop_requested = threading.Event()
+
+    def say(self, name: str, line: str) -> None:
+        with self._lock:
+            self._out.write(f"[{name}] {line.rstrip()}\n")
+            self._out.flush()
+
+    def start(self) -> None:
+        """Start every process, then the threads relaying their output (no thread runs during a fork)."""
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        for node in self.nodes:
+            node.process = subprocess.Popen(
+                node.argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True,
+                env=env, start_new_session=True, preexec_fn=_die_with_parent,
+            )  # fmt: skip
+        for node in self.nodes:
+            node.reader = threading.Thread(target=self._relay, args=(node,), daemon=True)
+            node.reader.start()
+            self.say("bringup", f"started {node.name} (pid {node.process.pid}): {' '.join(node.argv[3:])}")
+
+    def _relay(self, node: NodeProcess) -> None:
+        assert node.process is not None and node.process.stdout is not None
+        for line in node.process.stdout:
+            self.say(node.name, line)
+
+    def first_exit(self) -> NodeProcess | None:
+        """Wait until a node exits or a stop is requested; the node that exited, if any."""
+        while not self.stop_requested.is_set():
+            for node in self.nodes:
+                if node.process is not None and node.process.poll() is not None:
+                    return node
+            self.stop_requested.wait(0.1)
+        return None
+
+    def stop(self, timeout: float) -> dict[str, int]:
+        """SIGINT to every live node (the recorder last), then SIGTERM, then SIGKILL; their exit codes."""
+        for node in reversed(self.nodes):
+            self._signal(node, signal.SIGINT)
+        codes = {}
+        for node in reversed(self.nodes):
+            codes[node.name] = self._wait(node, timeout)
+        for node in self.nodes:
+            if node.reader is not None:
+                node.reader.join(timeout=2.0)
+        return codes
+
+    @staticmethod
+    def _signal(node: NodeProcess, sig: int) -> None:
+        if node.process is not None and node.process.poll() is None:
+            node.process.send_signal(sig)
+
+    def _wait(self, node: NodeProcess, timeout: float) -> int:
+        assert node.process is not None
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            try:
+                return node.process.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                name = signal.Signals(sig).name
+                self.say("bringup", f"{node.name} did not stop within {timeout:g} s: sending {name}")
+                self._signal(node, sig)
+        return node.process.wait()
+
+
+def run(args: argparse.Namespace, ros_args: list[str]) -> int:
+    """Start the stack, wait for Ctrl-C or a node's exit, stop everything."""
+    try:
+        nodes = plan(args, ros_args)
+    except FileNotFoundError as exc:
+        print(f"magcath bringup: error: {exc}", file=sys.stderr)
+        return 2
+    stack = Stack(nodes)
+    previous = {
+        sig: signal.signal(sig, lambda *_: stack.stop_requested.set()) for sig in (signal.SIGINT, signal.SIGTERM)
+    }
+    try:
+        stack.start()
+        failed = stack.first_exit()
+        if failed is not None:
+            stack.say("bringup", f"{failed.name} exited with code {failed.process.returncode}: stopping the others")
+        else:
+            stack.say("bringup", "stopping every node")
+        codes = stack.stop(args.stop_timeout)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    stack.say("bringup", "exit codes: " + ", ".join(f"{name} {code}" for name, code in codes.items()))
+    if args.record is not None:
+        stack.say("bringup", f"recording closed: {args.record}")
+    clean = (0, -signal.SIGINT)  # a node stopped by SIGINT before its handler was installed
+    return 1 if failed is not None or any(code not in clean for code in codes.values()) else 0

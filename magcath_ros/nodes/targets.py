@@ -1,0 +1,151 @@
+"""``magcath targets FILE.yaml``: play a list of tip targets, each held for its dwell time.
+
+:class:`TargetPlayer` publishes geometry_msgs/PoseStamped targets on
+``catheter/target_tip`` (reliable, volatile: the inverse node's input QoS), the k-th one
+when the dwell times of those before it have passed. Playback starts only once a
+subscriber has matched (discovery is waited for, never slept through); with
+``--timeout`` s and still no subscriber, the command fails. A target with a direction is
+published with an orientation whose z axis is that direction (the inverse node uses it
+with ``use_target_orientation``). The file's format is :mod:`magcath_ros.control.targets`.
+
+    magcath targets FILE.yaml [--topic catheter/target_tip] [--timeout 30]
+
+Exit status 0 when every target was published and acknowledged, 1 otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from rclpy.duration import Duration
+from rclpy.executors import Executor
+from rclpy.node import Node
+
+from magcath_ros.control.targets import TargetList, load_targets
+from magcath_ros.nodes import conversions
+from magcath_ros.nodes.common import input_qos
+from magcath_ros.nodes.process import console_main, run_node, spin_until
+
+NODE_NAME = "magcath_targets"
+TARGET_TOPIC = "catheter/target_tip"
+
+
+def rotation_with_axis(direction: np.ndarray | None) -> np.ndarray:
+    """A rotation (3, 3) whose z axis is the unit ``direction`` (identity for ``None``)."""
+    if direction is None:
+        return np.eye(3)
+    z = np.asarray(direction, dtype=float) / np.linalg.norm(direction)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+class TargetPlayer(Node):
+    """Publishes a :class:`~magcath_ros.control.targets.TargetList` on a timer, once started."""
+
+    def __init__(self, targets: TargetList, topic: str = TARGET_TOPIC, **node_kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **node_kwargs)
+        self.targets = targets
+        self.publisher = self.create_publisher(PoseStamped, topic, input_qos(10))
+        self.published = 0
+        self.on_publish: Callable[[int, PoseStamped], None] = lambda _k, _msg: None
+        self._start_ns: int | None = None
+        self._ends_ns = np.cumsum([0.0, *(s.dwell for s in targets.steps)]) * 1e9
+        self._timer = self.create_timer(0.01, self._on_timer)
+
+    @property
+    def matched(self) -> bool:
+        return self.publisher.get_subscription_count() > 0
+
+    def start(self) -> None:
+        """Publish the first target now, the others after the dwell times."""
+        self._start_ns = self.get_clock().now().nanoseconds
+        self._on_timer()
+
+    @property
+    def finished(self) -> bool:
+        """Every target published and the last one's dwell over."""
+        if self._start_ns is None or self.published < len(self.targets.steps):
+            return False
+        return self.get_clock().now().nanoseconds - self._start_ns >= self._ends_ns[-1]
+
+    def _on_timer(self) -> None:
+        if self._start_ns is None:
+            return
+        elapsed = self.get_clock().now().nanoseconds - self._start_ns
+        while self.published < len(self.targets.steps) and elapsed >= self._ends_ns[self.published]:
+            step = self.targets.steps[self.published]
+            stamp = self.get_clock().now().to_msg()
+            msg = conversions.pose_stamped(step.position, rotation_with_axis(step.direction), self.targets.frame, stamp)
+            self.publisher.publish(msg)
+            self.on_publish(self.published, msg)
+            self.published += 1
+
+    def play(self, executor: Executor, timeout: float) -> None:
+        """Wait for a subscriber, play every target, wait for the acknowledgements; ``ValueError`` on a timeout."""
+        if not spin_until(executor, lambda: self.matched, timeout):
+            topic = self.publisher.topic_name
+            raise ValueError(f"no subscriber on {topic} after {timeout:g} s: is the inverse node running?")
+        self.start()
+        spin_until(executor, lambda: self.finished, math.inf)
+        if not self.publisher.wait_for_all_acked(Duration(seconds=timeout)):
+            raise ValueError(f"the targets on {self.publisher.topic_name} were not acknowledged within {timeout:g} s")
+
+
+def _announce(player: TargetPlayer) -> Callable[[int, PoseStamped], None]:
+    def announce(k: int, msg: PoseStamped) -> None:
+        step = player.targets.steps[k]
+        where = np.round(1e3 * step.position, 3).tolist()
+        axis = "" if step.direction is None else f", tip axis {np.round(step.direction, 4).tolist()}"
+        hold = f", holding {step.dwell:g} s" if step.dwell > 0.0 else ""
+        count = len(player.targets.steps)
+        print(f"target {k + 1}/{count}: {where} mm in {msg.header.frame_id}{axis}{hold}", flush=True)
+
+    return announce
+
+
+def play_command(command: str, targets: TargetList, topic: str, timeout: float, ros_args: list[str]) -> int:
+    """Run a :class:`TargetPlayer` in its own context until done: the body of ``magcath target(s)``."""
+
+    def make(context: Any) -> TargetPlayer:
+        player = TargetPlayer(targets, topic, context=context)
+        player.on_publish = _announce(player)
+        return player
+
+    return run_node(command, NODE_NAME, ros_args, make, spin=lambda executor, node: node.play(executor, timeout))
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``magcath targets``."""
+    parser.add_argument("file", type=Path, help="the target list (YAML: frame, targets: [{position, dwell}, ...])")
+    parser.add_argument("--topic", default=TARGET_TOPIC, help=f"the target topic (default {TARGET_TOPIC})")
+    parser.add_argument("--timeout", type=float, default=30.0, help="s to wait for a subscriber (default 30)")
+
+
+def run(args: argparse.Namespace, ros_args: list[str]) -> int:
+    try:
+        targets = load_targets(args.file)
+    except ValueError as exc:
+        print(f"magcath targets: error: {exc}", file=sys.stderr)
+        return 1
+    return play_command("targets", targets, args.topic, args.timeout, ros_args)
+
+
+def main() -> None:
+    """Console script entry (``python -m magcath_ros.nodes.targets``)."""
+    console_main("targets", __doc__, add_arguments, run)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,49 @@
+# The prototype AS BUILT: the catheter the scanner simulator (magcath scanner-sim) stands in for.
+# It is msg_config/prototype.yaml (the nominal model the inverse node uses) with three departures,
+# the way a real catheter differs from its nominal model; each is marked DEPARTURE below:
+#   - Young's modulus 20 % above the nominal (silicone batches and temperature vary);
+#   - a rest-shape tip force of 0.3 mN (the tube is not straight at rest, the paper's virtual force);
+#   - the proximal coil set 3 mm distal of its nominal place (hand-wound sets are placed by hand).
+# Everything else is the nominal prototype's. SI units.
+catheter:
+  length: 0.158            # m, "158.00 mm long"
+  outer_diameter: 3.18e-3  # m, silicone tube T2011
+  inner_diameter: 1.98e-3  # m
+  youngs_modulus: 12.18e6  # Pa, DEPARTURE: 1.2 x the nominal 10.15e6 (E + 20 %)
+  poisson_ratio: 0.47      # G = E / (2 (1 + nu)); J = 2 I for the tube
+  density: 1120.0          # kg/m^3, measured
+environment:
+  fluid_density: 1000.0    # kg/m^3, the catheter hangs in water
+  # Base frame: z along the clamped catheter, base to tip; the catheter hangs
+  # from the clamp, so gravity points along +z. x points against the field.
+  gravity: [0.0, 0.0, 9.81]
+coil_sets:
+  - name: proximal
+    # ASSUMPTION: the text does not say where the proximal set sits. 0.100 m from
+    # the clamp (58 mm proximal of the tip) leaves the 18.55 mm proximal set and the
+    # 19.05 mm distal set about 20 mm apart.
+    position: 0.103        # m, DEPARTURE: 3 mm distal of the nominal 0.100
+    # ASSUMPTION: not measured in the text. 130 turns of 38 AWG copper (0.10 mm
+    # bare, 8.1e-9 m^2) on a 4.45 mm former is 1.8 m of wire, 1.3e-4 kg; the two
+    # 30-turn side coils and the epoxy bring the set to about 3e-4 kg.
+    mass: 3.0e-4
+    coils:
+      # Axial coil: 130 turns, area of a 4.45 mm diameter loop, pi/4 * 4.45e-3^2.
+      - {name: proximal_axial, turns: 130, area: 1.555e-5, axis: [0.0, 0.0, 1.0], max_current: 0.2}
+      # Side coils: the X-shaped pair is modelled, as in the paper's eq. (1), by
+      # its two orthogonal net moments along the local x and y axes.
+      # ASSUMPTION (area): a 4.45 mm circle cut by a plane tilted 30 deg from the
+      # axis is an ellipse of axes 4.45 mm and 4.45 / sin(30 deg) = 8.9 mm:
+      # pi/4 * 4.45e-3 * 8.9e-3 = 3.11e-5 m^2.
+      - {name: proximal_side_x, turns: 30, area: 3.11e-5, axis: [1.0, 0.0, 0.0], max_current: 0.2}
+      - {name: proximal_side_y, turns: 30, area: 3.11e-5, axis: [0.0, 1.0, 0.0], max_current: 0.2}
+  - name: distal
+    position: 0.158        # m, the distal set's torque and weight act at the tip (frame N+1, eq. (3)-(4))
+    mass: 3.0e-4           # kg, ASSUMPTION as for the proximal set
+    coils:
+      - {name: distal_axial, turns: 130, area: 1.555e-5, axis: [0.0, 0.0, 1.0], max_current: 0.2}
+      - {name: distal_side_x, turns: 30, area: 3.11e-5, axis: [1.0, 0.0, 0.0], max_current: 0.2}
+      - {name: distal_side_y, turns: 30, area: 3.11e-5, axis: [0.0, 1.0, 0.0], max_current: 0.2}
+external_loads:
+  tip_force: [3.0e-4, 0.0, 0.0]  # N, DEPARTURE: a rest-shape tip force of 0.3 mN along +x (the image plane)
+  tip_moment: [0.0, 0.0, 0.0]  # N m

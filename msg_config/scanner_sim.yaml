@@ -1,0 +1,29 @@
+# Parameters of the scanner simulator (magcath scanner-sim --ros-args --params-file msg_config/scanner_sim.yaml).
+# These are the defaults the node declares; every parameter is read-only (restart to change it).
+catheter_scanner_sim:
+  ros__parameters:
+    catheter_file: ""                             # the simulated catheter; "" = the installed msg_config/prototype_as_built.yaml
+    segments: 100                                 # N of the simulated catheter (fine: it stands in for the real one)
+    scheme: midpoint                              # midpoint (second order) or paper
+    rtol: 1.0e-10                                 # solver residual tolerance, relative to the largest moment
+    max_iterations: 200                           # Newton iterations per solve
+    base_frame: catheter_base                     # frame of the clamp: every output uses it
+    field: [-3.0, 0.0, 0.0]                       # T, the scanner's field in the base frame
+    frame_rate: 5.0                               # Hz, tracking images per second
+    latency_frames: 1                             # frame periods from an image to its tracked tip
+    tracking_noise: 5.0e-4                        # m, standard deviation of the tracked tip, per axis
+    current_time_constant: 0.02                   # s, the amplifiers' first-order lag
+    seed: 0                                       # seed of the tracking noise (the same run repeats exactly)
+    publish_measured_path: true                   # pick the centreline on each image (as the sample sessions)
+    path_points: 19                               # points picked per image, clamp to tip
+    path_pixel: 2.19e-3                           # m, the image's in-plane pixel
+    command_topic: coil_currents_cmd              # input sensor_msgs/JointState, effort = A
+    currents_topic: coil_currents                 # output sensor_msgs/JointState: the delivered currents
+    field_topic: magnetic_field                   # output sensor_msgs/MagneticField, T
+    measured_tip_topic: catheter/measured_tip     # output geometry_msgs/PoseStamped, stamped with the image time
+    measured_path_topic: catheter/measured_path   # output nav_msgs/Path: the picked centreline
+    true_tip_topic: catheter/true_tip             # output geometry_msgs/PoseStamped: the noise-free tip ("" = off)
+    currents_period: 0.02                         # s between two coil_currents while the currents change
+    field_period: 0.5                             # s between two magnetic_field (and coil_currents) messages
+    qos_depth: 10                                 # keep-last depth of the input and the outputs
+    warn_throttle_period: 1.0                     # s between two warnings of one kind

@@ -1,0 +1,142 @@
+"""The closed loop in-process: the scanner simulator and the inverse node with feedback on.
+
+coil_currents_cmd (inverse) -> catheter_scanner_sim -> catheter/measured_tip -> inverse:
+the simulated as-built catheter's true tip lands on the target, the commands stay within
+the limits and the rate, and bad measurements are ignored with a diagnostic saying why.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseStamped
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState, MagneticField
+
+from magcath_ros.control import feedback as loop
+from magcath_ros.nodes import conversions
+from magcath_ros.nodes.inverse_node import DIAGNOSTIC_NAME, InverseNode
+from magcath_ros.nodes.scanner_sim import ScannerSimNode
+
+FRAME = "catheter_base"
+FIELD = (-3.0, 0.0, 0.0)
+
+
+def _params(**values: Any) -> list[Parameter]:
+    return [Parameter(name, value=value) for name, value in values.items()]
+
+
+class Probe:
+    """A probe node recording what the loop publishes."""
+
+    def __init__(self, make_node: Callable[..., Any]) -> None:
+        node = make_node("probe")
+        self.node = node
+        self.targets = node.create_publisher(PoseStamped, "catheter/target_tip", 10)
+        self.measured = node.create_publisher(PoseStamped, "catheter/measured_tip", 10)
+        self.field = node.create_publisher(MagneticField, "magnetic_field", 10)
+        self.commands: list[JointState] = []
+        self.true_tips: list[PoseStamped] = []
+        self.reached: list[PoseStamped] = []
+        self.diagnostics: list[DiagnosticStatus] = []
+        node.create_subscription(JointState, "coil_currents_cmd", self.commands.append, 1000)
+        node.create_subscription(PoseStamped, "catheter/true_tip", self.true_tips.append, 100)
+        node.create_subscription(PoseStamped, "catheter/target_tip_reached", self.reached.append, 100)
+        node.create_subscription(DiagnosticArray, "diagnostics", self._on_diagnostics, 100)
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        self.diagnostics.extend(s for s in msg.status if s.name == DIAGNOSTIC_NAME)
+
+    def now(self) -> Any:
+        return self.node.get_clock().now()
+
+
+def _values(status: DiagnosticStatus) -> dict[str, str]:
+    return {kv.key: kv.value for kv in status.values}
+
+
+def _tip(msg: PoseStamped) -> np.ndarray:
+    return conversions.pose_arrays(msg)[0][0]
+
+
+def test_the_loop_settles_on_the_as_built_catheter_within_limits_and_rate(executor, make_node, spin_until) -> None:
+    sim = make_node(ScannerSimNode, parameter_overrides=_params(segments=40, frame_rate=10.0, seed=3))
+    inverse = make_node(InverseNode, parameter_overrides=_params(feedback=True, max_current_rate=0.5))
+    probe = Probe(make_node)
+    assert spin_until(executor, lambda: probe.targets.get_subscription_count() > 0 and inverse.has_field, 10.0)
+    as_built = sim.sim.model
+    target = as_built.solve([0.05, 0.0, 0.0, 0.08, -0.03, 0.03], FIELD).tip_position
+    open_loop = as_built.solve(inverse.inverse.solve(target, FIELD).current_vector, FIELD).tip_position
+    assert np.linalg.norm(open_loop - target) > 2e-3  # the model alone misses by millimetres
+    inverse.inverse.reset()
+    probe.targets.publish(conversions.pose_stamped(target, np.eye(3), FRAME, probe.now().to_msg()))
+
+    def settled() -> bool:
+        state = inverse.feedback.state
+        recent = probe.true_tips[-3:]
+        return (state.status == loop.SETTLED and len(recent) == 3
+                and all(np.linalg.norm(_tip(m) - target) < 1e-3 for m in recent))  # fmt: skip
+
+    assert spin_until(executor, settled, 20.0), (inverse.feedback.state, [_tip(m) - target for m in probe.true_tips])
+    statuses = [_values(s)["status"] for s in probe.diagnostics]
+    assert loop.SETTLING in statuses and statuses[-1] == loop.SETTLED
+    assert int(_values(probe.diagnostics[-1])["frames_since_target"]) >= 3
+    assert float(_values(probe.diagnostics[-1])["measured_error"]) < 3e-3
+    # Every command within the limits, and no current faster than max_current_rate.
+    efforts = np.array([m.effort for m in probe.commands])
+    stamps = np.array([conversions.stamp_ns(m.header.stamp) for m in probe.commands]) / 1e9
+    assert len(efforts) > 10 and np.all(np.abs(efforts) <= 0.2)
+    rates = np.max(np.abs(np.diff(efforts, axis=0)), axis=1) / np.diff(stamps)
+    assert np.all(rates <= 0.5 + 1e-6), rates.max()
+    assert probe.reached and np.linalg.norm(_tip(probe.reached[-1]) - target) < 3e-3  # the measured tip
+
+
+def test_stale_jumping_and_wrong_frame_measurements_are_ignored(executor, make_node, spin_until) -> None:
+    inverse = make_node(InverseNode, parameter_overrides=_params(feedback=True, stale_after=0.5, max_jump=0.02))
+    probe = Probe(make_node)
+    assert spin_until(executor, lambda: probe.field.get_subscription_count() > 0, 10.0)
+    msg = MagneticField()
+    msg.header.frame_id = FRAME
+    msg.magnetic_field.x, msg.magnetic_field.y, msg.magnetic_field.z = FIELD
+    probe.field.publish(msg)
+    assert spin_until(executor, lambda: inverse.has_field and probe.measured.get_subscription_count() > 0, 10.0)
+    rest = inverse.model.solve(np.zeros(6), FIELD).tip_position  # the prediction: nothing commanded yet
+    now = probe.now()
+    cases = [  # (offset from the prediction, age in s, frame, expected kind)
+        (0.002, 0.0, "map", "frame"),
+        (0.002, 2.0, FRAME, "stale"),
+        (0.030, 0.0, FRAME, "jump"),
+        (0.002, 0.0, FRAME, "accepted"),
+    ]
+    for k, (offset, age, frame, _) in enumerate(cases):
+        stamp = now.nanoseconds - int(age * 1e9) + k * 1000
+        probe.measured.publish(
+            conversions.pose_stamped(rest + np.array([offset, 0.0, 0.0]), np.eye(3), frame, conversions.time_msg(stamp))
+        )
+    assert spin_until(executor, lambda: sum(inverse.feedback.state.counts.values()) == 4, 10.0)
+    assert inverse.feedback.state.counts == {"frame": 1, "stale": 1, "jump": 1, "accepted": 1}
+    assert spin_until(executor, lambda: len(probe.reached) == 1, 5.0)  # only the accepted one is the reached tip
+    assert np.allclose(_tip(probe.reached[0]), rest + np.array([0.002, 0.0, 0.0]))
+    assert spin_until(executor, lambda: sum("measured tip ignored" in s.message for s in probe.diagnostics) == 3)
+    ignored = [s for s in probe.diagnostics if "measured tip ignored" in s.message]
+    assert [s.level for s in ignored] == [DiagnosticStatus.WARN] * 3
+    for status, (_, _, _, kind) in zip(ignored, cases, strict=False):
+        assert f"({kind}:" in status.message
+    assert "'map'" in ignored[0].message and "s old" in ignored[1].message
+    assert "mm from the prediction" in ignored[2].message
+    assert not probe.commands  # no target: nothing commanded
+
+
+def test_feedback_off_does_not_listen_to_measurements(make_node) -> None:
+    inverse = make_node(InverseNode)
+    assert inverse.feedback is None and inverse.get_parameter("feedback").value is False
+    assert not inverse.get_subscriptions_info_by_topic("/catheter/measured_tip")
+
+
+def test_a_bad_feedback_parameter_is_named(make_node) -> None:
+    with pytest.raises(ValueError, match="max_gain"):
+        make_node(InverseNode, parameter_overrides=_params(feedback=True, max_gain=2.0))

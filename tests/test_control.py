@@ -1,0 +1,186 @@
+"""The closed-loop core without ROS: the simulated scanner, the controller's rules, target lists."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from magcath_ros.control import (
+    Amplifiers,
+    FeedbackConfig,
+    FeedbackController,
+    ScannerConfig,
+    ScannerSim,
+    TargetStep,
+    TipMeasurement,
+    load_targets,
+)
+from magcath_ros.control import feedback as loop
+from magcath_ros.control.loop import run_loop, settle_frame
+from magcath_ros.control.targets import targets_from_dict
+from magcath_ros.model import DeflectionModel, InverseSolver, load_catheter
+
+ROOT = Path(__file__).resolve().parents[1]
+FIELD = (-3.0, 0.0, 0.0)
+FRAME = "catheter_base"
+
+
+@pytest.fixture(scope="module")
+def nominal() -> DeflectionModel:
+    return DeflectionModel(load_catheter(ROOT / "msg_config" / "prototype.yaml"), segments=27)
+
+
+@pytest.fixture(scope="module")
+def as_built() -> DeflectionModel:
+    return DeflectionModel(load_catheter(ROOT / "msg_config" / "prototype_as_built.yaml"), segments=40)
+
+
+def test_as_built_catheter_departs_from_the_nominal_as_stated() -> None:
+    nominal = load_catheter(ROOT / "msg_config" / "prototype.yaml")
+    built = load_catheter(ROOT / "msg_config" / "prototype_as_built.yaml")
+    assert built.tube.youngs_modulus == pytest.approx(1.2 * nominal.tube.youngs_modulus)
+    assert built.tip_force == pytest.approx((3e-4, 0.0, 0.0))
+    (proximal_nominal, *_), (proximal_built, *_) = nominal.coil_sets, built.coil_sets
+    assert proximal_built.position == pytest.approx(proximal_nominal.position + 3e-3)
+    assert built.coil_sets[1:] == nominal.coil_sets[1:] and built.coils == nominal.coils
+
+
+def test_amplifiers_clip_and_lag_exactly() -> None:
+    amplifiers = Amplifiers([0.2, 0.2], time_constant=0.02)
+    assert amplifiers.command([0.5, -0.1], 0.0).tolist() == [0.2, -0.1]  # clipped to the limit
+    for t in (0.01, 0.02, 0.1):
+        expected = np.array([0.2, -0.1]) * (1.0 - math.exp(-t / 0.02))
+        assert amplifiers.output(t) == pytest.approx(expected, abs=1e-15)
+    amplifiers.command([0.0, 0.0], 0.02)  # from the output at 0.02 s back to zero
+    start = np.array([0.2, -0.1]) * (1.0 - math.exp(-1.0))
+    assert amplifiers.output(0.04) == pytest.approx(start * math.exp(-1.0), abs=1e-15)
+    with pytest.raises(ValueError, match="current_time_constant"):
+        Amplifiers([0.2], time_constant=-1.0)
+
+
+def test_scanner_frames_are_late_stamped_noisy_and_repeatable(as_built: DeflectionModel) -> None:
+    config = ScannerConfig(frame_rate=5.0, latency_frames=1, tracking_noise=5e-4, seed=7)
+
+    def run() -> list:
+        sim = ScannerSim(as_built, config)
+        sim.command([0.0, 0.0, 0.0, 0.15, 0.0, 0.0], 0.05)
+        frames = []
+        for k in range(1, 121):
+            frames += sim.advance(k * 0.01)
+        return frames
+
+    frames, again = run(), run()
+    assert [f.image_time for f in frames] == pytest.approx([0.0, 0.2, 0.4, 0.6, 0.8, 1.0])  # image 6 not delivered
+    assert all(f.delivery_time == pytest.approx(f.image_time + 0.2) for f in frames)
+    assert all(np.array_equal(a.measured_tip, b.measured_tip) for a, b in zip(frames, again, strict=True))
+    # Image 0 is the rest shape (before the command); the later ones follow the lagged currents.
+    rest = as_built.solve(np.zeros(6), FIELD)
+    assert frames[0].true_tip == pytest.approx(rest.tip_position, abs=1e-9)
+    assert frames[2].currents[3] == pytest.approx(0.15 * (1.0 - math.exp(-0.35 / 0.02)))
+    noise = np.array([f.measured_tip - f.true_tip for f in frames])
+    assert 1e-5 < np.abs(noise).max() < 5 * 5e-4
+    path = frames[-1].measured_path
+    assert path.shape == (19, 3) and np.all(path[:, 1] == 0.0)
+    assert np.abs(path[-1] - frames[-1].true_tip).max() < 3 * 2.19e-3  # the picked tip, within pixels
+
+
+def _rest_measurement(model: DeflectionModel, offset: float, stamp: float, frame: str = FRAME) -> TipMeasurement:
+    tip = model.solve(np.zeros(6), FIELD).tip_position
+    return TipMeasurement(tip + np.array([offset, 0.0, 0.0]), stamp, frame)
+
+
+def test_measurements_are_checked(nominal: DeflectionModel) -> None:
+    controller = FeedbackController(InverseSolver(nominal, seeds=0), FeedbackConfig(stale_after=0.5, max_jump=0.02))
+    controller.set_field(FIELD)
+    verdicts = [
+        controller.add_measurement(_rest_measurement(nominal, 0.002, 1.0, frame="map"), 1.1),
+        controller.add_measurement(TipMeasurement([np.nan, 0.0, 0.1], 1.0, FRAME), 1.1),
+        controller.add_measurement(_rest_measurement(nominal, 0.002, 1.0), 1.6),
+        controller.add_measurement(_rest_measurement(nominal, 0.030, 2.0), 2.1),
+        controller.add_measurement(_rest_measurement(nominal, 0.002, 2.2), 2.3),
+        controller.add_measurement(_rest_measurement(nominal, 0.002, 2.2), 2.3),
+    ]
+    assert [v.kind for v in verdicts] == ["frame", "not finite", "stale", "jump", "accepted", "out of order"]
+    assert [v.warn for v in verdicts] == [True, True, True, True, False, False]
+    assert "another" not in verdicts[0].message and "'map'" in verdicts[0].message
+    assert "30.00 mm from the prediction" in verdicts[3].message
+    state = controller.state(2.3)
+    assert state.offset[0] == pytest.approx(0.002 * state.gain) and state.status == loop.NO_TARGET
+    assert state.counts == {"frame": 1, "not finite": 1, "stale": 1, "jump": 1, "accepted": 1, "out of order": 1}
+    with pytest.raises(ValueError, match="max_gain"):
+        FeedbackConfig(max_gain=1.5)
+    with pytest.raises(ValueError, match="stale_after"):
+        FeedbackConfig(stale_after=0.0)
+
+
+def test_the_loop_settles_on_the_as_built_catheter_within_limits_and_rate(
+    nominal: DeflectionModel, as_built: DeflectionModel
+) -> None:
+    """Offline, simulated time: two targets the model misses by millimetres open loop."""
+    currents = ([0.05, 0.05, 0.0, 0.08, -0.03, 0.03], [-0.06, 0.0, 0.03, 0.09, 0.03, 0.0])
+    targets = [TargetStep(as_built.solve(c, FIELD).tip_position.copy(), 4.0) for c in currents]
+    results = {}
+    for feedback in (False, True):
+        sim = ScannerSim(as_built, ScannerConfig(seed=1))
+        config = FeedbackConfig(feedback=feedback, settle_timeout_frames=15)
+        controller = FeedbackController(InverseSolver(nominal), config)
+        results[feedback] = run_loop(sim, controller, targets)
+    for open_run, closed_run in zip(results[False], results[True], strict=True):
+        assert open_run.steady_error() > 1.5e-3  # the model alone misses
+        assert closed_run.steady_error() < 0.6e-3
+        assert settle_frame(closed_run.true_errors, 1e-3) is not None
+        assert closed_run.final.status == loop.SETTLED
+        assert open_run.final.status == loop.NOT_SETTLING  # the open loop does not claim to be there
+        assert closed_run.max_rate <= 0.5 + 1e-9
+        assert all(np.all(np.abs(r.frame.currents) <= 0.2) for r in closed_run.frames)
+
+
+def test_a_catheter_on_another_equilibrium_is_brought_back_through_rest(nominal: DeflectionModel) -> None:
+    """Every measurement 30 mm from the prediction: back to rest, then the target again from rest."""
+    controller = FeedbackController(InverseSolver(nominal), FeedbackConfig(resync_after=3))
+    controller.set_field(FIELD)
+    target = nominal.solve([0.0, 0.0, 0.0, 0.1, 0.0, 0.0], FIELD).tip_position
+    controller.set_target(target, None, 0.0)
+    t, stamps = 0.0, iter(np.arange(0.1, 100.0, 0.2))
+    for _ in range(300):  # 3 s: the command reaches the target's currents
+        t += 0.01
+        controller.step(t)
+    for _ in range(3):
+        stamp = next(stamps) + 3.0
+        verdict = controller.add_measurement(
+            TipMeasurement(target + np.array([0.03, 0.0, 0.0]), stamp, FRAME), stamp + 0.01
+        )
+        assert verdict.kind == "jump"
+    t = stamp + 0.01
+    assert controller.state(t).status == loop.RECOVERING
+    while np.any(controller.commanded):  # the currents ramp down at the rate limit
+        t += 0.01
+        controller.step(t)
+    rest = nominal.solve(np.zeros(6), FIELD).tip_position
+    verdict = controller.add_measurement(TipMeasurement(rest, t + 0.001, FRAME), t + 0.002)  # an image at rest
+    assert verdict.accepted and controller.state(t + 0.002).status != loop.RECOVERING
+    command = controller.step(t + 0.01)
+    assert command is not None and np.any(command)  # on the way to the target again
+    assert controller.state(t).recoveries == 1
+
+
+def test_target_lists_are_validated(tmp_path: Path) -> None:
+    path = tmp_path / "targets.yaml"
+    path.write_text("targets:\n  - {position: [-0.03, 0.0, 0.15], dwell: 2}\n"
+                    "  - {position: [0.02, 0.0, 0.15], dwell: 1.5, direction: [0, 0, 2]}\n")  # fmt: skip
+    targets = load_targets(path)
+    assert targets.frame == FRAME and targets.duration == 3.5
+    assert targets.steps[1].direction.tolist() == [0.0, 0.0, 1.0]
+    for data, message in (
+        ({"targets": []}, "non-empty list"),
+        ({"targets": [{"position": [0, 0], "dwell": 1}]}, r"targets\[0\].position"),
+        ({"targets": [{"position": [0, 0, 0.1], "dwell": -1}]}, r"targets\[0\].dwell"),
+        ({"targets": [{"position": [0, 0, 0.1]}]}, "missing key"),
+        ({"targets": [{"position": [0, 0, 0.1], "dwell": 1, "direction": [0, 0, 0]}]}, "zero vector"),
+        ({"frame": "", "targets": [{"position": [0, 0, 0.1], "dwell": 1}]}, "frame"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            targets_from_dict(data, "t.yaml")
