@@ -24,7 +24,7 @@ the target was set (frame 1 is the first image after it).
 Writes ``closed_loop.md`` (the tables), ``closed_loop.json`` (every error) and
 ``closed_loop.png`` (error against frames) to ``--out-dir``; prints the tables.
 
-    PYTHONPATH=. python bench/closed_loop.py [--targets 20] [--frames 30] [--robustness]
+    PYTHONPATH=. python bench/closed_loop.py [--targets 20] [--frames 30] [--seeds 3] [--robustness]
 """
 
 from __future__ import annotations
@@ -303,6 +303,7 @@ def main() -> None:
     parser.add_argument("--targets", type=int, default=20)
     parser.add_argument("--frames", type=int, default=30, help="images per target (the dwell)")
     parser.add_argument("--seed", type=int, default=0, help="the scanner's noise seed")
+    parser.add_argument("--seeds", type=int, default=1, help="also run the closed loop with this many noise seeds")
     parser.add_argument("--robustness", action="store_true", help="run the robustness sweep too")
     parser.add_argument("--robust-targets", type=int, default=10)
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
@@ -325,6 +326,18 @@ def main() -> None:
         "",
         per_target_table(targets, open_loop, closed_loop),
     ]
+    if args.seeds > 1:
+        report += ["", f"### The same, {args.seeds} noise seeds x {args.targets} targets", "",
+                   "| seeds | target runs | closed loop: settled within 1 mm in <= 10 frames | never within 1 mm |",
+                   "|---|---:|---:|---:|"]  # fmt: skip
+        met, never, runs_count = 0, 0, 0
+        for seed in range(args.seeds):
+            s = closed_loop if seed == args.seed else summarise(
+                run_setting(DEFAULT, targets, True, seed, overrides), DEFAULT.noise)  # fmt: skip
+            met += sum(f is not None and f <= SETTLE_WITHIN for f in s.settle_1mm)
+            never += sum(f is None for f in s.settle_1mm)
+            runs_count += len(s.settle_1mm)
+        report.append(f"| 0..{args.seeds - 1} | {runs_count} | {met} ({100 * met / runs_count:.0f} %) | {never} |")
     print("\n".join(report), flush=True)
     raw = {"targets": [t.position.tolist() for t in targets], "open_loop": open_loop.errors,
            "closed_loop": closed_loop.errors}  # fmt: skip

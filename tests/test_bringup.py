@@ -118,6 +118,7 @@ def test_a_node_that_dies_stops_the_others_and_bringup_fails(tmp_path: Path) -> 
         pids = {m[0]: int(m[1]) for m in re.findall(r"started (\w+) \(pid (\d+)\)", "\n".join(stack.lines))}
         assert set(pids) == {"model", "inverse"}, started
         stack.wait_for(lambda line: line.startswith("[inverse]") and "feedback off" in line, 30.0)
+        stack.wait_for(lambda line: line.startswith("[model]") and "coils, N=" in line, 30.0)  # both up
         os.kill(pids["inverse"], signal.SIGKILL)
         code = stack.process.wait(timeout=30)
     finally:

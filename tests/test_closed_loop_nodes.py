@@ -78,7 +78,8 @@ def test_the_loop_settles_on_the_as_built_catheter_within_limits_and_rate(execut
     def settled() -> bool:
         state = inverse.feedback.state
         recent = probe.true_tips[-3:]
-        return (state.status == loop.SETTLED and len(recent) == 3
+        reported = bool(probe.diagnostics) and _values(probe.diagnostics[-1])["status"] == loop.SETTLED
+        return (state.status == loop.SETTLED and reported and len(recent) == 3
                 and all(np.linalg.norm(_tip(m) - target) < 1e-3 for m in recent))  # fmt: skip
 
     assert spin_until(executor, settled, 20.0), (inverse.feedback.state, [_tip(m) - target for m in probe.true_tips])
@@ -140,3 +141,25 @@ def test_feedback_off_does_not_listen_to_measurements(make_node) -> None:
 def test_a_bad_feedback_parameter_is_named(make_node) -> None:
     with pytest.raises(ValueError, match="max_gain"):
         make_node(InverseNode, parameter_overrides=_params(feedback=True, max_gain=2.0))
+
+
+def test_target_player_waits_for_a_subscriber_and_keeps_the_dwell_times(executor, make_node, spin_until) -> None:
+    from magcath_ros.control.targets import targets_from_dict
+    from magcath_ros.nodes.targets import TargetPlayer
+
+    targets = targets_from_dict({"targets": [
+        {"position": [-0.03, 0.0, 0.15], "dwell": 0.3},
+        {"position": [0.02, 0.0, 0.15], "dwell": 0.2, "direction": [1.0, 0.0, 1.0]},
+    ]})  # fmt: skip
+    player = make_node(TargetPlayer, targets)
+    received: list[PoseStamped] = []
+    make_node("probe").create_subscription(PoseStamped, "catheter/target_tip", received.append, 10)
+    assert spin_until(executor, lambda: player.matched, 10.0)
+    player.start()
+    assert spin_until(executor, lambda: player.finished, 10.0)
+    assert spin_until(executor, lambda: len(received) == 2, 5.0)
+    positions, rotations = zip(*(conversions.pose_arrays(m) for m in received), strict=True)
+    assert np.allclose(positions[0][0], [-0.03, 0.0, 0.15]) and np.allclose(positions[1][0], [0.02, 0.0, 0.15])
+    assert np.allclose(rotations[1][0][:, 2], np.array([1.0, 0.0, 1.0]) / np.sqrt(2.0))  # the tip axis
+    gap = (conversions.stamp_ns(received[1].header.stamp) - conversions.stamp_ns(received[0].header.stamp)) / 1e9
+    assert gap >= 0.3 - 1e-3

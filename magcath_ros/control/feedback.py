@@ -8,49 +8,59 @@ So the loop estimates that error, and aims off by it:
 * **The model error** ``d`` (m, base frame) is the measured tip minus the model's
   prediction *for the currents in force at the image time* (the commands are kept with
   their times, so latency and rate-limited ramps are accounted for exactly).
-* **A Kalman filter** estimates ``d`` at the command's destination as a random walk: its
-  variance grows by ``model_error_drift^2`` per frame plus ``(model_error_slope *
-  moved)^2``, where ``moved`` is how far the destination's predicted tip moved since the
-  last frame (the model error changes when the shape does); a frame is weighted against
-  the tracking noise ``tracking_noise^2`` plus the square of its distance from the
-  destination (an image taken during a ramp says little about the error where the ramp
-  ends); an innovation larger than expected widens the prior. The gain never exceeds
-  ``max_gain``. A new, distant target gets the largest gain, a tip held still a gain that
-  falls to about 0.1 (the noise is averaged away).
+* **A Kalman filter** estimates ``d`` at the command's destination (the model's tip for
+  the desired currents). The model error is treated as a smooth field over the workspace
+  of size ``model_error`` and correlation length ``model_error_length``: when the
+  destination moves by ``s`` the estimate relaxes towards the running mean of all
+  estimates by ``1 - rho(s)``, ``rho(s) = exp(-s^2 / 2 l^2)``, and its variance towards
+  ``model_error^2``; it drifts by ``model_error_drift`` per frame; a frame is weighted
+  against the tracking noise ``tracking_noise^2`` plus the decorrelation of where it was
+  taken (an image taken during a ramp says little about the error where the ramp ends);
+  an innovation larger than the filter expects widens the prior. The gain is capped at
+  ``max_gain``, except for the first frame at a destination far from every frame so far
+  (then up to 1: the image is all the filter knows there). A tip held still gets a gain
+  that falls to 0.1-0.2: the noise is averaged away.
 * **The command**: for a new target the full inverse (from the last command, so it stays
   on the catheter's branch); for each new estimate a few damped least-squares steps on
   the model's Jacobian from the last command towards ``target - d`` (the smallest change
   of currents; no wandering along the null space of six coils for three degrees of
-  freedom, where the model error itself changes). Then the rate limit
+  freedom, where the model error itself changes); when those steps stall at a current
+  limit, the full inverse looks once per target for other currents. Then the rate limit
   (``max_current_rate``, A/s) scales the whole step, so the currents move on a straight
   line, the load path the model's warm solves follow; always within the coils' limits.
 
-Why it is stable. Let ``F`` and ``G`` be the true and the model's tip Jacobians and ``e``
-the true tip error. With one frame of latency and the filter gain ``K`` the linearised
-loop is ``d[k+1] = (1 - K) d[k] - K M d[k-1] + K d_true`` with ``M = F G^+ - I``, the
-model's relative Jacobian error, so per eigenvalue ``mu`` of ``M`` the characteristic
-polynomial is ``z^2 - (1 - K) z + K mu``. By Jury's test it is stable for every
-``0 < K <= K_max`` when ``-1 < mu < 1 / K_max``: for ``K_max = 0.5`` the eigenvalues of
-``F G^+`` may lie anywhere in ``(0, 3)``, i.e. the model may overstate how far a current
-moves the tip by any factor, and understate it by up to 3, so long as it does not point
-the wrong way (E +-30 % scales it by about 0.77-1.43; measured eigenvalues of ``F G^+``
-on the default as-built catheter lie in 0.55-1.95 with small imaginary parts, where the
-contraction per frame is at most 0.83). With ``M = 0`` the latency drops out: the
-prediction is for the image's own currents (a Smith predictor). The estimate integrates
-the measured error, so the steady-state error is zero where the aim is reachable.
+Why it is stable. Let ``F`` and ``G`` be the true and the model's tip Jacobians. With one
+frame of latency and the filter gain ``K`` the linearised loop is
+``d[k+1] = (1 - K) d[k] - K M d[k-1] + K d_true`` with ``M = F G^+ - I``, the model's
+relative Jacobian error (each correction moves the catheter, and so the error it sees),
+so per eigenvalue ``mu`` of ``M`` the characteristic polynomial is
+``z^2 - (1 - K) z + K mu``. By Jury's test it is stable for every ``0 < K <= K_max`` when
+a real ``mu`` lies in ``-1 < mu < 1 / K_max``: for ``K_max = 0.5`` the eigenvalues of
+``F G^+`` may lie anywhere in ``(0, 3)``. The model may overstate how far a current moves the tip by any factor, and
+understate it by up to 3, as long as it does not point the wrong way. E +-30 % scales the
+Jacobian by about 0.77-1.43, and the eigenvalues of ``F G^+`` measured on the default
+as-built catheter lie in 0.55-1.95, with small imaginary parts. There the contraction per
+frame is at most 0.79 for real eigenvalues and 0.83 with those imaginary parts. A single
+step with ``K = 1`` (a fresh destination) contracts for ``|mu| < 1``. With ``M = 0`` the
+latency drops out, because the prediction is for the image's own currents (a Smith
+predictor). The estimate integrates the measured error, so the steady-state error is zero
+where the aim is reachable; the rest shape, E and the coil places enter only through ``d``
+and ``M``.
 
 Where the model and the catheter part ways for good (the catheter has several equilibria
-for the same currents, and may sit on another one than the model's), every measurement
-lands farther than ``max_jump`` from the prediction. After ``resync_after`` such frames
-in a row the controller recovers: the currents ramp to zero (the rest shape is unique),
+for the same currents, and may sit on another one than the model's), the measurements land
+farther than ``max_jump`` from the prediction, or the estimate runs to its bound
+``max_offset``. After ``resync_after`` such frames in a row, or at the bound, the
+controller recovers: the currents ramp to zero (the rest shape is unique),
 and once a measurement at rest agrees with the model, the target is approached again
 from rest, on the load path the model's cold solve follows. Once per target; if the
-measurements disagree again it stays at rest.
+measurements disagree again, or still disagree at rest (the model does not describe this
+catheter, or the tracking is wrong), it holds the catheter at rest and says so.
 
 Status (``LoopState.status``): ``settling``, ``settled`` (the mean of the last
 ``settle_frames`` measured errors within ``settle_tolerance``; left again above twice
 that), ``not settling`` (not settled ``settle_timeout_frames`` frames after the target was
-set, the model error estimate at its bound ``max_offset``, or a second recovery needed),
+set, or held at rest because a recovery did not bring the model and the catheter together),
 ``out of reach`` (the aim is beyond the model's reach: the nearest tip's currents are
 commanded), ``recovering`` (on the way to rest and back, see above), ``no measurement``
 (none accepted for ``stale_after`` s: the command is the model's with the last estimate),
@@ -244,12 +254,14 @@ class FeedbackController:
         self._inverse_status = ""
         self._aim_error = math.inf  # m: how far the model's tip for the command is from the aim
         self._stalls = 0  # corrections in a row that ended short of the aim
+        self._searched = False  # whether the full inverse has looked for other currents for this target
         self._failure = ""
         # Recovery from another equilibrium.
         self._jumps = 0  # in a row
         self._recovering = False
         self._recoveries = 0  # for this target
         self._gave_up = ""
+        self._why_recovering = ""
         # The filter.
         self._offset = np.zeros(3)
         self._variance = self.config.model_error**2
@@ -295,6 +307,7 @@ class FeedbackController:
         self._settled = False
         self._recoveries = 0
         self._gave_up = ""
+        self._searched = False
         self._needs_inverse = not self._recovering  # a recovery first ends at rest
 
     def add_measurement(self, measurement: TipMeasurement, now: float) -> Verdict:
@@ -325,8 +338,16 @@ class FeedbackController:
         jump = float(np.linalg.norm(innovation))
         if jump > config.max_jump:
             self._jumps += 1
-            if self._jumps >= config.resync_after and not self._recovering:
-                self._start_recovery(jump)
+            at_rest = not np.any(command.currents) and not np.any(self._commanded)
+            if self._recovering and at_rest and not self._gave_up:
+                self._gave_up = (
+                    f"at rest the measured tip is {jump * 1e3:.1f} mm from the model's prediction (max_jump "
+                    f"{config.max_jump * 1e3:g} mm): the model does not describe this catheter, or the tracking is "
+                    "wrong; holding the catheter at rest"
+                )
+            elif config.feedback and self._jumps >= config.resync_after and not self._recovering:
+                # (open loop only reports: it commands the model's currents)
+                self._start_recovery(f"{self._jumps} measured tips in a row farther than max_jump from the prediction")
             return self._verdict(
                 "jump", f"measured tip {jump * 1e3:.2f} mm from the prediction (max_jump {config.max_jump * 1e3:g} mm)"
             )
@@ -404,13 +425,17 @@ class FeedbackController:
             surprise = float(innovation @ innovation) / (3.0 * (prior + noise))
             if surprise > INNOVATION_GATE:
                 prior *= surprise / INNOVATION_GATE
-            self._gain = min(prior / (prior + noise), config.max_gain)
+            fresh = prior >= 0.5 * scale  # the destination is far from every frame so far
+            self._gain = min(prior / (prior + noise), 1.0 if fresh else config.max_gain)
         self._variance = (1.0 - self._gain) ** 2 * prior + self._gain**2 * noise  # Joseph form: any gain
         offset = self._offset + self._gain * innovation
         size = float(np.linalg.norm(offset))
         self._offset_limited = size > config.max_offset
         self._offset = offset * (config.max_offset / size) if self._offset_limited else offset
         self._mean_offset += MEAN_OFFSET_RATE * (self._offset - self._mean_offset)
+        if self._offset_limited and not self._recovering:
+            # No model error is that large: the catheter sits on another equilibrium.
+            self._start_recovery(f"the model error estimate reached max_offset = {config.max_offset * 1e3:g} mm")
 
     def _correlation(self, distance: float) -> float:
         length = self.config.model_error_length
@@ -418,16 +443,18 @@ class FeedbackController:
 
     # -- recovery from another equilibrium -------------------------------------------
 
-    def _start_recovery(self, jump: float) -> None:
-        """The catheter is not on the model's equilibrium: back to rest (once per target)."""
+    def _start_recovery(self, why: str) -> None:
+        """The catheter is not on the model's equilibrium (``why``): back to rest (once per target)."""
         self._recovering = True
+        self._why_recovering = why
+        self._offset_limited = False
         self._needs_inverse = self._needs_correction = False
         if self._recoveries >= 1:
-            self._gave_up = (
-                f"the measured tip left the model's equilibrium again ({jump * 1e3:.1f} mm from the prediction): "
-                "holding the catheter at rest"
-            )
+            self._gave_up = f"the catheter left the model's equilibrium again ({why}): holding it at rest"
         self._recoveries += 1
+        # What the filter learnt belongs to the other equilibrium: start afresh.
+        self._offset, self._mean_offset = np.zeros(3), np.zeros(3)
+        self._variance, self._last_destination = self.config.model_error**2, None
         self._desired = np.zeros_like(self._desired)
         self._desired_solution = None
         self.inverse.reset()  # the next inverse is cold: the load path from rest
@@ -514,8 +541,9 @@ class FeedbackController:
         damping grows when a step does not reduce the aim's residual), bounded by the
         current limits, each verified by a warm forward solve, at most ``correction_steps``
         per call. When the residual stays above ``correction_tolerance`` after the steps for
-        ``OUT_OF_REACH_STALLS`` corrections in a row, the aim is out of reach: the command is
-        the nearest tip found.
+        ``OUT_OF_REACH_STALLS`` corrections in a row, the aim is out of reach and the command is
+        the nearest tip found; if a current is at its limit then, the full inverse (global:
+        other currents, its seeds) first looks, once per target, for currents that reach it.
         """
         self._needs_correction = False
         solution = self._desired_solution
@@ -523,13 +551,14 @@ class FeedbackController:
             self._solve()
             return
         aim = self._aim()
+        ramping = not np.array_equal(self._commanded, self._desired)  # the catheter is not there yet
         error = float(np.linalg.norm(aim - solution.tip_position))
         damping = self.config.correction_damping
         steps = 0
         while error > self.inverse.tolerance and steps < self.config.correction_steps:
             steps += 1
-            step = self._damped_step(self.model.tip_jacobian(solution)[:3], aim - solution.tip_position,
-                                     solution.currents, damping)  # fmt: skip
+            jacobian = self.model.tip_jacobian(solution)[:3]
+            step = self._damped_step(jacobian, aim - solution.tip_position, solution.currents, damping)
             trial = self.model.solve(solution.currents + step, self._field, initial=solution)
             trial_error = float(np.linalg.norm(aim - trial.tip_position)) if trial.converged else math.inf
             if trial.stable and trial_error < error:
@@ -540,15 +569,26 @@ class FeedbackController:
                     break
             else:
                 damping *= 4.0
-        if error <= self.config.correction_tolerance:
-            self._stalls, self._inverse_status = 0, "reached"
-        else:  # a step or two short of the aim; out of reach once that persists
-            self._stalls += 1
-            self._inverse_status = "closest" if self._stalls >= OUT_OF_REACH_STALLS else "approaching"
         self._aim_error = error
         self._desired = solution.currents.copy()
         self._desired_solution = solution
         self.inverse.last_solution = solution  # the inverse's warm state follows the command
+        if error <= self.config.correction_tolerance:
+            self._stalls, self._inverse_status = 0, "reached"
+            return
+        # Short of the aim. Once that persists with a current at its limit the local steps are
+        # stuck there: the full inverse looks, once per target, for other currents.
+        if ramping:
+            self._inverse_status = "approaching"
+            return
+        self._stalls += 1
+        at_limit = bool(np.any(np.abs(self._desired) >= self.max_currents * (1.0 - 1e-6)))
+        if self._stalls >= OUT_OF_REACH_STALLS and at_limit and not self._searched:
+            self._searched = True  # once per target: each search may move the currents far
+            self._solve()
+            self._stalls = OUT_OF_REACH_STALLS if self._inverse_status == "closest" else 0
+        else:
+            self._inverse_status = "closest" if self._stalls >= OUT_OF_REACH_STALLS else "approaching"
 
     def _damped_step(
         self, jacobian: np.ndarray, residual: np.ndarray, currents: np.ndarray, relative_damping: float
@@ -589,23 +629,23 @@ class FeedbackController:
             return NOT_SETTLING, self._gave_up
         if self._recovering:
             return RECOVERING, (
-                f"{self._jumps} measured tips in a row farther than max_jump from the model's prediction: the "
-                "catheter is on another equilibrium; returning to rest to approach the target again"
+                f"{self._why_recovering}: the catheter is on another equilibrium than the model's; returning to "
+                "rest to approach the target again"
             )
         if t - self._accepted_at > config.stale_after:
             age = "none yet" if math.isinf(self._accepted_at) else f"none for {t - self._accepted_at:.2f} s"
             return NO_MEASUREMENT, f"no measured tip accepted ({age}); the command is the model's and the last estimate"
-        if self._inverse_status == "closest":
-            return OUT_OF_REACH, (
-                f"the nearest reachable tip is {self._aim_error * 1e3:.2f} mm from the "
-                f"{'corrected ' if config.feedback else ''}target; its currents are commanded{measured}"
-            )
         if config.feedback and self._offset_limited:
             return NOT_SETTLING, (
                 f"the model error estimate is at its bound max_offset = {config.max_offset * 1e3:g} mm{measured}"
             )
         if self._settled:
             return SETTLED, f"within {config.settle_tolerance * 1e3:g} mm{measured}"
+        if self._inverse_status == "closest":
+            return OUT_OF_REACH, (
+                f"the nearest reachable tip is {self._aim_error * 1e3:.2f} mm from the "
+                f"{'corrected ' if config.feedback else ''}target; its currents are commanded{measured}"
+            )
         if self._frames_since_target > config.settle_timeout_frames:
             return NOT_SETTLING, (
                 f"not within {config.settle_tolerance * 1e3:g} mm after {self._frames_since_target} frames{measured}"

@@ -22,9 +22,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from magcath_ros.model.catheter import read_yaml
+from magcath_ros.model.catheter import read_yaml_file
 
 DEFAULT_FRAME = "catheter_base"
 
@@ -102,11 +101,4 @@ def targets_from_dict(data: Any, source: str = "<memory>") -> TargetList:
 
 def load_targets(path: str | Path) -> TargetList:
     """Read and validate a target file."""
-    path = Path(path)
-    try:
-        data = read_yaml(path)
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read the target list: {exc}") from exc
-    except yaml.YAMLError as exc:
-        raise ValueError(f"{path}: not valid YAML: {exc}") from exc
-    return targets_from_dict(data, source=str(path))
+    return targets_from_dict(read_yaml_file(path, "the target list"), source=str(path))

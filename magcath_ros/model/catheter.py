@@ -361,16 +361,20 @@ def read_yaml(path: str | Path) -> Any:
         return yaml.load(stream, Loader=YamlLoader)
 
 
-def load_catheter(path: str | Path) -> Catheter:
-    """Read and validate a catheter YAML file (see ``msg_config/prototype.yaml``)."""
+def read_yaml_file(path: str | Path, what: str) -> Any:
+    """Parse a YAML file holding ``what``; ``ValueError`` naming the file if it cannot be read or parsed."""
     path = Path(path)
     try:
-        data = read_yaml(path)
+        return read_yaml(path)
     except OSError as exc:
-        raise ValueError(f"{path}: cannot read catheter description: {exc}") from exc
+        raise ValueError(f"{path}: cannot read {what}: {exc}") from exc
     except yaml.YAMLError as exc:
         raise ValueError(f"{path}: not valid YAML: {exc}") from exc
-    return catheter_from_dict(data, source=str(path))
+
+
+def load_catheter(path: str | Path) -> Catheter:
+    """Read and validate a catheter YAML file (see ``msg_config/prototype.yaml``)."""
+    return catheter_from_dict(read_yaml_file(path, "catheter description"), source=str(path))
 
 
 def catheter_to_dict(catheter: Catheter) -> dict[str, Any]:

@@ -3,8 +3,9 @@
 :class:`TargetPlayer` publishes geometry_msgs/PoseStamped targets on
 ``catheter/target_tip`` (reliable, volatile: the inverse node's input QoS), the k-th one
 when the dwell times of those before it have passed. Playback starts only once a
-subscriber has matched (discovery is waited for, never slept through); with
-``--timeout`` s and still no subscriber, the command fails. A target with a direction is
+subscriber has matched, and a running recorder too (it gets ``RECORDER_WAIT_S`` to
+subscribe); discovery is waited for, never slept through. With ``--timeout`` s and still
+no subscriber, the command fails. A target with a direction is
 published with an orientation whose z axis is that direction (the inverse node uses it
 with ``use_target_orientation``). The file's format is :mod:`magcath_ros.control.targets`.
 
@@ -32,9 +33,11 @@ from magcath_ros.control.targets import TargetList, load_targets
 from magcath_ros.nodes import conversions
 from magcath_ros.nodes.common import input_qos
 from magcath_ros.nodes.process import console_main, run_node, spin_until
+from magcath_ros.nodes.recorder import NODE_NAME as RECORDER_NODE
 
 NODE_NAME = "magcath_targets"
 TARGET_TOPIC = "catheter/target_tip"
+RECORDER_WAIT_S = 2.0  # s a running recorder gets to subscribe after the first subscriber matched
 
 
 def rotation_with_axis(direction: np.ndarray | None) -> np.ndarray:
@@ -58,12 +61,25 @@ class TargetPlayer(Node):
         self.published = 0
         self.on_publish: Callable[[int, PoseStamped], None] = lambda _k, _msg: None
         self._start_ns: int | None = None
+        self._first_match_ns: int | None = None
         self._ends_ns = np.cumsum([0.0, *(s.dwell for s in targets.steps)]) * 1e9
         self._timer = self.create_timer(0.01, self._on_timer)
 
     @property
     def matched(self) -> bool:
-        return self.publisher.get_subscription_count() > 0
+        """A subscriber (the inverse node) has matched, and so has a running recorder.
+
+        A recorder subscribes to a topic once it discovers its publisher; waiting for it
+        (up to ``RECORDER_WAIT_S`` after the first match) keeps the targets in the recording.
+        """
+        count = self.publisher.get_subscription_count()
+        if count == 0:
+            return False
+        now = self.get_clock().now().nanoseconds
+        self._first_match_ns = self._first_match_ns or now
+        if count >= 2 or RECORDER_NODE not in self.get_node_names():
+            return True
+        return now - self._first_match_ns > RECORDER_WAIT_S * 1e9
 
     def start(self) -> None:
         """Publish the first target now, the others after the dwell times."""
