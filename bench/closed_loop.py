@@ -182,7 +182,7 @@ def summarise(runs: Sequence[TargetRun], noise: float) -> Summary:
             int(r.final is not None and r.final.status == SETTLED and e > 2e-3)
             for r, e in zip(runs, steady, strict=True)
         ),
-        errors=[r.true_errors.tolist() for r in runs],
+        errors=[np.round(r.true_errors, 7).tolist() for r in runs],  # m, to 0.1 um
     )
 
 
