@@ -44,6 +44,7 @@ from bench.synthetic import (  # noqa: E402
     COILS,
     FIELD_T,
     NOISE,
+    PICKING,
     PICKS,
     PIXEL,
     SECTION_LENGTHS,
@@ -76,7 +77,7 @@ def main() -> None:
     }
     for i, name in enumerate(CASES):
         rng = np.random.default_rng([SEED, i])
-        phase = rng.uniform(0.0, PIXEL, size=2)
+        phase = PICKING.grid_phase(rng)
         records, last = [], None
         for currents in case_steps(name):
             last = truth_shape(name, currents, initial=last)

@@ -14,13 +14,13 @@ in the plane. ``bags/make_sessions.py`` writes the six sample sessions with thes
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from bench.reference.kirchhoff import rod_with_sections_from_yaml, solve_reference
+from magcath_ros.control.tracking import Picking
 from magcath_ros.model.calibration import Observation, SessionData
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -32,11 +32,10 @@ YOUNGS_MODULUS = 10.15e6  # Pa, the tube's modulus in the truth model (the paper
 SECTION_LENGTHS = {"proximal": 18.55e-3, "distal": 19.05e-3}  # m, Section IV-A
 # ASSUMPTION: copper windings and epoxy make a coil set's section 3 times as stiff as the bare tube.
 SECTION_STIFFNESS = 3.0
-PIXEL = 2.19e-3  # m, in-plane resolution (Section IV-C)
-PICKS = 19  # points picked per image, clamp to tip (every 8.8 mm of arc, about 4 pixels)
-# Gaussian noise per axis; with the pixel rounding (PIXEL^2 / 12 per axis) the picking error is
-# one pixel RMS in the plane: 2 (NOISE^2 + PIXEL^2 / 12) = PIXEL^2.
-NOISE = PIXEL * math.sqrt(0.5 - 1.0 / 12.0)
+# The picking of the sessions: 19 points at even arc length on 2.19 mm pixels (Section IV-C),
+# one pixel RMS in the plane, noise and rounding together (magcath_ros.control.tracking).
+PICKING = Picking()
+PIXEL, PICKS, NOISE = PICKING.pixel, PICKING.picks, PICKING.noise
 RAMP_A = (0.05, 0.10, 0.15, 0.20)  # gradually increased currents up to the 200 mA limit
 
 # Case -> (first coil, its sign, second coil, its sign, rest curvature about body y in 1/m).
@@ -95,10 +94,7 @@ def pick(
 ) -> np.ndarray:
     """Picked points (picks, 3) of a true centreline (arc lengths in m -> positions (., 3) m)
     of ``length`` (m): in-plane, noisy, on pixel centres, y = 0."""
-    true = centreline(np.linspace(0.0, length, picks))[:, [0, 2]]
-    noisy = true + rng.normal(0.0, NOISE, size=true.shape)
-    on_grid = (np.floor((noisy - phase) / PIXEL) + 0.5) * PIXEL + phase
-    return np.column_stack([on_grid[:, 0], np.zeros(picks), on_grid[:, 1]])
+    return PICKING.pick(centreline(np.linspace(0.0, length, picks)), rng, phase)
 
 
 def measured_sessions(
@@ -117,7 +113,7 @@ def measured_sessions(
     out = []
     for i, (name, steps) in enumerate(truths.items()):
         rng = np.random.default_rng([*seeds, i])
-        phase = rng.uniform(0.0, PIXEL, size=2)
+        phase = PICKING.grid_phase(rng)
         obs = []
         for k, (currents, centreline) in enumerate(steps):
             c = np.array([currents.get(n, 0.0) for n in coil_names])

@@ -71,6 +71,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--timeout", type=float, default=None, help="give up after this many seconds (default: the session's "
         "duration at --rate, plus 30 s)",
     )  # fmt: skip
+    parser.add_argument(
+        "--closed-loop",
+        action="store_true",
+        help="instead: the stack with the scanner simulator, open then closed loop "
+        "(out/closed_loop.mcap, out/closed_loop.png)",
+    )
 
 
 # --------------------------------------------------------------------------- running the nodes
@@ -427,6 +433,11 @@ def plot(recording: Recording, path: Path, title: str) -> None:
 
 def run(args: argparse.Namespace, ros_args: list[str]) -> int:
     """Run the demo; 0 when the outputs were written and verified."""
+    if args.closed_loop:
+        from magcath_ros import closed_loop_demo
+
+        return closed_loop_demo.run(args, ros_args)
+
     from magcath_ros.bag.mcap_io import SessionReader
 
     session = args.session or default_session()

@@ -63,6 +63,8 @@ DEFAULT_TOPICS: tuple[str, ...] = (
     "catheter/markers",  # visualization_msgs/msg/MarkerArray
     "catheter/target_markers",  # visualization_msgs/msg/MarkerArray
     "catheter/measured_markers",  # visualization_msgs/msg/MarkerArray
+    "catheter/measured_tip",  # geometry_msgs/msg/PoseStamped
+    "catheter/true_tip",  # geometry_msgs/msg/PoseStamped (the scanner simulator's ground truth)
 )
 
 #: Graph topics never recorded with ``all_topics``.
