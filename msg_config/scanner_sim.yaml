@@ -23,6 +23,7 @@ catheter_scanner_sim:
     measured_tip_topic: catheter/measured_tip     # output geometry_msgs/PoseStamped, stamped with the image time
     measured_path_topic: catheter/measured_path   # output nav_msgs/Path: the picked centreline
     true_tip_topic: catheter/true_tip             # output geometry_msgs/PoseStamped: the noise-free tip ("" = off)
+    markers_topic: catheter/measured_markers      # output visualization_msgs/MarkerArray: measured tip and path (while subscribed)
     currents_period: 0.02                         # s between two coil_currents while the currents change
     field_period: 0.5                             # s between two magnetic_field (and coil_currents) messages
     qos_depth: 10                                 # keep-last depth of the input and the outputs

@@ -322,3 +322,35 @@ def test_recorded_demo_session_holds_decodable_markers(tmp_path: Path) -> None:
     last = by_key(shapes[-1])
     assert last[(markers.NS_FIELD, 1)].text.startswith("B = 3.000 T")
     assert rgb(last[(markers.NS_COIL_SETS, 1)]) != (1.0, 1.0, 1.0)  # the demo ends with current in the distal set
+
+
+def test_the_scanner_simulator_draws_the_measured_tip_and_path_while_subscribed(
+    executor, make_node, spin_until
+) -> None:
+    from rclpy.parameter import Parameter
+
+    from magcath_ros.nodes.scanner_sim import ScannerSimNode
+
+    overrides = [Parameter("segments", value=20), Parameter("frame_rate", value=20.0)]
+    sim = make_node(ScannerSimNode, parameter_overrides=overrides)
+    probe = make_node("probe")
+    tips, paths, drawn = [], [], []
+    probe.create_subscription(PoseStamped, "catheter/measured_tip", tips.append, 100)
+    probe.create_subscription(PathMsg, "catheter/measured_path", paths.append, 100)
+    assert spin_until(executor, lambda: len(tips) >= 2)
+    assert sim.markers_publisher.get_subscription_count() == 0  # nobody watches: nothing built, nothing sent
+    probe.create_subscription(MarkerArray, "catheter/measured_markers", drawn.append, state_qos())
+    assert spin_until(executor, lambda: len(drawn) >= 3)
+    last = drawn[-1]
+    sphere, line = last.markers
+    assert (sphere.ns, sphere.id, line.id) == (markers.NS_MEASURED, 0, 1)
+    assert sphere.header.frame_id == "catheter_base" and line.header.frame_id == "catheter_base"
+    # The sphere is a measured tip the simulator published, at the same image stamp.
+    match = [t for t in tips if t.header.stamp == sphere.header.stamp]
+    assert match, "no measured tip with the markers' stamp"
+    tip = match[0].pose.position
+    assert (sphere.pose.position.x, sphere.pose.position.y, sphere.pose.position.z) == (tip.x, tip.y, tip.z)
+    path = next(p for p in paths if p.header.stamp == line.header.stamp)
+    assert [(q.x, q.y, q.z) for q in line.points] == [
+        (p.pose.position.x, p.pose.position.y, p.pose.position.z) for p in path.poses
+    ]

@@ -23,6 +23,9 @@ Publishes (frame = base frame):
     ``catheter/measured_path`` (nav_msgs/Path, with ``publish_measured_path``): the
     centreline picked on each image as in the sample sessions (x-z image plane,
     ``path_points`` points on ``path_pixel`` pixels), same stamp and latency.
+    ``catheter/measured_markers`` (visualization_msgs/MarkerArray, transient-local): the
+    measured tip as a sphere and the measured path as a line, each image, built only
+    while someone subscribes (RViz, Foxglove, the recorder).
     ``catheter/true_tip`` (geometry_msgs/PoseStamped; empty ``true_tip_topic``: off):
     the simulated catheter's noise-free tip in each image, for evaluation only (a real
     scanner does not know it).
@@ -45,12 +48,13 @@ from nav_msgs.msg import Path as PathMsg
 from rcl_interfaces.msg import ParameterType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, MagneticField
+from visualization_msgs.msg import MarkerArray
 
 from magcath_ros.control import ScannerConfig, ScannerSim, TrackingFrame
 from magcath_ros.control.tracking import Picking
 from magcath_ros.model import DeflectionModel, load_catheter
-from magcath_ros.nodes import conversions
-from magcath_ros.nodes.common import ParameterSpec, declare_read_only, input_qos
+from magcath_ros.nodes import conversions, markers
+from magcath_ros.nodes.common import ParameterSpec, ReasonThrottle, declare_read_only, input_qos, state_qos
 from magcath_ros.nodes.process import console_main, run_node
 from magcath_ros.resources import share_path
 
@@ -85,6 +89,8 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     ("measured_path_topic", "catheter/measured_path", "output nav_msgs/Path: the picked centreline", _STRING),
     ("true_tip_topic", "catheter/true_tip", "output geometry_msgs/PoseStamped: the noise-free tip (empty: off)",
      _STRING),
+    ("markers_topic", "catheter/measured_markers",
+     "output visualization_msgs/MarkerArray: the measured tip and path (built only while subscribed)", _STRING),
     ("currents_period", 0.02, "s between two coil_currents while the currents change", _DOUBLE),
     ("field_period", 0.5, "s between two magnetic_field (and coil_currents) messages", _DOUBLE),
     ("qos_depth", 10, "keep-last depth of the input and the outputs", _INTEGER),
@@ -100,7 +106,7 @@ class ScannerSimNode(Node):
         declare_read_only(self, PARAMETERS)
         value = self._value
         self._base_frame = str(value("base_frame"))
-        self._warn_period = float(value("warn_throttle_period"))
+        self._warn_throttle = ReasonThrottle(float(value("warn_throttle_period")))
         self._currents_period = float(value("currents_period"))
         self._field_period = float(value("field_period"))
         for name in ("currents_period", "field_period"):
@@ -127,7 +133,6 @@ class ScannerSimNode(Node):
         self._command = np.zeros(len(model.coil_names))
         self._published_currents: np.ndarray | None = None
         self._last_currents_time = -np.inf
-        self._warned: dict[str, float] = {}
         self.frames_published = 0
         self.commands = 0
         self._create_interfaces()
@@ -151,6 +156,7 @@ class ScannerSimNode(Node):
         self.true_tip_publisher = None
         if self._value("true_tip_topic"):
             self.true_tip_publisher = self.create_publisher(PoseStamped, self._value("true_tip_topic"), qos)
+        self.markers_publisher = self.create_publisher(MarkerArray, self._value("markers_topic"), state_qos())
         self._command_sub = self.create_subscription(JointState, self._value("command_topic"), self._on_command, qos)
         self._tick_timer = self.create_timer(_TICK_S, self._on_tick)
         self._field_timer = self.create_timer(self._field_period, self._publish_state)
@@ -182,9 +188,7 @@ class ScannerSimNode(Node):
 
     def _warn(self, kind: str, message: str) -> None:
         """A warning, at most one per ``warn_throttle_period`` of each kind."""
-        now = self._now()
-        if now - self._warned.get(kind, -np.inf) >= self._warn_period:
-            self._warned[kind] = now
+        if self._warn_throttle.due(kind):
             self.get_logger().warning(message)
 
     # -- output
@@ -210,8 +214,10 @@ class ScannerSimNode(Node):
             self.path_publisher.publish(conversions.path(frame.measured_path, rotations, self._base_frame, stamp))
         if self.true_tip_publisher is not None:
             self.true_tip_publisher.publish(conversions.pose_stamped(frame.true_tip, identity, self._base_frame, stamp))
-        # issue 12: catheter/measured_markers (visualization_msgs/MarkerArray) of this frame's measured
-        # tip and path are published here, from the same frame and stamp, by the marker builder.
+        if self.markers_publisher.get_subscription_count() > 0:  # built only while someone watches
+            self.markers_publisher.publish(
+                markers.measured_markers(frame.measured_tip, frame.measured_path, self._base_frame, stamp)
+            )
         self.frames_published += 1
 
     def _publish_currents(self, currents: np.ndarray, now: float) -> None:
