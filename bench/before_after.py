@@ -74,7 +74,7 @@ for _ in range(targets):
 out["inverse cold"] = cold
 out["inverse warm, 1 mm from the last"] = warm
 tips = []
-while len(tips) < (3 if quick else 8):
+while len(tips) < (3 if quick else 5):
     truth = model.solve(rng.uniform(-1.0, 1.0, 6) * model.max_currents, FIELD)
     if truth.converged:
         tips.append(truth.tip_position)

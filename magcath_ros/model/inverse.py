@@ -36,6 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from magcath_ros.model.boxqp import bounded_quadratic
 from magcath_ros.model.dls import DampedLeastSquares
 from magcath_ros.model.inverse_seeds import SeedBank
 from magcath_ros.model.solver import CurrentsLike, DeflectionModel, Solution, finite_vector3
@@ -200,6 +201,10 @@ class InverseSolver:
         self._last: Solution | None = None
         # Zero currents: no magnetic load whatever the field; the tip of a failed cold solve.
         self._unloaded = model.solve(np.zeros(len(self.coil_names)), np.zeros(3))
+        # Load the compiled kernels the iteration uses now (about 0.1-0.2 s once per process),
+        # so that the first target is answered as fast as the others.
+        model.load_kernels()
+        bounded_quadratic(np.eye(1), np.zeros(1), -np.ones(1), np.ones(1))
 
     # -- the warm state ----------------------------------------------------------
 

@@ -20,9 +20,8 @@ Publishes (stamped with the newest input that produced them, frame = base frame)
     solve time, input age, rejected inputs; ERROR with the reason when a solve fails,
     WARN when the equilibrium found is unstable (``Solution.stable``).
 
-Work skipping: input callbacks only store the input and mark it pending (a guard
-condition); the solve runs after them in the same executor, first taking every
-message still queued, so a burst is solved once with the newest input. Inputs
+Work skipping: an input callback stores the input, then takes every message still
+queued on the inputs before it solves, so a burst is solved once with the newest input. Inputs
 unchanged within ``current_tolerance`` / ``field_tolerance`` reuse the last result.
 Every solve warm-starts from the last converged solution.
 
@@ -124,6 +123,7 @@ class ModelNode(Node):
         declare_read_only(self, PARAMETERS)
         self._read_parameters()
         self.model = load_model(self, int(self._value("max_iterations")))
+        self.model.load_kernels()  # now, not in the first input's latency
         self._index = {name: i for i, name in enumerate(self.model.coil_names)}
         self.stats = ModelStats()
         self._init_state()
@@ -173,7 +173,6 @@ class ModelNode(Node):
         self.diagnostics_publisher = self.create_publisher(
             DiagnosticArray, self._value("diagnostics_topic"), input_qos(depth)
         )
-        self._solve_trigger = self.create_guard_condition(self._process_pending)
         self._currents_sub = self.create_subscription(
             JointState, self._value("currents_topic"), self._on_currents, input_qos(depth)
         )
@@ -217,7 +216,7 @@ class ModelNode(Node):
     def _mark_pending(self) -> None:
         self.stats.inputs += 1
         self._pending += 1
-        self._solve_trigger.trigger()
+        self._process_pending()
 
     def _reject(self, topic: str, error: ValueError, stamp: Time) -> None:
         self.stats.rejected += 1
@@ -306,14 +305,14 @@ class ModelNode(Node):
     def _publish_shape(self, solution: Solution, stamp: Time) -> None:
         # One conversion for every frame: it costs what the tip's alone would (numpy per-call overhead).
         quaternions = quaternion_from_rotation(solution.rotations)
-        tip = conversions.pose_stamped_of(solution.tip_position, quaternions[-1], self._base_frame, stamp)
-        self.tip_publisher.publish(tip)
-        self.stats.tips += 1
         if self.path_publisher.get_subscription_count() > 0:
             self._publish_path(solution, stamp, quaternions)
         else:
             self.stats.paths_skipped += 1
             self._path_stale = True
+        tip = conversions.pose_stamped_of(solution.tip_position, quaternions[-1], self._base_frame, stamp)
+        self.tip_publisher.publish(tip)
+        self.stats.tips += 1
         self._update_markers()
 
     def _publish_path(self, solution: Solution, stamp: Time, quaternions: np.ndarray | None = None) -> None:

@@ -117,6 +117,7 @@ class ScannerSimNode(Node):
             load_catheter(catheter_file), int(value("segments")), str(value("scheme")),
             rtol=float(value("rtol")), max_iterations=int(value("max_iterations")),
         )  # fmt: skip
+        model.load_kernels()  # now, not in the first image's latency
         self._start_ns = self.get_clock().now().nanoseconds
         config = ScannerConfig(
             field=tuple(float(b) for b in value("field")),
