@@ -5,8 +5,8 @@ a kernel here carries the code of the kernels it calls from other files (the
 Newton iteration in ``newton.py`` holds the recursion of ``equilibrium.py``).
 After an edit or a ``git pull`` that changes ``equilibrium.py`` alone, numba
 would load the Newton iteration with the old physics in it. So the kernels of
-this package are keyed on one digest of every source file of the model package:
-a change to any of them compiles them all again, once.
+this package are keyed on one digest of all its kernel sources: a change to any
+of them compiles them all again, once.
 
 The cache stays where numba puts it (``NUMBA_CACHE_DIR``, else ``__pycache__``
 beside the sources, else the per-user cache directory); only the key changes.
@@ -28,11 +28,14 @@ MODEL_PACKAGE = Path(__file__).resolve().parent
 
 @functools.lru_cache(maxsize=1)
 def sources_digest() -> bytes:
-    """One digest of every ``.py`` file of the model package (names and contents)."""
+    """One digest of the model package's kernel sources (names and contents of the files
+    that compile anything with numba): editing the fit or the inverse compiles nothing."""
     digest = hashlib.sha256()
     for path in sorted(MODEL_PACKAGE.glob("*.py")):
-        digest.update(path.name.encode())
-        digest.update(path.read_bytes())
+        content = path.read_bytes()
+        if b"@njit" in content:
+            digest.update(path.name.encode())
+            digest.update(content)
     return digest.digest()
 
 
