@@ -33,13 +33,14 @@ import numpy as np
 
 from bench.reference.kirchhoff import rod_with_sections_from_yaml, solve_reference
 from magcath_ros.model import DeflectionModel, load_catheter
+from magcath_ros.model.discretisation import minimum_segments
 
 ROOT = Path(__file__).resolve().parents[1]
 PROTOTYPE = ROOT / "msg_config" / "prototype.yaml"
 RESULTS = ROOT / "bench" / "results"
 FIELD = (-3.0, 0.0, 0.0)
 SCHEMES = ("paper", "midpoint")
-SEGMENTS = (3, 5, 10, 15, 20, 27, 40, 60, 100, 200)
+SEGMENTS = (4, 5, 10, 15, 20, 27, 40, 60, 100, 200)  # 4: the fewest the prototype's sections allow
 TARGETS = (1e-4, 1e-5)  # m
 CASES: dict[str, dict[str, float]] = {
     "1-a": {"distal_axial": 0.2, "proximal_axial": 0.2},
@@ -134,7 +135,8 @@ def worst_tip_error(scheme: str, segments: int, refs: Mapping[str, object]) -> f
 def needed_segments(scheme: str, target: float, refs: Mapping[str, object], limit: int = 4096) -> int | None:
     """Smallest N whose worst-case tip error is at most ``target`` (bisection; the
     error falls monotonically with N here), or None beyond ``limit``."""
-    lo, hi = 1, 2
+    lo = minimum_segments(load_catheter(PROTOTYPE)) - 1
+    hi = lo + 1
     while worst_tip_error(scheme, hi, refs) > target:
         lo, hi = hi, 2 * hi
         if hi > limit:
@@ -241,7 +243,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="fewer N and repeats, for a smoke test")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
-    segments = (3, 10, 27) if args.quick else SEGMENTS
+    segments = (4, 10, 27) if args.quick else SEGMENTS
     repeats = 3 if args.quick else args.repeats
     args.out.mkdir(parents=True, exist_ok=True)
 

@@ -23,7 +23,7 @@ def node_arc_lengths(catheter: Catheter, segments: int) -> np.ndarray:
     lengths (largest remainder, at least one each), evenly spaced inside.
     """
     length = catheter.tube.length
-    inner = sorted({x for x in break_points(catheter) if 0.0 < x < length})
+    inner = interior_breaks(catheter)
     breaks = np.array([0.0, *inner, length])
     spans = np.diff(breaks)
     if segments < len(spans):
@@ -39,6 +39,16 @@ def node_arc_lengths(catheter: Catheter, segments: int) -> np.ndarray:
         counts[np.argmax(np.where(counts > 1, counts - share, -np.inf))] -= 1
     pieces = [np.linspace(a, b, n + 1)[:-1] for a, b, n in zip(breaks[:-1], breaks[1:], counts, strict=True)]
     return np.concatenate([*pieces, [length]])
+
+
+def interior_breaks(catheter: Catheter) -> list[float]:
+    """The distinct break points strictly between the clamp and the tip, ascending, m."""
+    return sorted({x for x in break_points(catheter) if 0.0 < x < catheter.tube.length})
+
+
+def minimum_segments(catheter: Catheter) -> int:
+    """The fewest segments :func:`node_arc_lengths` accepts: one per interval between break points."""
+    return len(interior_breaks(catheter)) + 1
 
 
 def break_points(catheter: Catheter) -> list[float]:

@@ -3,8 +3,9 @@
 :class:`TargetPlayer` publishes geometry_msgs/PoseStamped targets on
 ``catheter/target_tip`` (reliable, volatile: the inverse node's input QoS), the k-th one
 when the dwell times of those before it have passed. Playback starts only once a
-subscriber has matched, and a running recorder too (it gets ``RECORDER_WAIT_S`` to
-subscribe); discovery is waited for, never slept through. With ``--timeout`` s and still
+subscriber has matched, and a running recorder too: the graph gets ``DISCOVERY_SETTLE_S``
+after the first match to show a recorder, and a recorder it shows gets ``RECORDER_WAIT_S``
+to subscribe; discovery is waited for, never slept through. With ``--timeout`` s and still
 no subscriber, the command fails. A target with a direction is
 published with an orientation whose z axis is that direction (the inverse node uses it
 with ``use_target_orientation``). The file's format is :mod:`magcath_ros.control.targets`.
@@ -37,7 +38,8 @@ from magcath_ros.nodes.recorder import NODE_NAME as RECORDER_NODE
 
 NODE_NAME = "magcath_targets"
 TARGET_TOPIC = "catheter/target_tip"
-RECORDER_WAIT_S = 2.0  # s a running recorder gets to subscribe after the first subscriber matched
+DISCOVERY_SETTLE_S = 0.5  # s after the first match for a running recorder's node to be discovered
+RECORDER_WAIT_S = 10.0  # s a discovered recorder gets to subscribe after the first subscriber matched
 
 
 def rotation_with_axis(direction: np.ndarray | None) -> np.ndarray:
@@ -70,16 +72,22 @@ class TargetPlayer(Node):
         """A subscriber (the inverse node) has matched, and so has a running recorder.
 
         A recorder subscribes to a topic once it discovers its publisher; waiting for it
-        (up to ``RECORDER_WAIT_S`` after the first match) keeps the targets in the recording.
+        keeps the targets in the recording. Other participants are discovered in no fixed
+        order, so the graph gets ``DISCOVERY_SETTLE_S`` after the first match to show a
+        recorder's node; one that shows gets up to ``RECORDER_WAIT_S`` to subscribe (it
+        may record other topics only).
         """
         count = self.publisher.get_subscription_count()
         if count == 0:
             return False
+        if count >= 2:
+            return True
         now = self.get_clock().now().nanoseconds
         self._first_match_ns = self._first_match_ns or now
-        if count >= 2 or RECORDER_NODE not in self.get_node_names():
-            return True
-        return now - self._first_match_ns > RECORDER_WAIT_S * 1e9
+        waited_s = (now - self._first_match_ns) * 1e-9
+        if RECORDER_NODE in self.get_node_names():
+            return waited_s > RECORDER_WAIT_S
+        return waited_s > DISCOVERY_SETTLE_S
 
     def start(self) -> None:
         """Publish the first target now, the others after the dwell times."""
