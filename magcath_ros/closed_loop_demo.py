@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -85,7 +84,6 @@ def run_phases(
     executor = SingleThreadedExecutor(context=context)
     lasting: list[Any] = []
     phases = [Phase("open loop", False), Phase("closed loop", True)]
-    deadline = time.monotonic() + timeout
     try:
         recorder = Recorder(str(output), list(RECORDED), context=context)
         model = ModelNode(context=context)
@@ -93,7 +91,7 @@ def run_phases(
         for node in lasting:
             executor.add_node(node)
         for phase in phases:
-            _play_phase(phase, targets, executor, recorder, sim_parameters, deadline)
+            _play_phase(phase, targets, executor, recorder, sim_parameters, timeout)
         recorder.close()
         return phases
     finally:
@@ -106,9 +104,11 @@ def run_phases(
 
 
 def _play_phase(
-    phase: Phase, targets: TargetList, executor: Any, recorder: Any, sim_parameters: dict[str, Any], deadline: float
+    phase: Phase, targets: TargetList, executor: Any, recorder: Any, sim_parameters: dict[str, Any], timeout: float
 ) -> None:
-    """One pass through the targets with a fresh simulator and inverse node; removed afterwards."""
+    """One pass through the targets with a fresh simulator and inverse node, given ``timeout`` s
+    from its first target (the nodes' start-up, a first run's compilation included, comes
+    before); the nodes are removed afterwards."""
     from rclpy.parameter import Parameter
 
     from magcath_ros.nodes.inverse_node import InverseNode
@@ -130,7 +130,7 @@ def _play_phase(
             raise RuntimeError(f"{phase.name}: discovery did not match the nodes within {DISCOVERY_TIMEOUT_S} s")
         inverse.inverse.prepare(sim.sim.field)  # both phases' inverses start with their seeds built
         player.start()
-        if not spin_until(executor, lambda: player.finished, deadline - time.monotonic()):
+        if not spin_until(executor, lambda: player.finished, timeout):
             raise RuntimeError(f"{phase.name}: the targets were not played in time")
         phase.end_ns = player.get_clock().now().nanoseconds
     finally:

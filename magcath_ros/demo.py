@@ -68,8 +68,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out-dir", type=Path, default=Path("out"), help="where demo.mcap and demo.png go")
     parser.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1.0)")
     parser.add_argument(
-        "--timeout", type=float, default=None, help="give up after this many seconds (default: the session's "
-        "duration at --rate, plus 30 s)",
+        "--timeout", type=float, default=None, help="give up this many seconds after the replay starts (default: "
+        "the session's duration at --rate, plus 30 s; the first run's compilation comes before it)",
     )  # fmt: skip
     parser.add_argument(
         "--closed-loop",
@@ -125,7 +125,6 @@ def run_nodes(session: Path, output: Path, rate: float, ros_args: Sequence[str],
     rclpy.init(args=["magcath_demo", *ros_args], context=context)
     executor = SingleThreadedExecutor(context=context)
     nodes: list[Any] = []
-    start = time.monotonic()
     try:
         recorder = Recorder(str(output), [t.lstrip("/") for t in record_topics], overwrite=True, context=context)
         nodes.append(recorder)
@@ -138,9 +137,9 @@ def run_nodes(session: Path, output: Path, rate: float, ros_args: Sequence[str],
         executor.add_node(model)
         if not spin_until(executor, lambda: _matched(replay, model, recorder, record_topics), DISCOVERY_TIMEOUT_S):
             raise RuntimeError(f"discovery did not match the nodes within {DISCOVERY_TIMEOUT_S} s")
+        start = time.monotonic()  # after the model node loaded (on a first run, compiled) its kernels
         executor.add_node(replay)
-        remaining = timeout - (time.monotonic() - start)
-        if not spin_until(executor, lambda: replay.finished, remaining):
+        if not spin_until(executor, lambda: replay.finished, timeout):
             raise RuntimeError(f"replay did not finish within {timeout} s")
 
         def settled() -> bool:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +10,7 @@ from rosbags.highlevel import AnyReader
 
 from magcath_ros.cli import main
 from magcath_ros.demo import default_session
+from magcath_ros.model import DeflectionModel
 
 ROOT = Path(__file__).resolve().parents[1]
 STEPS = 9
@@ -63,3 +65,17 @@ def test_demo_writes_and_verifies_its_outputs(tmp_path: Path, capsys) -> None:
 
     assert png.is_file() and png.stat().st_size > 20_000
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_demo_timeout_starts_after_the_kernels_are_loaded(tmp_path: Path, monkeypatch, capsys) -> None:
+    """A first run compiles the kernels (40-60 s) while the model node starts; the replay's
+    timeout must not count it. Here loading takes 3 s against a 2.5 s timeout."""
+    load = DeflectionModel.load_kernels
+
+    def slow_load(self: DeflectionModel) -> None:
+        time.sleep(3.0)  # stands for a first run's compilation
+        load(self)
+
+    monkeypatch.setattr(DeflectionModel, "load_kernels", slow_load)
+    assert main(["demo", "--out-dir", str(tmp_path), "--rate", "4", "--timeout", "2.5"]) == 0
+    assert "verified:" in capsys.readouterr().out
