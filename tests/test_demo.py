@@ -72,9 +72,9 @@ def test_demo_timeout_starts_after_the_kernels_are_loaded(tmp_path: Path, monkey
     timeout must not count it. Here loading takes 3 s against a 2.5 s timeout."""
     load = DeflectionModel.load_kernels
 
-    def slow_load(self: DeflectionModel) -> None:
+    def slow_load(self: DeflectionModel, sensitivities: bool = False) -> None:
         time.sleep(3.0)  # stands for a first run's compilation
-        load(self)
+        load(self, sensitivities)
 
     monkeypatch.setattr(DeflectionModel, "load_kernels", slow_load)
     assert main(["demo", "--out-dir", str(tmp_path), "--rate", "4", "--timeout", "2.5"]) == 0

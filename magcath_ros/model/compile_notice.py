@@ -1,7 +1,7 @@
 """One line on stderr while the compiled kernels are being compiled.
 
 The kernels (numba, ``cache=True``) compile once, on the first use after an
-install or an upgrade, in about 40 s on this project's 2-core machine; every
+install or an upgrade, in about a minute on this project's 2-core machine; every
 later process loads them from the cache in about half a second. So that the
 first run does not look hung, the first compilation in a process prints one
 line saying so and where the cache goes: ``__pycache__`` beside the sources
@@ -32,7 +32,7 @@ class _CompileNotice(event.Listener):
         cache = getattr(getattr(dispatcher, "_cache", None), "_cache_path", None)
         where = f" in {cache}" if cache else ""
         print(
-            "magcath_ros: compiling the model's kernels, once (about 40 s); "
+            "magcath_ros: compiling the model's kernels, once (about a minute); "
             f"later runs load them from the cache{where}",
             file=sys.stderr,
             flush=True,

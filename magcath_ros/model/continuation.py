@@ -56,12 +56,19 @@ def _at(lam: float, start: np.ndarray, end: np.ndarray) -> np.ndarray:
 
 @njit(cache=True)
 def factorisation_sign(run: newton.Run, given_sign: int, rod: Rod, currents, field, scale) -> int:
-    """The sign of det J that belongs to a run: its own factorisation's, the given one's,
-    or, when it used none (converged at once), that of a fresh Jacobian at its angles."""
-    if run.factor_from == newton.OWN:
-        return run.sign
+    """The sign of det J that belongs to a run: the given factorisation's, if it used
+    that one, else :func:`run_sign`."""
     if run.factor_from == newton.GIVEN:
         return given_sign
+    return run_sign(run, rod, currents, field, scale)
+
+
+@njit(cache=True)
+def run_sign(run: newton.Run, rod: Rod, currents, field, scale) -> int:
+    """The sign of det J at a run given no factorisation: its own factorisation's, or, when
+    it factorised none (converged at once), that of a fresh Jacobian at its angles."""
+    if run.factor_from == newton.OWN:
+        return run.sign
     n = len(run.theta)
     blocks, factor = new_blocks(n), blocksolve.new_factor(n)
     jacobian_blocks(run.theta, rod, currents, field, scale, run.frames, run.balance, blocks)
@@ -165,7 +172,7 @@ def follow(
     currents, field, scale = loads[:n_coils], loads[n_coils : n_coils + 3], loads[n_coils + 3]
     final = newton.relax(theta, rod, currents, field, scale, max(1, budget - used), rtol)
     used += final.iterations
-    stable = factorisation_sign(final, 0, rod, currents, field, scale) == stable_sign
+    stable = run_sign(final, rod, currents, field, scale) == stable_sign
     if final.converged:
         return final, used, steps, lam, REACHED, stable
     return final, used, steps, lam, BUDGET_EXHAUSTED if used >= budget else FOLD, stable
@@ -184,7 +191,11 @@ def from_rest(
     end[n_coils + 3] = 1.0
     start[n_coils : n_coils + 3] = field
     first, blocks, factor, sign = first_step(rod, currents, field)
-    return follow(rod.rest_angles, rod, start, end, budget, rtol, stable_sign, blocks, factor, sign, True, first)
+    # The rest factorisation serves the first step when it is regular (always, for a
+    # rod with positive stiffness). A computed flag, not the literal True: numba would
+    # compile ``follow`` once more for a literal argument.
+    regular = sign != 0
+    return follow(rod.rest_angles, rod, start, end, budget, rtol, stable_sign, blocks, factor, sign, regular, first)
 
 
 @dataclass(frozen=True)
@@ -252,7 +263,7 @@ class LoadPath:
     def relax(self, theta: np.ndarray, currents: np.ndarray, field: np.ndarray, budget: int) -> Outcome:
         """Relaxation (:func:`newton.relax`) from ``theta`` under ``currents`` in ``field``."""
         run = newton.relax(theta, self.rod, currents, field, 1.0, budget, self.rtol)
-        stable = factorisation_sign(run, 0, self.rod, currents, field, 1.0) == self.stable_sign
+        stable = run_sign(run, self.rod, currents, field, 1.0) == self.stable_sign
         return Outcome(run, self._factorisation(run, None), stable)
 
     def _outcome(self, result: tuple, given: Factorisation | None) -> tuple[Outcome, int, int, str]:

@@ -203,7 +203,7 @@ class InverseSolver:
         self._unloaded = model.solve(np.zeros(len(self.coil_names)), np.zeros(3))
         # Load the compiled kernels the iteration uses now (about 0.1-0.2 s once per process),
         # so that the first target is answered as fast as the others.
-        model.load_kernels()
+        model.load_kernels(sensitivities=True)
         bounded_quadratic(np.eye(1), np.zeros(1), -np.ones(1), np.ones(1))
 
     # -- the warm state ----------------------------------------------------------

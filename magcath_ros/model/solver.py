@@ -144,13 +144,16 @@ class DeflectionModel:
         unloaded = self.equilibrium(self.rod.rest_angles, self.loads(self.max_currents * 0.0, np.zeros(3), 0.0))
         self.path = LoadPath(self.rod, self.rtol, unloaded.jacobian().factor().determinant_sign())
 
-    def load_kernels(self) -> None:
-        """Load the compiled kernels of a cold and a warm solve and of :meth:`tip_jacobian` now
-        (from numba's cache: about 0.1-0.2 s once per process, after the first model's
-        construction), so that the first real solve is as fast as the next ones."""
+    def load_kernels(self, sensitivities: bool = False) -> None:
+        """Load the compiled kernels of a cold and a warm solve now, with ``sensitivities``
+        those of :meth:`tip_jacobian` too (from numba's cache: about 0.1-0.2 s once per
+        process, after the first model's construction; on a first run, compiling them),
+        so that the first real solve is as fast as the next ones. A user that never needs
+        the tip Jacobian (the model node) skips compiling it on a first run."""
         rest = self.solve(np.zeros(len(self.coil_names)), np.zeros(3))
         self.solve(np.zeros(len(self.coil_names)), np.zeros(3), initial=rest)
-        self.tip_jacobian(rest)
+        if sensitivities:
+            self.tip_jacobian(rest)
 
     def with_max_iterations(self, max_iterations: int) -> DeflectionModel:
         """This model (sharing its discretisation) with another budget of Newton iterations per solve."""
