@@ -85,7 +85,7 @@ def run_phases(
     lasting: list[Any] = []
     phases = [Phase("open loop", False), Phase("closed loop", True)]
     try:
-        recorder = Recorder(str(output), list(RECORDED), context=context)
+        recorder = Recorder(str(output), list(RECORDED), overwrite=True, context=context)  # its own output
         model = ModelNode(context=context)
         lasting += [recorder, model]
         for node in lasting:

@@ -1,7 +1,8 @@
 # Targets for `magcath targets msg_config/closed_loop_targets.yaml` and `magcath demo --closed-loop`.
 # Positions in m in the base frame (the clamp: z along the unloaded catheter), dwell in s.
-# Each is a tip the as-built catheter (msg_config/prototype_as_built.yaml) reaches; the nominal
-# model's currents for it miss by 4.4, 1.3 and 4.3 mm (open loop).
+# Each lies in the as-built catheter's workspace (msg_config/prototype_as_built.yaml): in
+# `magcath demo --closed-loop` the closed loop ends 0.2-0.5 mm from each, while the nominal
+# model's currents for them (open loop) miss by 5.0, 1.1 and 3.3 mm.
 frame: catheter_base
 targets:
   - {position: [-0.0594, -0.0015, 0.1415], dwell: 3.0}

@@ -23,10 +23,12 @@ def test_closed_loop_demo_records_both_phases_and_settles(tmp_path: Path, capsys
     full = load_targets(ROOT / "msg_config" / "closed_loop_targets.yaml")
     targets = targets_from_dict({"targets": [{"position": s.position.tolist(), "dwell": 2.4} for s in full.steps[:2]]})
     args = argparse.Namespace(out_dir=tmp_path, timeout=60.0)
+    (tmp_path / "closed_loop.mcap").write_bytes(b"an earlier run")  # the demo replaces its own output, and says so
     code = closed_loop_demo.run(args, [], sim_parameters={"segments": 40, "frame_rate": 10.0}, targets=targets)
     printed = capsys.readouterr()
     assert code == 0, printed.out + printed.err
     assert "verified:" in printed.out
+    assert f"replacing {tmp_path / 'closed_loop.mcap'} of an earlier run" in printed.out
     rows = [line for line in printed.out.splitlines() if line.startswith("| 1 |") or line.startswith("| 2 |")]
     assert len(rows) == 2
     for row in rows:  # open loop misses by millimetres at the end of its dwell, closed loop ends within 1 mm
