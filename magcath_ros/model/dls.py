@@ -22,6 +22,7 @@ tolerance, ``mu`` is cut (down to zero).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,6 +36,9 @@ MU_STAGES = (1e-4, 1e-6, 0.0)
 # fraction in the last STALL_ITERATIONS iterations.
 STALL_ITERATIONS = 8
 STALL_GAIN = 0.01
+# A predicted decrease of the cost below this fraction of it is stationary: the
+# nearest tip the linearised model reaches.
+STATIONARY_DECREASE = 1e-3
 
 
 @dataclass(frozen=True)
@@ -77,7 +81,11 @@ class DampedLeastSquares:
                 return point, iterations, f"no progress in {STALL_ITERATIONS} iterations"
             step = self.step(point, ref, mu, radius)
             size = float(np.max(np.abs(step)))
-            if size <= 1e-2 * self.current_tolerance or self.stationary(point, ref, mu):
+            predicted = point.cost - model_cost(point, step, ref, mu)
+            # The trust region's box lies inside the full step's, so the full step
+            # predicts at least this decrease: only a small one needs the check.
+            small = predicted < STATIONARY_DECREASE * point.cost
+            if size <= 1e-2 * self.current_tolerance or (small and self.stationary(point, ref, mu)):
                 # Stationary for this mu: cut the regularisation, which may
                 # hold the tip off the target; else the target is out of reach.
                 if stage + 1 < len(MU_STAGES):
@@ -86,7 +94,6 @@ class DampedLeastSquares:
                     continue
                 return point, iterations, "no descent direction within the current limits"
             iterations += 1
-            predicted = point.cost - model_cost(point, step, ref, mu)
             trial = objective.evaluate(
                 np.clip(point.currents + step, -self.max_currents, self.max_currents),
                 point.solution,
@@ -113,19 +120,20 @@ class DampedLeastSquares:
         """Whether even the largest step the limits allow is predicted to lower the cost by
         less than 0.1 %: the nearest point the linearised tip can reach."""
         full = self.step(point, ref, mu, self.max_step)
-        return point.cost - model_cost(point, full, ref, mu) < 1e-3 * point.cost
+        return point.cost - model_cost(point, full, ref, mu) < STATIONARY_DECREASE * point.cost
 
     def step(self, point: Point, ref: np.ndarray, mu: float, radius: float) -> np.ndarray:
         """The bounded damped least squares step (A), within the limits and the trust radius."""
         J = point.jacobian
-        damping = self.damping * max(float(np.linalg.norm(J)), 1e-12)
+        flat = J.ravel()
+        damping = self.damping * max(math.sqrt(float(flat @ flat)), 1e-12)  # |J|, Frobenius
         Q = J.T @ J
-        Q[np.diag_indices_from(Q)] += damping**2 + mu**2
+        Q.flat[:: Q.shape[0] + 1] += damping**2 + mu**2
         c = J.T @ point.residual - mu**2 * (ref - point.currents)
         # Floating point can put a current a hair beyond its limit after clipping.
-        lower = np.clip(-self.max_currents - point.currents, -radius, 0.0)
-        upper = np.clip(self.max_currents - point.currents, 0.0, radius)
-        return np.clip(bounded_quadratic(Q, c, lower, upper), lower, upper)
+        lower = np.maximum(np.minimum(-self.max_currents - point.currents, 0.0), -radius)
+        upper = np.minimum(np.maximum(self.max_currents - point.currents, 0.0), radius)
+        return np.minimum(np.maximum(bounded_quadratic(Q, c, lower, upper), lower), upper)
 
 
 def cost(point: Point, ref: np.ndarray, mu: float) -> float:

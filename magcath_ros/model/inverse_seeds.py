@@ -48,6 +48,8 @@ class SeedBank:
         self.count = count
         self._field: np.ndarray | None = None
         self._seeds: list[Solution] = []
+        self._tips = np.empty((0, 3))  # m, the seeds' tips, one row each
+        self._currents = np.empty((0, len(model.coil_names)))  # A
 
     def solutions(self, field: np.ndarray) -> list[Solution]:
         """The stable, converged cold solutions for ``field`` (T), built on first need."""
@@ -62,6 +64,8 @@ class SeedBank:
             if solution.converged and solution.stable:
                 seeds.append(solution)
         self._field, self._seeds = np.array(field, dtype=float), seeds
+        self._tips = np.array([seed.tip_position for seed in seeds]).reshape(-1, 3)
+        self._currents = np.array([seed.currents for seed in seeds]).reshape(-1, n)
         return seeds
 
     def ranked(self, target: np.ndarray, field: np.ndarray, reference: np.ndarray) -> list[Solution]:
@@ -70,8 +74,5 @@ class SeedBank:
         if self.count == 0:
             return []
         seeds = self.solutions(field)
-        score = [
-            float(np.sum((s.tip_position - target) ** 2) + (0.02 * np.linalg.norm(s.currents - reference)) ** 2)
-            for s in seeds
-        ]
+        score = np.sum((self._tips - target) ** 2, axis=1) + 0.02**2 * np.sum((self._currents - reference) ** 2, axis=1)
         return [seeds[k] for k in np.argsort(score, kind="stable")]
