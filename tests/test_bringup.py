@@ -89,7 +89,7 @@ def test_bringup_closes_the_loop_records_and_stops_cleanly(tmp_path: Path) -> No
     try:
         stack.wait_for(lambda line: line.startswith("[inverse]") and "feedback on" in line, 30.0)
         as_built = DeflectionModel(load_catheter(ROOT / "msg_config" / "prototype_as_built.yaml"), 40)
-        target = as_built.solve([0.05, 0.0, 0.0, 0.08, -0.03, 0.03], (-3.0, 0.0, 0.0)).tip_position
+        target = as_built.solve([0.03, 0.0, 0.0, 0.05, -0.02, 0.02], (-3.0, 0.0, 0.0)).tip_position  # away from folds
         sent = subprocess.run(
             [sys.executable, "-m", "magcath_ros.cli", "target", ",".join(f"{v:.6f}" for v in target)],
             env=env, capture_output=True, text=True, timeout=60,

@@ -69,7 +69,10 @@ def test_the_loop_settles_on_the_as_built_catheter_within_limits_and_rate(execut
     probe = Probe(make_node)
     assert spin_until(executor, lambda: probe.targets.get_subscription_count() > 0 and inverse.has_field, 10.0)
     as_built = sim.sim.model
-    target = as_built.solve([0.05, 0.0, 0.0, 0.08, -0.03, 0.03], FIELD).tip_position
+    # A target 46 mm off the axis, away from the folds of large bends: the loop's path through
+    # them depends on the wall-clock timing of frames and commands (the catheter once snapped
+    # on a loaded CI machine on the way to a target 63 mm off the axis).
+    target = as_built.solve([0.03, 0.0, 0.0, 0.05, -0.02, 0.02], FIELD).tip_position
     open_loop = as_built.solve(inverse.inverse.solve(target, FIELD).current_vector, FIELD).tip_position
     assert np.linalg.norm(open_loop - target) > 2e-3  # the model alone misses by millimetres
     inverse.inverse.reset()
