@@ -54,7 +54,14 @@ from magcath_ros.control import ScannerConfig, ScannerSim, TrackingFrame
 from magcath_ros.control.tracking import Picking
 from magcath_ros.model import DeflectionModel, load_catheter
 from magcath_ros.nodes import conversions, markers
-from magcath_ros.nodes.common import ParameterSpec, ReasonThrottle, declare_read_only, input_qos, state_qos
+from magcath_ros.nodes.common import (
+    ParameterSpec,
+    ReasonThrottle,
+    declare_read_only,
+    input_qos,
+    node_help,
+    state_qos,
+)
 from magcath_ros.nodes.process import console_main, run_node
 from magcath_ros.resources import share_path
 
@@ -253,7 +260,7 @@ def _picking(points: int, pixel: float) -> Picking:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """``magcath scanner-sim`` takes only ROS arguments (``--ros-args --params-file F``)."""
-    parser.epilog = "parameters: --ros-args --params-file msg_config/scanner_sim.yaml (or -p name:=value)"
+    parser.epilog = node_help(NODE_NAME, PARAMETERS, "msg_config/scanner_sim.yaml")
 
 
 def run(args: argparse.Namespace, ros_args: list[str]) -> int:
