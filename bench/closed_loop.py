@@ -11,9 +11,10 @@ the target was set (frame 1 is the first image after it).
 * **Workspace sweep** (default as-built catheter, 5 Hz, 0.5 mm noise): ``--targets``
   reachable targets across the workspace, the as-built catheter's own tips for currents
   of a scrambled Halton sample at 70 % of the limits (cold solves: the ramp-from-zero
-  branch). Frames to settle within 1 mm and within 2 sigma of the noise (settled: every
-  later image of the dwell within), the steady-state error (mean of the last 5 images),
-  commands with a current at its limit, and the controller's final status.
+  branch; ``--target-seed`` draws another set). Frames to settle within 1 mm and within
+  2 sigma of the noise (settled: every later image of the dwell within), the steady-state
+  error (mean of the last 5 images), commands with a current at its limit, and the
+  controller's final status.
 * **Robustness sweep** (``--robustness``): one departure at a time over E -30..+30 %,
   rest force 0-1 mN, the proximal set 0-5 mm off, noise 0.2-1 mm, 1-10 Hz, then the
   corners, then beyond the ranges until the loop stops converging; per setting the
@@ -24,7 +25,7 @@ the target was set (frame 1 is the first image after it).
 Writes ``closed_loop.md`` (the tables), ``closed_loop.json`` (every error) and
 ``closed_loop.png`` (error against frames) to ``--out-dir``; prints the tables.
 
-    PYTHONPATH=. python bench/closed_loop.py [--targets 20] [--frames 30] [--seeds 3] [--robustness]
+    PYTHONPATH=. python bench/closed_loop.py [--targets 20] [--frames 30] [--seeds 10] [--robustness]
 """
 
 from __future__ import annotations
@@ -111,12 +112,14 @@ def robustness_settings() -> list[Setting]:
     return one_at_a_time + corners + beyond
 
 
-def workspace_targets(as_built: DeflectionModel, count: int, frames: int, frame_rate: float) -> list[TargetStep]:
+def workspace_targets(
+    as_built: DeflectionModel, count: int, frames: int, frame_rate: float, seed: int = 11
+) -> list[TargetStep]:
     """``count`` tips of the as-built catheter for Halton currents at 70 % of the limits that
     the nominal model reaches too (a cold inverse within its tolerance): targets the model
-    cannot reach are the out-of-reach case, not a test of the loop."""
+    cannot reach are the out-of-reach case, not a test of the loop. ``seed`` scrambles the sample."""
     nominal = InverseSolver(DeflectionModel(load_catheter(NOMINAL), MODEL_SEGMENTS))
-    sample = qmc.Halton(d=len(as_built.coil_names), scramble=True, seed=11).random(4 * count)
+    sample = qmc.Halton(d=len(as_built.coil_names), scramble=True, seed=seed).random(4 * count)
     targets = []
     for currents in (2.0 * sample - 1.0) * TARGET_SCALE * as_built.max_currents:
         solution = as_built.solve(currents, FIELD)
@@ -303,6 +306,8 @@ def main() -> None:
     parser.add_argument("--targets", type=int, default=20)
     parser.add_argument("--frames", type=int, default=30, help="images per target (the dwell)")
     parser.add_argument("--seed", type=int, default=0, help="the scanner's noise seed")
+    parser.add_argument("--target-seed", type=int, default=11,
+                        help="the seed of the targets' Halton sample (11: the README's sweep)")  # fmt: skip
     parser.add_argument("--seeds", type=int, default=1, help="also run the closed loop with this many noise seeds")
     parser.add_argument("--robustness", action="store_true", help="run the robustness sweep too")
     parser.add_argument("--robust-targets", type=int, default=10)
@@ -315,12 +320,12 @@ def main() -> None:
     as_built = DeflectionModel(load_catheter(AS_BUILT), SIM_SEGMENTS)
     if not _same(catheter_to_dict(as_built.catheter), catheter_to_dict(DEFAULT.catheter(load_catheter(NOMINAL)))):
         raise SystemExit(f"{AS_BUILT} is not the default setting {DEFAULT}")
-    targets = workspace_targets(as_built, args.targets, args.frames, DEFAULT.frame_rate)
+    targets = workspace_targets(as_built, args.targets, args.frames, DEFAULT.frame_rate, args.target_seed)
     open_loop = summarise(run_setting(DEFAULT, targets, False, args.seed, overrides), DEFAULT.noise)
     closed_loop = summarise(run_setting(DEFAULT, targets, True, args.seed, overrides), DEFAULT.noise)
     report = [
-        f"## Workspace sweep: {len(targets)} targets, {args.frames} frames each, 5 Hz, 0.5 mm noise, "
-        f"latency 1 frame (seed {args.seed}{', ' + str(overrides) if overrides else ''})",
+        f"## Workspace sweep: {len(targets)} targets (target seed {args.target_seed}), {args.frames} frames "
+        f"each, 5 Hz, 0.5 mm noise, latency 1 frame (seed {args.seed}{', ' + str(overrides) if overrides else ''})",
         "",
         workspace_table(open_loop, closed_loop, DEFAULT.noise),
         "",
@@ -328,16 +333,19 @@ def main() -> None:
     ]
     if args.seeds > 1:
         report += ["", f"### The same, {args.seeds} noise seeds x {args.targets} targets", "",
-                   "| seeds | target runs | closed loop: settled within 1 mm in <= 10 frames | never within 1 mm |",
-                   "|---|---:|---:|---:|"]  # fmt: skip
-        met, never, runs_count = 0, 0, 0
+                   "| seeds | target runs | closed loop: settled within 1 mm in <= 10 frames | per seed "
+                   f"(of {len(targets)}) | never within 1 mm |",
+                   "|---|---:|---:|---|---:|"]  # fmt: skip
+        per_seed, never, runs_count = [], 0, 0
         for seed in range(args.seeds):
             s = closed_loop if seed == args.seed else summarise(
                 run_setting(DEFAULT, targets, True, seed, overrides), DEFAULT.noise)  # fmt: skip
-            met += sum(f is not None and f <= SETTLE_WITHIN for f in s.settle_1mm)
+            per_seed.append(sum(f is not None and f <= SETTLE_WITHIN for f in s.settle_1mm))
             never += sum(f is None for f in s.settle_1mm)
             runs_count += len(s.settle_1mm)
-        report.append(f"| 0..{args.seeds - 1} | {runs_count} | {met} ({100 * met / runs_count:.0f} %) | {never} |")
+        met = sum(per_seed)
+        report.append(f"| 0..{args.seeds - 1} | {runs_count} | {met} ({100 * met / runs_count:.1f} %) "
+                      f"| {' '.join(map(str, per_seed))} | {never} |")  # fmt: skip
     print("\n".join(report), flush=True)
     raw = {"targets": [t.position.tolist() for t in targets], "open_loop": open_loop.errors,
            "closed_loop": closed_loop.errors}  # fmt: skip

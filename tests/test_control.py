@@ -114,6 +114,8 @@ def test_measurements_are_checked(nominal: DeflectionModel) -> None:
         FeedbackConfig(max_gain=1.5)
     with pytest.raises(ValueError, match="stale_after"):
         FeedbackConfig(stale_after=0.0)
+    with pytest.raises(ValueError, match="reference_weight"):
+        FeedbackConfig(reference_weight=-0.01)
 
 
 def test_the_loop_settles_on_the_as_built_catheter_within_limits_and_rate(
@@ -138,33 +140,89 @@ def test_the_loop_settles_on_the_as_built_catheter_within_limits_and_rate(
         assert all(np.all(np.abs(r.frame.currents) <= 0.2) for r in closed_run.frames)
 
 
-def test_a_catheter_on_another_equilibrium_is_brought_back_through_rest(nominal: DeflectionModel) -> None:
-    """Every measurement 30 mm from the prediction: back to rest, then the target again from rest."""
+def _on_another_equilibrium(nominal: DeflectionModel) -> tuple[FeedbackController, float, np.ndarray]:
+    """A controller at a target's currents whose measurements land 30 mm from the prediction,
+    three in a row: recovering. Returns it, the time, and the model's tip at rest."""
     controller = FeedbackController(InverseSolver(nominal), FeedbackConfig(resync_after=3))
     controller.set_field(FIELD)
     target = nominal.solve([0.0, 0.0, 0.0, 0.1, 0.0, 0.0], FIELD).tip_position
     controller.set_target(target, None, 0.0)
-    t, stamps = 0.0, iter(np.arange(0.1, 100.0, 0.2))
+    t = 0.0
     for _ in range(300):  # 3 s: the command reaches the target's currents
         t += 0.01
         controller.step(t)
-    for _ in range(3):
-        stamp = next(stamps) + 3.0
+    for stamp in t + np.array([0.1, 0.3, 0.5]):
         verdict = controller.add_measurement(
             TipMeasurement(target + np.array([0.03, 0.0, 0.0]), stamp, FRAME), stamp + 0.01
         )
         assert verdict.kind == "jump"
     t = stamp + 0.01
     assert controller.state(t).status == loop.RECOVERING
+    return controller, t, nominal.solve(np.zeros(6), FIELD).tip_position
+
+
+def test_a_catheter_on_another_equilibrium_is_brought_back_through_rest(nominal: DeflectionModel) -> None:
+    """Every measurement 30 mm from the prediction: back to rest, then the target again from rest."""
+    controller, t, rest = _on_another_equilibrium(nominal)
+    for _ in range(5):
+        t += 0.01
+        controller.step(t)
+    # An image on the way to rest shows the other equilibrium: used for nothing, not even the estimate.
+    on_the_way = controller.model.solve(controller.commanded, FIELD).tip_position
+    verdict = controller.add_measurement(TipMeasurement(on_the_way, t - 0.005, FRAME), t)
+    assert verdict.accepted and np.all(controller.state(t).offset == 0.0)
+    assert controller.state(t).status == loop.RECOVERING
     while np.any(controller.commanded):  # the currents ramp down at the rate limit
         t += 0.01
         controller.step(t)
-    rest = nominal.solve(np.zeros(6), FIELD).tip_position
-    verdict = controller.add_measurement(TipMeasurement(rest, t + 0.001, FRAME), t + 0.002)  # an image at rest
-    assert verdict.accepted and controller.state(t + 0.002).status != loop.RECOVERING
+    # One image at rest far from the model (an outlier of the tracking) is not the verdict on the model.
+    verdict = controller.add_measurement(TipMeasurement(rest + np.array([0.03, 0.0, 0.0]), t + 0.001, FRAME), t + 0.002)
+    assert verdict.kind == "jump" and controller.state(t + 0.002).status == loop.RECOVERING
+    verdict = controller.add_measurement(TipMeasurement(rest, t + 0.003, FRAME), t + 0.004)  # an image at rest
+    assert verdict.accepted and controller.state(t + 0.004).status != loop.RECOVERING
     command = controller.step(t + 0.01)
     assert command is not None and np.any(command)  # on the way to the target again
     assert controller.state(t).recoveries == 1
+
+
+def test_a_catheter_the_model_misses_at_rest_is_held_there(nominal: DeflectionModel) -> None:
+    """resync_after images in a row at rest farther than max_jump: the model does not describe it."""
+    controller, t, rest = _on_another_equilibrium(nominal)
+    while np.any(controller.commanded):
+        t += 0.01
+        controller.step(t)
+    for k in range(3):
+        stamp = t + 0.001 + 0.2 * k
+        controller.add_measurement(TipMeasurement(rest + np.array([0.03, 0.0, 0.0]), stamp, FRAME), stamp + 0.001)
+        status = controller.state(stamp + 0.001)
+        assert status.status == (loop.NOT_SETTLING if k == 2 else loop.RECOVERING)
+    assert "at rest the measured tip is 30.0 mm" in status.reason and "3 images in a row" in status.reason
+    assert controller.step(stamp + 0.1) is None and not np.any(controller.commanded)  # held at rest
+
+
+def test_a_tip_held_still_does_not_chase_the_tracking_noise(nominal: DeflectionModel) -> None:
+    """At rest with the configured noise the filter's model holds: the gain keeps to its floor, and
+    an innovation widens the prior (raising the gain) on about 1 % of the frames, not 11 %."""
+    config = FeedbackConfig()
+    controller = FeedbackController(InverseSolver(nominal, seeds=0), config)
+    controller.set_field(FIELD)
+    rest = nominal.solve(np.zeros(6), FIELD).tip_position
+    noise = np.random.default_rng(7).normal(0.0, config.tracking_noise, (1000, 3))
+    gains, offsets = [], []
+    for k, n in enumerate(noise):
+        stamp = 0.2 * (k + 1)
+        assert controller.add_measurement(TipMeasurement(rest + n, stamp, FRAME), stamp + 0.01).accepted
+        state = controller.state(stamp + 0.01)
+        gains.append(state.gain)
+        offsets.append(state.offset)
+    steady = np.array(gains[100:])
+    floor = float(np.median(steady))
+    assert 0.1 < floor < 0.25
+    widened = np.mean(steady > 1.2 * floor)
+    assert widened < 0.03, f"the gain rose above its floor on {100 * widened:.1f} % of the frames"
+    # A gain K on white noise leaves sigma sqrt(K / (2 - K)) on the estimate: 0.32 sigma at K = 0.19.
+    spread = float(np.sqrt(np.mean(np.square(offsets[100:]))))
+    assert spread < 0.4 * config.tracking_noise
 
 
 def test_target_lists_are_validated(tmp_path: Path) -> None:
@@ -184,3 +242,38 @@ def test_target_lists_are_validated(tmp_path: Path) -> None:
     ):
         with pytest.raises(ValueError, match=message):
             targets_from_dict(data, "t.yaml")
+
+
+def test_near_the_edge_of_reach_the_currents_do_not_wander_with_the_noise(nominal: DeflectionModel) -> None:
+    """A tip held on a target 0.8 mm inside the reach sphere, tracked with 0.5 mm of noise (the
+    catheter is the model): each correction chases the noise, in the Jacobian's weak directions
+    with large current changes. The pull towards the inverse's currents halves how far they
+    wander, and the tip is no farther from the target for it."""
+    target = nominal.solve([0.054, 0.156, -0.156, -0.052, -0.1, -0.008], FIELD).tip_position
+    assert np.linalg.norm(target) > 0.157  # L = 0.158 m
+    wander, error = {}, {}
+    for weight in (0.0, 0.01):
+        controller = FeedbackController(InverseSolver(nominal), FeedbackConfig(reference_weight=weight))
+        controller.set_field(FIELD)
+        controller.set_target(target, None, 0.0)
+        t = 0.0
+        for _ in range(300):  # 3 s: the command reaches the target's currents
+            t += 0.01
+            controller.step(t)
+        reference = controller.last_result.current_vector
+        catheter = controller.last_result.solution
+        noise = np.random.default_rng(3).normal(0.0, 5e-4, (100, 3))
+        deviations, errors = [], []
+        for n in noise:  # 5 Hz, no latency
+            catheter = nominal.solve(controller.commanded, FIELD, initial=catheter)
+            assert controller.add_measurement(TipMeasurement(catheter.tip_position + n, t, FRAME), t + 0.001).accepted
+            for _ in range(20):
+                t += 0.01
+                controller.step(t)
+            deviations.append(np.max(np.abs(controller.commanded - reference)))
+            errors.append(np.linalg.norm(catheter.tip_position - target))
+        assert controller.state(t).status == loop.SETTLED
+        wander[weight] = float(np.sqrt(np.mean(np.square(deviations[20:]))))
+        error[weight] = float(np.sqrt(np.mean(np.square(errors[20:]))))
+    assert wander[0.01] < 0.7 * wander[0.0], wander
+    assert error[0.01] <= 1.05 * error[0.0], error
