@@ -78,9 +78,10 @@ Status (``LoopState.status``): ``settling``, ``settled`` (the mean of the last
 ``settle_frames`` measured errors within ``settle_tolerance``; left again above twice
 that), ``not settling`` (not settled ``settle_timeout_frames`` frames after the target was
 set, or held at rest because a recovery did not bring the model and the catheter together),
-``out of reach`` (the aim is beyond the model's reach: the nearest tip's currents are
-commanded), ``recovering`` (on the way to rest and back, see above), ``no measurement``
-(none accepted for ``stale_after`` s: the command is the model's with the last estimate),
+``out of reach`` (the aim is beyond the model's reach: the currents of the closest tip
+found are commanded, with the corrections' pull), ``recovering`` (on the way to rest and
+back, see above), ``no measurement`` (none accepted for ``stale_after`` s: the command is
+the model's with the last estimate),
 ``failed`` (the inverse did not converge: the last command stays), ``no target``.
 
 Every measurement is checked (:class:`Verdict`): one in another frame, non-finite,
@@ -572,9 +573,9 @@ class FeedbackController:
         judged without it: the same steps without the pull, not commanded. When the
         residual stays above ``correction_tolerance`` without the pull for
         ``OUT_OF_REACH_STALLS`` corrections in a row, the aim is out of reach and the command
-        is the nearest tip found; if a
-        current is at its limit then, the full inverse (global: other currents, its seeds)
-        first looks, once per target, for currents that reach it.
+        is the closest tip found (with the pull); if a current is at its limit then, the full
+        inverse (global: other currents, its seeds) first looks, once per target, for
+        currents that reach it.
         """
         self._needs_correction = False
         solution = self._desired_solution
@@ -690,8 +691,8 @@ class FeedbackController:
             return SETTLED, f"within {config.settle_tolerance * 1e3:g} mm{measured}"
         if self._inverse_status == "closest":
             return OUT_OF_REACH, (
-                f"the nearest reachable tip is {self._aim_error * 1e3:.2f} mm from the "
-                f"{'corrected ' if config.feedback else ''}target; its currents are commanded{measured}"
+                f"the {'corrected ' if config.feedback else ''}target is beyond the model's reach: the "
+                f"commanded tip is {self._aim_error * 1e3:.2f} mm from it{measured}"
             )
         if self._frames_since_target > config.settle_timeout_frames:
             return NOT_SETTLING, (

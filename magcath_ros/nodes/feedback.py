@@ -9,8 +9,8 @@ publishes what it commands. No control logic here: that is :mod:`magcath_ros.con
 What changes on the node's outputs with feedback on:
 
 * ``coil_currents_cmd`` carries every rate-limited step (``max_current_rate``, A/s),
-  stamped with the time it was commanded; the currents of an out-of-reach target's
-  nearest reachable tip are commanded (``publish_closest`` does not apply).
+  stamped with the time it was commanded; for an out-of-reach target the currents of the
+  closest tip found are commanded (``publish_closest`` does not apply).
 * ``catheter/target_tip_reached`` is the measured tip (stamped with its image time) of
   each measurement used: the tip as reached, not as predicted.
 * ``diagnostics`` (after every measurement, every change of status, and once a second)
