@@ -9,13 +9,15 @@ There is no ``ros2 launch`` on PyPI, so this starts the nodes as separate proces
 * ``sim``, with ``--sim``: the scanner simulator (``scanner_sim.yaml``), which also
   publishes the field and the delivered currents;
 * ``record``, with ``--record FILE``: the recorder (every topic of the package), started
-  first and stopped last, so that it records the whole session.
+  first and stopped after every other node has exited, so that it records the whole
+  session.
 
 Every line a node writes is printed prefixed by its name (``[inverse] ...``). Ctrl-C
-(SIGINT) or SIGTERM stops every node with SIGINT (the recorder closes its file), then
-SIGTERM and SIGKILL for any that does not exit within ``--stop-timeout`` s. A node that
-exits by itself is reported and stops the rest; the exit status is then 1. Exit status
-0 after a clean stop, 1 when a node failed, 2 for a missing parameter file.
+(SIGINT) or SIGTERM stops every node with SIGINT (the recorder last, once the others
+have exited; it closes its file), then SIGTERM and SIGKILL for any that does not exit
+within ``--stop-timeout`` s. A node that exits by itself is reported and stops the
+rest; the exit status is then 1. Exit status 0 after a clean stop, 1 when a node
+failed, 2 for a missing parameter file.
 
     magcath bringup [--sim] [--record FILE] [--params-dir DIR] [--feedback] [--stop-timeout S]
 """
@@ -37,6 +39,7 @@ from typing import IO
 from magcath_ros.resources import share_path
 
 _PR_SET_PDEATHSIG = 1  # prctl option: a signal for the child when its parent dies (Linux)
+RECORDER = "record"  # the recorder's name in the stack (and its log prefix)
 
 
 @dataclass
@@ -77,7 +80,7 @@ def plan(args: argparse.Namespace, ros_args: list[str]) -> list[NodeProcess]:
 
     nodes = []
     if args.record is not None:
-        nodes.append(NodeProcess("record", [*python, "record", "-o", str(args.record), *ros_args]))
+        nodes.append(NodeProcess(RECORDER, [*python, "record", "-o", str(args.record), *ros_args]))
     if args.sim:
         nodes.append(node("sim", "scanner-sim", "scanner_sim.yaml"))
     nodes.append(node("model", "model-node", "model_node.yaml"))
@@ -134,12 +137,18 @@ class Stack:
         return None
 
     def stop(self, timeout: float) -> dict[str, int]:
-        """SIGINT to every live node (the recorder last), then SIGTERM, then SIGKILL; their exit codes."""
-        for node in reversed(self.nodes):
-            self._signal(node, signal.SIGINT)
+        """SIGINT to every live node, then SIGTERM, then SIGKILL; their exit codes.
+
+        The recorder is signalled only once the others have exited, so that it records
+        everything they published, however far behind its callbacks are.
+        """
         codes = {}
-        for node in reversed(self.nodes):
-            codes[node.name] = self._wait(node, timeout)
+        others = [node for node in self.nodes if node.name != RECORDER]
+        for group in (others, [node for node in self.nodes if node.name == RECORDER]):
+            for node in reversed(group):
+                self._signal(node, signal.SIGINT)
+            for node in reversed(group):
+                codes[node.name] = self._wait(node, timeout)
         for node in self.nodes:
             if node.reader is not None:
                 node.reader.join(timeout=2.0)

@@ -7,6 +7,8 @@ the others and makes bringup exit non-zero.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 import random
 import re
@@ -16,14 +18,22 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
+import rclpy
 import yaml
+from geometry_msgs.msg import PoseStamped
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
 from rosbags.highlevel import AnyReader
 
+from magcath_ros.bringup import NodeProcess, Stack
 from magcath_ros.model import DeflectionModel, load_catheter
+from magcath_ros.nodes.conversions import stamp_ns
+from magcath_ros.nodes.process import spin_until
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -83,32 +93,136 @@ def _params_dir(tmp_path: Path) -> Path:
     return directory
 
 
+@contextlib.contextmanager
+def _joined(env: dict[str, str]) -> Iterator[tuple[Node, SingleThreadedExecutor]]:
+    """A probe node in the stack's domain, spun by its own executor. The conftest turns
+    discovery off for in-process tests; rcl reads the range when a context is initialised."""
+    saved = os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"]
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
+    context = Context()
+    try:
+        rclpy.init(context=context, domain_id=int(env["ROS_DOMAIN_ID"]))
+    finally:
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = saved
+    probe = Node("probe", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(probe)
+    try:
+        yield probe, executor
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        probe.destroy_node()
+        rclpy.shutdown(context=context)
+
+
+def _position(msg: PoseStamped) -> np.ndarray:
+    return np.array([msg.pose.position.x, msg.pose.position.y, msg.pose.position.z])
+
+
 def test_bringup_closes_the_loop_records_and_stops_cleanly(tmp_path: Path) -> None:
+    """The true tip, as a probe of our own receives it, holds on the target once the inverse
+    says settled; the recording holds every true tip the probe received, and the target."""
     env, recording = _env(), tmp_path / "session.mcap"
     stack = Bringup(["--sim", "--record", str(recording), "--params-dir", str(_params_dir(tmp_path))], env)
-    try:
-        stack.wait_for(lambda line: line.startswith("[inverse]") and "feedback on" in line, 30.0)
-        as_built = DeflectionModel(load_catheter(ROOT / "msg_config" / "prototype_as_built.yaml"), 40)
-        target = as_built.solve([0.03, 0.0, 0.0, 0.05, -0.02, 0.02], (-3.0, 0.0, 0.0)).tip_position  # away from folds
-        sent = subprocess.run(
-            [sys.executable, "-m", "magcath_ros.cli", "target", ",".join(f"{v:.6f}" for v in target)],
-            env=env, capture_output=True, text=True, timeout=60,
-        )  # fmt: skip
-        assert sent.returncode == 0 and "target 1/1" in sent.stdout, sent.stdout + sent.stderr
-        stack.wait_for(lambda line: line.startswith("[inverse]") and "settled: within 1 mm" in line, 30.0)
-    finally:
-        code = stack.stop()
+    with _joined(env) as (probe, executor):
+        received: list[PoseStamped] = []
+        subscription = probe.create_subscription(PoseStamped, "catheter/true_tip", received.append, 200)
+        try:
+            stack.wait_for(lambda line: line.startswith("[inverse]") and "feedback on" in line, 30.0)
+            assert spin_until(executor, lambda: subscription.get_publisher_count() > 0, 30.0), "no true tip"
+            as_built = DeflectionModel(load_catheter(ROOT / "msg_config" / "prototype_as_built.yaml"), 40)
+            target = as_built.solve([0.03, 0.0, 0.0, 0.05, -0.02, 0.02], (-3.0, 0.0, 0.0)).tip_position  # off folds
+            sent = subprocess.run(
+                [sys.executable, "-m", "magcath_ros.cli", "target", ",".join(f"{v:.6f}" for v in target),
+                 "--wait-for-recorder"],
+                env=env, capture_output=True, text=True, timeout=60,
+            )  # fmt: skip
+            assert sent.returncode == 0 and "target 1/1" in sent.stdout, sent.stdout + sent.stderr
+            line = stack.wait_for(lambda line: line.startswith("[inverse]") and "settled: within 1 mm" in line, 30.0)
+            settled_ns = int(float(re.search(r"\[(\d+\.\d+)\]", line)[1]) * 1e9)  # its log time (system clock)
+
+            def images_after_settling() -> list[PoseStamped]:
+                return [m for m in received if stamp_ns(m.header.stamp) > settled_ns]
+
+            assert spin_until(executor, lambda: len(images_after_settling()) >= 5, 10.0), "no images after settling"
+        finally:
+            code = stack.stop()
     assert code == 0, "\n".join(stack.lines)
     assert any(line == "[bringup] exit codes: inverse 0, model 0, sim 0, record 0" for line in stack.lines)
+    errors = [np.linalg.norm(_position(m) - target) for m in images_after_settling()[:5]]
+    assert np.median(errors) < 1.5e-3, errors  # settled: the true tip on the target, to the tracking noise
     with AnyReader([recording]) as reader:  # closed properly: the independent reader opens it
         topics = {c.topic for c in reader.connections}
-        connections = [c for c in reader.connections if c.topic == "/catheter/true_tip"]
-        true_tips = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(connections=connections)]
+        recorded = {
+            c.topic: [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(connections=[c])]
+            for c in reader.connections
+            if c.topic in ("/catheter/true_tip", "/catheter/target_tip")
+        }
     assert {"/catheter/measured_tip", "/catheter/true_tip", "/coil_currents_cmd", "/catheter/target_tip",
             "/coil_currents", "/magnetic_field", "/catheter/tip", "/diagnostics"} <= topics  # fmt: skip
-    errors = [np.linalg.norm(np.array([m.pose.position.x, m.pose.position.y, m.pose.position.z]) - target)
-              for m in true_tips[-5:]]  # fmt: skip
-    assert np.median(errors) < 1.5e-3, errors  # settled: the true tip on the target, to the tracking noise
+    assert len(recorded["/catheter/target_tip"]) == 1
+    assert np.allclose(_position(recorded["/catheter/target_tip"][0]), target, atol=1e-6)
+    stamps = {stamp_ns(m.header.stamp) for m in recorded["/catheter/true_tip"]}
+    since = [stamp_ns(m.header.stamp) for m in received if stamp_ns(m.header.stamp) >= min(stamps)]
+    missing = sorted(set(since) - stamps)  # from the recorder's first true tip on (both discover the sim)
+    assert not missing, f"{len(missing)} of the {len(since)} true tips the probe received were not recorded"
+
+
+# A stand-in node: on SIGINT it takes ``delay`` s to stop, and writes when it got the signal and when it exited.
+_STAND_IN = """
+import signal, sys, time
+out, delay = sys.argv[1], float(sys.argv[2])
+def stop(*_):
+    received = time.monotonic()
+    time.sleep(delay)  # the node's own shutdown work
+    with open(out, "w") as f:
+        f.write(f"{received} {time.monotonic()}")
+    sys.exit(0)
+signal.signal(signal.SIGINT, stop)
+print("ready", flush=True)
+while True:
+    signal.pause()
+"""
+
+
+def test_the_recorder_is_stopped_only_after_the_others_have_exited(tmp_path: Path) -> None:
+    out = io.StringIO()
+    names = ("record", "sim", "inverse")  # the recorder starts first
+    nodes = [NodeProcess(n, [sys.executable, "-c", _STAND_IN, str(tmp_path / n), "0.3"]) for n in names]
+    stack = Stack(nodes, out)
+    stack.start()
+    deadline = time.monotonic() + 30.0
+    while out.getvalue().count("] ready") < len(names):  # every signal handler installed
+        assert time.monotonic() < deadline and all(n.process.poll() is None for n in nodes), out.getvalue()
+        time.sleep(0.05)
+    assert stack.stop(timeout=10.0) == {"inverse": 0, "sim": 0, "record": 0}
+    times = {n: [float(v) for v in (tmp_path / n).read_text().split()] for n in names}
+    last_exit = max(times["sim"][1], times["inverse"][1])
+    assert times["record"][0] >= last_exit, times  # signalled once the others had exited
+
+
+_SIGNALLED_SPIN = """
+import signal, sys
+from magcath_ros.nodes import process
+class Executor:  # a spin that never has work
+    def spin_once(self, timeout_sec):
+        pass
+with process._stop_on_signals():
+    signal.raise_signal(signal.SIGINT)  # handled between two turns: spin_until raises
+    try:
+        process.spin_until(Executor(), lambda: False, 10.0)
+    except KeyboardInterrupt:
+        print("stopped between two turns", flush=True)
+    signal.raise_signal(signal.SIGTERM)  # a second signal while stopping: exit at once
+    print("not reached", flush=True)
+"""
+
+
+def test_a_node_process_stops_between_callbacks_and_a_second_signal_ends_it() -> None:
+    done = subprocess.run([sys.executable, "-c", _SIGNALLED_SPIN], capture_output=True, text=True, timeout=60,
+                          cwd=ROOT)  # fmt: skip
+    assert done.stdout == "stopped between two turns\n", done.stdout + done.stderr
+    assert done.returncode == 128 + signal.SIGTERM
 
 
 def test_a_node_that_dies_stops_the_others_and_bringup_fails(tmp_path: Path) -> None:

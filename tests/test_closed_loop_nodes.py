@@ -146,6 +146,69 @@ def test_a_bad_feedback_parameter_is_named(make_node) -> None:
         make_node(InverseNode, parameter_overrides=_params(feedback=True, max_gain=2.0))
 
 
+def test_target_player_waits_until_it_knows_whose_subscriptions_matched(make_node, monkeypatch) -> None:
+    """The graph shows a subscription before its node, and the match count does not say whose:
+    a recorder matched first must not pass for the inverse node (volatile: it would miss the target)."""
+    from types import SimpleNamespace
+
+    from magcath_ros.control.targets import targets_from_dict
+    from magcath_ros.nodes import targets
+    from magcath_ros.nodes.targets import TargetPlayer
+
+    monkeypatch.setattr(targets, "DISCOVERY_SETTLE_S", 0.0)  # no wait for a recorder's node to show
+    player = make_node(TargetPlayer, targets_from_dict({"targets": [{"position": [-0.03, 0.0, 0.15], "dwell": 0.0}]}))
+    graph = {"names": [], "matched": 0}
+    monkeypatch.setattr(player.publisher, "get_subscription_count", lambda: graph["matched"])
+    monkeypatch.setattr(player, "get_subscriptions_info_by_topic",
+                        lambda _topic: [SimpleNamespace(node_name=n) for n in graph["names"]])  # fmt: skip
+    for names, matched, expected in [
+        ([], 0, False),
+        (["_NODE_NAME_UNKNOWN_"], 1, False),  # perhaps the recorder: whose is not known yet
+        (["_NODE_NAME_UNKNOWN_", "catheter_inverse"], 2, False),
+        (["magcath_recorder", "catheter_inverse"], 1, False),  # one of them has not matched
+        (["magcath_recorder"], 1, False),  # only the recorder
+        (["magcath_recorder", "catheter_inverse"], 2, True),
+        (["catheter_inverse"], 1, True),  # and no recorder shows
+    ]:
+        graph.update(names=names, matched=matched)
+        assert player.matched is expected, (names, matched)
+    player.wait_for_recorder = True  # --wait-for-recorder: no discovery window to give up after
+    for names, matched, expected in [
+        (["catheter_inverse"], 1, False),
+        (["magcath_recorder", "catheter_inverse"], 2, True),
+    ]:
+        graph.update(names=names, matched=matched)
+        assert player.matched is expected and player.recorded is expected, (names, matched)
+
+
+def test_a_recorder_that_subscribes_after_the_targets_still_records_them(
+    tmp_path, executor, make_node, spin_until
+) -> None:
+    """Discovery may show a recorder only after the targets went out: they are latched, and
+    the player waits for a recorder that shows before it exits."""
+    from rosbags.highlevel import AnyReader
+
+    from magcath_ros.control.targets import targets_from_dict
+    from magcath_ros.nodes.recorder import Recorder
+    from magcath_ros.nodes.targets import TargetPlayer
+
+    targets = targets_from_dict({"targets": [{"position": [-0.03, 0.0, 0.15], "dwell": 0.0},
+                                             {"position": [0.02, 0.0, 0.15], "dwell": 0.0}]})  # fmt: skip
+    player = make_node(TargetPlayer, targets)
+    received: list[PoseStamped] = []
+    make_node("probe").create_subscription(PoseStamped, "catheter/target_tip", received.append, 10)
+    assert spin_until(executor, lambda: player.matched, 10.0)
+    player.start()
+    assert spin_until(executor, lambda: player.finished and len(received) == 2, 5.0)
+    assert not player.recorded  # no recorder yet, and RECORDER_DISCOVERY_S has not passed
+    recorder = make_node(Recorder, str(tmp_path / "late.mcap"), ["catheter/target_tip"])
+    assert spin_until(executor, lambda: player.recorded and recorder.message_count == 2, 10.0)
+    recorder.close()
+    with AnyReader([tmp_path / "late.mcap"]) as reader:
+        recorded = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages()]
+    assert [m.pose.position.x for m in recorded] == pytest.approx([-0.03, 0.02])  # rosbags types
+
+
 def test_target_player_waits_for_a_subscriber_and_keeps_the_dwell_times(executor, make_node, spin_until) -> None:
     from magcath_ros.control.targets import targets_from_dict
     from magcath_ros.nodes.targets import TargetPlayer

@@ -225,6 +225,27 @@ def test_a_tip_held_still_does_not_chase_the_tracking_noise(nominal: DeflectionM
     assert spread < 0.4 * config.tracking_noise
 
 
+def test_a_tip_passing_through_the_target_is_not_settled(nominal: DeflectionModel) -> None:
+    """6 mm short, then 1.9 and 2.1 mm beyond: the mean error vector is 0.67 mm, but the tip is
+    moving through the target. Settled only once each of the last frames is within what the noise
+    allows a tip within the tolerance (1 mm + 3.37 x 0.5 mm)."""
+    controller = FeedbackController(InverseSolver(nominal, seeds=0), FeedbackConfig(feedback=False))
+    controller.set_field(FIELD)
+    rest = nominal.solve(np.zeros(6), FIELD).tip_position
+    controller.set_target(rest, None, 0.0)
+    statuses, means = [], []
+    for k, dx in enumerate([-6.0e-3, 1.9e-3, 2.1e-3, 0.3e-3, -0.2e-3, 0.1e-3]):
+        stamp = 0.2 * (k + 1)
+        measured = TipMeasurement(rest + np.array([dx, 0.0, 0.0]), stamp, FRAME)
+        assert controller.add_measurement(measured, stamp + 0.01).accepted
+        state = controller.state(stamp + 0.01)
+        statuses.append(state.status)
+        means.append(state.mean_error)
+    assert means[2] == pytest.approx(0.667e-3, abs=1e-6)  # within the tolerance...
+    assert statuses[:4] == [loop.SETTLING] * 4  # ...but not settled while the tip passes through
+    assert statuses[4:] == [loop.SETTLED] * 2  # 2.1, 0.3, -0.2 mm: within the noise's bound; then all close
+
+
 def test_target_lists_are_validated(tmp_path: Path) -> None:
     path = tmp_path / "targets.yaml"
     path.write_text("targets:\n  - {position: [-0.03, 0.0, 0.15], dwell: 2}\n"

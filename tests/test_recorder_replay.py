@@ -14,6 +14,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from nav_msgs.msg import Path as PathMsg
+from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.highlevel import AnyReader
 from rosgraph_msgs.msg import Clock
@@ -95,6 +96,31 @@ def test_recorder_records_published_messages(tmp_path, executor, make_node, spin
     )
     log_times = [m.log_time for _, _, m, _ in rows]
     assert log_times == sorted(log_times) and all(m.publish_time <= m.log_time for _, _, m, _ in rows)
+
+
+def test_closing_records_what_was_received_but_not_yet_taken(tmp_path, executor, make_node, spin_until) -> None:
+    """A recorder whose callbacks fell behind (here: no longer spun) loses nothing when it
+    stops: closing writes what its subscriptions hold, in the order it was received."""
+    out = tmp_path / "behind.mcap"
+    probe = make_node("probe")
+    pub_currents = probe.create_publisher(JointState, "coil_currents", QoSProfile(depth=50))
+    pub_path = probe.create_publisher(PathMsg, "catheter/path", QoSProfile(depth=50))
+    recorder = make_node(Recorder, str(out), ["coil_currents", "catheter/path"])
+    assert spin_until(executor, lambda: pub_currents.get_subscription_count() and pub_path.get_subscription_count())
+    executor.remove_node(recorder)  # its callbacks no longer run
+    for i in range(20):
+        pub_currents.publish(currents(i))
+        pub_path.publish(path_msg(i))
+    for publisher in (pub_currents, pub_path):  # delivered: in the recorder's queues
+        assert publisher.wait_for_all_acked(Duration(seconds=5.0))
+    assert recorder.message_count == 0
+    recorder.close()
+
+    with AnyReader([out]) as reader:
+        decoded = [(c.topic, reader.deserialize(raw, c.msgtype)) for c, _, raw in reader.messages()]
+    assert [topic for topic, _ in decoded] == ["/coil_currents", "/catheter/path"] * 20  # as received
+    assert [stamp_ns(m) for t, m in decoded if t == "/coil_currents"] == [stamp_ns(currents(i)) for i in range(20)]
+    assert [m.header.frame_id for t, m in decoded if t == "/catheter/path"] == [f"frame{i}" for i in range(20)]
 
 
 def test_recorder_needs_an_output(make_node) -> None:

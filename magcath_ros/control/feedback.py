@@ -75,14 +75,16 @@ rest (the model does not describe this catheter, or the tracking is wrong; one o
 is not enough), it holds the catheter at rest and says so. A new target tries again.
 
 Status (``LoopState.status``): ``settling``, ``settled`` (the mean of the last
-``settle_frames`` measured errors within ``settle_tolerance``; left again above twice
-that), ``not settling`` (not settled ``settle_timeout_frames`` frames after the target was
-set, or held at rest because a recovery did not bring the model and the catheter together),
-``out of reach`` (the aim is beyond the model's reach: the currents of the closest tip
-found are commanded, with the corrections' pull), ``recovering`` (on the way to rest and
-back, see above), ``no measurement`` (none accepted for ``stale_after`` s: the command is
-the model's with the last estimate),
-``failed`` (the inverse did not converge: the last command stays), ``no target``.
+``settle_frames`` measured errors within ``settle_tolerance``, and none of those frames
+farther than that plus the tracking noise's 99th percentile, so that a tip passing through
+the target is not settled; left again above twice the tolerance), ``not settling`` (not
+settled ``settle_timeout_frames`` frames after the target was set, or held at rest because
+a recovery did not bring the model and the catheter together), ``out of reach`` (the aim
+is beyond the model's reach: the currents of the closest tip found are commanded, with the
+corrections' pull), ``recovering`` (on the way to rest and back, see above),
+``no measurement`` (none accepted for ``stale_after`` s: the command is the model's with
+the last estimate), ``failed`` (the inverse did not converge: the last command stays),
+``no target``.
 
 Every measurement is checked (:class:`Verdict`): one in another frame, non-finite,
 older than ``stale_after`` s, out of order, or farther than ``max_jump`` m from the
@@ -122,11 +124,15 @@ MEAN_OFFSET_RATE = 0.02
 #: Corrections in a row that end short of the aim before the aim counts as out of reach.
 OUT_OF_REACH_STALLS = 3
 
+#: The 99th percentile of chi-square with 3 degrees of freedom: |noise|^2 / tracking_noise^2 of one
+#: frame lies below it on 99 % of the frames.
+CHI2_3DOF_99 = 11.34
+
 #: Normalised innovation (|y|^2 / 3 of its expected variance) above which the filter widens its prior:
-#: the 99th percentile of chi-square with 3 degrees of freedom (11.34) over 3, so that a filter whose
-#: model holds widens on 1 % of the frames. (At 2.0, 11 % of the frames did: a settled loop then
-#: chased the tracking noise, and within 1 mm in 10 frames fell from 94 % to 88 % over 10 noise seeds.)
-INNOVATION_GATE = 11.34 / 3.0
+#: the 99th percentile over 3, so that a filter whose model holds widens on 1 % of the frames. (At
+#: 2.0, 11 % of the frames did: a settled loop then chased the tracking noise, and within 1 mm in 10
+#: frames fell from 94 % to 88 % over 10 noise seeds.)
+INNOVATION_GATE = CHI2_3DOF_99 / 3.0
 
 
 @dataclass(frozen=True)
@@ -654,10 +660,18 @@ class FeedbackController:
     # -- status --------------------------------------------------------------------
 
     def _update_settled(self) -> None:
+        """Settled: the mean of the last ``settle_frames`` measured error vectors within
+        ``settle_tolerance`` (the mean averages the tracking noise out), and each of those
+        frames within it plus the noise's 99th percentile. The mean alone cancels for a tip
+        that passes through the target (6 mm short, then 2 mm beyond twice, is a mean of
+        0.7 mm); each frame's bound is what the noise allows a tip within the tolerance.
+        Once settled, both bounds use twice the tolerance."""
         mean = self._mean_error()
         if mean is not None:
-            bound = (2.0 if self._settled else 1.0) * self.config.settle_tolerance
-            self._settled = mean <= bound
+            tolerance = (2.0 if self._settled else 1.0) * self.config.settle_tolerance
+            farthest = float(np.max(np.linalg.norm(self._errors[-self.config.settle_frames :], axis=1)))
+            noise = math.sqrt(CHI2_3DOF_99) * self.config.tracking_noise
+            self._settled = mean <= tolerance and farthest <= tolerance + noise
 
     def _mean_error(self) -> float | None:
         n = self.config.settle_frames

@@ -67,14 +67,20 @@ def input_qos(depth: int) -> QoSProfile:
     )
 
 
-def state_qos() -> QoSProfile:
-    """State outputs: reliable, transient-local, keep-last 1: the latest one is the state."""
+def latched_qos(depth: int) -> QoSProfile:
+    """Latched outputs: reliable, transient-local, keep-last ``depth``: a subscriber that
+    joins late gets the last ``depth`` messages."""
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
-        depth=1,
+        depth=depth,
         reliability=ReliabilityPolicy.RELIABLE,
         durability=DurabilityPolicy.TRANSIENT_LOCAL,
     )
+
+
+def state_qos() -> QoSProfile:
+    """State outputs: latched, keep-last 1: the latest one is the state."""
+    return latched_qos(1)
 
 
 class ReasonThrottle:

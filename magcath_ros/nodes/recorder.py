@@ -7,6 +7,9 @@ from discovery and a QoS that matches every publisher's offer (rosbag2's rule, s
 replay offers the same QoS. Topics that appear later are picked up by the same
 timer. The timer also closes the open chunk about once a second, so a recorder
 killed hard loses about the last second (``magcath bag recover`` rescues the rest).
+A message is logged at the time the middleware received it, and closing first writes
+what the subscriptions received but no callback took yet (a recorder that fell behind,
+or one stopped while messages were queued, loses none of them).
 
 Usage::
 
@@ -200,13 +203,40 @@ class Recorder(Node):
 
     def _make_callback(self, topic: str) -> Callable[[bytes, dict[str, Any]], None]:
         def on_message(data: bytes, info: dict[str, Any]) -> None:
-            if self.writer.closed:
-                return
-            log_time = self.get_clock().now().nanoseconds
-            publish_time = int(info.get("source_timestamp") or log_time)
-            self.writer.write(topic, data, log_time, publish_time)
+            if not self.writer.closed:
+                self.writer.write(topic, data, *self._times(info))
 
         return on_message
+
+    def _times(self, info: dict[str, Any]) -> tuple[int, int]:
+        """A message's log and publish times (ns): the log time is when the middleware
+        received it, so a recorder whose callbacks run late still logs the true order
+        (under sim time, the ROS clock when it is written); the publish time is the
+        publisher's stamp."""
+        received = int(info.get("received_timestamp") or 0)
+        clock = self.get_clock()
+        log_time = received if received and not clock.ros_time_is_active else clock.now().nanoseconds
+        return log_time, int(info.get("source_timestamp") or log_time)
+
+    def _drain(self) -> None:
+        """Write every message the subscriptions received but no callback took yet.
+
+        A stop, or a recorder whose callbacks fell behind, would otherwise lose them: up to
+        ``queue_depth`` per topic. They are taken as the executor takes them (the rmw queue
+        stays readable after the context has shut down) and written in the order they were
+        received.
+        """
+        pending = []
+        for topic, subscription in self._raw_subscriptions.items():
+            while True:
+                with subscription.handle:
+                    taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+                if taken is None:
+                    break
+                data, info = taken
+                pending.append((*self._times(info), topic, data))
+        for log_time, publish_time, topic, data in sorted(pending, key=lambda item: item[0]):
+            self.writer.write(topic, data, log_time, publish_time)
 
     # -- state
 
@@ -220,11 +250,15 @@ class Recorder(Node):
         return self.writer.message_count
 
     def close(self) -> None:
-        """Stop recording and close the session file (idempotent)."""
-        for subscription in self._raw_subscriptions.values():
-            self.destroy_subscription(subscription)
-        self._raw_subscriptions.clear()
-        self.writer.close()
+        """Write what the subscriptions still hold, stop recording and close the session file (idempotent)."""
+        try:
+            if not self.writer.closed:
+                self._drain()
+        finally:
+            for subscription in self._raw_subscriptions.values():
+                self.destroy_subscription(subscription)
+            self._raw_subscriptions.clear()
+            self.writer.close()
 
     def destroy_node(self) -> None:
         self.close()

@@ -33,6 +33,7 @@ replay writes no file. In-process::
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from collections.abc import Iterator, Sequence
@@ -51,7 +52,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from magcath_ros.bag import msgdefs
 from magcath_ros.bag.mcap_io import BagMessage, SessionReader, TopicInfo
 from magcath_ros.nodes import qos as qos_yaml
-from magcath_ros.nodes.process import console_main, run_node
+from magcath_ros.nodes.process import console_main, run_node, spin_until
 
 NODE_NAME = "magcath_replay"
 CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
@@ -310,7 +311,7 @@ def run(args: argparse.Namespace, ros_args: list[str]) -> int:
         )  # fmt: skip
 
     def until_done(executor: Executor, replay: Replay) -> None:
-        executor.spin_until_future_complete(replay.done)
+        spin_until(executor, replay.done.done, math.inf)
         if replay.finished and not replay.wait_for_delivery(args.wait_timeout):
             print(
                 f"magcath replay: not every subscriber acknowledged every message within {args.wait_timeout:g} s",

@@ -1,10 +1,12 @@
 """``magcath target x,y,z``: publish one tip target (m, base frame) to the inverse node.
 
 Waits for a subscriber on ``catheter/target_tip`` (``--timeout`` s), publishes the target
-once and waits for it to be acknowledged. ``--direction x,y,z`` gives the tip axis as the
-orientation's z axis (used by the inverse node with ``use_target_orientation``).
+once and waits for it to be acknowledged, and for a running recorder as
+:mod:`magcath_ros.nodes.targets` says (``--wait-for-recorder``: for one known to run).
+``--direction x,y,z`` gives the tip axis as the orientation's z axis (used by the inverse
+node with ``use_target_orientation``).
 
-    magcath target -0.03,0,0.15 [--direction 0,0,1] [--frame catheter_base] [--timeout 30]
+    magcath target -0.03,0,0.15 [--direction 0,0,1] [--frame catheter_base] [--timeout 30] [--wait-for-recorder]
 
 Exit status 0 when the target was published and acknowledged, 1 otherwise.
 """
@@ -17,7 +19,7 @@ import sys
 
 from magcath_ros.commands.solve import vector3
 from magcath_ros.control.targets import DEFAULT_FRAME, targets_from_dict
-from magcath_ros.nodes.targets import TARGET_TOPIC, play_command
+from magcath_ros.nodes.targets import add_player_arguments, play_command
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -28,8 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("position", type=vector3, help="the target tip x,y,z (m, in --frame)")
     parser.add_argument("--direction", type=vector3, default=None, help="the target tip axis x,y,z (normalised)")
     parser.add_argument("--frame", default=DEFAULT_FRAME, help=f"the target's frame (default {DEFAULT_FRAME})")
-    parser.add_argument("--topic", default=TARGET_TOPIC, help=f"the target topic (default {TARGET_TOPIC})")
-    parser.add_argument("--timeout", type=float, default=30.0, help="s to wait for a subscriber (default 30)")
+    add_player_arguments(parser)
 
 
 def run(args: argparse.Namespace, ros_args: list[str]) -> int:
@@ -41,4 +42,4 @@ def run(args: argparse.Namespace, ros_args: list[str]) -> int:
     except ValueError as exc:
         print(f"magcath target: error: {exc}", file=sys.stderr)
         return 1
-    return play_command("target", targets, args.topic, args.timeout, ros_args)
+    return play_command("target", targets, args, ros_args)

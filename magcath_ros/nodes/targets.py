@@ -1,16 +1,23 @@
 """``magcath targets FILE.yaml``: play a list of tip targets, each held for its dwell time.
 
 :class:`TargetPlayer` publishes geometry_msgs/PoseStamped targets on
-``catheter/target_tip`` (reliable, volatile: the inverse node's input QoS), the k-th one
-when the dwell times of those before it have passed. Playback starts only once a
-subscriber has matched, and a running recorder too: the graph gets ``DISCOVERY_SETTLE_S``
-after the first match to show a recorder, and a recorder it shows gets ``RECORDER_WAIT_S``
-to subscribe; discovery is waited for, never slept through. With ``--timeout`` s and still
-no subscriber, the command fails. A target with a direction is
-published with an orientation whose z axis is that direction (the inverse node uses it
-with ``use_target_orientation``). The file's format is :mod:`magcath_ros.control.targets`.
+``catheter/target_tip``, the k-th one when the dwell times of those before it have passed.
+Playback starts once a subscriber has matched (the inverse node), and a running recorder
+too when the graph shows one within ``DISCOVERY_SETTLE_S`` (it then gets
+``RECORDER_WAIT_S`` to subscribe). Discovery between two processes takes 0.5-3 s about one
+time in three, so a recorder may show later: the targets are published reliable and
+transient-local (latched; the inverse node's volatile input matches it), a recorder that
+subscribes late still gets them all, and the command exits only once a recorder that shows
+within ``RECORDER_DISCOVERY_S`` of the first match has subscribed (or had
+``RECORDER_WAIT_S``) and every subscriber has acknowledged. A recorder that discovery
+shows later than that misses them: with ``--wait-for-recorder`` (a recorder is known to
+run, as under ``magcath bringup --record``) the command starts and exits only once it has
+subscribed. Discovery is waited for, never slept through. With ``--timeout`` s and still
+no subscriber, the command fails. A target with a direction is published with an
+orientation whose z axis is that direction (the inverse node uses it with
+``use_target_orientation``). The file's format is :mod:`magcath_ros.control.targets`.
 
-    magcath targets FILE.yaml [--topic catheter/target_tip] [--timeout 30]
+    magcath targets FILE.yaml [--topic catheter/target_tip] [--timeout 30] [--wait-for-recorder]
 
 Exit status 0 when every target was published and acknowledged, 1 otherwise.
 """
@@ -32,14 +39,16 @@ from rclpy.node import Node
 
 from magcath_ros.control.targets import TargetList, load_targets
 from magcath_ros.nodes import conversions
-from magcath_ros.nodes.common import input_qos
+from magcath_ros.nodes.common import latched_qos
 from magcath_ros.nodes.process import console_main, run_node, spin_until
 from magcath_ros.nodes.recorder import NODE_NAME as RECORDER_NODE
 
 NODE_NAME = "magcath_targets"
 TARGET_TOPIC = "catheter/target_tip"
-DISCOVERY_SETTLE_S = 0.5  # s after the first match for a running recorder's node to be discovered
+DISCOVERY_SETTLE_S = 0.5  # s after the first match for a recorder's node to show before the first target
+RECORDER_DISCOVERY_S = 3.0  # s after the first match for a recorder's node to show before the command exits
 RECORDER_WAIT_S = 10.0  # s a discovered recorder gets to subscribe after the first subscriber matched
+UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"  # the graph's node name of an endpoint whose node it has not learnt yet
 
 
 def rotation_with_axis(direction: np.ndarray | None) -> np.ndarray:
@@ -56,10 +65,15 @@ def rotation_with_axis(direction: np.ndarray | None) -> np.ndarray:
 class TargetPlayer(Node):
     """Publishes a :class:`~magcath_ros.control.targets.TargetList` on a timer, once started."""
 
-    def __init__(self, targets: TargetList, topic: str = TARGET_TOPIC, **node_kwargs: Any) -> None:
+    def __init__(
+        self, targets: TargetList, topic: str = TARGET_TOPIC, wait_for_recorder: bool = False, **node_kwargs: Any
+    ) -> None:
+        """``wait_for_recorder``: a recorder is known to run; start and exit only once it has
+        subscribed (no discovery window to give up after)."""
         super().__init__(NODE_NAME, **node_kwargs)
         self.targets = targets
-        self.publisher = self.create_publisher(PoseStamped, topic, input_qos(10))
+        self.wait_for_recorder = wait_for_recorder
+        self.publisher = self.create_publisher(PoseStamped, topic, latched_qos(len(targets.steps)))
         self.published = 0
         self.on_publish: Callable[[int, PoseStamped], None] = lambda _k, _msg: None
         self._start_ns: int | None = None
@@ -69,25 +83,52 @@ class TargetPlayer(Node):
 
     @property
     def matched(self) -> bool:
-        """A subscriber (the inverse node) has matched, and so has a running recorder.
+        """A subscriber other than a recorder (the inverse node) has matched, and so has a
+        running recorder.
 
-        A recorder subscribes to a topic once it discovers its publisher; waiting for it
-        keeps the targets in the recording. Other participants are discovered in no fixed
-        order, so the graph gets ``DISCOVERY_SETTLE_S`` after the first match to show a
-        recorder's node; one that shows gets up to ``RECORDER_WAIT_S`` to subscribe (it
-        may record other topics only).
+        The inverse node's input is volatile: it must match before the first target. A
+        recorder subscribes to a topic once it discovers its publisher; waiting for it
+        keeps the targets' log times in the recording. Other participants are discovered
+        in no fixed order, so the graph gets ``DISCOVERY_SETTLE_S`` after the first match
+        to show a recorder's node; one that shows gets up to ``RECORDER_WAIT_S`` to
+        subscribe (it may record other topics only).
         """
-        count = self.publisher.get_subscription_count()
-        if count == 0:
+        all_matched, recorder, others = self._subscribers()
+        if not (others and all_matched):
             return False
-        if count >= 2:
-            return True
-        now = self.get_clock().now().nanoseconds
-        self._first_match_ns = self._first_match_ns or now
-        waited_s = (now - self._first_match_ns) * 1e-9
+        self._first_match_ns = self._first_match_ns or self.get_clock().now().nanoseconds
+        return recorder or (not self.wait_for_recorder and self._recorder_given_up(DISCOVERY_SETTLE_S))
+
+    @property
+    def recorded(self) -> bool:
+        """Whether the command may exit as far as a recorder goes: one has matched (the
+        latched targets reach it), or none showed within ``RECORDER_DISCOVERY_S`` of the
+        first match, or the one that showed has had ``RECORDER_WAIT_S``."""
+        all_matched, recorder, _others = self._subscribers()
+        given_up = not self.wait_for_recorder and self._recorder_given_up(RECORDER_DISCOVERY_S)
+        return (recorder and all_matched) or given_up
+
+    def _subscribers(self) -> tuple[bool, bool, bool]:
+        """Whether every subscriber the graph shows has matched and is known by its node,
+        whether a recorder is one of them, and whether another node is.
+
+        Discovery shows a subscription before the node that owns it (its node name is then
+        ``_NODE_NAME_UNKNOWN_``), and the publisher's match count does not say whose: a
+        recorder that matched first, with the inverse node not yet discovered, would
+        otherwise pass for the inverse node, which would then miss the target.
+        """
+        shown = [info.node_name for info in self.get_subscriptions_info_by_topic(self.publisher.topic_name)]
+        known = bool(shown) and UNKNOWN_NODE not in shown
+        all_matched = known and self.publisher.get_subscription_count() >= len(shown)
+        return all_matched, RECORDER_NODE in shown, any(name != RECORDER_NODE for name in shown)
+
+    def _recorder_given_up(self, discovery_s: float) -> bool:
+        """No recorder's node showed within ``discovery_s`` of the first match, or the one
+        that showed has had ``RECORDER_WAIT_S`` to subscribe."""
+        waited_s = (self.get_clock().now().nanoseconds - (self._first_match_ns or 0)) * 1e-9
         if RECORDER_NODE in self.get_node_names():
             return waited_s > RECORDER_WAIT_S
-        return waited_s > DISCOVERY_SETTLE_S
+        return waited_s > discovery_s
 
     def start(self) -> None:
         """Publish the first target now, the others after the dwell times."""
@@ -114,12 +155,16 @@ class TargetPlayer(Node):
             self.published += 1
 
     def play(self, executor: Executor, timeout: float) -> None:
-        """Wait for a subscriber, play every target, wait for the acknowledgements; ``ValueError`` on a timeout."""
+        """Wait for a subscriber, play every target, wait for a recorder and the
+        acknowledgements; ``ValueError`` on a timeout."""
         if not spin_until(executor, lambda: self.matched, timeout):
             topic = self.publisher.topic_name
+            if self._first_match_ns is not None:  # the inverse node matched: wait_for_recorder
+                raise ValueError(f"no recorder ({RECORDER_NODE}) subscribed to {topic} within {timeout:g} s")
             raise ValueError(f"no subscriber on {topic} after {timeout:g} s: is the inverse node running?")
         self.start()
         spin_until(executor, lambda: self.finished, math.inf)
+        spin_until(executor, lambda: self.recorded, math.inf)  # bounded by RECORDER_WAIT_S
         if not self.publisher.wait_for_all_acked(Duration(seconds=timeout)):
             raise ValueError(f"the targets on {self.publisher.topic_name} were not acknowledged within {timeout:g} s")
 
@@ -136,11 +181,12 @@ def _announce(player: TargetPlayer) -> Callable[[int, PoseStamped], None]:
     return announce
 
 
-def play_command(command: str, targets: TargetList, topic: str, timeout: float, ros_args: list[str]) -> int:
+def play_command(command: str, targets: TargetList, args: argparse.Namespace, ros_args: list[str]) -> int:
     """Run a :class:`TargetPlayer` in its own context until done: the body of ``magcath target(s)``."""
+    timeout = args.timeout
 
     def make(context: Any) -> TargetPlayer:
-        player = TargetPlayer(targets, topic, context=context)
+        player = TargetPlayer(targets, args.topic, args.wait_for_recorder, context=context)
         player.on_publish = _announce(player)
         return player
 
@@ -153,8 +199,17 @@ def play_command(command: str, targets: TargetList, topic: str, timeout: float, 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``magcath targets``."""
     parser.add_argument("file", type=Path, help="the target list (YAML: frame, targets: [{position, dwell}, ...])")
+    add_player_arguments(parser)
+
+
+def add_player_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options ``magcath target`` and ``magcath targets`` share."""
     parser.add_argument("--topic", default=TARGET_TOPIC, help=f"the target topic (default {TARGET_TOPIC})")
     parser.add_argument("--timeout", type=float, default=30.0, help="s to wait for a subscriber (default 30)")
+    parser.add_argument(
+        "--wait-for-recorder", action="store_true",
+        help=f"a recorder runs: start and exit only once it ({RECORDER_NODE}) has subscribed (within --timeout)",
+    )  # fmt: skip
 
 
 def run(args: argparse.Namespace, ros_args: list[str]) -> int:
@@ -163,7 +218,7 @@ def run(args: argparse.Namespace, ros_args: list[str]) -> int:
     except ValueError as exc:
         print(f"magcath targets: error: {exc}", file=sys.stderr)
         return 1
-    return play_command("targets", targets, args.topic, args.timeout, ros_args)
+    return play_command("targets", targets, args, ros_args)
 
 
 def main() -> None:
