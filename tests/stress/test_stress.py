@@ -382,6 +382,7 @@ def test_mirrored_inputs_give_mirrored_shapes(case: Case) -> None:
     gravity and the tip force vectors; expected p' = M p and R' = M R M.
     """
     model = case.model()
+    assume(not near_antialignment(model, case.currents, case.field))  # a bifurcation: the branch is arbitrary
     sol = model.solve(case.currents, case.field)
     mirror = Case(transformed(case.description, MIRROR_X, -1.0), case.segments, case.scheme, case.currents, np.zeros(3))
     mirror.field = -MIRROR_X @ case.field
