@@ -220,13 +220,14 @@ def cut_moments(
     )
     length = float(np.sum(dz))
     # |mu| |B| rather than |mu x B|: the torque's size under a small rotation, so that a
-    # nearly aligned coil (torque ~ 0) does not make the tolerance vanish.
+    # nearly aligned coil (torque ~ 0) does not make the tolerance vanish. The norms are
+    # hypot's, which do not underflow (np.linalg.norm squares: a 1e-191 T field gives 0).
     moments = np.concatenate([loads.node_moment_local, loads.segment_moment_local])
-    magnetic = np.sum(np.linalg.norm(moments, axis=1)) * np.linalg.norm(loads.field)
+    magnetic = np.sum(np.hypot.reduce(moments, axis=1)) * np.hypot.reduce(loads.field)
     scale = float(
         magnetic
-        + np.sum(np.linalg.norm(loads.node_couple, axis=1))
-        + length * (np.sum(np.linalg.norm(loads.node_force, axis=1)) + np.sum(np.linalg.norm(W, axis=1)))
+        + np.sum(np.hypot.reduce(loads.node_couple, axis=1))
+        + length * (np.sum(np.hypot.reduce(loads.node_force, axis=1)) + np.sum(np.hypot.reduce(W, axis=1)))
     )
     return np.einsum("kba,kb->ka", R_cut, m), scale
 
