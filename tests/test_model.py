@@ -453,3 +453,28 @@ def test_sections_and_rest_curvature_converge_to_the_continuum_at_the_schemes_or
         assert all(abs(o - order) < 0.25 for o in observed), (scheme, errors, observed)
         if scheme == "midpoint":
             assert errors[0] < 5e-5, errors
+
+
+def test_a_warm_start_reaches_the_loads_asked_for_however_small() -> None:
+    """The load path ends on the loads asked for. From 3 T to 1e-20 T a warm start solved a
+    zero field (``start + (end - start)`` rounds to 0) and returned its straight shape."""
+    coil = {"turns": 30.0, "area": 3.11e-05, "max_current": 0.2}
+    axial = {"name": "axial", "turns": 130.0, "area": 1.555e-05, "max_current": 0.2, "axis": [0.0, 0.0, 1.0]}
+    description = {
+        "catheter": {"length": 1.0, "outer_diameter": 0.001, "inner_diameter": 0.00062,
+                     "youngs_modulus": 1.0e6, "poisson_ratio": 0.47, "density": 1000.0},
+        "environment": {"fluid_density": 0.0, "gravity": [0.0, 0.0, 0.0]},  # the field is the only load
+        "coil_sets": [{"name": "tip", "position": 1.0, "mass": 0.0, "coils": [
+            axial, {**coil, "name": "side", "axis": [0.0, 0.0, 1.0]},
+            {**coil, "name": "tilted", "axis": [0.7071067811865475, 0.0, 0.7071067811865475]},
+        ]}],
+        "external_loads": {"tip_force": [0.0, 0.0, 0.0], "tip_moment": [0.0, 0.0, 0.0]},
+    }  # fmt: skip
+    model = DeflectionModel(catheter_from_dict(description), 4)
+    currents = [-0.2, -0.2, -0.2]
+    first = model.solve(currents, (0.0, 0.0, 3.0))
+    warm = model.solve(currents, (0.0, 0.0, -1e-20), initial=first)
+    cold = model.solve(currents, (0.0, 0.0, -1e-20))
+    assert first.converged and warm.converged and cold.converged
+    assert np.max(np.abs(cold.angles)) > 1e-18  # the tilted coil's torque bends it, slightly
+    assert np.allclose(warm.angles, cold.angles, rtol=1e-6, atol=0.0)

@@ -51,6 +51,11 @@ _NO_FACTOR = np.empty((0, 3, 3, 3))
 
 @njit(cache=True)
 def _at(lam: float, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+    """The loads at ``lam``, and ``end`` itself at lam = 1: ``start + lam (end - start)``
+    rounds there (from 3 T to 1e-34 T it gave a zero field, whose straight shape was
+    returned as the 1e-34 T solution)."""
+    if lam >= 1.0:
+        return end.copy()
     return start + lam * (end - start)
 
 

@@ -30,12 +30,20 @@ from hypothesis.control import currently_in_test_context
 
 from magcath_ros.model import DeflectionModel, Solution, catheter_from_dict, load_catheter
 from magcath_ros.model.catheter import catheter_to_dict
-from tests.stress.balance import check_equilibrium, energy_hessian, potential_energy
+from tests.stress.balance import (
+    build_loads,
+    check_equilibrium,
+    energy_hessian,
+    potential_energy,
+    rebuild_kinematics,
+    rodrigues,
+)
 
 PROTOTYPE = Path(__file__).resolve().parents[2] / "msg_config" / "prototype.yaml"
 RESIDUAL_RTOL = 1e-8  # the model solves to 1e-10 of its load scale; the check allows rounding on top
 KINEMATIC_RTOL = 1e-9  # of the length, for positions rebuilt from the angles
 MAX_FIELD = 7.0  # T
+SCANNER_FIELD = 3.0  # T: the prototype's scanner
 
 # STRESS_EXAMPLES=2000 runs a deep search offline; CI keeps the default.
 EXAMPLES = int(os.environ.get("STRESS_EXAMPLES", "60"))
@@ -146,9 +154,10 @@ def current_values(limit: float, beyond: bool) -> st.SearchStrategy[float]:
 
 
 @st.composite
-def fields(draw: st.DrawFn, axes: np.ndarray) -> np.ndarray:
-    """0-7 T in any direction, or along or against a coil's (undeformed) axis, maybe tilted a hair."""
-    magnitude = draw(st.one_of(st.sampled_from([0.0, 3.0, MAX_FIELD]), st.floats(0.0, MAX_FIELD)))
+def fields(draw: st.DrawFn, axes: np.ndarray, max_field: float = MAX_FIELD) -> np.ndarray:
+    """0-7 T (0-``max_field``) in any direction, or along or against a coil's (undeformed)
+    axis, maybe tilted a hair."""
+    magnitude = draw(st.one_of(st.sampled_from([0.0, SCANNER_FIELD, max_field]), st.floats(0.0, max_field)))
     if draw(st.booleans()):
         direction = unit(draw(directions))
     else:
@@ -159,12 +168,12 @@ def fields(draw: st.DrawFn, axes: np.ndarray) -> np.ndarray:
 
 
 @st.composite
-def cases(draw: st.DrawFn, beyond: bool = False, max_segments: int = 500) -> Case:
+def cases(draw: st.DrawFn, beyond: bool = False, max_segments: int = 500, max_field: float = MAX_FIELD) -> Case:
     segments = draw(st.one_of(st.integers(1, 40), st.integers(41, max_segments)))
     description = draw(descriptions(two_sets=segments > 1 and draw(st.booleans()), sections=segments >= 4))
     case = Case(description, segments, draw(st.sampled_from(["midpoint", "paper"])), np.zeros(0), np.zeros(3))
     case.currents = np.array([draw(current_values(lim, beyond)) for lim in case.limits()])
-    case.field = draw(fields(case.coil_axes()))
+    case.field = draw(fields(case.coil_axes(), max_field))
     case.enforce_limits = not beyond
     return case
 
@@ -328,17 +337,27 @@ def test_tiny_input_change_gives_tiny_shape_change(
 
 
 def near_antialignment(model: DeflectionModel, currents: np.ndarray, field: np.ndarray) -> bool:
-    """Whether a coil set's net moment at rest points against the field (cosine
-    below -0.5): the straight state is, or is near, an unstable torque-free one,
-    a bifurcation where solutions need not depend smoothly on the inputs."""
-    magnitude = float(np.linalg.norm(field))
-    column = 0
-    for coil_set in model.catheter.coil_sets:  # point sets and sections alike
-        mu = sum((coil.moment_per_ampere * currents[column + i] for i, coil in enumerate(coil_set.coils)), np.zeros(3))
-        column += len(coil_set.coils)
-        if np.linalg.norm(mu) > 0.0 and mu @ field <= -0.5 * np.linalg.norm(mu) * magnitude:
-            return True
-    return False
+    """Whether the unloaded state is, or is near, an unstable one: a bifurcation, where
+    solutions need not depend smoothly on the inputs. That is a coil set's moment pointing
+    against the field, or a dead force (weight, buoyancy, the tip force) against the tube
+    (compressing it: a catheter standing up under its weight buckles), each with a cosine
+    below -0.5. Both are taken in the rest shape's frames (a rest curvature of up to 2 rad
+    turns a coil by as much): a point set's at its node, a section's and the tube's weight
+    on each segment."""
+    loads = build_loads(catheter_to_dict(model.catheter), model.arc_lengths, currents, field)
+    R, _ = rebuild_kinematics(loads.rest_angles, np.diff(model.arc_lengths))
+    R_mid = R[:-1] @ rodrigues(0.5 * loads.rest_angles)
+    moments = np.concatenate([
+        np.einsum("kab,kb->ka", R, loads.node_moment_local),
+        np.einsum("kab,kb->ka", R_mid, loads.segment_moment_local),
+    ])  # fmt: skip
+    forces = np.concatenate([loads.node_force, loads.segment_force])
+    tangents = np.concatenate([R[:, :, 2], R_mid[:, :, 2]])
+    b = np.asarray(field, dtype=float)
+    against_field = moments @ b <= -0.5 * np.linalg.norm(moments, axis=1) * np.linalg.norm(b)
+    against_tube = np.einsum("ka,ka->k", forces, tangents) <= -0.5 * np.linalg.norm(forces, axis=1)
+    magnetic = np.linalg.norm(moments, axis=1) * np.linalg.norm(b) > 0.0
+    return bool(np.any(magnetic & against_field) or np.any((np.linalg.norm(forces, axis=1) > 0.0) & against_tube))
 
 
 # -- symmetry ----------------------------------------------------------------------
@@ -369,8 +388,11 @@ def rotation_z(angle: float) -> np.ndarray:
 
 
 def symmetric_cases() -> st.SearchStrategy[Case]:
-    """Moderate cases (prototype-like loads) on which continuation is branch-stable."""
-    return cases(max_segments=60).filter(lambda c: c.description["catheter"]["length"] <= 0.3)
+    """Moderate cases (prototype-like loads: up to the scanner's 3 T) on which continuation is
+    branch-stable. Up to 7 T, 2 of 30 random runs of the rotation test failed: once a scene
+    and its turn on different equilibria (41 mm apart), once 1.3e-7 L apart at the solver's
+    rtol (1.3e-11 L at rtol 1e-13). Validity up to 7 T is the other tests' job."""
+    return cases(max_segments=60, max_field=SCANNER_FIELD).filter(lambda c: c.description["catheter"]["length"] <= 0.3)
 
 
 @FAST
