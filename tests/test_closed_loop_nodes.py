@@ -181,6 +181,24 @@ def test_target_player_waits_until_it_knows_whose_subscriptions_matched(make_nod
         assert player.matched is expected and player.recorded is expected, (names, matched)
 
 
+def test_waiting_for_a_recorder_that_leaves_fails_after_the_timeout(executor, make_node, monkeypatch) -> None:
+    """--wait-for-recorder: the exit waits for the recorder within --timeout, not forever."""
+    from types import SimpleNamespace
+
+    from magcath_ros.control.targets import targets_from_dict
+    from magcath_ros.nodes.targets import TargetPlayer
+
+    targets = targets_from_dict({"targets": [{"position": [-0.03, 0.0, 0.15], "dwell": 0.0}]})
+    player = make_node(TargetPlayer, targets, wait_for_recorder=True)
+    graph = {"names": ["magcath_recorder", "catheter_inverse"], "matched": 2}
+    monkeypatch.setattr(player.publisher, "get_subscription_count", lambda: graph["matched"])
+    monkeypatch.setattr(player, "get_subscriptions_info_by_topic",
+                        lambda _topic: [SimpleNamespace(node_name=n) for n in graph["names"]])  # fmt: skip
+    player.on_publish = lambda _k, _msg: graph.update(names=["catheter_inverse"], matched=1)  # the recorder leaves
+    with pytest.raises(ValueError, match=r"no recorder \(magcath_recorder\) subscribed to /catheter/target_tip"):
+        player.play(executor, timeout=0.5)
+
+
 def test_a_recorder_that_subscribes_after_the_targets_still_records_them(
     tmp_path, executor, make_node, spin_until
 ) -> None:

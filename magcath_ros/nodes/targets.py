@@ -157,16 +157,19 @@ class TargetPlayer(Node):
     def play(self, executor: Executor, timeout: float) -> None:
         """Wait for a subscriber, play every target, wait for a recorder and the
         acknowledgements; ``ValueError`` on a timeout."""
+        topic = self.publisher.topic_name
+        no_recorder = f"no recorder ({RECORDER_NODE}) subscribed to {topic} within {timeout:g} s"
         if not spin_until(executor, lambda: self.matched, timeout):
-            topic = self.publisher.topic_name
             if self._first_match_ns is not None:  # the inverse node matched: wait_for_recorder
-                raise ValueError(f"no recorder ({RECORDER_NODE}) subscribed to {topic} within {timeout:g} s")
+                raise ValueError(no_recorder)
             raise ValueError(f"no subscriber on {topic} after {timeout:g} s: is the inverse node running?")
         self.start()
         spin_until(executor, lambda: self.finished, math.inf)
-        spin_until(executor, lambda: self.recorded, math.inf)  # bounded by RECORDER_WAIT_S
+        # Without wait_for_recorder, bounded by RECORDER_WAIT_S; with it, by the timeout (a recorder that left).
+        if not spin_until(executor, lambda: self.recorded, timeout if self.wait_for_recorder else math.inf):
+            raise ValueError(no_recorder)
         if not self.publisher.wait_for_all_acked(Duration(seconds=timeout)):
-            raise ValueError(f"the targets on {self.publisher.topic_name} were not acknowledged within {timeout:g} s")
+            raise ValueError(f"the targets on {topic} were not acknowledged within {timeout:g} s")
 
 
 def _announce(player: TargetPlayer) -> Callable[[int, PoseStamped], None]:
