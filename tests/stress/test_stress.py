@@ -353,11 +353,15 @@ def near_antialignment(model: DeflectionModel, currents: np.ndarray, field: np.n
     ])  # fmt: skip
     forces = np.concatenate([loads.node_force, loads.segment_force])
     tangents = np.concatenate([R[:, :, 2], R_mid[:, :, 2]])
-    b = np.asarray(field, dtype=float)
-    against_field = moments @ b <= -0.5 * np.linalg.norm(moments, axis=1) * np.linalg.norm(b)
-    against_tube = np.einsum("ka,ka->k", forces, tangents) <= -0.5 * np.linalg.norm(forces, axis=1)
-    magnetic = np.linalg.norm(moments, axis=1) * np.linalg.norm(b) > 0.0
-    return bool(np.any(magnetic & against_field) or np.any((np.linalg.norm(forces, axis=1) > 0.0) & against_tube))
+    field = np.broadcast_to(np.asarray(field, dtype=float), moments.shape)
+    return bool(np.any(_against(moments, field)) or np.any(_against(forces, tangents)))
+
+
+def _against(vectors: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """Per row, whether the vector points against the direction (cosine below -0.5); False
+    where either is zero."""
+    size = np.linalg.norm(vectors, axis=1) * np.linalg.norm(directions, axis=1)
+    return (size > 0.0) & (np.einsum("ka,ka->k", vectors, directions) <= -0.5 * size)
 
 
 # -- symmetry ----------------------------------------------------------------------
