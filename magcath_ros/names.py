@@ -16,6 +16,8 @@ REPLAY_NODE = "magcath_replay"
 TARGETS_NODE = "magcath_targets"
 STOP_NODE = "magcath_stop"
 RESET_NODE = "magcath_reset"
+IGTL_NODE = "catheter_igtl"
+FOXGLOVE_NODE = "magcath_foxglove"
 
 #: The nodes whose requests the supervisor takes by default: the commanders of the stack.
 COMMANDERS = (INVERSE_NODE, FEEDBACK_NODE)

@@ -1,0 +1,1 @@
+"""Bridges to tools outside ROS: OpenIGTLink (3D Slicer, scanners) and Foxglove. No ROS here."""
