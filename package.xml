@@ -28,12 +28,16 @@
        The compiled model kernels use `numba` (PyPI, with llvmlite; scipy
        above serves its linear algebra). Its rosdep key python3-numba maps to
        Debian's package only (on Ubuntu only bionic and focal), not to Jazzy's
-       Ubuntu 24.04: there, `pip install numba` beside it. -->
+       Ubuntu 24.04: there, `pip install numba` beside it.
+       The bridges (magcath igtl, magcath foxglove) use `pyigtl` and
+       `foxglove-sdk` (PyPI, the `bridges` extra of setup.py), which have no
+       rosdep keys: `pip install pyigtl foxglove-sdk` beside a Jazzy install. -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
   <!-- The tests also read MCAP files with the `rosbags` and `mcap-ros2-support`
-       Python packages (PyPI, no rosdep keys): pip install them for colcon test. -->
+       Python packages, and watch the Foxglove bridge with `websockets` (PyPI, no
+       rosdep keys): pip install them for colcon test. -->
 
   <export>
     <build_type>ament_python</build_type>

@@ -8,6 +8,9 @@ PACKAGE = "magcath_ros"
 
 # The ROS 2 Jazzy Python wheels (PyPI) for a venv without a ROS install. On a
 # Jazzy install these come from the distribution instead (package.xml).
+# The bridges' libraries: OpenIGTLink (3D Slicer, scanners) and Foxglove's live view (PyPI).
+BRIDGES = ["pyigtl", "foxglove-sdk"]
+
 ROS_WHEELS = [
     "ros-jazzy-rclpy[fastrtps]",
     "ros-jazzy-rmw-fastrtps-cpp",
@@ -22,14 +25,15 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
-        (f"share/{PACKAGE}/msg_config", glob("msg_config/*.yaml")),
+        (f"share/{PACKAGE}/msg_config", [*glob("msg_config/*.yaml"), "msg_config/foxglove_layout.json"]),
         (f"share/{PACKAGE}/bags", glob("bags/*.mcap")),
     ],
     python_requires=">=3.10",
     install_requires=["numpy", "scipy", "numba", "pyyaml", "mcap", "matplotlib"],
     extras_require={
         "ros": ROS_WHEELS,
-        "test": [*ROS_WHEELS, "pytest", "hypothesis", "rosbags", "mcap-ros2-support", "ruff"],
+        "bridges": BRIDGES,
+        "test": [*ROS_WHEELS, *BRIDGES, "websockets", "pytest", "hypothesis", "rosbags", "mcap-ros2-support", "ruff"],
         # The peer solvers of bench/peers.py, installed into an environment of their own.
         "bench": ["pyelastica", "openseespy"],
     },
@@ -48,6 +52,8 @@ setup(
             "replay = magcath_ros.nodes.replay:main",
             "scanner_sim = magcath_ros.nodes.scanner_sim:main",
             "supervisor = magcath_ros.nodes.supervisor:main",
+            "igtl_bridge = magcath_ros.nodes.igtl_bridge:main",
+            "foxglove_bridge = magcath_ros.nodes.foxglove_bridge:main",
         ],
     },
 )

@@ -12,6 +12,8 @@ There is no ``ros2 launch`` on PyPI, so this starts the nodes as separate proces
   node (``feedback_node.yaml``), which closes the loop on the measured tip;
 * ``sim``, with ``--sim``: the scanner simulator (``scanner_sim.yaml``), which also
   publishes the field and the delivered currents;
+* ``igtl``, with ``--igtl``: the OpenIGTLink bridge (``igtl_bridge.yaml``), for 3D Slicer;
+* ``foxglove``, with ``--foxglove``: the Foxglove WebSocket server (``foxglove_bridge.yaml``);
 * ``record``, with ``--record FILE``: the recorder (every topic of the package), started
   first and stopped after every other node has exited, so that it records the whole
   session.
@@ -27,7 +29,7 @@ within ``--stop-timeout`` s. A node that exits by itself is reported and stops t
 rest; the exit status is then 1. Exit status 0 after a clean stop, 1 when a node
 failed, 2 for a missing parameter file.
 
-    magcath bringup [--sim] [--record FILE] [--params-dir DIR] [--feedback] [--stop-timeout S]
+    magcath bringup [--sim] [--record FILE] [--params-dir DIR] [--feedback] [--igtl] [--foxglove] [--stop-timeout S]
                     [--discovery-range LOCALHOST|SUBNET] [--static-peers 'HOST;HOST']
 """
 
@@ -67,11 +69,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--record", type=Path, default=None, metavar="FILE", help="record every topic to FILE")
     parser.add_argument("--params-dir", type=Path, default=None, metavar="DIR",
                         help="where supervisor.yaml, model_node.yaml, inverse_node.yaml, feedback_node.yaml, "
-                             "scanner_sim.yaml are "
+                             "scanner_sim.yaml, igtl_bridge.yaml, foxglove_bridge.yaml are "
                              "(default: the installed msg_config)")  # fmt: skip
     parser.add_argument("--feedback", action="store_true",
                         help="close the loop on a measured tip: the feedback node instead of the inverse node "
                              "(implied by --sim)")  # fmt: skip
+    parser.add_argument("--igtl", action="store_true", help="start the OpenIGTLink bridge too (3D Slicer)")
+    parser.add_argument("--foxglove", action="store_true", help="start the Foxglove WebSocket server too")
     parser.add_argument("--stop-timeout", type=float, default=10.0, help="s a node gets to stop (default 10)")
     parser.add_argument(
         "--discovery-range",
@@ -113,6 +117,10 @@ def plan(args: argparse.Namespace, ros_args: list[str]) -> list[NodeProcess]:
         nodes.append(node("feedback", "feedback", "feedback_node.yaml"))
     else:
         nodes.append(node("inverse", "inverse-node", "inverse_node.yaml"))
+    if args.igtl:
+        nodes.append(node("igtl", "igtl", "igtl_bridge.yaml"))
+    if args.foxglove:
+        nodes.append(node("foxglove", "foxglove", "foxglove_bridge.yaml"))
     return nodes
 
 

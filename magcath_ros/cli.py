@@ -38,6 +38,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "supervisor": ("magcath_ros.nodes.supervisor", "run the coil supervisor, the only publisher of the coils' command"),
     "stop": ("magcath_ros.nodes.stop", "engage (or --release) the emergency stop of the coil currents"),
     "reset": ("magcath_ros.nodes.reset", "reset the coil supervisor after a released emergency stop"),
+    "igtl": ("magcath_ros.nodes.igtl_bridge", "run the OpenIGTLink bridge (3D Slicer, scanners): targets, images in"),
+    "foxglove": ("magcath_ros.nodes.foxglove_bridge", "stream the package's topics to Foxglove (WebSocket, view only)"),
 }
 
 

@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import contextlib
 import json
+import re
 import struct
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -24,10 +26,12 @@ from sensor_msgs.msg import JointState, MagneticField
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
+from magcath_ros.model import DeflectionModel, load_catheter
 from magcath_ros.nodes import conversions
-from magcath_ros.nodes.foxglove_bridge import FoxgloveBridge
+from magcath_ros.nodes.foxglove_bridge import STREAMED_TOPICS, FoxgloveBridge
 from magcath_ros.nodes.model_node import ModelNode
 
+ROOT = Path(__file__).resolve().parents[1]
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 
 
@@ -134,3 +138,25 @@ def test_a_client_offering_only_the_old_subprotocol_name_is_refused(make_node) -
         connect(f"ws://127.0.0.1:{bridge.server.port}", subprotocols=["foxglove.websocket.v1"], open_timeout=10),
     ):
         pass
+
+
+def _panels(tree: Any) -> list[str]:
+    return [tree] if isinstance(tree, str) else [*_panels(tree["first"]), *_panels(tree["second"])]
+
+
+def test_the_layout_shows_only_what_the_bridge_streams() -> None:
+    """msg_config/foxglove_layout.json: every panel configured, every topic it plots or shows
+    streamed by default (or the layout's own script's output), the currents in the model's order."""
+    layout = json.loads((ROOT / "msg_config" / "foxglove_layout.json").read_text())
+    assert sorted(_panels(layout["layout"])) == sorted(layout["configById"])
+    (script,) = layout["userNodes"].values()
+    output = re.search(r'output = "([^"]+)"', script["sourceCode"]).group(1)
+    streamed = {f"/{t}" for t in STREAMED_TOPICS}
+    named = set(layout["configById"]["3D!catheter"]["topics"])
+    named |= {p["value"].split(".")[0] for c in layout["configById"].values() for p in c.get("paths", [])}
+    named.add(layout["configById"]["Image!mri"]["imageMode"]["imageTopic"])
+    named |= set(json.loads(re.search(r"inputs = (\[[^\]]*\])", script["sourceCode"]).group(1)))
+    assert named - streamed == {output}, named - streamed
+    model = DeflectionModel(load_catheter(ROOT / "msg_config" / "prototype.yaml"), segments=4)
+    labels = [p["label"] for p in layout["configById"]["Plot!currents"]["paths"]]
+    assert labels == list(model.coil_names)

@@ -11,6 +11,7 @@ packing code the bridge uses (pyigtl's).
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import json
 import signal
@@ -31,11 +32,13 @@ from sensor_msgs.msg import Image, JointState, MagneticField
 from std_msgs.msg import String
 
 from magcath_ros.bridges.igtl_transport import HEADER
+from magcath_ros.bringup import add_arguments, plan
 from magcath_ros.nodes import conversions
 from magcath_ros.nodes.igtl_bridge import IgtlBridgeNode
 from magcath_ros.nodes.inverse_node import DIAGNOSTIC_NAME as INVERSE_DIAGNOSTIC
 from magcath_ros.nodes.inverse_node import InverseNode
 from magcath_ros.nodes.model_node import ModelNode
+from magcath_ros.resources import share_path
 
 FRAME = "catheter_base"
 # A registration that is not the identity: base x -> RAS y, base y -> RAS -x, base z -> RAS z; then 10, -20, 30 mm.
@@ -324,3 +327,17 @@ def test_bad_parameters_are_refused(make_node) -> None:
         make_node(IgtlBridgeNode, parameter_overrides=[Parameter("registration", value=[1.0] * 16)])
     with pytest.raises(ValueError, match="mode"):
         make_node(IgtlBridgeNode, parameter_overrides=[Parameter("mode", value="both")])
+
+
+def test_bringup_adds_the_bridges_with_their_installed_parameter_files() -> None:
+    """``magcath bringup --igtl --foxglove``: the two bridges after the stack, each with its file."""
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    nodes = plan(parser.parse_args(["--igtl", "--foxglove"]), [])
+    assert [n.name for n in nodes] == ["supervisor", "model", "inverse", "igtl", "foxglove"]
+    for node, command, params in (
+        (nodes[3], "igtl", "igtl_bridge.yaml"),
+        (nodes[4], "foxglove", "foxglove_bridge.yaml"),
+    ):
+        assert node.argv[3:5] == ["magcath_ros.cli", command]
+        assert str(share_path(f"msg_config/{params}")) in node.argv

@@ -2,7 +2,8 @@
 
 The layers, lowest first: the leaf modules (version, resources, exit codes, argument
 parsing, names); the MCAP module ``bag`` and the physics core ``model`` (neither imports
-the other, nor ROS); ``control``; ``nodes``; the commands (``commands``, ``sessions``, the
+the other, nor ROS); ``control`` and ``bridges`` (OpenIGTLink and Foxglove without ROS);
+``nodes``; the commands (``commands``, ``sessions``, the
 demos, ``bringup``); the ``magcath`` entry point ``cli``. Every import is counted, also
 one inside a function.
 """
@@ -27,6 +28,7 @@ RANKS = {
     "bag": 1,
     "model": 1,
     "control": 2,
+    "bridges": 2,
     "nodes": 3,
     "commands": 4,
     "sessions": 4,
@@ -37,7 +39,7 @@ RANKS = {
 }
 
 #: Modules that must not import ROS at all (the core is usable offline and from a notebook).
-NO_ROS = ("model", "control")
+NO_ROS = ("model", "control", "bridges")
 
 
 def _modules() -> list[Path]:
