@@ -19,6 +19,7 @@ import socket
 import struct
 import threading
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -31,6 +32,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image, JointState, MagneticField
 from std_msgs.msg import String
 
+from magcath_ros.bridges.igtl_convert import Registration
 from magcath_ros.bridges.igtl_transport import HEADER
 from magcath_ros.bringup import add_arguments, plan
 from magcath_ros.nodes import conversions
@@ -40,6 +42,7 @@ from magcath_ros.nodes.inverse_node import InverseNode
 from magcath_ros.nodes.model_node import ModelNode
 from magcath_ros.resources import share_path
 
+ROOT = Path(__file__).resolve().parents[1]
 FRAME = "catheter_base"
 # A registration that is not the identity: base x -> RAS y, base y -> RAS -x, base z -> RAS z; then 10, -20, 30 mm.
 TURNED = [0.0, -1.0, 0.0, 10.0, 1.0, 0.0, 0.0, -20.0, 0.0, 0.0, 1.0, 30.0, 0.0, 0.0, 0.0, 1.0]
@@ -218,6 +221,10 @@ def test_a_target_transform_becomes_target_tip_and_the_inverse_answers(
     np.testing.assert_allclose(conversions.pose_arrays(target)[0][0], target_base, atol=1e-6)
     assert rig.wait(lambda: len(rig.inverse_status) >= 1), "the inverse node answers the target"
     assert rig.inverse.stats.targets >= 1
+    # Its answer goes back to the client as CatheterStatus.
+    assert rig.wait(lambda: latest(client, "CatheterStatus") is not None)
+    status = latest(client, "CatheterStatus").string
+    assert status.startswith(("OK ", "WARN ", "ERROR ")) and INVERSE_DIAGNOSTIC in status, status
 
 
 def test_an_image_becomes_mri_image_and_its_slice_plan(executor, make_node, spin_until, client_of) -> None:
@@ -341,3 +348,13 @@ def test_bringup_adds_the_bridges_with_their_installed_parameter_files() -> None
     ):
         assert node.argv[3:5] == ["magcath_ros.cli", command]
         assert str(share_path(f"msg_config/{params}")) in node.argv
+
+
+def test_the_docs_example_registration_is_rigid_and_maps_the_axes_it_says() -> None:
+    """docs/bridges.md's example: base x = I, y = R, z = P, the clamp at (12, 40, -30) mm."""
+    example = [0.0, 1.0, 0.0, 12.0, 0.0, 0.0, -1.0, 40.0, -1.0, 0.0, 0.0, -30.0, 0.0, 0.0, 0.0, 1.0]
+    assert "12.0,\n                0.0, 0.0, -1.0,  40.0" in (ROOT / "docs" / "bridges.md").read_text()
+    registration = Registration.from_values(example)
+    axes_ras = registration.points_to_ras(np.eye(3) * 1e-3) - registration.points_to_ras(np.zeros((1, 3)))
+    np.testing.assert_allclose(axes_ras, [[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0]], atol=1e-12)
+    np.testing.assert_allclose(registration.points_to_base([[12.0, 40.0, -30.0]]), [[0.0, 0.0, 0.0]], atol=1e-12)
