@@ -15,7 +15,7 @@ import os
 import sys
 
 from magcath_ros.arguments import HelpFormatter, Parser, join_negative_values, split_ros_args, subcommand_parser
-from magcath_ros.exit_codes import EXIT_CODES, EXIT_OK, EXIT_USAGE
+from magcath_ros.exit_codes import EXIT_CODES, EXIT_ERROR, EXIT_OK, EXIT_USAGE
 from magcath_ros.version import package_version
 
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -42,6 +42,9 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "foxglove": ("magcath_ros.nodes.foxglove_bridge", "stream the package's topics to Foxglove (WebSocket, view only)"),
 }
 
+#: Libraries of an extra, not of the base install: a missing one gets one line naming what to install.
+OPTIONAL_MODULES = {"pyigtl": "magcath_ros[bridges]", "foxglove": "magcath_ros[bridges]"}
+
 
 def build_parser() -> Parser:
     parser = Parser(
@@ -65,7 +68,13 @@ def main(argv: list[str] | None = None) -> int:
         build_parser().parse_args(own)  # prints usage, help or the version and exits
         return EXIT_USAGE
     name = own[0]
-    module = importlib.import_module(SUBCOMMANDS[name][0])
+    try:
+        module = importlib.import_module(SUBCOMMANDS[name][0])
+    except ModuleNotFoundError as exc:
+        if exc.name not in OPTIONAL_MODULES:
+            raise
+        print(f"magcath {name}: error: {exc}: pip install '{OPTIONAL_MODULES[exc.name]}'", file=sys.stderr)
+        return EXIT_ERROR
     parser = subcommand_parser(f"magcath {name}", SUBCOMMANDS[name][1], module.add_arguments)
     args = parser.parse_args(join_negative_values(own[1:]))
     try:

@@ -17,6 +17,7 @@ import json
 import signal
 import socket
 import struct
+import sys
 import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -32,6 +33,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image, JointState, MagneticField
 from std_msgs.msg import String
 
+from magcath_ros import cli
 from magcath_ros.bridges.igtl_convert import Registration
 from magcath_ros.bridges.igtl_transport import HEADER
 from magcath_ros.bringup import add_arguments, plan
@@ -358,3 +360,10 @@ def test_the_docs_example_registration_is_rigid_and_maps_the_axes_it_says() -> N
     axes_ras = registration.points_to_ras(np.eye(3) * 1e-3) - registration.points_to_ras(np.zeros((1, 3)))
     np.testing.assert_allclose(axes_ras, [[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0]], atol=1e-12)
     np.testing.assert_allclose(registration.points_to_base([[12.0, 40.0, -30.0]]), [[0.0, 0.0, 0.0]], atol=1e-12)
+
+
+def test_without_the_bridges_extra_the_command_says_what_to_install(monkeypatch, capsys) -> None:
+    monkeypatch.setitem(sys.modules, "pyigtl", None)  # as if not installed
+    monkeypatch.delitem(sys.modules, "magcath_ros.nodes.igtl_bridge")
+    assert cli.main(["igtl"]) == 1
+    assert "pip install 'magcath_ros[bridges]'" in capsys.readouterr().err
