@@ -34,7 +34,7 @@ from sensor_msgs.msg import Image, JointState, MagneticField
 from std_msgs.msg import String
 
 from magcath_ros import cli
-from magcath_ros.bridges.igtl_convert import Registration
+from magcath_ros.bridges.igtl_convert import Registration, slice_mapping, slice_pixels
 from magcath_ros.bridges.igtl_transport import HEADER
 from magcath_ros.bringup import add_arguments, plan
 from magcath_ros.nodes import conversions
@@ -367,3 +367,83 @@ def test_without_the_bridges_extra_the_command_says_what_to_install(monkeypatch,
     monkeypatch.delitem(sys.modules, "magcath_ros.nodes.igtl_bridge")
     assert cli.main(["igtl"]) == 1
     assert "pip install 'magcath_ros[bridges]'" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- the core, without ROS
+
+
+def test_poses_go_to_ras_and_back_through_a_registration() -> None:
+    registration = Registration.from_values(TURNED)
+    angle = 0.3
+    R_base_tip = np.array([[np.cos(angle), 0.0, np.sin(angle)], [0.0, 1.0, 0.0], [-np.sin(angle), 0.0, np.cos(angle)]])
+    position = np.array([0.01, -0.02, 0.15])
+    matrix = registration.pose_to_ras(position, R_base_tip)
+    # By hand: RAS = (-y, x, z) mm + (10, -20, 30).
+    np.testing.assert_allclose(matrix[:3, 3], [20.0 + 10.0, 10.0 - 20.0, 150.0 + 30.0], atol=1e-12)
+    back_position, back_rotation = registration.pose_to_base(matrix)
+    np.testing.assert_allclose(back_position, position, atol=1e-15)
+    np.testing.assert_allclose(back_rotation, R_base_tip, atol=1e-15)
+    scaled = matrix.copy()
+    scaled[:3, :3] *= 2.0
+    with pytest.raises(ValueError, match="not rigid"):
+        registration.pose_to_base(scaled)
+
+
+def test_a_registration_that_is_not_rigid_is_refused() -> None:
+    for values, match in (
+        ([1.0] * 15, "16 values"),
+        ([2.0, 0, 0, 0, 0, 2.0, 0, 0, 0, 0, 2.0, 0, 0, 0, 0, 1.0], "not rigid"),
+        ([-1.0, 0, 0, 0, 0, 1.0, 0, 0, 0, 0, 1.0, 0, 0, 0, 0, 1.0], "not rigid"),  # a mirror
+        ([1.0, 0, 0, 0, 0, 1.0, 0, 0, 0, 0, 1.0, 0, 0, 0, 1.0, 1.0], "last row"),
+        ([1.0, 0, 0, float("nan"), 0, 1.0, 0, 0, 0, 0, 1.0, 0, 0, 0, 0, 1.0], "non-finite"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            Registration.from_values(values)
+
+
+def test_an_lps_image_gives_the_same_slice_as_its_ras_twin() -> None:
+    """LPS is RAS with x and y negated: the same physical slice either way."""
+    identity = Registration.from_values(np.eye(4).ravel())
+    ras = np.eye(4)
+    ras[:3, 0], ras[:3, 1], ras[:3, 2], ras[:3, 3] = [0.8, 0.0, 0.0], [0.0, 0.6, 0.8], [0.0, -4.0, 3.0], [5.0, 6.0, 7.0]
+    lps = np.diag([-1.0, -1.0, 1.0, 1.0]) @ ras
+    from_ras = slice_mapping(ras, "ras", identity, "s")
+    from_lps = slice_mapping(lps, "lps", identity, "s")
+    for key in ("origin", "row_direction", "column_direction", "pixel_spacing", "thickness"):
+        np.testing.assert_allclose(from_lps[key], from_ras[key], atol=1e-15)
+    np.testing.assert_allclose(from_ras["column_direction"], [0.0, 0.6, 0.8])
+    np.testing.assert_allclose(from_ras["pixel_spacing"], [0.001, 0.0008])
+    np.testing.assert_allclose(from_ras["thickness"], 0.005)
+    sheared = ras.copy()
+    sheared[:3, 1] = [0.5, 0.6, 0.0]
+    with pytest.raises(ValueError, match="not orthogonal"):
+        slice_mapping(sheared, "ras", identity, "s")
+    with pytest.raises(ValueError, match="slices"):
+        slice_pixels(np.zeros((2, 3, 4)))
+
+
+def test_the_measured_tip_and_path_go_out_through_the_registration(executor, make_node, spin_until, client_of) -> None:
+    """catheter/measured_tip and catheter/measured_path (published as the scanner simulator does)
+    -> CatheterTipMeasured and CatheterMeasured, in mm and RAS."""
+    rig = Rig(executor, make_node, spin_until, overrides={"registration": TURNED})
+    client = client_of(rig.bridge.endpoint.port)
+    reader = SpecReader(rig.bridge.endpoint.port)
+    assert rig.wait(lambda: rig.bridge.endpoint.peer_count == 2)
+    probe = make_node("scanner_probe")
+    tips = probe.create_publisher(PoseStamped, "catheter/measured_tip", 10)
+    paths = probe.create_publisher(PathMsg, "catheter/measured_path", 10)
+    assert rig.wait(lambda: tips.get_subscription_count() > 0 and paths.get_subscription_count() > 0)
+    points = np.array([[0.0, 0.0, 0.0], [0.001, 0.0, 0.08], [0.004, -0.002, 0.158]])
+    stamp = conversions.time_msg(42 * 10**9)
+    tips.publish(conversions.pose_stamped(points[-1], np.eye(3), FRAME, stamp))
+    paths.publish(conversions.path(points, np.broadcast_to(np.eye(3), (3, 3, 3)), FRAME, stamp))
+    ras = np.column_stack([-points[:, 1], points[:, 0], points[:, 2]]) * 1000.0 + [10.0, -20.0, 30.0]
+    assert rig.wait(lambda: latest(client, "CatheterTipMeasured") is not None
+                    and reader.polydata("CatheterMeasured") is not None)  # fmt: skip
+    message = latest(client, "CatheterTipMeasured")
+    np.testing.assert_allclose(message.matrix[:3, 3], ras[-1], atol=1e-4)
+    assert message.timestamp == pytest.approx(42.0)
+    got, lines = reader.polydata("CatheterMeasured")
+    np.testing.assert_allclose(got, ras, atol=1e-4)
+    assert lines == [[0, 1, 2]]
+    reader.close()
