@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyigtl
 import pytest
 from nav_msgs.msg import Path as PathMsg
 from rclpy.parameter import Parameter
@@ -29,6 +30,7 @@ from websockets.sync.client import connect
 from magcath_ros.model import DeflectionModel, load_catheter
 from magcath_ros.nodes import conversions
 from magcath_ros.nodes.foxglove_bridge import STREAMED_TOPICS, FoxgloveBridge
+from magcath_ros.nodes.igtl_bridge import IgtlBridgeNode
 from magcath_ros.nodes.model_node import ModelNode
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -160,3 +162,33 @@ def test_the_layout_shows_only_what_the_bridge_streams() -> None:
     model = DeflectionModel(load_catheter(ROOT / "msg_config" / "prototype.yaml"), segments=4)
     labels = [p["label"] for p in layout["configById"]["Plot!currents"]["paths"]]
     assert labels == list(model.coil_names)
+
+
+def test_an_image_from_openigtlink_reaches_a_foxglove_viewer(executor, make_node, spin_until, viewer_of) -> None:
+    """Scanner -> OpenIGTLink IMAGE -> mri/image -> Foxglove: the pixels decode from the advertised schema."""
+    bridge: FoxgloveBridge = make_node(FoxgloveBridge, parameter_overrides=[Parameter("port", value=0)])
+    igtl: IgtlBridgeNode = make_node(IgtlBridgeNode, parameter_overrides=[Parameter("port", value=0)])
+    viewer = viewer_of(bridge.server.port)
+    assert spin_until(executor, lambda: viewer.channel("/mri/image") is not None, 30.0), viewer.control
+    channel = viewer.channel("/mri/image")
+    assert channel["schemaName"] == "sensor_msgs/msg/Image"
+    viewer.send({"op": "subscribe", "subscriptions": [{"id": 3, "channelId": channel["id"]}]})
+    scanner = pyigtl.OpenIGTLinkClient(host="127.0.0.1", port=igtl.endpoint.port)
+    try:
+        assert spin_until(executor, lambda: igtl.endpoint.peer_count == 1)
+        voxels = np.linspace(0.0, 1.0, 12, dtype=np.float32).reshape(1, 3, 4)
+        scanner.send_message(pyigtl.ImageMessage(voxels, device_name="MRImage", world_coordinate_system="ras"))
+
+        def arrived() -> bool:
+            viewer.poll()
+            return any(s == 3 for s, _, _ in viewer.data)
+
+        assert spin_until(executor, arrived, 30.0)
+    finally:
+        scanner.stop()
+    store = get_typestore(Stores.EMPTY)
+    store.register(get_types_from_msg(channel["schema"], channel["schemaName"]))
+    payload = next(data for s, _, data in viewer.data if s == 3)
+    image = store.deserialize_cdr(payload, "sensor_msgs/msg/Image")
+    assert (image.height, image.width, image.encoding) == (3, 4, "32FC1")
+    np.testing.assert_array_equal(np.frombuffer(image.data.tobytes(), dtype="<f4").reshape(3, 4), voxels[0])
