@@ -253,8 +253,8 @@ def test_an_image_becomes_mri_image_and_its_slice_plan(executor, make_node, spin
     (mapping,) = json.loads(rig.plans[0].data)["slices"]
     assert mapping["frame_id"] == "coronal_igtl"
     np.testing.assert_allclose(mapping["origin"], [-0.004, 0.001, 0.1], atol=1e-9)
-    np.testing.assert_allclose(mapping["row_direction"], [1.0, 0.0, 0.0], atol=1e-9)
-    np.testing.assert_allclose(mapping["column_direction"], [0.0, 0.0, 1.0], atol=1e-9)
+    np.testing.assert_allclose(mapping["row_direction"], [0.0, 0.0, 1.0], atol=1e-9)  # the next row
+    np.testing.assert_allclose(mapping["column_direction"], [1.0, 0.0, 0.0], atol=1e-9)  # the next column
     np.testing.assert_allclose(mapping["pixel_spacing"], [0.002, 0.0015], atol=1e-12)
     np.testing.assert_allclose(mapping["thickness"], 0.005, atol=1e-12)
     # The same geometry again: the plan (latched) is not republished.
@@ -411,7 +411,8 @@ def test_an_lps_image_gives_the_same_slice_as_its_ras_twin() -> None:
     from_lps = slice_mapping(lps, "lps", identity, "s")
     for key in ("origin", "row_direction", "column_direction", "pixel_spacing", "thickness"):
         np.testing.assert_allclose(from_lps[key], from_ras[key], atol=1e-15)
-    np.testing.assert_allclose(from_ras["column_direction"], [0.0, 0.6, 0.8])
+    np.testing.assert_allclose(from_ras["row_direction"], [0.0, 0.6, 0.8])  # IGTL's j axis: the next row
+    np.testing.assert_allclose(from_ras["column_direction"], [1.0, 0.0, 0.0])
     np.testing.assert_allclose(from_ras["pixel_spacing"], [0.001, 0.0008])
     np.testing.assert_allclose(from_ras["thickness"], 0.005)
     sheared = ras.copy()

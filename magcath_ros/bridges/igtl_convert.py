@@ -14,11 +14,12 @@ An OpenIGTLink IMAGE's ``ijk_to_world`` matrix (pyigtl's ``ijk_to_world_matrix``
 has the voxel index axes as columns: column 0 is the step from one column of pixels to
 the next (index i, the fastest in memory), column 1 from one row to the next (j),
 column 2 from one slice to the next (k), column 3 the centre of voxel (0, 0, 0). A
-slice is one k. The slice's mapping (the ``mri/slice_plan`` wire format of
-docs/bridges.md) places pixel (row r, column c) at
-``origin + c * pixel_spacing[1] * row_direction + r * pixel_spacing[0] * column_direction``,
-the DICOM convention: ``row_direction`` runs along a row, ``pixel_spacing`` is
-(between rows, between columns).
+slice is one k. The slice's mapping (the ``mri/slice_plan`` wire format,
+:class:`magcath_ros.imaging.slices.Slice`) places pixel (row r, column c) at
+``origin + r * pixel_spacing[0] * row_direction + c * pixel_spacing[1] * column_direction``:
+``row_direction`` is the step to the next row (IGTL's j axis), ``column_direction`` the
+step to the next column (its i axis), ``pixel_spacing`` is (between rows, between
+columns). This is not DICOM's naming, where the "row direction" runs along a row.
 """
 
 from __future__ import annotations
@@ -154,7 +155,7 @@ def slice_mapping(ijk_to_world_mm: np.ndarray, world: str, registration: Registr
     if abs(float(axes_ras[:, 0] @ axes_ras[:, 1])) > _RIGID_TOLERANCE:
         raise ValueError("image rows and columns are not orthogonal")
     origin = registration.points_to_base((to_ras @ matrix[:3, 3])[None])[0]
-    row_direction, column_direction = registration.directions_to_base(axes_ras[:, :2].T)
+    column_direction, row_direction = registration.directions_to_base(axes_ras[:, :2].T)
     return {
         "frame_id": frame_id,
         "origin": origin.tolist(),
