@@ -2,8 +2,9 @@
 
 The layers, lowest first: the leaf modules (version, resources, exit codes, argument
 parsing, names); the MCAP module ``bag`` and the physics core ``model`` (neither imports
-the other, nor ROS); ``control``; ``nodes``; the commands (``commands``, ``sessions``, the
-demos, ``bringup``); the ``magcath`` entry point ``cli``. Every import is counted, also
+the other, nor ROS); ``imaging`` (MR images and the tracker's core, no ROS); ``control``;
+``nodes``; the commands (``commands``, ``sessions``, the demos, ``bringup``); the
+``magcath`` entry point ``cli``. Every import is counted, also
 one inside a function.
 """
 
@@ -26,18 +27,19 @@ RANKS = {
     "names": 0,
     "bag": 1,
     "model": 1,
-    "control": 2,
-    "nodes": 3,
-    "commands": 4,
-    "sessions": 4,
-    "demo": 4,
-    "closed_loop_demo": 4,
-    "bringup": 4,
-    "cli": 5,
+    "imaging": 2,
+    "control": 3,
+    "nodes": 4,
+    "commands": 5,
+    "sessions": 5,
+    "demo": 5,
+    "closed_loop_demo": 5,
+    "bringup": 5,
+    "cli": 6,
 }
 
 #: Modules that must not import ROS at all (the core is usable offline and from a notebook).
-NO_ROS = ("model", "control")
+NO_ROS = ("model", "imaging", "control")
 
 
 def _modules() -> list[Path]:
