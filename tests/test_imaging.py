@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from magcath_ros.imaging.render import render, scene_from_solution
 from magcath_ros.imaging.slices import (
     CORONAL,
     DEFAULT_SHAPE,
@@ -15,6 +19,9 @@ from magcath_ros.imaging.slices import (
     slice_from_mapping,
     slices_from_mappings,
 )
+from magcath_ros.model import DeflectionModel, Solution, load_catheter
+
+CONFIG = Path(__file__).resolve().parent.parent / "msg_config"
 
 
 def test_the_default_coronal_slice_is_the_papers() -> None:
@@ -75,3 +82,79 @@ def test_a_missing_field_and_a_repeated_frame_id_are_named() -> None:
         slices_from_mappings([CORONAL.to_mapping(), CORONAL.to_mapping()])
     with pytest.raises(ValueError, match="list of slice mappings"):
         slices_from_mappings(CORONAL.to_mapping())
+
+
+# -- the rendered images -------------------------------------------------------------------
+
+FIELD = (-3.0, 0.0, 0.0)
+
+
+@pytest.fixture(scope="module")
+def as_built() -> DeflectionModel:
+    return DeflectionModel(load_catheter(CONFIG / "prototype_as_built.yaml"), segments=100)
+
+
+@pytest.fixture(scope="module")
+def rest(as_built: DeflectionModel) -> Solution:
+    solution = as_built.solve(np.zeros(len(as_built.coil_names)), FIELD)
+    assert solution.converged
+    return solution
+
+
+def _held(model: DeflectionModel, rest: Solution, coil: str, current: float) -> Solution:
+    """The rest shape with ``current`` in ``coil``: the image model alone, the shape held."""
+    return dataclasses.replace(rest, currents=model.currents_vector({coil: current}))
+
+
+def test_the_tube_displaces_its_volume_of_water(as_built: DeflectionModel, rest: Solution) -> None:
+    """Partial volume: the signal lost at zero current is the volume of the tube (and the
+    windings) inside the slab, the catheter lying in the plane (a straight tube at x=4 mm)."""
+    image = render(CORONAL, DEFAULT_SHAPE, scene_from_solution(as_built, rest))
+    lost = float(np.sum(1.0 - image)) * CORONAL.pixel_spacing[0] * CORONAL.pixel_spacing[1] * CORONAL.thickness
+    catheter = as_built.catheter
+    tube = math.pi * (catheter.tube.outer_diameter / 2) ** 2
+    windings = sum(s.length for s in catheter.coil_sets)
+    winding_area = math.pi * (4.45e-3 / 2) ** 2  # the axial coil's turn
+    expected = tube * (catheter.tube.length - windings) + winding_area * windings
+    # The round ends: a half ball at the clamp and at the tip, and where a winding meets the tube.
+    r_tube, r_winding = catheter.tube.outer_diameter / 2, 4.45e-3 / 2
+    half_ball = 2.0 / 3.0 * math.pi * r_winding**3
+    expected += 2.0 / 3.0 * math.pi * r_tube**3 + half_ball + 3 * (half_ball - tube * r_winding)
+    assert abs(np.max(np.abs(rest.positions[:, 1]))) < 1e-9
+    assert lost == pytest.approx(expected, rel=0.03)
+
+
+def test_voids_grow_with_the_current_as_the_dipole_model_says(as_built: DeflectionModel, rest: Solution) -> None:
+    """The void of the distal axial coil (the shape held straight): its area grows with the
+    current; where the void is large against the voxel, its size goes as I^(1/4) (the
+    dipole's phase gradient, I / r^4, reaching the dephasing limit); at the full 0.2 A it is
+    about 30 mm across."""
+    clean = render(CORONAL, DEFAULT_SHAPE, scene_from_solution(as_built, rest))
+    sizes, widths = [], []
+    for current in (0.025, 0.05, 0.1, 0.2):
+        image = render(
+            CORONAL, DEFAULT_SHAPE, scene_from_solution(as_built, _held(as_built, rest, "distal_axial", current))
+        )
+        lost = (clean - image) > 0.5
+        _, columns = np.nonzero(lost)
+        sizes.append(2.0 * math.sqrt(lost.sum() / math.pi) * CORONAL.pixel_spacing[0])
+        widths.append((columns.max() - columns.min() + 1) * CORONAL.pixel_spacing[1])
+    assert np.all(np.diff(sizes) > 0.0), sizes
+    assert sizes[3] / sizes[2] == pytest.approx(2.0**0.25, rel=0.05), sizes
+    assert 0.025 <= widths[3] <= 0.040, widths
+
+
+def test_rician_noise_at_the_stated_snr(as_built: DeflectionModel, rest: Solution) -> None:
+    scene = dataclasses.replace(scene_from_solution(as_built, rest), snr=20.0)
+    image = render(CORONAL, DEFAULT_SHAPE, scene, np.random.default_rng(3))
+    clean = render(CORONAL, DEFAULT_SHAPE, scene)
+    assert image.dtype == np.float32 and image.shape == DEFAULT_SHAPE
+    water = clean > 0.999
+    assert water.sum() > 10000
+    assert np.std(image[water] - clean[water]) == pytest.approx(1.0 / 20.0, rel=0.05)
+    # Rician in a void: the magnitude of noise alone, of mean sigma sqrt(pi / 2).
+    energised = scene_from_solution(as_built, _held(as_built, rest, "distal_axial", 0.2))
+    void = render(CORONAL, DEFAULT_SHAPE, energised) < 0.01
+    assert void.sum() > 50
+    noisy = render(CORONAL, DEFAULT_SHAPE, dataclasses.replace(energised, snr=20.0), np.random.default_rng(4))
+    assert np.mean(noisy[void]) == pytest.approx(math.sqrt(math.pi / 2.0) / 20.0, rel=0.15)
