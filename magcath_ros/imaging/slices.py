@@ -19,6 +19,7 @@ stated there.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -70,15 +71,18 @@ class Slice:
             raise ValueError(f"{where}: thickness must be > 0 m, got {thickness!r}")
         object.__setattr__(self, "thickness", thickness)
 
+    @functools.cached_property
+    def axes(self) -> np.ndarray:
+        """(3, 3): rows are ``row_direction``, ``column_direction`` and :attr:`normal`."""
+        rows, columns = np.asarray(self.row_direction), np.asarray(self.column_direction)
+        axes = np.array([rows, columns, np.cross(rows, columns)])
+        axes.setflags(write=False)
+        return axes
+
     @property
     def normal(self) -> np.ndarray:
         """The unit normal ``row_direction x column_direction`` (base frame)."""
-        return np.cross(self.row_direction, self.column_direction)
-
-    @property
-    def axes(self) -> np.ndarray:
-        """(3, 3): rows are ``row_direction``, ``column_direction`` and :attr:`normal`."""
-        return np.array([self.row_direction, self.column_direction, self.normal])
+        return self.axes[2]
 
     def pixel_to_base(self, rows: Any, columns: Any) -> np.ndarray:
         """Base-frame points (..., 3) m of (fractional) pixel indices ``rows``, ``columns``."""
@@ -94,9 +98,8 @@ class Slice:
     def base_to_pixel(self, points_base: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Fractional (rows, columns) of base-frame points (..., 3) m and their signed
         distance (m) from the plane along :attr:`normal`."""
-        d = np.asarray(points_base, dtype=float) - np.asarray(self.origin)
-        dr, dc = self.pixel_spacing
-        return d @ np.asarray(self.row_direction) / dr, d @ np.asarray(self.column_direction) / dc, d @ self.normal
+        d = (np.asarray(points_base, dtype=float) - np.asarray(self.origin)) @ self.axes.T
+        return d[..., 0] / self.pixel_spacing[0], d[..., 1] / self.pixel_spacing[1], d[..., 2]
 
     def to_mapping(self) -> dict[str, Any]:
         """The JSON-ready mapping of the slice plan (lists of floats, m)."""

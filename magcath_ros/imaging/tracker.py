@@ -1,0 +1,481 @@
+"""The tracker's core: the catheter's tip from MR images and the delivered currents (no ROS).
+
+The method (issue 20, section 2), for each set of images taken together:
+
+1. **Features** of each image (:mod:`.features`): the water's level and noise, the coil
+   sets' signal voids, the dark tube's pixels. An image whose water signal is under
+   ``min_snr`` times its noise (noise alone) is not used; with none left, or nothing
+   found, the result is ``ok=False`` with the reason.
+2. **The model's shape** (:mod:`.shape_model`): the nominal deflection model under the
+   delivered currents and field, with three free parameters (the stiffness scale and a
+   rest tip force in x and y), started from the last good image's parameters.
+3. **The fit**: Levenberg-Marquardt on the parameters (forward-difference Jacobian, each
+   solve warm-started) of
+   * each void's centre against the projection into its slice of its coil set's middle
+     (a void is the set's dipole line's dephasing, symmetric about it); the centre is
+     the deficit-weighted centroid within a window, corrected by the same centroid of
+     the image the model predicts there (:mod:`.render` of the fitted shape), which
+     removes what the tube and the window's cut add to it;
+   * each tube pixel's in-plane distance to the projection of the part of the model's
+     centreline inside the slab, weighted by its deficit and cut at a gate (an outlier
+     does not pull);
+   * the prior (:class:`~.shape_model.Prior`).
+   A void the model predicts but the image lacks, or one beyond the gate, is not used.
+4. **The result**: the fitted model's tip and centreline, the tip's covariance (the
+   parameters' covariance from the fit, through the tip's sensitivity to them, plus the
+   model's own error ``model_sigma`` in every direction), the features, the residual and
+   a confidence. Out of the plane the data say little with one slice, and the
+   covariance says so: it is the prior's, narrowed only by what the in-plane shape
+   implies.
+
+SI units and the base frame throughout; pixels only inside the feature finding.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+from magcath_ros.imaging.features import FeatureSettings, ImageFeatures, find_features
+from magcath_ros.imaging.render import ECHO_TIME, GAMMA, MU0_OVER_4PI, Scene, render, scene_from_solution
+from magcath_ros.imaging.shape_model import NAMES, ParametricShape, Prior, points_at_arcs
+from magcath_ros.imaging.slices import Slice
+from magcath_ros.model import DeflectionModel, Solution
+
+#: Sub-boxes per voxel of the predicted image near a void (coarser than the simulator's:
+#: the void's centroid averages the error out).
+PREDICTION_SAMPLES = (2, 2, 3)
+
+
+@dataclass(frozen=True)
+class TrackerSettings:
+    """The tracker's settings (SI units). ``echo_time`` is the images' TE (s), which sets
+    how large the model expects each void; ``void_sigma`` and ``tube_sigma`` (m) are the
+    noise of a void's centre and of one tube pixel's distance; ``gates`` (m) the tube
+    pixels' distance cut of each round of the fit (the first wide, for a far start);
+    ``max_residual`` (m) the largest RMS tube distance of a fit that is trusted (a tube's
+    pixels spread about its centreline by about its radius and a pixel);
+    ``model_sigma`` (m) the model's own error at the tip, added to its covariance."""
+
+    echo_time: float = ECHO_TIME
+    void_sigma: float = 0.3e-3
+    tube_sigma: float = 1.5e-3
+    gates: tuple[float, ...] = (10e-3, 3e-3)
+    void_gate: float = 30e-3
+    max_residual: float = 3e-3
+    min_tube_pixels: int = 8
+    model_sigma: float = 0.2e-3
+    max_iterations: int = 5
+    tolerance: float = 1e-2  # the largest step of the parameters (over the prior's sigma) that ends the fit
+    features: FeatureSettings = field(default_factory=FeatureSettings)
+
+    def __post_init__(self) -> None:
+        for name in ("echo_time", "void_sigma", "tube_sigma", "void_gate", "max_residual"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name} must be > 0, got {value!r}")
+        if not self.gates or min(self.gates) <= 0.0:
+            raise ValueError(f"gates must be positive distances (m), got {self.gates!r}")
+        if not (math.isfinite(self.model_sigma) and self.model_sigma >= 0.0):
+            raise ValueError(f"model_sigma must be >= 0 m, got {self.model_sigma!r}")
+
+
+@dataclass(frozen=True)
+class TrackResult:
+    """One tracking result (SI units, base frame). With ``ok`` False, ``reason`` says why
+    and nothing else is a measurement (``tip`` etc. are None)."""
+
+    ok: bool
+    reason: str = ""
+    tip: np.ndarray | None = None  # (3,) m
+    tip_covariance: np.ndarray | None = None  # (3, 3) m^2
+    path: np.ndarray | None = None  # (K, 3) m, clamp to tip
+    features: dict = field(default_factory=dict)  # per frame_id: what was found
+    residual: float = math.nan  # 1: RMS of the used features' residuals over their sigma
+    confidence: float = 0.0  # 0..1
+    parameters: dict = field(default_factory=dict)  # the fitted shape parameters
+    fit_time: float = 0.0  # s
+    solution: Solution | None = field(default=None, compare=False, repr=False)
+
+
+def refused(reason: str, features: dict | None = None, fit_time: float = 0.0) -> TrackResult:
+    return TrackResult(ok=False, reason=reason, features=features or {}, fit_time=fit_time)
+
+
+@dataclass
+class _SliceData:
+    plane: Slice
+    found: ImageFeatures
+    tube_uv: np.ndarray  # (n, 2) m in the plane (row, column axes)
+    tube_weight: np.ndarray  # (n,)
+    void_targets: dict  # set index -> (2,) m target of the set's middle, in the plane
+
+
+class Tracker:
+    """Tracks the catheter of ``model`` (the nominal model) in images of ``slices``."""
+
+    def __init__(
+        self,
+        model: DeflectionModel,
+        slices: Sequence[Slice],
+        settings: TrackerSettings | None = None,
+        prior: Prior | None = None,
+    ) -> None:
+        self.model = model
+        self.shape = ParametricShape(model)
+        self.slices = {s.frame_id: s for s in slices}
+        if len(self.slices) != len(slices):
+            raise ValueError("slices: each frame_id must be unique")
+        self.settings = settings or TrackerSettings()
+        self.prior = prior or Prior()
+        self._z = np.zeros(3)  # the last good fit's parameters over the prior's sigma
+        self._last: Solution | None = None
+        catheter = model.catheter
+        self._tube_radius = catheter.tube.outer_diameter / 2.0
+
+    # -- the whole ------------------------------------------------------------
+
+    def track(self, images: Mapping[str, np.ndarray], currents, field) -> TrackResult:
+        """Track the catheter in ``images`` (frame_id -> rows x columns) taken together,
+        under the delivered ``currents`` (A; a mapping by coil name or a vector) and
+        ``field`` (T, base frame)."""
+        start = time.perf_counter()
+        try:
+            c = self.model.currents_vector(currents, enforce_limits=False)
+            b = self.model.field_vector(field)
+        except ValueError as error:
+            return refused(f"bad input: {error}")
+        if not images:
+            return refused("no image")
+        unknown = sorted(set(images) - set(self.slices))
+        if unknown:
+            return refused(f"no slice is planned for frame_id {unknown} (planned: {sorted(self.slices)})")
+        data: list[_SliceData] = []
+        summary: dict = {}
+        for frame_id, image in images.items():
+            array = np.asarray(image)
+            if array.ndim != 2 or array.size == 0 or not np.all(np.isfinite(array)):
+                return refused(f"image {frame_id!r} is not a finite 2-D array")
+            found = find_features(array, self.settings.features)
+            summary[frame_id] = {"snr": found.snr, "voids": [], "tube_pixels": 0}
+            if found.snr < self.settings.features.min_snr:
+                summary[frame_id]["unused"] = f"no water signal (SNR estimate {found.snr:.2g})"
+                continue
+            plane = self.slices[frame_id]
+            rows, columns, weights = found.tube
+            uv = np.column_stack([rows * plane.pixel_spacing[0], columns * plane.pixel_spacing[1]])
+            data.append(_SliceData(plane, found, uv, weights, {}))
+        if not data:
+            reasons = "; ".join(f"{k}: {v['unused']}" for k, v in summary.items())
+            return refused(f"no image to track in ({reasons}): noise alone?", summary, time.perf_counter() - start)
+        try:
+            result = self._fit(data, c, b, summary)
+        except _Refusal as refusal:
+            return refused(str(refusal), summary, time.perf_counter() - start)
+        return dataclasses.replace(result, fit_time=time.perf_counter() - start)
+
+    # -- the fit --------------------------------------------------------------
+
+    def _fit(self, data: list[_SliceData], c: np.ndarray, b: np.ndarray, summary: dict) -> TrackResult:
+        settings = self.settings
+        sigma = self.prior.sigma
+        void_radii = self._void_radii(c, [d.plane for d in data])
+        z = self._z.copy()
+        base = self._solve(z, c, b, self._last)
+        if base is None:
+            z = np.zeros(3)
+            base = self._solve(z, c, b, None)
+            if base is None:
+                raise _Refusal("the model does not solve under these currents")
+        for d in data:
+            self._match_voids(d, base, void_radii)
+        for round_, gate in enumerate(settings.gates):
+            if round_ > 0:
+                for d in data:
+                    self._correct_void_targets(d, base, void_radii)
+            z, base, jac, tips, residuals = self._levenberg_marquardt(data, z, base, c, b, gate)
+        used_tube = sum(int(np.count_nonzero(r["tube_used"])) for r in residuals)
+        used_voids = sum(len(d.void_targets) for d in data)
+        for d, r in zip(data, residuals, strict=True):
+            s = summary[d.plane.frame_id]
+            spacing = np.asarray(d.plane.pixel_spacing)
+            s["voids"] = [
+                {"coil_set": self.shape.set_names[j], "centre": d.plane.pixel_to_base(*(t / spacing)).tolist()}
+                for j, t in d.void_targets.items()
+            ]
+            s["tube_pixels"] = int(np.count_nonzero(r["tube_used"]))
+            s["tube_rms"] = (
+                float(np.sqrt(np.mean(r["tube_distance"][r["tube_used"]] ** 2))) if s["tube_pixels"] else 0.0
+            )
+            s["void_rms"] = float(np.sqrt(np.mean(r["void_distance"] ** 2))) if len(r["void_distance"]) else 0.0
+        if used_voids == 0 and used_tube < settings.min_tube_pixels:
+            raise _Refusal(
+                f"nothing found: no void and {used_tube} tube pixels (at least {settings.min_tube_pixels} needed)"
+            )
+        tube_d = np.concatenate([r["tube_distance"][r["tube_used"]] for r in residuals])
+        tube_w = np.concatenate([r["tube_weight"][r["tube_used"]] for r in residuals])
+        void_d = np.concatenate([r["void_distance"] for r in residuals]) if used_voids else np.zeros(0)
+        tube_rms = float(np.sqrt(np.sum(tube_w * tube_d**2) / np.sum(tube_w))) if used_tube else 0.0
+        float(np.sqrt(np.mean(void_d**2))) if used_voids else 0.0
+        data_residuals = np.concatenate([np.sqrt(tube_w) * tube_d / settings.tube_sigma, void_d / settings.void_sigma])
+        residual = float(np.sqrt(np.mean(data_residuals**2)))
+        if tube_rms > settings.max_residual:
+            raise _Refusal(
+                f"the features do not fit the model: RMS tube distance {tube_rms * 1e3:.2f} mm "
+                f"(at most {settings.max_residual * 1e3:.2f} mm)"
+            )
+        # Covariance: the Gauss-Newton inverse of the data and the prior, in units of the
+        # prior's sigma, the data's part scaled by their residual when it exceeds their sigma.
+        data_jac = jac[:-3]
+        dof = max(1, len(data_residuals) - 3)
+        scale = max(1.0, float(data_residuals @ data_residuals) / dof)
+        cov_z = np.linalg.inv(data_jac.T @ data_jac / scale + np.eye(3))
+        tip_cov = tips @ cov_z @ tips.T + settings.model_sigma**2 * np.eye(3)
+        expected_voids = sum(
+            1 for d in data for j in range(len(void_radii)) if self._void_expected(d, base, j, void_radii)
+        )
+        found_share = (used_voids / expected_voids) if expected_voids else 1.0
+        confidence = float(found_share * math.exp(-max(0.0, residual - 1.0)))
+        self._z = z
+        self._last = base
+        theta = z * sigma
+        return TrackResult(
+            ok=True,
+            tip=base.tip_position.copy(),
+            tip_covariance=tip_cov,
+            path=base.positions.copy(),
+            features=summary,
+            residual=residual,
+            confidence=confidence,
+            parameters={name: float(v) for name, v in zip(NAMES, theta, strict=True)}
+            | {"stiffness_scale": float(math.exp(theta[0]))},
+            solution=base,
+        )
+
+    def _solve(self, z: np.ndarray, c: np.ndarray, b: np.ndarray, initial: Solution | None) -> Solution | None:
+        sol = self.shape.solve(z * self.prior.sigma, c, b, initial)
+        return sol if sol.converged and sol.stable else None
+
+    def _levenberg_marquardt(self, data, z, base, c, b, gate):
+        """Minimise the residuals over z (Levenberg-Marquardt with the forward-difference
+        Jacobian of the round's start, kept while the steps are accepted: each further
+        step costs one solve); returns (z, solution, Jacobian of the residuals at the
+        solution, d tip / d z there, the per-slice residual details at the solution)."""
+        r0, details = self._residuals(data, base, z, gate)
+        cost = float(r0 @ r0)
+        jac, tips = self._jacobian(data, z, base, c, b, gate, r0, details)
+        damping = 1e-3
+        fresh = True
+        for _ in range(self.settings.max_iterations):
+            g = jac.T @ r0
+            h = jac.T @ jac
+            delta = -np.linalg.solve(h + damping * np.diag(np.diag(h) + 1e-9), g)
+            z_new = z + delta
+            sol_new = self._solve(z_new, c, b, base)
+            accepted = False
+            if sol_new is not None:
+                r_new, details_new = self._residuals(data, sol_new, z_new, gate)
+                cost_new = float(r_new @ r_new)
+                if cost_new < cost:
+                    z, base, r0, details, cost = z_new, sol_new, r_new, details_new, cost_new
+                    damping = max(damping / 10.0, 1e-6)
+                    accepted = True
+                    fresh = False
+            if accepted and np.max(np.abs(delta)) < self.settings.tolerance:
+                break
+            if not accepted:
+                if fresh:
+                    damping *= 10.0
+                else:
+                    jac, tips = self._jacobian(data, z, base, c, b, gate, r0, details)
+                    fresh = True
+        if not fresh:
+            jac, tips = self._jacobian(data, z, base, c, b, gate, r0, details)
+        return z, base, jac, tips, details
+
+    def _jacobian(self, data, z, base, c, b, gate, r0, details):
+        """Forward differences of the residuals and the tip over z, the tube pixels held."""
+        step = 1e-3
+        jac = np.empty((len(r0), 3))
+        tips = np.empty((3, 3))
+        for k in range(3):
+            zk = z.copy()
+            zk[k] += step
+            sol_k = self._solve(zk, c, b, base)
+            if sol_k is None:
+                raise _Refusal("the model does not solve near the fitted shape")
+            rk, _ = self._residuals(data, sol_k, zk, gate, details)
+            jac[:, k] = (rk - r0) / step
+            tips[:, k] = (sol_k.tip_position - base.tip_position) / step
+        return jac, tips
+
+    def _residuals(self, data, sol, z, gate, keep=None):
+        """The normalised residuals (tube pixels, voids, prior) of ``sol``. With ``keep``
+        (the details of a base point), the same tube pixels are used (for the Jacobian)."""
+        settings = self.settings
+        parts = []
+        details = []
+        middles = points_at_arcs(self.shape.arc_lengths, sol.positions, self.shape.set_middles)
+        for i, d in enumerate(data):
+            uv_nodes, offsets = _project(d.plane, sol.positions)
+            visible = np.abs(offsets) < d.plane.thickness / 2.0 + self._tube_radius + 1e-3
+            segments = visible[:-1] & visible[1:]
+            dist = _distance_to_segments(d.tube_uv, uv_nodes, segments)
+            used = dist < gate if keep is None else keep[i]["tube_used"]
+            clipped = np.where(used, np.minimum(dist, gate), 0.0)
+            parts.append(np.sqrt(d.tube_weight) * clipped / settings.tube_sigma)
+            void_res = []
+            for j, target in d.void_targets.items():
+                uv, _ = _project(d.plane, middles[j : j + 1])
+                void_res.append(uv[0] - target)
+            void_res = np.concatenate(void_res) if void_res else np.zeros(0)
+            parts.append(void_res / settings.void_sigma)
+            details.append(
+                {"tube_distance": dist, "tube_used": used, "tube_weight": d.tube_weight, "void_distance": void_res}
+            )
+        parts.append(np.asarray(z, dtype=float))
+        return np.concatenate(parts), details
+
+    # -- voids ----------------------------------------------------------------
+
+    def _void_radii(self, c: np.ndarray, planes: list[Slice]) -> np.ndarray:
+        """The radius (m) of each coil set's void by the dipole model: where the phase's
+        change across the slab's thickness, 3 gamma TE mu0 |m| t / (4 pi r^4), is pi."""
+        thickness = max(p.thickness for p in planes)
+        k = GAMMA * self.settings.echo_time * MU0_OVER_4PI * self.shape.set_moments(c)
+        return (3.0 * k * thickness / math.pi) ** 0.25
+
+    def _void_expected(self, d: _SliceData, sol: Solution, j: int, radii: np.ndarray) -> bool:
+        pixel = max(d.plane.pixel_spacing)
+        if radii[j] < 2.0 * pixel:
+            return False
+        middle = points_at_arcs(self.shape.arc_lengths, sol.positions, self.shape.set_middles[j : j + 1])
+        _, offset = _project(d.plane, middle)
+        return bool(abs(offset[0]) < 0.5 * radii[j])
+
+    def _match_voids(self, d: _SliceData, sol: Solution, radii: np.ndarray) -> None:
+        """Each expected void to the nearest found one within the gate, nearest pairs first."""
+        d.void_targets.clear()
+        if not d.found.voids:
+            return
+        middles = points_at_arcs(self.shape.arc_lengths, sol.positions, self.shape.set_middles)
+        uv, _ = _project(d.plane, middles)
+        spacing = np.asarray(d.plane.pixel_spacing)
+        found = np.array([np.asarray(v.centroid) * spacing for v in d.found.voids])
+        pairs = []
+        for j in range(len(middles)):
+            if not self._void_expected(d, sol, j, radii):
+                continue
+            for i, centre in enumerate(found):
+                distance = float(np.linalg.norm(centre - uv[j]))
+                if distance < self.settings.void_gate:
+                    pairs.append((distance, j, i))
+        taken: set[int] = set()
+        for _, j, i in sorted(pairs):
+            if j in d.void_targets or i in taken:
+                continue
+            taken.add(i)
+            d.void_targets[j] = found[i]
+
+    def _correct_void_targets(self, d: _SliceData, sol: Solution, radii: np.ndarray) -> None:
+        """Each matched void's target: its centroid in a window about the set's predicted
+        middle, minus the offset of the same centroid in the image the model predicts."""
+        if not d.void_targets:
+            return
+        plane = d.plane
+        spacing = np.asarray(plane.pixel_spacing)
+        shape = d.found.deficit.shape
+        middles = points_at_arcs(self.shape.arc_lengths, sol.positions, self.shape.set_middles)
+        uv, _ = _project(plane, middles)
+        scene = scene_from_solution(self.model, sol, echo_time=self.settings.echo_time, snr=math.inf)
+        for j in list(d.void_targets):
+            radius = radii[j] + 3e-3
+            centre = uv[j] / spacing
+            r0 = max(0, int(centre[0] - radius / spacing[0]))
+            r1 = min(shape[0], int(centre[0] + radius / spacing[0]) + 2)
+            c0 = max(0, int(centre[1] - radius / spacing[1]))
+            c1 = min(shape[1], int(centre[1] + radius / spacing[1]) + 2)
+            if r1 - r0 < 3 or c1 - c0 < 3:
+                del d.void_targets[j]
+                continue
+            rows, columns = np.mgrid[r0:r1, c0:c1]
+            inside = ((rows - centre[0]) * spacing[0]) ** 2 + ((columns - centre[1]) * spacing[1]) ** 2 <= radius**2
+            predicted = _expected_deficit(plane, scene, (r0, c0), (r1 - r0, c1 - c0), d.found.noise)
+            observed = d.found.deficit[r0:r1, c0:c1]
+            c_obs = _centroid(observed, rows, columns, inside)
+            c_pred = _centroid(predicted, rows, columns, inside)
+            if c_obs is None or c_pred is None:
+                del d.void_targets[j]
+                continue
+            d.void_targets[j] = uv[j] + (c_obs - c_pred) * spacing
+
+
+class _Refusal(Exception):
+    """An image set the tracker cannot track; the message is the reason."""
+
+
+def _project(plane: Slice, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """In-plane coordinates (K, 2) m along (rows, columns) from the origin, and offsets (K,) m."""
+    rows, columns, offsets = plane.base_to_pixel(points)
+    return np.column_stack([rows * plane.pixel_spacing[0], columns * plane.pixel_spacing[1]]), offsets
+
+
+def _distance_to_segments(points: np.ndarray, nodes: np.ndarray, use: np.ndarray) -> np.ndarray:
+    """Each point's distance (m) to the nearest of the segments nodes[k] - nodes[k+1] with
+    ``use[k]``; +inf with none."""
+    out = np.empty(len(points))
+    _distances(np.ascontiguousarray(points, dtype=float), np.ascontiguousarray(nodes, dtype=float), use, out)
+    return out
+
+
+@njit(cache=True)
+def _distances(points, nodes, use, out):
+    for i in range(points.shape[0]):
+        best = np.inf
+        for k in range(nodes.shape[0] - 1):
+            if not use[k]:
+                continue
+            ax = nodes[k, 0]
+            ay = nodes[k, 1]
+            dx = nodes[k + 1, 0] - ax
+            dy = nodes[k + 1, 1] - ay
+            px = points[i, 0] - ax
+            py = points[i, 1] - ay
+            length2 = dx * dx + dy * dy
+            t = 0.0
+            if length2 > 0.0:
+                t = min(1.0, max(0.0, (px * dx + py * dy) / length2))
+            ex = px - t * dx
+            ey = py - t * dy
+            d2 = ex * ex + ey * ey
+            if d2 < best:
+                best = d2
+        out[i] = math.sqrt(best)
+
+
+def _expected_deficit(
+    plane: Slice, scene: Scene, corner: tuple[int, int], shape: tuple[int, int], noise: float
+) -> np.ndarray:
+    """The deficit the model predicts in a window of ``plane`` (its top-left pixel
+    ``corner``): 1 minus the mean of a Rician magnitude (approximated as
+    sqrt(S^2 + pi sigma^2 / 2), exact in a void and far from one)."""
+    origin = plane.pixel_to_base(corner[0], corner[1])
+    window = Slice(
+        plane.frame_id, tuple(origin), plane.row_direction, plane.column_direction, plane.pixel_spacing, plane.thickness
+    )
+    clean = render(window, shape, scene, fine_samples=PREDICTION_SAMPLES).astype(np.float64)
+    return 1.0 - np.sqrt(clean**2 + 0.5 * math.pi * noise**2) / math.sqrt(1.0 + 0.5 * math.pi * noise**2)
+
+
+def _centroid(weights: np.ndarray, rows: np.ndarray, columns: np.ndarray, inside: np.ndarray) -> np.ndarray | None:
+    w = weights[inside]
+    total = float(w.sum())
+    if total <= 0.0:
+        return None
+    return np.array([float((rows[inside] * w).sum()) / total, float((columns[inside] * w).sum()) / total])
