@@ -48,6 +48,7 @@ ASSUMPTIONS (the paper's images do not state them): TE 5 ms, SNR 20 (:data:`ECHO
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -98,10 +99,13 @@ def scene_from_solution(
     echo_time: float = ECHO_TIME,
     snr: float = SNR,
     dipoles_per_set: int = DIPOLES_PER_SET,
+    set_offsets: Sequence[float] | None = None,
 ) -> Scene:
     """The scene of one equilibrium ``solution`` of ``model`` (the as-built catheter in
     the simulator): its shape, and the coils' moments from the currents and field the
-    solution was solved with (the currents delivered at the acquisition instant)."""
+    solution was solved with (the currents delivered at the acquisition instant).
+    ``set_offsets`` (m, one per coil set) moves each set's winding along the centreline
+    in the image only (the tracker's guess of where a hand-placed set sits)."""
     if dipoles_per_set < 1:
         raise ValueError(f"dipoles_per_set must be >= 1, got {dipoles_per_set!r}")
     catheter = model.catheter
@@ -114,16 +118,17 @@ def scene_from_solution(
     dipole_positions, dipole_moments = [], []
     currents = np.asarray(solution.currents, dtype=float)
     index = 0
-    for coil_set in catheter.coil_sets:
+    offsets = np.zeros(len(catheter.coil_sets)) if set_offsets is None else np.asarray(set_offsets, dtype=float)
+    for coil_set, offset in zip(catheter.coil_sets, offsets, strict=True):
         count = len(coil_set.coils)
         set_currents = currents[index : index + count]
         index += count
         winding = _winding_radius(coil_set.coils)
-        inside = (mids >= coil_set.start - 1e-12) & (mids <= coil_set.position + 1e-12)
+        inside = (mids >= coil_set.start + offset - 1e-12) & (mids <= coil_set.position + offset + 1e-12)
         radii[inside] = np.maximum(radii[inside], winding)
         local = sum(c.moment_per_ampere * i for c, i in zip(coil_set.coils, set_currents, strict=True))
         parts = dipoles_per_set if coil_set.length > 0.0 else 1
-        at = coil_set.start + (np.arange(parts) + 0.5) * coil_set.length / parts
+        at = coil_set.start + offset + (np.arange(parts) + 0.5) * coil_set.length / parts
         for s in at:
             p, R_base_local = _frame_at(arcs, positions, rotations, float(s))
             dipole_positions.append(p)

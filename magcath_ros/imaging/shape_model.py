@@ -1,12 +1,15 @@
 """The tracker's shape model: the nominal deflection model with a few free parameters.
 
 The catheter in the scanner differs from its nominal description; the tracker fits
-three parameters that absorb most of that (SI units, base frame):
+parameters that absorb most of that (SI units, base frame):
 
 * ``log_stiffness``: ln(E / E_nominal), which scales the bending and torsion stiffness
   of every segment (G = E / (2 (1 + nu)) scales with E);
 * ``force_x``, ``force_y``: a rest-shape tip force (N, base frame) added to the nominal
-  ``tip_force``: the paper's "virtual force" for a tube that is not straight at rest.
+  ``tip_force``: the paper's "virtual force" for a tube that is not straight at rest;
+* one ``set_offset`` per coil set (m along the centreline): where the set's void sits
+  against the nominal set's middle (hand-wound sets are placed by hand). It moves the
+  void the model predicts, not the set's torque in the model.
 
 A parameter vector is solved as the nominal :class:`~magcath_ros.model.DeflectionModel`
 with its rod's stiffness and tip force replaced (the same discretisation, coils, weights
@@ -25,21 +28,23 @@ import numpy as np
 from magcath_ros.model import DeflectionModel, Solution
 from magcath_ros.model.continuation import LoadPath
 
-NAMES = ("log_stiffness", "force_x", "force_y")
+NAMES = ("log_stiffness", "force_x", "force_y")  # the parameters the model is solved with
 
 
 @dataclass(frozen=True)
 class Prior:
     """The parameters' prior: independent normals about zero, with these standard
     deviations (1, N, N). ASSUMPTION: E within about 20 % of the nominal (silicone batches
-    and temperature), a rest force of the order of the prototype's 0.3 mN."""
+    and temperature), a rest force of the order of the prototype's 0.3 mN, a coil set
+    placed within a few mm of its nominal place."""
 
     log_stiffness: float = 0.2
     force: float = 5e-4  # N, per axis
+    set_offset: float = 3e-3  # m
 
-    @property
-    def sigma(self) -> np.ndarray:
-        return np.array([self.log_stiffness, self.force, self.force])
+    def sigma(self, sets: int) -> np.ndarray:
+        """The standard deviations of (log_stiffness, force_x, force_y, one offset per set)."""
+        return np.array([self.log_stiffness, self.force, self.force] + [self.set_offset] * sets)
 
 
 class ParametricShape:
@@ -64,8 +69,8 @@ class ParametricShape:
         self.moment_per_ampere = np.array([float(np.linalg.norm(c.moment_per_ampere)) for c in catheter.coils])
 
     def variant(self, theta: Sequence[float] | np.ndarray) -> DeflectionModel:
-        """The nominal model with ``theta`` = (log_stiffness, force_x, force_y) applied."""
-        a, fx, fy = (float(v) for v in theta)
+        """The nominal model with ``theta`` = (log_stiffness, force_x, force_y, ...) applied."""
+        a, fx, fy = (float(v) for v in theta[:3])
         other = copy.copy(self.model)
         tip_force = self._tip_force + np.array([fx, fy, 0.0])
         other.rod = self.model.rod._replace(stiffness=self._stiffness * math.exp(a), tip_force=tip_force)

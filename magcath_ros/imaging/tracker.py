@@ -70,7 +70,7 @@ class TrackerSettings:
     void_gate: float = 30e-3
     max_residual: float = 3e-3
     min_tube_pixels: int = 8
-    model_sigma: float = 0.2e-3
+    model_sigma: float = 0.1e-3
     max_iterations: int = 5
     tolerance: float = 1e-2  # the largest step of the parameters (over the prior's sigma) that ends the fit
     features: FeatureSettings = field(default_factory=FeatureSettings)
@@ -134,7 +134,9 @@ class Tracker:
             raise ValueError("slices: each frame_id must be unique")
         self.settings = settings or TrackerSettings()
         self.prior = prior or Prior()
-        self._z = np.zeros(3)  # the last good fit's parameters over the prior's sigma
+        self._sets = len(model.catheter.coil_sets)
+        self._sigma = self.prior.sigma(self._sets)
+        self._z = np.zeros(len(self._sigma))  # the last good fit's parameters over the prior's sigma
         self._last: Solution | None = None
         catheter = model.catheter
         self._tube_radius = catheter.tube.outer_diameter / 2.0
@@ -184,21 +186,20 @@ class Tracker:
 
     def _fit(self, data: list[_SliceData], c: np.ndarray, b: np.ndarray, summary: dict) -> TrackResult:
         settings = self.settings
-        sigma = self.prior.sigma
         void_radii = self._void_radii(c, [d.plane for d in data])
         z = self._z.copy()
         base = self._solve(z, c, b, self._last)
         if base is None:
-            z = np.zeros(3)
+            z = np.zeros(len(self._sigma))
             base = self._solve(z, c, b, None)
             if base is None:
                 raise _Refusal("the model does not solve under these currents")
         for d in data:
-            self._match_voids(d, base, void_radii)
+            self._match_voids(d, base, z, void_radii)
         for round_, gate in enumerate(settings.gates):
             if round_ > 0:
                 for d in data:
-                    self._correct_void_targets(d, base, void_radii)
+                    self._correct_void_targets(d, base, z, void_radii)
             z, base, jac, tips, residuals = self._levenberg_marquardt(data, z, base, c, b, gate)
         used_tube = sum(int(np.count_nonzero(r["tube_used"])) for r in residuals)
         used_voids = sum(len(d.void_targets) for d in data)
@@ -222,7 +223,6 @@ class Tracker:
         tube_w = np.concatenate([r["tube_weight"][r["tube_used"]] for r in residuals])
         void_d = np.concatenate([r["void_distance"] for r in residuals]) if used_voids else np.zeros(0)
         tube_rms = float(np.sqrt(np.sum(tube_w * tube_d**2) / np.sum(tube_w))) if used_tube else 0.0
-        float(np.sqrt(np.mean(void_d**2))) if used_voids else 0.0
         data_residuals = np.concatenate([np.sqrt(tube_w) * tube_d / settings.tube_sigma, void_d / settings.void_sigma])
         residual = float(np.sqrt(np.mean(data_residuals**2)))
         if tube_rms > settings.max_residual:
@@ -232,19 +232,20 @@ class Tracker:
             )
         # Covariance: the Gauss-Newton inverse of the data and the prior, in units of the
         # prior's sigma, the data's part scaled by their residual when it exceeds their sigma.
-        data_jac = jac[:-3]
-        dof = max(1, len(data_residuals) - 3)
+        p = len(z)
+        data_jac = jac[:-p]
+        dof = max(1, len(data_residuals) - p)
         scale = max(1.0, float(data_residuals @ data_residuals) / dof)
-        cov_z = np.linalg.inv(data_jac.T @ data_jac / scale + np.eye(3))
+        cov_z = np.linalg.inv(data_jac.T @ data_jac / scale + np.eye(p))
         tip_cov = tips @ cov_z @ tips.T + settings.model_sigma**2 * np.eye(3)
         expected_voids = sum(
-            1 for d in data for j in range(len(void_radii)) if self._void_expected(d, base, j, void_radii)
+            1 for d in data for j in range(len(void_radii)) if self._void_expected(d, base, z, j, void_radii)
         )
         found_share = (used_voids / expected_voids) if expected_voids else 1.0
         confidence = float(found_share * math.exp(-max(0.0, residual - 1.0)))
         self._z = z
         self._last = base
-        theta = z * sigma
+        theta = z * self._sigma
         return TrackResult(
             ok=True,
             tip=base.tip_position.copy(),
@@ -253,13 +254,14 @@ class Tracker:
             features=summary,
             residual=residual,
             confidence=confidence,
-            parameters={name: float(v) for name, v in zip(NAMES, theta, strict=True)}
+            parameters={name: float(v) for name, v in zip(NAMES, theta, strict=False)}
+            | {f"set_offset_{name}": float(v) for name, v in zip(self.shape.set_names, theta[3:], strict=True)}
             | {"stiffness_scale": float(math.exp(theta[0]))},
             solution=base,
         )
 
     def _solve(self, z: np.ndarray, c: np.ndarray, b: np.ndarray, initial: Solution | None) -> Solution | None:
-        sol = self.shape.solve(z * self.prior.sigma, c, b, initial)
+        sol = self.shape.solve(z[:3] * self._sigma[:3], c, b, initial)
         return sol if sol.converged and sol.stable else None
 
     def _levenberg_marquardt(self, data, z, base, c, b, gate):
@@ -302,17 +304,20 @@ class Tracker:
     def _jacobian(self, data, z, base, c, b, gate, r0, details):
         """Forward differences of the residuals and the tip over z, the tube pixels held."""
         step = 1e-3
-        jac = np.empty((len(r0), 3))
-        tips = np.empty((3, 3))
-        for k in range(3):
+        jac = np.empty((len(r0), len(z)))
+        tips = np.zeros((3, len(z)))
+        for k in range(len(z)):
             zk = z.copy()
             zk[k] += step
-            sol_k = self._solve(zk, c, b, base)
-            if sol_k is None:
-                raise _Refusal("the model does not solve near the fitted shape")
+            if k < 3:
+                sol_k = self._solve(zk, c, b, base)
+                if sol_k is None:
+                    raise _Refusal("the model does not solve near the fitted shape")
+                tips[:, k] = (sol_k.tip_position - base.tip_position) / step
+            else:  # a set's offset moves its void only
+                sol_k = base
             rk, _ = self._residuals(data, sol_k, zk, gate, details)
             jac[:, k] = (rk - r0) / step
-            tips[:, k] = (sol_k.tip_position - base.tip_position) / step
         return jac, tips
 
     def _residuals(self, data, sol, z, gate, keep=None):
@@ -321,7 +326,7 @@ class Tracker:
         settings = self.settings
         parts = []
         details = []
-        middles = points_at_arcs(self.shape.arc_lengths, sol.positions, self.shape.set_middles)
+        middles = self._middles(sol, z)
         for i, d in enumerate(data):
             uv_nodes, offsets = _project(d.plane, sol.positions)
             visible = np.abs(offsets) < d.plane.thickness / 2.0 + self._tube_radius + 1e-3
@@ -344,6 +349,12 @@ class Tracker:
 
     # -- voids ----------------------------------------------------------------
 
+    def _middles(self, sol: Solution, z: np.ndarray) -> np.ndarray:
+        """Each coil set's void centre on the model's centreline (K, 3) m: its middle, moved
+        by its fitted offset."""
+        arcs = self.shape.set_middles + z[3:] * self._sigma[3:]
+        return points_at_arcs(self.shape.arc_lengths, sol.positions, arcs)
+
     def _void_radii(self, c: np.ndarray, planes: list[Slice]) -> np.ndarray:
         """The radius (m) of each coil set's void by the dipole model: where the phase's
         change across the slab's thickness, 3 gamma TE mu0 |m| t / (4 pi r^4), is pi."""
@@ -351,27 +362,28 @@ class Tracker:
         k = GAMMA * self.settings.echo_time * MU0_OVER_4PI * self.shape.set_moments(c)
         return (3.0 * k * thickness / math.pi) ** 0.25
 
-    def _void_expected(self, d: _SliceData, sol: Solution, j: int, radii: np.ndarray) -> bool:
-        pixel = max(d.plane.pixel_spacing)
-        if radii[j] < 2.0 * pixel:
+    def _void_expected(self, d: _SliceData, sol: Solution, z: np.ndarray, j: int, radii: np.ndarray) -> bool:
+        """Whether set ``j``'s void should show in ``d``'s image: larger than a pixel,
+        its centre within half its radius of the slice's plane."""
+        if radii[j] < max(d.plane.pixel_spacing):
             return False
-        middle = points_at_arcs(self.shape.arc_lengths, sol.positions, self.shape.set_middles[j : j + 1])
-        _, offset = _project(d.plane, middle)
+        _, offset = _project(d.plane, self._middles(sol, z)[j : j + 1])
         return bool(abs(offset[0]) < 0.5 * radii[j])
 
-    def _match_voids(self, d: _SliceData, sol: Solution, radii: np.ndarray) -> None:
-        """Each expected void to the nearest found one within the gate, nearest pairs first."""
+    def _match_voids(self, d: _SliceData, sol: Solution, z: np.ndarray, radii: np.ndarray) -> None:
+        """Each expected void to the nearest found one within the gate, nearest pairs
+        first; the target is the deficit-weighted centroid of that region and of the
+        regions within the void's radius of it (a small void can show as two lobes)."""
         d.void_targets.clear()
         if not d.found.voids:
             return
-        middles = points_at_arcs(self.shape.arc_lengths, sol.positions, self.shape.set_middles)
-        uv, _ = _project(d.plane, middles)
+        uv, _ = _project(d.plane, self._middles(sol, z))
         spacing = np.asarray(d.plane.pixel_spacing)
         found = np.array([np.asarray(v.centroid) * spacing for v in d.found.voids])
+        mass = np.array([float(np.clip(d.found.deficit[v.mask], 0.0, None).sum()) for v in d.found.voids])
+        expected = [j for j in range(len(uv)) if self._void_expected(d, sol, z, j, radii)]
         pairs = []
-        for j in range(len(middles)):
-            if not self._void_expected(d, sol, j, radii):
-                continue
+        for j in expected:
             for i, centre in enumerate(found):
                 distance = float(np.linalg.norm(centre - uv[j]))
                 if distance < self.settings.void_gate:
@@ -380,20 +392,29 @@ class Tracker:
         for _, j, i in sorted(pairs):
             if j in d.void_targets or i in taken:
                 continue
-            taken.add(i)
-            d.void_targets[j] = found[i]
+            group = [
+                k
+                for k in range(len(found))
+                if k not in taken
+                and np.linalg.norm(found[k] - found[i]) < 2.0 * radii[j]
+                and all(np.linalg.norm(found[k] - uv[j]) <= np.linalg.norm(found[k] - uv[o]) for o in expected)
+            ]
+            group = group or [i]
+            taken.update(group)
+            d.void_targets[j] = (mass[group] @ found[group]) / mass[group].sum()
 
-    def _correct_void_targets(self, d: _SliceData, sol: Solution, radii: np.ndarray) -> None:
+    def _correct_void_targets(self, d: _SliceData, sol: Solution, z: np.ndarray, radii: np.ndarray) -> None:
         """Each matched void's target: its centroid in a window about the set's predicted
-        middle, minus the offset of the same centroid in the image the model predicts."""
+        void centre, minus the offset of the same centroid in the image the model predicts."""
         if not d.void_targets:
             return
         plane = d.plane
         spacing = np.asarray(plane.pixel_spacing)
         shape = d.found.deficit.shape
-        middles = points_at_arcs(self.shape.arc_lengths, sol.positions, self.shape.set_middles)
-        uv, _ = _project(plane, middles)
-        scene = scene_from_solution(self.model, sol, echo_time=self.settings.echo_time, snr=math.inf)
+        uv, _ = _project(plane, self._middles(sol, z))
+        scene = scene_from_solution(
+            self.model, sol, echo_time=self.settings.echo_time, snr=math.inf, set_offsets=z[3:] * self._sigma[3:]
+        )
         for j in list(d.void_targets):
             radius = radii[j] + 3e-3
             centre = uv[j] / spacing

@@ -1,0 +1,332 @@
+"""Tracking on simulated MR images (issue 20): the tracked tip against the truth.
+
+The truth is the as-built catheter (``msg_config/prototype_as_built.yaml``, N = 100, as
+the scanner simulator has it) under random currents; its images are rendered by
+:mod:`magcath_ros.imaging.render` (the coronal slice through the clamp, optionally the
+sagittal one too; Rician noise at the setting's SNR); the tracker
+(:class:`magcath_ros.imaging.tracker.Tracker`) tracks them with the nominal model
+(``msg_config/prototype.yaml``, N = 27), knowing the delivered currents and the field.
+
+**The shapes**: at each current level L (0, 50, 100, 200 mA), ``--shapes`` current
+vectors: one axial coil (chosen at random) at +-L, the other axial coil uniform in
+[-L, L], each side coil uniform in [-L/4, L/4] (the axial coils bend the catheter in the
+coronal plane, the side coils twist it out of it); field (-3, 0, 0) T. The same shapes
+for every setting of a level, each image with its own noise.
+
+**The settings**: the default (2.19 mm pixels, 128 x 128, 5 mm thick, TE 5 ms, SNR 20,
+one coronal slice, a fresh tracker for each image: the cold start); the same with the
+tracker kept from image to image (the stream, as the node runs); two slices (coronal +
+sagittal); pixels of 1.1 and 3.3 mm (the same 280 mm field of view: 256 and 85 pixels);
+SNR 5, 10, 40.
+
+**The figures**: the in-plane tip error (the error's part in the coronal plane, x-z) and
+the out-of-plane one (|y|), median and 95th percentile; how often the 95 % region holds
+the truth (in the plane: the 2-D ellipse of the x-z covariance, chi^2 with 2 degrees of
+freedom; out of it: +-1.96 sigma of y); the images refused and why; the tracker's time
+per image (its own clock, median and 95th percentile; the machine's load average is in
+the output).
+
+Writes ``bench/results/tracking.md``, ``bench/results/tracking.json`` and
+``bench/results/tracking.png`` (one image at each level, the true and tracked centrelines
+over it). Usage::
+
+    PYTHONPATH=. python bench/tracking.py [--shapes 50] [--seed 0] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from magcath_ros.imaging.render import render, scene_from_solution
+from magcath_ros.imaging.slices import CORONAL, SAGITTAL, Slice, centred_slice
+from magcath_ros.imaging.tracker import Tracker
+from magcath_ros.model import DeflectionModel, Solution, load_catheter
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "bench" / "results" / "tracking.md"
+AS_BUILT = ROOT / "msg_config" / "prototype_as_built.yaml"
+NOMINAL = ROOT / "msg_config" / "prototype.yaml"
+TRUTH_SEGMENTS = 100
+TRACKER_SEGMENTS = 27
+FIELD = (-3.0, 0.0, 0.0)
+LEVELS = (0.0, 0.05, 0.1, 0.2)  # A
+CHI2_2_95 = 5.991  # chi^2 quantile, 2 degrees of freedom, 95 %
+Z_95 = 1.959964
+FOV = 128 * 2.19e-3  # m, the default field of view
+
+
+@dataclass(frozen=True)
+class Setting:
+    name: str
+    pixel: float = 2.19e-3
+    snr: float = 20.0
+    sagittal: bool = False
+    stream: bool = False
+
+    def slices(self) -> list[Slice]:
+        n = round(FOV / self.pixel)
+        coronal = centred_slice(
+            "coronal", CORONAL.row_direction, CORONAL.column_direction, shape=(n, n), pixel=self.pixel
+        )
+        planes = [coronal]
+        if self.sagittal:
+            planes.append(
+                centred_slice(
+                    "sagittal", SAGITTAL.row_direction, SAGITTAL.column_direction, shape=(n, n), pixel=self.pixel
+                )
+            )
+        return planes
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        n = round(FOV / self.pixel)
+        return (n, n)
+
+
+SETTINGS = (
+    Setting("default (cold start)"),
+    Setting("default, stream", stream=True),
+    Setting("two slices", sagittal=True),
+    Setting("pixel 1.1 mm", pixel=1.1e-3),
+    Setting("pixel 3.3 mm", pixel=3.3e-3),
+    Setting("SNR 5", snr=5.0),
+    Setting("SNR 10", snr=10.0),
+    Setting("SNR 40", snr=40.0),
+)
+
+
+def shapes(truth: DeflectionModel, level: float, count: int, rng: np.random.Generator) -> list[Solution]:
+    """``count`` as-built equilibria at current level ``level`` (see the module docstring)."""
+    out = []
+    while len(out) < count:
+        c = np.zeros(6)
+        axial = (0, 3)
+        first = int(rng.integers(2))
+        c[axial[first]] = level * rng.choice([-1.0, 1.0])
+        c[axial[1 - first]] = rng.uniform(-level, level)
+        c[[1, 2, 4, 5]] = rng.uniform(-level / 4.0, level / 4.0, size=4)
+        sol = truth.solve(c, FIELD)
+        if sol.converged and sol.stable:
+            out.append(sol)
+    return out
+
+
+def track_setting(
+    setting: Setting, truth: DeflectionModel, nominal: DeflectionModel, solutions: list[Solution], seed: int
+) -> list[dict]:
+    planes = setting.slices()
+    rng = np.random.default_rng(seed)
+    tracker = Tracker(nominal, planes)
+    rows = []
+    for sol in solutions:
+        scene = scene_from_solution(truth, sol, snr=setting.snr)
+        images = {p.frame_id: render(p, setting.shape, scene, rng) for p in planes}
+        if not setting.stream:
+            tracker = Tracker(nominal, planes)
+        result = tracker.track(images, sol.currents, FIELD)
+        row = {"ok": result.ok, "reason": result.reason, "time": result.fit_time, "true_y": float(sol.tip_position[1])}
+        if result.ok:
+            error = result.tip - sol.tip_position
+            cov = result.tip_covariance
+            in_plane = error[[0, 2]]
+            cov_in = cov[np.ix_([0, 2], [0, 2])]
+            row |= {
+                "in_plane": float(np.linalg.norm(in_plane)),
+                "out_of_plane": float(abs(error[1])),
+                "covered_in": bool(in_plane @ np.linalg.solve(cov_in, in_plane) <= CHI2_2_95),
+                "covered_out": bool(abs(error[1]) <= Z_95 * math.sqrt(cov[1, 1])),
+                "sigma_in": float(math.sqrt(np.trace(cov_in) / 2.0)),
+                "sigma_out": float(math.sqrt(cov[1, 1])),
+                "confidence": result.confidence,
+            }
+        rows.append(row)
+    return rows
+
+
+def summarise(rows: list[dict]) -> dict:
+    ok = [r for r in rows if r["ok"]]
+    reasons = Counter(r["reason"].split(":")[0] for r in rows if not r["ok"])
+    times = np.array([r["time"] for r in rows])
+    out = {"images": len(rows), "tracked": len(ok), "refused": dict(reasons)}
+    out["time_median_ms"] = float(np.median(times) * 1e3)
+    out["time_p95_ms"] = float(np.percentile(times, 95) * 1e3)
+    if ok:
+        e_in = np.array([r["in_plane"] for r in ok])
+        e_out = np.array([r["out_of_plane"] for r in ok])
+        out |= {
+            "in_median_mm": float(np.median(e_in) * 1e3),
+            "in_p95_mm": float(np.percentile(e_in, 95) * 1e3),
+            "out_median_mm": float(np.median(e_out) * 1e3),
+            "out_p95_mm": float(np.percentile(e_out, 95) * 1e3),
+            "coverage_in": float(np.mean([r["covered_in"] for r in ok])),
+            "coverage_out": float(np.mean([r["covered_out"] for r in ok])),
+            "sigma_in_median_mm": float(np.median([r["sigma_in"] for r in ok]) * 1e3),
+            "sigma_out_median_mm": float(np.median([r["sigma_out"] for r in ok]) * 1e3),
+            "true_y_median_mm": float(np.median(np.abs([r["true_y"] for r in rows])) * 1e3),
+        }
+    return out
+
+
+def _fmt(value: float | None, digits: int = 2) -> str:
+    return "-" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value:.{digits}f}"
+
+
+def table(results: dict, names: list[str]) -> list[str]:
+    lines = [
+        "| setting | current (mA) | tracked | in-plane median / p95 (mm) | out-of-plane median / p95 (mm) "
+        "| 95 % region holds the truth: in / out of plane | median sigma in / out (mm) | time median / p95 (ms) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name in names:
+        for level, s in results[name].items():
+            lines.append(
+                f"| {name} | {level} | {s['tracked']}/{s['images']} "
+                f"| {_fmt(s.get('in_median_mm'))} / {_fmt(s.get('in_p95_mm'))} "
+                f"| {_fmt(s.get('out_median_mm'))} / {_fmt(s.get('out_p95_mm'))} "
+                f"| {_fmt(100 * s['coverage_in'], 0) if 'coverage_in' in s else '-'} % / "
+                f"{_fmt(100 * s['coverage_out'], 0) if 'coverage_out' in s else '-'} % "
+                f"| {_fmt(s.get('sigma_in_median_mm'))} / {_fmt(s.get('sigma_out_median_mm'))} "
+                f"| {_fmt(s['time_median_ms'], 0)} / {_fmt(s['time_p95_ms'], 0)} |"
+            )
+    return lines
+
+
+def picture(truth: DeflectionModel, nominal: DeflectionModel, solutions: dict, path: Path, seed: int) -> None:
+    """One default image per current level with the true and the tracked centreline and tip."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rng = np.random.default_rng([seed, 7])
+    fig, axes = plt.subplots(1, len(LEVELS), figsize=(4.0 * len(LEVELS), 4.4))
+    for ax, level in zip(axes, LEVELS, strict=True):
+        sol = solutions[level][0]
+        image = render(CORONAL, (128, 128), scene_from_solution(truth, sol), rng)
+        result = Tracker(nominal, [CORONAL]).track({"coronal": image}, sol.currents, FIELD)
+        extent = _extent(CORONAL, image.shape)
+        ax.imshow(image, cmap="gray", vmin=0.0, vmax=1.2, extent=extent)
+        ax.plot(sol.positions[:, 0] * 1e3, sol.positions[:, 2] * 1e3, "-", color="tab:green", lw=1, label="true")
+        ax.plot(*(sol.tip_position[[0, 2]] * 1e3), "o", color="tab:green", ms=5, mfc="none")
+        title = f"{round(level * 1000)} mA"
+        if result.ok:
+            ax.plot(result.path[:, 0] * 1e3, result.path[:, 2] * 1e3, "--", color="tab:red", lw=1, label="tracked")
+            ax.plot(*(result.tip[[0, 2]] * 1e3), "x", color="tab:red", ms=6)
+            error = np.linalg.norm((result.tip - sol.tip_position)[[0, 2]]) * 1e3
+            title += f": in-plane tip error {error:.2f} mm"
+        else:
+            title += ": refused"
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel("x (mm)")
+        ax.set_ylabel("z (mm)")
+        ax.set_xlim(-130, 90)
+        ax.set_ylim(190, -30)
+    axes[0].legend(loc="lower right", fontsize=8)
+    fig.suptitle("Simulated coronal images (2.19 mm, SNR 20) of the as-built catheter, tracked with the nominal model")
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
+def _extent(plane: Slice, shape: tuple[int, int]) -> tuple[float, float, float, float]:
+    """imshow's extent (mm) of a coronal image: columns along x, rows along z."""
+    first = plane.pixel_to_base(-0.5, -0.5) * 1e3
+    last = plane.pixel_to_base(shape[0] - 0.5, shape[1] - 0.5) * 1e3
+    return (first[0], last[0], last[2], first[2])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--shapes", type=int, default=50, help="shapes per current level (default 50)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--quick", action="store_true", help="the default setting only")
+    parser.add_argument("--output", type=Path, default=RESULTS)
+    args = parser.parse_args()
+    load_before = os.getloadavg()
+    started = time.perf_counter()
+    truth = DeflectionModel(load_catheter(AS_BUILT), TRUTH_SEGMENTS)
+    nominal = DeflectionModel(load_catheter(NOMINAL), TRACKER_SEGMENTS)
+    nominal.load_kernels()
+    rng = np.random.default_rng([args.seed, 1])
+    solutions = {level: shapes(truth, level, args.shapes, rng) for level in LEVELS}
+    settings = SETTINGS[:1] if args.quick else SETTINGS
+    # Warm the tracker's and the renderer's kernels before any clock runs.
+    Tracker(nominal, [CORONAL]).track(
+        {"coronal": render(CORONAL, (128, 128), scene_from_solution(truth, solutions[0.2][0]), rng)},
+        solutions[0.2][0].currents,
+        FIELD,
+    )
+    results: dict[str, dict[int, dict]] = {}
+    for k, setting in enumerate(settings):
+        results[setting.name] = {}
+        for level in LEVELS:
+            rows = track_setting(
+                setting, truth, nominal, solutions[level], seed=args.seed * 1000 + k * 10 + int(level * 100)
+            )
+            results[setting.name][round(level * 1000)] = summarise(rows)
+            print(setting.name, round(level * 1000), results[setting.name][round(level * 1000)], flush=True)
+    load_after = os.getloadavg()
+    elapsed = time.perf_counter() - started
+    default = results[SETTINGS[0].name]
+    refused = Counter()
+    for name in results:
+        for s in results[name].values():
+            refused.update(s["refused"])
+    lines = [
+        "# Tracking the tip on simulated MR images",
+        "",
+        f"`PYTHONPATH=. python bench/tracking.py --shapes {args.shapes} --seed {args.seed}"
+        f"{' --quick' if args.quick else ''}`: the as-built catheter (N = {TRUTH_SEGMENTS}) rendered, "
+        f"tracked with the nominal model (N = {TRACKER_SEGMENTS}); {args.shapes} shapes per current level "
+        "(one axial coil at the level, the other axial uniform up to it, the side coils up to a quarter of it), "
+        "each image with its own noise. In plane: the error's part in the coronal (x-z) plane; out of plane: |y|. "
+        "The 95 % region: the x-z covariance's ellipse (chi^2, 2 degrees of freedom) and +-1.96 sigma of y.",
+        "",
+        "## Targets at 2.19 mm and SNR 20",
+        "",
+        "| current (mA) | in-plane median (mm, target <= 0.5) | in-plane p95 (mm, target <= 1.0) "
+        "| in-plane coverage (target 90-98 %) | out-of-plane coverage (target 90-98 %) "
+        "| time median (ms, target <= 20) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for level, s in default.items():
+        lines.append(
+            f"| {level} | {_fmt(s.get('in_median_mm'))} | {_fmt(s.get('in_p95_mm'))} "
+            f"| {_fmt(100 * s.get('coverage_in', math.nan), 0)} % | {_fmt(100 * s.get('coverage_out', math.nan), 0)} % "
+            f"| {_fmt(s['time_median_ms'], 0)} |"
+        )
+    lines += ["", "## Every setting", ""]
+    lines += table(results, list(results))
+    lines += [
+        "",
+        "## Refusals",
+        "",
+        "Images the tracker refused, over every setting, by reason: "
+        + (", ".join(f"{reason} ({n})" for reason, n in refused.most_common()) if refused else "none")
+        + ".",
+        "",
+        "## The machine",
+        "",
+        f"Times are the tracker's own clock per image (features, fit, covariance; the rendering not counted), "
+        f"on a shared 2-core machine that was loaded: load average {load_before[0]:.1f} at the start, "
+        f"{load_after[0]:.1f} at the end; the whole run took {elapsed:.0f} s.",
+        "",
+    ]
+    picture(truth, nominal, solutions, args.output.with_suffix(".png"), args.seed)
+    lines[4:4] = [f"![tracked images]({args.output.with_suffix('.png').name})", ""]
+    args.output.write_text("\n".join(lines))
+    args.output.with_suffix(".json").write_text(json.dumps(results, indent=1) + "\n")
+    print(f"wrote {args.output}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,121 @@
+"""The tracker's core (magcath_ros.imaging.tracker) on rendered images of the as-built catheter."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from magcath_ros.imaging.render import render, scene_from_solution
+from magcath_ros.imaging.slices import CORONAL, DEFAULT_SHAPE, SAGITTAL
+from magcath_ros.imaging.tracker import Tracker
+from magcath_ros.model import DeflectionModel, Solution, load_catheter
+
+CONFIG = Path(__file__).resolve().parent.parent / "msg_config"
+FIELD = (-3.0, 0.0, 0.0)
+
+
+@pytest.fixture(scope="module")
+def as_built() -> DeflectionModel:
+    return DeflectionModel(load_catheter(CONFIG / "prototype_as_built.yaml"), segments=100)
+
+
+@pytest.fixture(scope="module")
+def nominal() -> DeflectionModel:
+    return DeflectionModel(load_catheter(CONFIG / "prototype.yaml"), segments=27)
+
+
+def _shape(model: DeflectionModel, level: float, rng: np.random.Generator) -> Solution:
+    currents = np.zeros(6)
+    currents[3] = level * rng.choice([-1.0, 1.0])  # the distal axial coil at the level
+    currents[0] = rng.uniform(-level, level)
+    currents[[1, 2, 4, 5]] = rng.uniform(-level / 4, level / 4, size=4)
+    solution = model.solve(currents, FIELD)
+    assert solution.converged
+    return solution
+
+
+@pytest.mark.parametrize("level", [0.0, 0.1, 0.2])
+def test_the_tracker_finds_the_tip_within_the_target(
+    as_built: DeflectionModel, nominal: DeflectionModel, level: float
+) -> None:
+    """At 2.19 mm and SNR 20, the tracked tip (nominal model) of the as-built catheter:
+    each within 1 mm in the plane (the p95 target), their median within 0.5 mm; the
+    out-of-plane sigma larger than the in-plane one (one slice)."""
+    rng = np.random.default_rng(round(level * 1000))
+    errors = []
+    for _ in range(4):
+        truth = _shape(as_built, level, rng)
+        image = render(CORONAL, DEFAULT_SHAPE, scene_from_solution(as_built, truth), rng)
+        result = Tracker(nominal, [CORONAL]).track({"coronal": image}, truth.currents, FIELD)
+        assert result.ok, result.reason
+        error = result.tip - truth.tip_position
+        errors.append(math.hypot(error[0], error[2]))
+        sigma = np.sqrt(np.diag(result.tip_covariance))
+        assert sigma[1] > sigma[0] and sigma[1] > sigma[2]
+        assert result.path.shape == (28, 3) and np.allclose(result.path[-1], result.tip)
+        assert 0.0 < result.confidence <= 1.0 and math.isfinite(result.residual)
+        expected_voids = 0 if level == 0.0 else 2
+        assert len(result.features["coronal"]["voids"]) == expected_voids
+    assert max(errors) <= 1.0e-3, errors
+    assert float(np.median(errors)) <= 0.5e-3, errors
+
+
+def test_noise_alone_gives_no_measurement(nominal: DeflectionModel) -> None:
+    rng = np.random.default_rng(5)
+    noise = np.hypot(*rng.normal(0.0, 0.05, size=(2, *DEFAULT_SHAPE))).astype(np.float32)
+    result = Tracker(nominal, [CORONAL]).track({"coronal": noise}, np.zeros(6), FIELD)
+    assert not result.ok
+    assert "noise alone" in result.reason and "SNR" in result.reason
+    assert result.tip is None and result.tip_covariance is None
+
+
+def test_water_without_a_catheter_gives_no_measurement(nominal: DeflectionModel) -> None:
+    rng = np.random.default_rng(6)
+    water = np.hypot(1.0 + rng.normal(0.0, 0.05, size=DEFAULT_SHAPE), rng.normal(0.0, 0.05, size=DEFAULT_SHAPE))
+    result = Tracker(nominal, [CORONAL]).track({"coronal": water}, np.zeros(6), FIELD)
+    assert not result.ok
+    assert "nothing found" in result.reason
+    assert result.tip is None
+
+
+def test_an_image_of_an_unplanned_slice_is_refused_by_name(nominal: DeflectionModel) -> None:
+    result = Tracker(nominal, [CORONAL]).track({"axial": np.ones(DEFAULT_SHAPE)}, np.zeros(6), FIELD)
+    assert not result.ok and "'axial'" in result.reason and "coronal" in result.reason
+
+
+def test_a_second_slice_narrows_the_out_of_plane_uncertainty(
+    as_built: DeflectionModel, nominal: DeflectionModel
+) -> None:
+    """At rest the catheter lies in both the coronal and the sagittal slice: the sagittal
+    one sees y as the coronal one sees x."""
+    rng = np.random.default_rng(7)
+    truth = as_built.solve(np.zeros(6), FIELD)
+    scene = scene_from_solution(as_built, truth)
+    images = {p.frame_id: render(p, DEFAULT_SHAPE, scene, rng) for p in (CORONAL, SAGITTAL)}
+    one = Tracker(nominal, [CORONAL]).track({"coronal": images["coronal"]}, truth.currents, FIELD)
+    two = Tracker(nominal, [CORONAL, SAGITTAL]).track(images, truth.currents, FIELD)
+    assert one.ok and two.ok, (one.reason, two.reason)
+    assert math.sqrt(two.tip_covariance[1, 1]) < 0.25 * math.sqrt(one.tip_covariance[1, 1])
+    assert abs(two.tip[1] - truth.tip_position[1]) < 1e-3
+
+
+def test_a_rest_force_out_of_the_plane_is_seen_by_the_sagittal_slice(
+    as_built: DeflectionModel, nominal: DeflectionModel
+) -> None:
+    """A catheter bent 3 mm out of the coronal plane at rest: the sagittal slice's tube
+    gives the tracker its y."""
+    bent = DeflectionModel(
+        dataclasses.replace(as_built.catheter, tip_force=(3e-4, 2e-4, 0.0)), segments=as_built.segments
+    )
+    truth = bent.solve(np.zeros(6), FIELD)
+    assert 2e-3 < truth.tip_position[1] < 5e-3
+    rng = np.random.default_rng(8)
+    scene = scene_from_solution(bent, truth)
+    images = {p.frame_id: render(p, DEFAULT_SHAPE, scene, rng) for p in (CORONAL, SAGITTAL)}
+    result = Tracker(nominal, [CORONAL, SAGITTAL]).track(images, truth.currents, FIELD)
+    assert result.ok, result.reason
+    assert np.linalg.norm(result.tip - truth.tip_position) < 1e-3
