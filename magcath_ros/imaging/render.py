@@ -129,15 +129,14 @@ def scene_from_solution(
         local = sum(c.moment_per_ampere * i for c, i in zip(coil_set.coils, set_currents, strict=True))
         parts = dipoles_per_set if coil_set.length > 0.0 else 1
         at = coil_set.start + offset + (np.arange(parts) + 0.5) * coil_set.length / parts
-        for s in at:
-            p, R_base_local = _frame_at(arcs, positions, rotations, float(s))
-            dipole_positions.append(p)
-            dipole_moments.append(R_base_local @ np.asarray(local, dtype=float) / parts)
+        p, R_base_local = _frames_at(arcs, positions, rotations, at)
+        dipole_positions.append(p)
+        dipole_moments.append(R_base_local @ (np.asarray(local, dtype=float) / parts))
     return Scene(
         centreline=positions.copy(),
         radii=radii,
-        dipole_positions=np.array(dipole_positions, dtype=float).reshape(-1, 3),
-        dipole_moments=np.array(dipole_moments, dtype=float).reshape(-1, 3),
+        dipole_positions=np.concatenate(dipole_positions).reshape(-1, 3),
+        dipole_moments=np.concatenate(dipole_moments).reshape(-1, 3),
         field=np.asarray(solution.field, dtype=float).copy(),
         echo_time=float(echo_time),
         snr=float(snr),
@@ -150,13 +149,13 @@ def _winding_radius(coils) -> float:
     return math.sqrt(axial.area / math.pi)
 
 
-def _frame_at(arcs: np.ndarray, positions: np.ndarray, rotations: np.ndarray, s: float):
-    """The centreline point and frame at arc length ``s`` (linear between nodes, the frame
-    made orthonormal again)."""
-    k = int(np.clip(np.searchsorted(arcs, s) - 1, 0, len(arcs) - 2))
-    w = (s - arcs[k]) / (arcs[k + 1] - arcs[k])
+def _frames_at(arcs: np.ndarray, positions: np.ndarray, rotations: np.ndarray, s: np.ndarray):
+    """The centreline points (K, 3) and frames (K, 3, 3) at arc lengths ``s`` (linear
+    between nodes, each frame made orthonormal again)."""
+    k = np.clip(np.searchsorted(arcs, s) - 1, 0, len(arcs) - 2)
+    w = ((s - arcs[k]) / (arcs[k + 1] - arcs[k]))[:, None]
     p = (1.0 - w) * positions[k] + w * positions[k + 1]
-    u, _, vt = np.linalg.svd((1.0 - w) * rotations[k] + w * rotations[k + 1])
+    u, _, vt = np.linalg.svd((1.0 - w[..., None]) * rotations[k] + w[..., None] * rotations[k + 1])
     return p, u @ vt
 
 
