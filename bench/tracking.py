@@ -23,8 +23,8 @@ SNR 5, 10, 40.
 the out-of-plane one (|y|), median and 95th percentile; how often the 95 % region holds
 the truth (in the plane: the 2-D ellipse of the x-z covariance, chi^2 with 2 degrees of
 freedom; out of it: +-1.96 sigma of y); the images refused and why; the tracker's time
-per image (its own clock, median and 95th percentile; the machine's load average is in
-the output).
+per image (its own wall clock, median and 95th percentile, and the CPU time; the
+machine's load average is in the output).
 
 Writes ``bench/results/tracking.md``, ``bench/results/tracking.json`` and
 ``bench/results/tracking.png`` (one image at each level, the true and tracked centrelines
@@ -132,8 +132,16 @@ def track_setting(
         images = {p.frame_id: render(p, setting.shape, scene, rng) for p in planes}
         if not setting.stream:
             tracker = Tracker(nominal, planes)
+        cpu = time.process_time()
         result = tracker.track(images, sol.currents, FIELD)
-        row = {"ok": result.ok, "reason": result.reason, "time": result.fit_time, "true_y": float(sol.tip_position[1])}
+        cpu = time.process_time() - cpu
+        row = {
+            "ok": result.ok,
+            "reason": result.reason,
+            "time": result.fit_time,
+            "cpu": cpu,
+            "true_y": float(sol.tip_position[1]),
+        }
         if result.ok:
             error = result.tip - sol.tip_position
             cov = result.tip_covariance
@@ -159,6 +167,7 @@ def summarise(rows: list[dict]) -> dict:
     out = {"images": len(rows), "tracked": len(ok), "refused": dict(reasons)}
     out["time_median_ms"] = float(np.median(times) * 1e3)
     out["time_p95_ms"] = float(np.percentile(times, 95) * 1e3)
+    out["cpu_median_ms"] = float(np.median([r["cpu"] for r in rows]) * 1e3)
     if ok:
         e_in = np.array([r["in_plane"] for r in ok])
         e_out = np.array([r["out_of_plane"] for r in ok])
@@ -183,8 +192,9 @@ def _fmt(value: float | None, digits: int = 2) -> str:
 def table(results: dict, names: list[str]) -> list[str]:
     lines = [
         "| setting | current (mA) | tracked | in-plane median / p95 (mm) | out-of-plane median / p95 (mm) "
-        "| 95 % region holds the truth: in / out of plane | median sigma in / out (mm) | time median / p95 (ms) |",
-        "|---|---|---|---|---|---|---|---|",
+        "| 95 % region holds the truth: in / out of plane | median sigma in / out (mm) | time median / p95 (ms) "
+        "| CPU time median (ms) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for name in names:
         for level, s in results[name].items():
@@ -195,7 +205,7 @@ def table(results: dict, names: list[str]) -> list[str]:
                 f"| {_fmt(100 * s['coverage_in'], 0) if 'coverage_in' in s else '-'} % / "
                 f"{_fmt(100 * s['coverage_out'], 0) if 'coverage_out' in s else '-'} % "
                 f"| {_fmt(s.get('sigma_in_median_mm'))} / {_fmt(s.get('sigma_out_median_mm'))} "
-                f"| {_fmt(s['time_median_ms'], 0)} / {_fmt(s['time_p95_ms'], 0)} |"
+                f"| {_fmt(s['time_median_ms'], 0)} / {_fmt(s['time_p95_ms'], 0)} | {_fmt(s['cpu_median_ms'], 0)} |"
             )
     return lines
 
@@ -295,14 +305,14 @@ def main() -> None:
         "",
         "| current (mA) | in-plane median (mm, target <= 0.5) | in-plane p95 (mm, target <= 1.0) "
         "| in-plane coverage (target 90-98 %) | out-of-plane coverage (target 90-98 %) "
-        "| time median (ms, target <= 20) |",
-        "|---|---|---|---|---|---|",
+        "| time median (ms, target <= 20) | CPU time median (ms) |",
+        "|---|---|---|---|---|---|---|",
     ]
     for level, s in default.items():
         lines.append(
             f"| {level} | {_fmt(s.get('in_median_mm'))} | {_fmt(s.get('in_p95_mm'))} "
             f"| {_fmt(100 * s.get('coverage_in', math.nan), 0)} % | {_fmt(100 * s.get('coverage_out', math.nan), 0)} % "
-            f"| {_fmt(s['time_median_ms'], 0)} |"
+            f"| {_fmt(s['time_median_ms'], 0)} | {_fmt(s['cpu_median_ms'], 0)} |"
         )
     lines += ["", "## Every setting", ""]
     lines += table(results, list(results))
@@ -316,9 +326,11 @@ def main() -> None:
         "",
         "## The machine",
         "",
-        f"Times are the tracker's own clock per image (features, fit, covariance; the rendering not counted), "
-        f"on a shared 2-core machine that was loaded: load average {load_before[0]:.1f} at the start, "
-        f"{load_after[0]:.1f} at the end; the whole run took {elapsed:.0f} s.",
+        f"Times are the tracker's own wall clock per image (features, fit, covariance; the rendering not "
+        f"counted) and the process's CPU time over the same call, on a shared 2-core machine that was loaded "
+        f"by other work: load average {load_before[0]:.1f} at the start, {load_after[0]:.1f} at the end; "
+        f"the whole run took {elapsed:.0f} s. Under such load the wall clock overstates what the tracker "
+        "costs on a machine of its own; the CPU time is closer to it.",
         "",
     ]
     picture(truth, nominal, solutions, args.output.with_suffix(".png"), args.seed)

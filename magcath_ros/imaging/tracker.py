@@ -18,7 +18,7 @@ The method (issue 20, section 2), for each set of images taken together:
      removes what the tube and the window's cut add to it;
    * each tube pixel's in-plane distance to the projection of the part of the model's
      centreline inside the slab, weighted by its deficit and cut at a gate (an outlier
-     does not pull);
+     does not pull, and a pixel the shape moves away from costs the gate);
    * the prior (:class:`~.shape_model.Prior`).
    A void the model predicts but the image lacks, or one beyond the gate, is not used.
 4. **The result**: the fitted model's tip and centreline, the tip's covariance (the
@@ -61,7 +61,10 @@ class TrackerSettings:
     pixels' distance cut of each round of the fit (the first wide, for a far start);
     ``max_residual`` (m) the largest RMS tube distance of a fit that is trusted (a tube's
     pixels spread about its centreline by about its radius and a pixel);
-    ``model_sigma`` (m) the model's own error at the tip, added to its covariance."""
+    ``model_sigma`` (m) the model's own error at the tip, added to its covariance. The
+    fitted parameters carry over from image to image; the last shape warm-starts the
+    solve only while no coil's current has changed by more than ``warm_start_current``
+    (A) and the field is the same (like the simulator, which follows its own branch)."""
 
     echo_time: float = ECHO_TIME
     void_sigma: float = 0.3e-3
@@ -72,6 +75,9 @@ class TrackerSettings:
     min_tube_pixels: int = 8
     model_sigma: float = 0.1e-3
     max_iterations: int = 5
+    warm_start_current: float = (
+        0.02  # A: the largest change of a coil's current from the last image that warm-starts the solve
+    )
     tolerance: float = 1e-2  # the largest step of the parameters (over the prior's sigma) that ends the fit
     features: FeatureSettings = field(default_factory=FeatureSettings)
 
@@ -164,12 +170,12 @@ class Tracker:
             array = np.asarray(image)
             if array.ndim != 2 or array.size == 0 or not np.all(np.isfinite(array)):
                 return refused(f"image {frame_id!r} is not a finite 2-D array")
-            found = find_features(array, self.settings.features)
+            plane = self.slices[frame_id]
+            found = find_features(array, self.settings.features, plane.pixel_spacing)
             summary[frame_id] = {"snr": found.snr, "voids": [], "tube_pixels": 0}
             if found.snr < self.settings.features.min_snr:
                 summary[frame_id]["unused"] = f"no water signal (SNR estimate {found.snr:.2g})"
                 continue
-            plane = self.slices[frame_id]
             rows, columns, weights = found.tube
             uv = np.column_stack([rows * plane.pixel_spacing[0], columns * plane.pixel_spacing[1]])
             data.append(_SliceData(plane, found, uv, weights, {}))
@@ -188,7 +194,12 @@ class Tracker:
         settings = self.settings
         void_radii = self._void_radii(c, [d.plane for d in data])
         z = self._z.copy()
-        base = self._solve(z, c, b, self._last)
+        last = self._last
+        if last is not None and (
+            np.max(np.abs(last.currents - c), initial=0.0) > settings.warm_start_current or np.any(last.field != b)
+        ):
+            last = None  # another shape: from rest, not along a path from the last one
+        base = self._solve(z, c, b, last)
         if base is None:
             z = np.zeros(len(self._sigma))
             base = self._solve(z, c, b, None)
@@ -333,7 +344,9 @@ class Tracker:
             segments = visible[:-1] & visible[1:]
             dist = _distance_to_segments(d.tube_uv, uv_nodes, segments)
             used = dist < gate if keep is None else keep[i]["tube_used"]
-            clipped = np.where(used, np.minimum(dist, gate), 0.0)
+            # Cut at the gate, not dropped: a pixel the shape leaves (or leaves out of the
+            # slab) costs the gate, so moving away from the data never pays.
+            clipped = np.minimum(dist, gate)
             parts.append(np.sqrt(d.tube_weight) * clipped / settings.tube_sigma)
             void_res = []
             for j, target in d.void_targets.items():
