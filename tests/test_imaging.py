@@ -158,3 +158,12 @@ def test_rician_noise_at_the_stated_snr(as_built: DeflectionModel, rest: Solutio
     assert void.sum() > 50
     noisy = render(CORONAL, DEFAULT_SHAPE, dataclasses.replace(energised, snr=20.0), np.random.default_rng(4))
     assert np.mean(noisy[void]) == pytest.approx(math.sqrt(math.pi / 2.0) / 20.0, rel=0.15)
+
+
+def test_the_default_integration_is_within_the_noise_of_a_finer_one(as_built: DeflectionModel, rest: Solution) -> None:
+    """Twice the sub-boxes per axis change no pixel by as much as the noise of SNR 20."""
+    scene = scene_from_solution(as_built, _held(as_built, rest, "distal_axial", 0.2))
+    default = render(CORONAL, DEFAULT_SHAPE, scene)
+    finer = render(CORONAL, DEFAULT_SHAPE, scene, fine_samples=(8, 8, 12), phase_step=0.75)
+    assert float(np.max(np.abs(default - finer))) < 1.0 / 20.0
+    assert float(np.sqrt(np.mean((default - finer) ** 2))) < 0.1 / 20.0

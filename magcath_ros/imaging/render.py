@@ -167,6 +167,7 @@ def render(
     *,
     fine_samples: tuple[int, int, int] = FINE_SAMPLES,
     refine_phase: float = REFINE_PHASE,
+    phase_step: float = PHASE_STEP,
 ) -> np.ndarray:
     """The magnitude image (float32, rows x columns, water = 1) of ``scene`` in ``plane``,
     with Rician noise from ``rng`` at the scene's SNR (none when ``snr`` is inf or
@@ -176,7 +177,9 @@ def render(
     rows, columns = int(shape[0]), int(shape[1])
     if rows < 1 or columns < 1:
         raise ValueError(f"shape must be two positive integers, got {shape!r}")
-    clean = signal(plane, (rows, columns), scene, fine_samples=fine_samples, refine_phase=refine_phase)
+    clean = signal(
+        plane, (rows, columns), scene, fine_samples=fine_samples, refine_phase=refine_phase, phase_step=phase_step
+    )
     if rng is None or not math.isfinite(scene.snr):
         return clean.astype(np.float32)
     sigma = 1.0 / scene.snr
