@@ -7,15 +7,16 @@ The method (issue 20, section 2), for each set of images taken together:
    ``min_snr`` times its noise (noise alone) is not used; with none left, or nothing
    found, the result is ``ok=False`` with the reason.
 2. **The model's shape** (:mod:`.shape_model`): the nominal deflection model under the
-   delivered currents and field, with three free parameters (the stiffness scale and a
-   rest tip force in x and y), started from the last good image's parameters.
+   delivered currents and field, with free parameters (the stiffness scale, a rest tip
+   force in x and y, and each coil set's void's offset along the centreline), started
+   from the last good image's parameters.
 3. **The fit**: Levenberg-Marquardt on the parameters (forward-difference Jacobian, each
    solve warm-started) of
-   * each void's centre against the projection into its slice of its coil set's middle
-     (a void is the set's dipole line's dephasing, symmetric about it); the centre is
-     the deficit-weighted centroid within a window, corrected by the same centroid of
-     the image the model predicts there (:mod:`.render` of the fitted shape), which
-     removes what the tube and the window's cut add to it;
+   * each void's centre against the projection into its slice of its coil set's
+     (offset) middle (a void is the set's dipole line's dephasing, symmetric about it);
+     the centre is the deficit-weighted centroid within a window, corrected by the same
+     centroid of the image the model predicts there (:mod:`.render` of the fitted
+     shape), which removes what the tube and the window's cut add to it;
    * each tube pixel's in-plane distance to the projection of the part of the model's
      centreline inside the slab, weighted by its deficit and cut at a gate (an outlier
      does not pull, and a pixel the shape moves away from costs the gate);
