@@ -64,6 +64,26 @@ def test_the_tracker_finds_the_tip_within_the_target(
     assert float(np.median(errors)) <= 0.5e-3, errors
 
 
+def test_the_tracker_keeps_the_catheters_parameters_from_image_to_image(
+    as_built: DeflectionModel, nominal: DeflectionModel
+) -> None:
+    """A second image starts from the first's fit and gives the same tip, an image of
+    zeros in between refused; after ``reset`` the fit from the prior's mean agrees."""
+    rng = np.random.default_rng(9)
+    truth = _shape(as_built, 0.1, rng)
+    image = render(CORONAL, DEFAULT_SHAPE, scene_from_solution(as_built, truth), rng)
+    tracker = Tracker(nominal, [CORONAL])
+    first = tracker.track({"coronal": image}, truth.currents, FIELD)
+    refused = tracker.track({"coronal": np.zeros(DEFAULT_SHAPE)}, truth.currents, FIELD)
+    second = tracker.track({"coronal": image}, truth.currents, FIELD)
+    assert first.ok and second.ok and not refused.ok
+    assert np.linalg.norm(second.tip - first.tip) < 0.1e-3
+    assert first.parameters["stiffness_scale"] != 1.0
+    tracker.reset()
+    third = tracker.track({"coronal": image}, truth.currents, FIELD)
+    assert third.ok and np.linalg.norm(third.tip - first.tip) < 0.1e-3
+
+
 def test_noise_alone_gives_no_measurement(nominal: DeflectionModel) -> None:
     rng = np.random.default_rng(5)
     noise = np.hypot(*rng.normal(0.0, 0.05, size=(2, *DEFAULT_SHAPE))).astype(np.float32)

@@ -148,6 +148,11 @@ class Tracker:
         catheter = model.catheter
         self._tube_radius = catheter.tube.outer_diameter / 2.0
 
+    def reset(self) -> None:
+        """Forget the last good image's parameters and shape (another catheter or session)."""
+        self._z = np.zeros(len(self._sigma))
+        self._last = None
+
     # -- the whole ------------------------------------------------------------
 
     def track(self, images: Mapping[str, np.ndarray], currents, field) -> TrackResult:
