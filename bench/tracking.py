@@ -24,7 +24,7 @@ the out-of-plane one (|y|), median and 95th percentile; how often the 95 % regio
 the truth (in the plane: the 2-D ellipse of the x-z covariance, chi^2 with 2 degrees of
 freedom; out of it: +-1.96 sigma of y); the images refused and why; the tracker's time
 per image (its own wall clock, median and 95th percentile, and the CPU time; the
-machine's load average is in the output).
+machine's load average is in the output); the CPU time of rendering one image.
 
 Writes ``bench/results/tracking.md``, ``bench/results/tracking.json`` and
 ``bench/results/tracking.png`` (one image at each level, the true and tracked centrelines
@@ -128,8 +128,10 @@ def track_setting(
     tracker = Tracker(nominal, planes)
     rows = []
     for sol in solutions:
+        render_cpu = time.process_time()
         scene = scene_from_solution(truth, sol, snr=setting.snr)
         images = {p.frame_id: render(p, setting.shape, scene, rng) for p in planes}
+        render_cpu = (time.process_time() - render_cpu) / len(planes)
         if not setting.stream:
             tracker = Tracker(nominal, planes)
         cpu = time.process_time()
@@ -140,6 +142,7 @@ def track_setting(
             "reason": result.reason,
             "time": result.fit_time,
             "cpu": cpu,
+            "render_cpu": render_cpu,
             "true_y": float(sol.tip_position[1]),
         }
         if result.ok:
@@ -168,6 +171,7 @@ def summarise(rows: list[dict]) -> dict:
     out["time_median_ms"] = float(np.median(times) * 1e3)
     out["time_p95_ms"] = float(np.percentile(times, 95) * 1e3)
     out["cpu_median_ms"] = float(np.median([r["cpu"] for r in rows]) * 1e3)
+    out["render_cpu_median_ms"] = float(np.median([r["render_cpu"] for r in rows]) * 1e3)
     if ok:
         e_in = np.array([r["in_plane"] for r in ok])
         e_out = np.array([r["out_of_plane"] for r in ok])
@@ -193,8 +197,8 @@ def table(results: dict, names: list[str]) -> list[str]:
     lines = [
         "| setting | current (mA) | tracked | in-plane median / p95 (mm) | out-of-plane median / p95 (mm) "
         "| 95 % region holds the truth: in / out of plane | median sigma in / out (mm) | time median / p95 (ms) "
-        "| CPU time median (ms) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| CPU time median (ms) | rendering CPU time per image, median (ms) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name in names:
         for level, s in results[name].items():
@@ -205,7 +209,8 @@ def table(results: dict, names: list[str]) -> list[str]:
                 f"| {_fmt(100 * s['coverage_in'], 0) if 'coverage_in' in s else '-'} % / "
                 f"{_fmt(100 * s['coverage_out'], 0) if 'coverage_out' in s else '-'} % "
                 f"| {_fmt(s.get('sigma_in_median_mm'))} / {_fmt(s.get('sigma_out_median_mm'))} "
-                f"| {_fmt(s['time_median_ms'], 0)} / {_fmt(s['time_p95_ms'], 0)} | {_fmt(s['cpu_median_ms'], 0)} |"
+                f"| {_fmt(s['time_median_ms'], 0)} / {_fmt(s['time_p95_ms'], 0)} | {_fmt(s['cpu_median_ms'], 0)} "
+                f"| {_fmt(s['render_cpu_median_ms'], 0)} |"
             )
     return lines
 
@@ -327,7 +332,8 @@ def main() -> None:
         "## The machine",
         "",
         f"Times are the tracker's own wall clock per image (features, fit, covariance; the rendering not "
-        f"counted) and the process's CPU time over the same call, on a shared 2-core machine that was loaded "
+        f"counted) and the process's CPU time over the same call (and, apart, over rendering one image of the "
+        f"truth: the simulator's cost per slice and frame), on a shared 2-core machine that was loaded "
         f"by other work: load average {load_before[0]:.1f} at the start, {load_after[0]:.1f} at the end; "
         f"the whole run took {elapsed:.0f} s. Under such load the wall clock overstates what the tracker "
         "costs on a machine of its own; the CPU time is closer to it.",
