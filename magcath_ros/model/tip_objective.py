@@ -10,7 +10,8 @@ differentiation of the equilibrium), never from finite differences.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -24,20 +25,27 @@ class Point:
     ``hops`` counts the forward solves chained from the start equilibrium to
     this one (0: the start itself, 1: solved directly from the start).
     ``cost`` is set by the iteration (the residual plus its regularisation).
+    The Jacobian is computed on first use: a trial iterate that the iteration
+    rejects (many, where the target is out of reach) never needs it.
     """
 
     currents: np.ndarray
     solution: Solution
     residual: np.ndarray  # (3,) m, or (6,) with a target direction
-    jacobian: np.ndarray  # (3 or 6, n_coils), m/A
     position_error: float  # m
     direction_error: float | None  # rad
     hops: int
+    objective: TipObjective = field(repr=False)
     cost: float = 0.0
 
     @property
     def stable(self) -> bool:
         return self.solution.stable
+
+    @cached_property
+    def jacobian(self) -> np.ndarray:
+        """d(residual)/d(currents), (3 or 6, n_coils), m/A: exact, from implicit differentiation."""
+        return self.objective.jacobian(self.solution)
 
 
 def axis_angle(axis: np.ndarray, direction: np.ndarray) -> float:
@@ -76,20 +84,26 @@ class TipObjective:
         self.forward_solves = 0
 
     def point(self, currents: np.ndarray, solution: Solution, hops: int) -> Point:
-        """The residual and its exact Jacobian at ``solution`` (the equilibrium of ``currents``)."""
-        tip = self.model.tip_jacobian(solution)
+        """The residual at ``solution`` (the equilibrium of ``currents``), its Jacobian on first use."""
         residual = solution.tip_position - self.position
         position_error = float(np.linalg.norm(residual))
-        jacobian = tip[:3]
         direction_error = None
+        if self.direction is not None:
+            axis = solution.tip_rotation[:, 2]
+            residual = np.concatenate([residual, self.direction_weight * (axis - self.direction)])
+            direction_error = axis_angle(axis, self.direction)
+        return Point(currents.copy(), solution, residual, position_error, direction_error, hops, self)
+
+    def jacobian(self, solution: Solution) -> np.ndarray:
+        """The residual's exact Jacobian in the currents at ``solution`` (m/A)."""
+        tip = self.model.tip_jacobian(solution)
+        jacobian = tip[:3]
         if self.direction is not None:
             # d(axis) = omega x axis for a base-frame rotation omega.
             axis = solution.tip_rotation[:, 2]
-            residual = np.concatenate([residual, self.direction_weight * (axis - self.direction)])
             d_axis = -np.cross(axis, tip[3:], axisb=0, axisc=0)
             jacobian = np.vstack([jacobian, self.direction_weight * d_axis])
-            direction_error = axis_angle(axis, self.direction)
-        return Point(currents.copy(), solution, residual, jacobian, position_error, direction_error, hops)
+        return jacobian
 
     def evaluate(self, currents: np.ndarray, previous: Solution | None, hops: int, trial: bool = False) -> Point | None:
         """A forward solve warm-started from ``previous`` (cold without it), or ``None`` if it fails;
