@@ -110,7 +110,17 @@ def record(model, result, goal: np.ndarray, start, key: str) -> dict:
         "iterations": result.iterations,
         "within_limits": bool(np.all(np.abs(result.current_vector) <= model.max_currents)),
         "currents": result.current_vector.tolist(),
+        # The starts tried and the rule that ended each (a tree without InverseResult.descents: none).
+        "descents": [[d.start, d.iterations, rule(d.reason)] for d in getattr(result, "descents", ())],
     }
+
+
+RULES = ("within tolerance", "iteration limit", "no progress", "no descent direction", "another equilibrium")
+
+
+def rule(reason: str) -> str:
+    """The stopping rule a descent's reason names (dls.py and inverse.py)."""
+    return next((r for r in RULES if reason.startswith(r)), "forward model failed")
 
 
 def chunks(total: int, rounds: int) -> list[range]:
@@ -181,7 +191,34 @@ def single_table(records: dict[str, list[dict]]) -> str:
     lines = [HEADER, "|---|---|---|---|---|---|---|"]
     for kind, cells in summary_rows(records).items():
         lines.append(f"| {kind} | " + " | ".join(cells) + " |")
-    return "\n".join([*lines, "", *error_table(records, "start")])
+    return "\n".join([*lines, "", *error_table(records, "start"), "", *stopping_table(records)])
+
+
+def stopping_table(records: dict[str, list[dict]]) -> list[str]:
+    """Where the walk's and the hold's iterations go: per outcome, time per iteration, and the
+    descents by start and the rule that ended them, with their share of the outcome's iterations."""
+    lines = [
+        "| start | outcome | targets | time per iteration (ms) | descents: start, rule | descents "
+        "| iterations median / p90 / max | share of the iterations |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for kind in ("walk", "hold"):
+        for status in ("reached", "closest"):
+            rows = [r for r in records[kind] if r["status"] == status and r["descents"]]
+            if not rows:
+                continue
+            total = sum(r["iterations"] for r in rows)
+            per_iteration = 1e3 * sum(r["time"] for r in rows) / max(total, 1)
+            groups: dict[tuple[str, str], list[int]] = {}
+            for r in rows:
+                for start, iterations, why in r["descents"]:
+                    groups.setdefault((start, why), []).append(iterations)
+            for (start, why), counts in sorted(groups.items(), key=lambda item: -sum(item[1])):
+                lines.append(
+                    f"| {kind} | {status} | {len(rows)} | {per_iteration:.2f} | {start}, {why} | {len(counts)} "
+                    f"| {spread(np.array(counts))} | {100 * sum(counts) / max(total, 1):.0f}% |"
+                )
+    return lines
 
 
 def paired(before: list[dict], after: list[dict]) -> list[tuple[dict, dict]]:
@@ -269,6 +306,13 @@ def before_after(args: argparse.Namespace) -> str:
             lines.append(f"| {kind} | {column} | {rows['before'][kind][c]} | {rows['after'][kind][c]} |")
     lines += ["", *error_table(records["before"], "before"), "", *error_table(records["after"], "after"), ""]
     lines += comparison(records["before"], records["after"])
+    lines += [
+        "",
+        "Where the after tree's iterations go, walk and hold, by outcome: the descents (one per start tried: "
+        "`own` the warm state, `seed` a stored cold solution) and the rule that ended each.",
+        "",
+        *stopping_table(records["after"]),
+    ]
     return "\n".join(lines)
 
 

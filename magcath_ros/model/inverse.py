@@ -41,15 +41,32 @@ solver keeps the verdicts of its last full searches that ended out of reach
 warm states, forgotten on :meth:`InverseSolver.reset`) and corrects each one by
 every tip it finds later (``e`` becomes that tip's distance from ``g`` if it is
 nearer). When the own start of a later solve ends at a tip whose distance ``d``
-is within ``reach_slack`` of the verdicts' lower bound
-(``d - bound <= reach_slack * d``, with the bound beyond the tolerance), no
-start can come nearer by more than ``reach_slack * d``, and the seeds are not
+is within ``reach_slack`` (m) of the verdicts' lower bound
+(``d - bound <= reach_slack``, with the bound beyond the tolerance), no
+start can come nearer by more than ``reach_slack``, and the seeds are not
 tried: the result is ``"closest"`` and its reason says so. The distance it
-reports is that of the verified tip, as always. The rule is as strong as the
+reports is that of the verified tip, as always. The slack is a distance, not a
+fraction of ``d``: a fraction let a target 40 mm out of reach be answered up to
+4 mm farther than the seeds would have come. The rule is as strong as the
 verdicts, the same evidence as the ``"closest"`` status itself: where a
 search's closest tip was not the nearest reachable one (a local minimum that
 every start missed), the bound is too high, and a later target that more starts
-would have come nearer to gets the own start's answer.
+would have come nearer to gets the own start's answer. In practice the rule
+fires for a target solved again from its own answer (a held target: the bound
+is that answer's distance); for a target that moved by a step ``s`` the bound
+is ``s`` lower, and a slack below the step leaves the seeds to decide.
+
+Why out-of-reach descents are long. The nearest tip is on the edge of the
+workspace, which within the current limits is mostly a fold of the equilibria
+(where the catheter snaps), not a bound of the currents. There the linearised
+model keeps predicting millimetres of gain that the trial steps, past the fold,
+do not realise; the trust region shrinks and the descent creeps along the fold
+until its share of the iterations or the stall test ends it. A stopping rule
+from the model's predicted decrease (or a projected gradient) does not fire
+there, and abandoning a seed's descent because its prediction cannot beat the
+best tip so far is not sound: seeds' descents come millimetres nearer than
+their linearisation predicts. Each :class:`InverseResult` lists its descents
+(:class:`Descent`) with the rule that ended each.
 """
 
 from __future__ import annotations
@@ -99,6 +116,19 @@ class ReachBound:
 
 
 @dataclass(frozen=True)
+class Descent:
+    """One start's descent within a solve: ``start`` is ``"own"`` (the warm state or the
+    caller's ``initial``), ``"seed"`` (a stored cold solution) or ``"zero"`` (zero currents,
+    a cold solve without seeds); ``iterations`` its damped least squares steps, ``reason``
+    the rule that ended it (``"within tolerance"``, ``"iteration limit ..."``, ``"no progress
+    in ..."``, ``"no descent direction ..."``, or a jump to another equilibrium)."""
+
+    start: str
+    iterations: int
+    reason: str
+
+
+@dataclass(frozen=True)
 class InverseResult:
     """The outcome of one inverse solve (SI units, base frame).
 
@@ -115,7 +145,7 @@ class InverseResult:
     converge; ``reason`` says where). A failed result carries the start's
     currents and tip (zero currents and the unloaded catheter's tip for a
     cold solve), never NaN and never currents beyond the limits, and ``solution``
-    is ``None``.
+    is ``None``. ``descents`` lists the starts tried, in order (:class:`Descent`).
     """
 
     currents: dict[str, float]
@@ -129,6 +159,7 @@ class InverseResult:
     forward_solves: int
     solve_time: float
     solution: Solution | None = None
+    descents: tuple[Descent, ...] = ()
 
     @property
     def current_vector(self) -> np.ndarray:
@@ -194,10 +225,11 @@ class InverseSolver:
     fold), up to ``max_starts`` starts are tried in all, warm solves too
     falling back to the seeds, and the best verified result is returned,
     except where the verdicts of the last full searches put the target out of
-    reach and the own start's tip within ``reach_slack`` (a fraction, default
-    0.1) of the least distance they allow (:class:`ReachBound`, the module
+    reach and the own start's tip within ``reach_slack`` (m, default 1e-4 =
+    0.1 mm) of the least distance they allow (:class:`ReachBound`, the module
     docstring): then the seeds are not tried. ``reach_slack = 0`` tries them
-    always. ``reach_verdicts`` bounds how many verdicts are kept.
+    unless the own start is as near as the verdicts allow; ``reach_verdicts =
+    0`` always. ``reach_verdicts`` bounds how many verdicts are kept.
     """
 
     def __init__(
@@ -216,7 +248,7 @@ class InverseSolver:
         seeds: int = 64,
         max_starts: int = 3,
         trial_iterations: int = 40,
-        reach_slack: float = 0.1,
+        reach_slack: float = 1e-4,
         reach_verdicts: int = 8,
     ) -> None:
         for name, value in (
@@ -232,8 +264,8 @@ class InverseSolver:
                 raise ValueError(f"{name} must be a positive number, got {value!r}")
         if isinstance(max_iterations, bool) or int(max_iterations) != max_iterations or max_iterations < 1:
             raise ValueError(f"max_iterations must be a positive integer, got {max_iterations!r}")
-        if not (np.isfinite(reach_slack) and 0.0 <= reach_slack < 1.0):
-            raise ValueError(f"reach_slack must be a fraction in [0, 1), got {reach_slack!r}")
+        if not (np.isfinite(reach_slack) and reach_slack >= 0.0):
+            raise ValueError(f"reach_slack must be a non-negative distance (m), got {reach_slack!r}")
         if isinstance(reach_verdicts, bool) or int(reach_verdicts) != reach_verdicts or reach_verdicts < 0:
             raise ValueError(f"reach_verdicts must be a non-negative integer, got {reach_verdicts!r}")
         if isinstance(branch_restarts, bool) or int(branch_restarts) != branch_restarts or branch_restarts < 0:
@@ -406,25 +438,26 @@ class InverseSolver:
         full_search = True
         settled = True
 
-        def starts() -> Iterator[Point | None]:
+        def starts() -> Iterator[tuple[str, Point | None]]:
             nonlocal full_search, bound
             if own:
-                yield self._first_point(i0, objective)
+                yield "own", self._first_point(i0, objective)
                 if best is not None and direction is None:
                     # No start comes nearer than the verdicts allow (module docstring), corrected
                     # by this tip first, so that the bound is at most its distance.
                     self._update_verdicts(best, target, b, verdict=False)
                     bound = self.reach_margin(target, b)
-                    if bound > self.tolerance and best.position_error - bound <= self.reach_slack * best.position_error:
+                    if bound > self.tolerance and best.position_error - bound <= self.reach_slack:
                         full_search = False
                         return
             seeds = self.seeds.ranked(target, b, ref)
             if not own and not seeds:
-                yield self._first_point(i0, objective)
+                yield "zero", self._first_point(i0, objective)
             for seed in seeds:
-                yield objective.point(seed.currents, seed, 1 if start is None else 2)
+                yield "seed", objective.point(seed.currents, seed, 1 if start is None else 2)
 
-        for point in itertools.islice(starts(), self.max_starts):
+        descents: list[Descent] = []
+        for kind, point in itertools.islice(starts(), self.max_starts):
             if iterations >= self.max_iterations:
                 break
             if point is None:
@@ -434,6 +467,7 @@ class InverseSolver:
             share = max(10, self.max_iterations // self.max_starts) if self.max_starts > 1 else self.max_iterations
             budget = min(self.max_iterations - iterations, share)
             point, used, reason = self._descend(point, ref, objective, budget)
+            descents.append(Descent(kind, used, reason))
             iterations += used
             # A verdict beyond its own target needs descents that stopped at a closest tip, not on the budget.
             settled = settled and used < budget
@@ -443,7 +477,7 @@ class InverseSolver:
                 break
 
         if best is None:
-            return self._failed(reason, clock, objective)
+            return self._failed(reason, clock, objective, tuple(descents))
         if commit:
             self._last = best.solution
         status = "reached" if objective.reached(best) else "closest"
@@ -458,7 +492,7 @@ class InverseSolver:
                 f"target out of reach: the last full searches leave no tip nearer than {bound * 1e3:.4g} mm, "
                 f"this one is {best.position_error * 1e3:.4g} mm away, so the seeds were not tried: {reason}"
             )
-        return self._result(best, status, reason, iterations, objective.forward_solves, clock)
+        return self._result(best, status, reason, iterations, objective.forward_solves, clock, tuple(descents))
 
     def _update_verdicts(
         self, best: Point, target: np.ndarray, field: np.ndarray, verdict: bool, radius: float = np.inf
@@ -515,7 +549,14 @@ class InverseSolver:
         return best, iterations, reason
 
     def _result(
-        self, point: Point, status: str, reason: str, iterations: int, forward_solves: int, clock: float
+        self,
+        point: Point,
+        status: str,
+        reason: str,
+        iterations: int,
+        forward_solves: int,
+        clock: float,
+        descents: tuple[Descent, ...],
     ) -> InverseResult:
         currents = point.solution.currents
         if np.any(np.abs(currents) > self.max_currents):
@@ -532,9 +573,12 @@ class InverseSolver:
             forward_solves=forward_solves,
             solve_time=time.perf_counter() - clock,
             solution=point.solution,
+            descents=descents,
         )
 
-    def _failed(self, reason: str, clock: float, objective: TipObjective) -> InverseResult:
+    def _failed(
+        self, reason: str, clock: float, objective: TipObjective, descents: tuple[Descent, ...]
+    ) -> InverseResult:
         """Status ``failed``: the start's currents and tip (zero and straight when cold), no NaN."""
         start = objective.start
         if start is not None:
@@ -558,4 +602,5 @@ class InverseSolver:
             forward_solves=objective.forward_solves,
             solve_time=time.perf_counter() - clock,
             solution=None,
+            descents=descents,
         )
