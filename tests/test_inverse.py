@@ -78,33 +78,45 @@ def test_unreachable_target_gives_closest(model: DeflectionModel, inverse: Inver
 
 
 def test_out_of_reach_stops_by_the_reach_bound(model: DeflectionModel, inverse: InverseSolver) -> None:
-    """After a full search puts a target out of reach, targets 1-3 mm from it whose warm start
-    ends within reach_slack of the bound that verdict gives are answered from the warm start
-    alone: status closest, the reason says so, and the distance is that of an independent
-    forward solve from the start, no nearer than the catheter's length allows and no farther
-    than reach_slack from what a search with every start finds."""
+    """After a full search puts a target out of reach (every descent stopped at a closest tip,
+    so the verdict counts everywhere), a target moved 1-3 mm towards the closest tip is as far
+    from it as the verdict allows: its warm start alone answers, in no iteration, status
+    closest, and a search with every start comes no nearer than reach_slack. A target moved
+    sideways is left to the seeds, and the closest tip itself, on the edge of the workspace,
+    is reached."""
     inverse.reset()
     far = np.array([0.0, 0.0, 0.2])  # straight ahead, beyond the catheter's length
     first = inverse.solve(far, FIELD)
     assert first.status == "closest" and "seeds were not tried" not in first.reason, first.reason
+    assert [d.start for d in first.descents] == ["seed"] * inverse.max_starts  # cold: the seeds only
+    assert sum(d.iterations for d in first.descents) == first.iterations
     (verdict,) = inverse.verdicts
-    assert verdict.distance == first.position_error
-    every_start = InverseSolver(model, reach_slack=0.0)
+    assert verdict.distance == first.position_error and verdict.radius == np.inf
+    closest_tip = first.tip_position.copy()
+    towards = (closest_tip - far) / np.linalg.norm(closest_tip - far)
+    every_start = InverseSolver(model, reach_verdicts=0)
     for k in (1, 2, 3):
-        near = far + np.array([0.0, k * 1e-3, 0.0])
+        near = far + k * 1e-3 * towards
         start = inverse.last_solution
         result = inverse.solve(near, FIELD)
         assert result.status == "closest", result.reason
         assert "seeds were not tried" in result.reason, result.reason
-        assert result.iterations <= inverse.max_iterations // inverse.max_starts  # one start's share
+        assert [d.start for d in result.descents] == ["own"], result.descents
+        assert result.iterations <= 2, result.descents
         check = model.solve(result.current_vector, FIELD, initial=start)
         np.testing.assert_allclose(result.tip_position, check.tip_position, atol=1e-9)
         assert result.position_error == pytest.approx(np.linalg.norm(check.tip_position - near), rel=1e-9)
         assert result.position_error >= np.linalg.norm(near) - model.catheter.tube.length
         every_start.last_solution = start
         full = every_start.solve(near, FIELD)
-        assert full.status == "closest" and full.forward_solves > result.forward_solves, full
-        assert result.position_error - full.position_error <= inverse.reach_slack * result.position_error
+        assert full.status == "closest" and len(full.descents) == every_start.max_starts, full
+        assert full.iterations > result.iterations and full.forward_solves > result.forward_solves
+        assert result.position_error - full.position_error <= inverse.reach_slack
+    sideways = inverse.solve(far + np.array([0.0, 1e-3, 0.0]), FIELD)
+    assert sideways.status == "closest" and "seeds were not tried" not in sideways.reason, sideways.reason
+    assert len(sideways.descents) == inverse.max_starts
+    reached = inverse.solve(closest_tip, FIELD)
+    assert reached.status == "reached", reached.reason
     inverse.reset()
     assert inverse.verdicts == ()
 
@@ -121,6 +133,10 @@ def test_held_target_is_not_searched_again(model: DeflectionModel, inverse: Inve
     start = inverse.last_solution
     again = inverse.solve(far, FIELD)
     assert again.status == "closest" and "seeds were not tried" in again.reason, again.reason
+    # One descent, from the held answer, ended by a stopping rule within one start's share.
+    (descent,) = again.descents
+    assert descent.start == "own" and "iteration limit" not in descent.reason, descent
+    assert again.iterations <= inverse.max_iterations // inverse.max_starts < first.iterations
     assert again.position_error <= first.position_error  # the warm start is the first answer
     check = model.solve(again.current_vector, FIELD, initial=start)
     assert again.position_error == pytest.approx(np.linalg.norm(check.tip_position - far), rel=1e-9)
@@ -290,5 +306,6 @@ def test_bad_settings_raise(model: DeflectionModel) -> None:
         InverseSolver(model, tolerance=0.0)
     with pytest.raises(ValueError, match="max_iterations"):
         InverseSolver(model, max_iterations=0)
-    with pytest.raises(ValueError, match="reach_slack"):
-        InverseSolver(model, reach_slack=1.0)
+    for slack in (-1e-4, np.nan):
+        with pytest.raises(ValueError, match="reach_slack"):
+            InverseSolver(model, reach_slack=slack)
