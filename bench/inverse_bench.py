@@ -110,8 +110,18 @@ def record(model, result, goal: np.ndarray, start, key: str) -> dict:
         "iterations": result.iterations,
         "within_limits": bool(np.all(np.abs(result.current_vector) <= model.max_currents)),
         "currents": result.current_vector.tolist(),
-        # The starts tried and the rule that ended each (a tree without InverseResult.descents: none).
-        "descents": [[d.start, d.iterations, rule(d.reason)] for d in getattr(result, "descents", ())],
+        # The starts tried: start, iterations, the rule that ended it, its verified distance and the
+        # gain the model still predicted there (m; a tree without InverseResult.descents: none).
+        "descents": [
+            [
+                d.start,
+                d.iterations,
+                rule(d.reason),
+                getattr(d, "position_error", None),
+                getattr(d, "predicted_gain", None),
+            ]
+            for d in getattr(result, "descents", ())
+        ],
     }
 
 
@@ -130,7 +140,9 @@ def chunks(total: int, rounds: int) -> list[range]:
 
 def run_tree(tree: Path, targets: range, legs: range, seed: int, config: str) -> dict[str, list[dict]]:
     """:func:`run` in a subprocess with ``PYTHONPATH`` = ``tree`` (that tree's package)."""
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    # The ROS wheels' bootstrap variables would make the other tree's python skip its own set-up.
+    strip = ("PYTHONPATH", "_ROS_WHEELS_BOOTSTRAP_COMPLETE", "LD_LIBRARY_PATH")
+    env = {k: v for k, v in os.environ.items() if k not in strip}
     command = [sys.executable, str(Path(__file__).resolve()), "--worker", "--seed", str(seed), "--config", config]
     command += ["--range", str(targets.start), str(targets.stop), str(legs.start), str(legs.stop)]
     result = subprocess.run(
@@ -191,16 +203,18 @@ def single_table(records: dict[str, list[dict]]) -> str:
     lines = [HEADER, "|---|---|---|---|---|---|---|"]
     for kind, cells in summary_rows(records).items():
         lines.append(f"| {kind} | " + " | ".join(cells) + " |")
-    return "\n".join([*lines, "", *error_table(records, "start"), "", *stopping_table(records)])
+    tables = [*error_table(records, "start"), "", *stopping_table(records), "", *seeds_table(records)]
+    return "\n".join([*lines, "", *tables])
 
 
 def stopping_table(records: dict[str, list[dict]]) -> list[str]:
     """Where the walk's and the hold's iterations go: per outcome, time per iteration, and the
-    descents by start and the rule that ended them, with their share of the outcome's iterations."""
+    descents by start and the rule that ended them, with their share of the outcome's iterations
+    and the gain the linearised model still predicted where they stopped short of the target."""
     lines = [
         "| start | outcome | targets | time per iteration (ms) | descents: start, rule | descents "
-        "| iterations median / p90 / max | share of the iterations |",
-        "|---|---|---|---|---|---|---|---|",
+        "| iterations median / p90 / max | share of the iterations | predicted gain at the stop (mm) median / p90 |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for kind in ("walk", "hold"):
         for status in ("reached", "closest"):
@@ -210,14 +224,48 @@ def stopping_table(records: dict[str, list[dict]]) -> list[str]:
             total = sum(r["iterations"] for r in rows)
             per_iteration = 1e3 * sum(r["time"] for r in rows) / max(total, 1)
             groups: dict[tuple[str, str], list[int]] = {}
+            gains: dict[tuple[str, str], list[float]] = {}
             for r in rows:
-                for start, iterations, why in r["descents"]:
+                for start, iterations, why, _, gain in r["descents"]:
                     groups.setdefault((start, why), []).append(iterations)
-            for (start, why), counts in sorted(groups.items(), key=lambda item: -sum(item[1])):
+                    if gain is not None:
+                        gains.setdefault((start, why), []).append(1e3 * gain)
+            for group, counts in sorted(groups.items(), key=lambda item: -sum(item[1])):
+                g = np.array(gains.get(group, []))
+                gain = f"{np.median(g):.3g} / {np.percentile(g, 90):.3g}" if len(g) else ""
                 lines.append(
-                    f"| {kind} | {status} | {len(rows)} | {per_iteration:.2f} | {start}, {why} | {len(counts)} "
-                    f"| {spread(np.array(counts))} | {100 * sum(counts) / max(total, 1):.0f}% |"
+                    f"| {kind} | {status} | {len(rows)} | {per_iteration:.2f} | {', '.join(group)} | {len(counts)} "
+                    f"| {spread(np.array(counts))} | {100 * sum(counts) / max(total, 1):.0f}% | {gain} |"
                 )
+    return lines
+
+
+def seeds_table(records: dict[str, list[dict]]) -> list[str]:
+    """What skipping the seeds would cost, step by step (the same question: the same warm state):
+    on the steps answered ``closest`` after the own start and at least one seed, the own start's
+    verified distance minus the answer's."""
+    lines = [
+        "| start | steps | seeds came nearer by > 0.01 mm | > 0.1 mm | > 1 mm | most (mm) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for kind in ("walk", "hold"):
+        gains = np.array(
+            [
+                1e3 * (r["descents"][0][3] - r["reported_error"])
+                for r in records[kind]
+                if r["status"] == "closest"
+                and len(r["descents"]) > 1
+                and r["descents"][0][0] == "own"
+                and r["descents"][0][3] is not None
+            ]
+        )
+        if len(gains) == 0:
+            lines.append(f"| {kind} | 0 | | | | |")
+            continue
+        lines.append(
+            f"| {kind} | {len(gains)} | {np.sum(gains > 0.01)} | {np.sum(gains > 0.1)} | {np.sum(gains > 1)} "
+            f"| {gains.max():.3g} |"
+        )
     return lines
 
 
@@ -312,6 +360,11 @@ def before_after(args: argparse.Namespace) -> str:
         "`own` the warm state, `seed` a stored cold solution) and the rule that ended each.",
         "",
         *stopping_table(records["after"]),
+        "",
+        "What answering from the own start alone would have cost: on the out-of-reach steps where the seeds "
+        "were tried, how much nearer they came than the own start (after tree).",
+        "",
+        *seeds_table(records["after"]),
     ]
     return "\n".join(lines)
 

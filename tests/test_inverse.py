@@ -90,6 +90,10 @@ def test_out_of_reach_stops_by_the_reach_bound(model: DeflectionModel, inverse: 
     assert first.status == "closest" and "seeds were not tried" not in first.reason, first.reason
     assert [d.start for d in first.descents] == ["seed"] * inverse.max_starts  # cold: the seeds only
     assert sum(d.iterations for d in first.descents) == first.iterations
+    # Each descent's verified distance; the answer is the nearest. None reached, so each has
+    # the gain its linearisation still predicted (none: it stopped as stationary).
+    assert min(d.position_error for d in first.descents) == first.position_error
+    assert all(d.predicted_gain is not None and 0.0 <= d.predicted_gain < 1e-4 for d in first.descents)
     (verdict,) = inverse.verdicts
     assert verdict.distance == first.position_error and verdict.radius == np.inf
     closest_tip = first.tip_position.copy()
@@ -117,6 +121,7 @@ def test_out_of_reach_stops_by_the_reach_bound(model: DeflectionModel, inverse: 
     assert len(sideways.descents) == inverse.max_starts
     reached = inverse.solve(closest_tip, FIELD)
     assert reached.status == "reached", reached.reason
+    assert reached.descents[-1].reason == "within tolerance" and reached.descents[-1].predicted_gain is None
     inverse.reset()
     assert inverse.verdicts == ()
 

@@ -122,6 +122,17 @@ class DampedLeastSquares:
         full = self.step(point, ref, mu, self.max_step)
         return point.cost - model_cost(point, full, ref, mu) < STATIONARY_DECREASE * point.cost
 
+    def predicted_gain(self, point: Point, ref: np.ndarray) -> float:
+        """How much nearer (m, in the residual's norm: the tip distance without a target
+        direction) the linearised model puts the best step the current limits allow from
+        ``point``, without trust radius or regularisation; 0 at a first-order stationary
+        point of the bounded problem."""
+        full = bounded_damped_step(
+            point.jacobian, point.residual, point.currents, ref, self.max_currents, self.damping, 0.0
+        )
+        predicted = point.residual + point.jacobian @ full
+        return max(float(np.linalg.norm(point.residual)) - float(np.linalg.norm(predicted)), 0.0)
+
     def step(self, point: Point, ref: np.ndarray, mu: float, radius: float) -> np.ndarray:
         """The bounded damped least squares step (A), within the limits and the trust radius."""
         return bounded_damped_step(

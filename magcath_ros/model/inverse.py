@@ -62,11 +62,13 @@ workspace, which within the current limits is mostly a fold of the equilibria
 model keeps predicting millimetres of gain that the trial steps, past the fold,
 do not realise; the trust region shrinks and the descent creeps along the fold
 until its share of the iterations or the stall test ends it. A stopping rule
-from the model's predicted decrease (or a projected gradient) does not fire
-there, and abandoning a seed's descent because its prediction cannot beat the
-best tip so far is not sound: seeds' descents come millimetres nearer than
-their linearisation predicts. Each :class:`InverseResult` lists its descents
-(:class:`Descent`) with the rule that ended each.
+from the model's predicted decrease (or a projected gradient) would not fire
+there: where the descents stop, the model still predicts a gain
+(:attr:`Descent.predicted_gain`). Nor can the seeds be left out: on some
+out-of-reach steps they come far nearer than the own start, and nothing in the
+own start's descent tells those steps apart. Each :class:`InverseResult` lists
+its descents (:class:`Descent`) with the rule that ended each;
+bench/inverse_bench.py tabulates them.
 """
 
 from __future__ import annotations
@@ -121,11 +123,17 @@ class Descent:
     caller's ``initial``), ``"seed"`` (a stored cold solution) or ``"zero"`` (zero currents,
     a cold solve without seeds); ``iterations`` its damped least squares steps, ``reason``
     the rule that ended it (``"within tolerance"``, ``"iteration limit ..."``, ``"no progress
-    in ..."``, ``"no descent direction ..."``, or a jump to another equilibrium)."""
+    in ..."``, ``"no descent direction ..."``, or a jump to another equilibrium);
+    ``position_error`` (m) the distance of its verified tip from the target (``None`` if
+    its verification failed); ``predicted_gain`` (m) for a descent that did not reach the
+    target, what the linearised model at its last iterate still predicted for the best step
+    within the current limits (:meth:`DampedLeastSquares.predicted_gain`), else ``None``."""
 
     start: str
     iterations: int
     reason: str
+    position_error: float | None = None
+    predicted_gain: float | None = None
 
 
 @dataclass(frozen=True)
@@ -466,8 +474,9 @@ class InverseSolver:
             # Each start gets its share of the iterations, so that one stuck start leaves some to the next.
             share = max(10, self.max_iterations // self.max_starts) if self.max_starts > 1 else self.max_iterations
             budget = min(self.max_iterations - iterations, share)
-            point, used, reason = self._descend(point, ref, objective, budget)
-            descents.append(Descent(kind, used, reason))
+            point, used, reason, gain = self._descend(point, ref, objective, budget)
+            error = None if point is None else point.position_error
+            descents.append(Descent(kind, used, reason, error, gain))
             iterations += used
             # A verdict beyond its own target needs descents that stopped at a closest tip, not on the budget.
             settled = settled and used < budget
@@ -519,14 +528,17 @@ class InverseSolver:
 
     def _descend(
         self, point: Point, ref: np.ndarray, objective: TipObjective, budget: int
-    ) -> tuple[Point | None, int, str]:
-        """Iterate from ``point`` and verify from the start: (verified point or None, iterations, reason)."""
+    ) -> tuple[Point | None, int, str, float | None]:
+        """Iterate from ``point`` and verify from the start: (verified point or None, iterations,
+        reason, the gain the model still predicted where the last iteration stopped short)."""
         iterations = 0
         best: Point | None = None
         reason = ""
+        gain = None
         for attempt in range(self.branch_restarts + 1):
             point, used, reason = self.iteration.iterate(point, ref, objective, budget - iterations)
             iterations += used
+            gain = None if objective.reached(point) else self.iteration.predicted_gain(point, ref)
             jumped = False
             if point.hops > 1:
                 # The tip these currents give from the start (module docstring).
@@ -546,7 +558,7 @@ class InverseSolver:
             # Continue from the verified equilibrium, preferring currents near it:
             # a short path in current space that stays on its branch.
             ref = point.currents.copy()
-        return best, iterations, reason
+        return best, iterations, reason, gain
 
     def _result(
         self,
