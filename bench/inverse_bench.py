@@ -125,7 +125,14 @@ def record(model, result, goal: np.ndarray, start, key: str) -> dict:
     }
 
 
-RULES = ("within tolerance", "iteration limit", "no progress", "no descent direction", "another equilibrium")
+RULES = (
+    "within tolerance",
+    "iteration limit",
+    "no progress",
+    "no descent direction",
+    "trust region",
+    "another equilibrium",
+)
 
 
 def rule(reason: str) -> str:

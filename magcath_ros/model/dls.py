@@ -113,7 +113,8 @@ class DampedLeastSquares:
                 # No forward solution, an unstable one, or no decrease: shrink.
                 radius = 0.25 * size
                 if radius <= 1e-2 * self.current_tolerance:
-                    return point, iterations, "no descent direction within the current limits"
+                    # The trust-region test: no step, however short, realised the model's decrease.
+                    return point, iterations, f"trust region below {radius:.2g} A without a decrease"
             history.append(point.position_error)
 
     def stationary(self, point: Point, ref: np.ndarray, mu: float) -> bool:

@@ -123,7 +123,8 @@ class Descent:
     caller's ``initial``), ``"seed"`` (a stored cold solution) or ``"zero"`` (zero currents,
     a cold solve without seeds); ``iterations`` its damped least squares steps, ``reason``
     the rule that ended it (``"within tolerance"``, ``"iteration limit ..."``, ``"no progress
-    in ..."``, ``"no descent direction ..."``, or a jump to another equilibrium);
+    in ..."``, ``"no descent direction ..."``, ``"trust region below ..."``, or a jump to
+    another equilibrium);
     ``position_error`` (m) the distance of its verified tip from the target (``None`` if
     its verification failed); ``predicted_gain`` (m) for a descent that did not reach the
     target, what the linearised model at its last iterate still predicted for the best step
