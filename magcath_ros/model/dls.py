@@ -113,7 +113,8 @@ class DampedLeastSquares:
                 # No forward solution, an unstable one, or no decrease: shrink.
                 radius = 0.25 * size
                 if radius <= 1e-2 * self.current_tolerance:
-                    return point, iterations, "no descent direction within the current limits"
+                    # The trust-region test: no step, however short, realised the model's decrease.
+                    return point, iterations, f"trust region below {radius:.2g} A without a decrease"
             history.append(point.position_error)
 
     def stationary(self, point: Point, ref: np.ndarray, mu: float) -> bool:
@@ -121,6 +122,17 @@ class DampedLeastSquares:
         less than 0.1 %: the nearest point the linearised tip can reach."""
         full = self.step(point, ref, mu, self.max_step)
         return point.cost - model_cost(point, full, ref, mu) < STATIONARY_DECREASE * point.cost
+
+    def predicted_gain(self, point: Point, ref: np.ndarray) -> float:
+        """How much nearer (m, in the residual's norm: the tip distance without a target
+        direction) the linearised model puts the best step the current limits allow from
+        ``point``, without trust radius or regularisation; 0 at a first-order stationary
+        point of the bounded problem."""
+        full = bounded_damped_step(
+            point.jacobian, point.residual, point.currents, ref, self.max_currents, self.damping, 0.0
+        )
+        predicted = point.residual + point.jacobian @ full
+        return max(float(np.linalg.norm(point.residual)) - float(np.linalg.norm(predicted)), 0.0)
 
     def step(self, point: Point, ref: np.ndarray, mu: float, radius: float) -> np.ndarray:
         """The bounded damped least squares step (A), within the limits and the trust radius."""
