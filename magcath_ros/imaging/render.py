@@ -305,8 +305,8 @@ def _near_tube(centres, origin, axes, spacing, rows, columns, centreline, reach,
     nearest segment (``nearest`` stays -1 elsewhere). Each segment visits only the
     pixels of its bounding box in the slice."""
     p = np.empty(3)
-    zero = np.zeros(1)
-    direction = np.empty(3)
+    zero = np.zeros(centreline.shape[0])  # radius 0 for every segment (no bounds checks in numba)
+    direction = np.zeros(3)
     for k in range(centreline.shape[0] - 1):
         lo_r = np.inf
         hi_r = -np.inf
@@ -355,7 +355,7 @@ def _voxels(
     spreads = np.empty(3)
     counts = np.empty(3, dtype=np.int64)
     p = np.empty(3)
-    direction = np.empty(3)
+    direction = np.zeros(3)
     for v in range(centres.shape[0]):
         c = centres[v]
         _phase_and_gradient(c, dipoles, moments, b_hat, gradient)
