@@ -47,6 +47,7 @@ setup(
             "recorder = magcath_ros.nodes.recorder:main",
             "replay = magcath_ros.nodes.replay:main",
             "scanner_sim = magcath_ros.nodes.scanner_sim:main",
+            "tracker = magcath_ros.nodes.tracker:main",
             "supervisor = magcath_ros.nodes.supervisor:main",
         ],
     },

@@ -12,6 +12,9 @@ There is no ``ros2 launch`` on PyPI, so this starts the nodes as separate proces
   node (``feedback_node.yaml``), which closes the loop on the measured tip;
 * ``sim``, with ``--sim``: the scanner simulator (``scanner_sim.yaml``), which also
   publishes the field and the delivered currents;
+* ``tracker``, with ``--sim --images``: the simulator renders MR images
+  (``-p images:=true``) and the catheter tracker (``tracker_node.yaml``) measures the tip
+  in them for the feedback node, in place of the simulator's ideal tip sensor;
 * ``record``, with ``--record FILE``: the recorder (every topic of the package), started
   first and stopped after every other node has exited, so that it records the whole
   session.
@@ -25,9 +28,9 @@ Every line a node writes is printed prefixed by its name (``[inverse] ...``). Ct
 have exited; it closes its file), then SIGTERM and SIGKILL for any that does not exit
 within ``--stop-timeout`` s. A node that exits by itself is reported and stops the
 rest; the exit status is then 1. Exit status 0 after a clean stop, 1 when a node
-failed, 2 for a missing parameter file.
+failed, 2 for a missing parameter file or ``--images`` without ``--sim``.
 
-    magcath bringup [--sim] [--record FILE] [--params-dir DIR] [--feedback] [--stop-timeout S]
+    magcath bringup [--sim [--images]] [--record FILE] [--params-dir DIR] [--feedback] [--stop-timeout S]
                     [--discovery-range LOCALHOST|SUBNET] [--static-peers 'HOST;HOST']
 """
 
@@ -64,10 +67,13 @@ class NodeProcess:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``magcath bringup``."""
     parser.add_argument("--sim", action="store_true", help="start the scanner simulator too (feedback on)")
+    parser.add_argument("--images", action="store_true",
+                        help="with --sim: the simulator renders MR images and the tracker node measures the tip in "
+                             "them (tracker_node.yaml)")  # fmt: skip
     parser.add_argument("--record", type=Path, default=None, metavar="FILE", help="record every topic to FILE")
     parser.add_argument("--params-dir", type=Path, default=None, metavar="DIR",
                         help="where supervisor.yaml, model_node.yaml, inverse_node.yaml, feedback_node.yaml, "
-                             "scanner_sim.yaml are "
+                             "scanner_sim.yaml, tracker_node.yaml are "
                              "(default: the installed msg_config)")  # fmt: skip
     parser.add_argument("--feedback", action="store_true",
                         help="close the loop on a measured tip: the feedback node instead of the inverse node "
@@ -95,7 +101,8 @@ def _params(directory: Path | None, name: str) -> Path:
 
 
 def plan(args: argparse.Namespace, ros_args: list[str]) -> list[NodeProcess]:
-    """The nodes to start, in start order; ``FileNotFoundError`` for a missing parameter file."""
+    """The nodes to start, in start order; ``FileNotFoundError`` for a missing parameter file,
+    ``ValueError`` for ``--images`` without ``--sim``."""
     python = [sys.executable, "-u", "-m", "magcath_ros.cli"]
 
     def node(name: str, command: str, params: str, *extra: str) -> NodeProcess:
@@ -105,8 +112,12 @@ def plan(args: argparse.Namespace, ros_args: list[str]) -> list[NodeProcess]:
     nodes = []
     if args.record is not None:
         nodes.append(NodeProcess(RECORDER, [*python, "record", "-o", str(args.record), *ros_args]))
+    if args.images and not args.sim:
+        raise ValueError("--images needs --sim: the simulated scanner renders the images")
     if args.sim:
-        nodes.append(node("sim", "scanner-sim", "scanner_sim.yaml"))
+        nodes.append(node("sim", "scanner-sim", "scanner_sim.yaml", *(["-p", "images:=true"] if args.images else [])))
+    if args.images:
+        nodes.append(node("tracker", "tracker", "tracker_node.yaml"))
     nodes.append(node("supervisor", "supervisor", "supervisor.yaml"))
     nodes.append(node("model", "model-node", "model_node.yaml"))
     if args.sim or args.feedback:
@@ -211,7 +222,7 @@ def run(args: argparse.Namespace, ros_args: list[str]) -> int:
     """Start the stack, wait for Ctrl-C or a node's exit, stop everything."""
     try:
         nodes = plan(args, ros_args)
-    except FileNotFoundError as exc:
+    except (FileNotFoundError, ValueError) as exc:
         print(f"magcath bringup: error: {exc}", file=sys.stderr)
         return 2
     stack = Stack(nodes, env=discovery_environment(args))

@@ -28,3 +28,17 @@ catheter_scanner_sim:
     field_period: 0.5                             # s between two magnetic_field (and coil_currents) messages
     qos_depth: 10                                 # keep-last depth of the input and the outputs
     warn_throttle_period: 1.0                     # s between two warnings of one kind
+    images: false                                 # true: one MR image per planned slice of each frame on mri/image (the tracker node finds the tip)
+    slices:                                       # the slice plan (SI, base frame; docs/imaging.md); a list of mappings
+      - frame_id: coronal                         # the paper's slice: x-z through the clamp, centred on the reach
+        origin: [-0.139065, 0.0, -0.059065]     # m, the centre of pixel (row 0, column 0)
+        row_direction: [0.0, 0.0, 1.0]            # unit, along increasing row index (down the catheter)
+        column_direction: [1.0, 0.0, 0.0]         # unit, along increasing column index
+        pixel_spacing: [2.19e-3, 2.19e-3]         # m, [row, column]: the paper's 2.19 mm
+        thickness: 5.0e-3                         # m (ASSUMPTION: the paper does not give it)
+    image_shape: [128, 128]                       # rows, columns of each image (ASSUMPTION)
+    echo_time: 5.0e-3                             # s, the gradient echo's TE (ASSUMPTION)
+    snr: 20.0                                     # water signal / noise sigma (ASSUMPTION)
+    ideal_tracking_with_images: false             # with images, still publish the ideal measured_tip and measured_path
+    image_topic: mri/image                        # output sensor_msgs/Image 32FC1, frame_id = slice, stamp = image time
+    slice_plan_topic: mri/slice_plan              # output std_msgs/String (latched): the slice plan as JSON

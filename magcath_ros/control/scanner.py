@@ -123,7 +123,8 @@ class TrackingFrame:
     one, ``measured_path`` the picked centreline (K, 3) or ``None``. ``currents`` (A)
     are what the amplifiers delivered at the image time. ``converged`` is False when the
     as-built catheter's solve failed: such a frame carries the last good shape and
-    should not be published as a measurement.
+    should not be published as a measurement. ``solution`` is the as-built equilibrium
+    in the image (what an image of it is rendered from: :mod:`.scanner_images`).
     """
 
     index: int
@@ -136,6 +137,7 @@ class TrackingFrame:
     currents: np.ndarray
     converged: bool
     message: str = ""
+    solution: Solution | None = None
 
 
 class ScannerSim:
@@ -230,4 +232,5 @@ class ScannerSim:
             currents=currents,
             converged=converged,
             message=solution.message,
+            solution=shape,
         )

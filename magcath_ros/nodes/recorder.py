@@ -77,6 +77,9 @@ DEFAULT_TOPICS: tuple[str, ...] = (
     "catheter/measured_markers",  # visualization_msgs/msg/MarkerArray
     "catheter/measured_tip",  # geometry_msgs/msg/PoseStamped
     "catheter/true_tip",  # geometry_msgs/msg/PoseStamped (the scanner simulator's ground truth)
+    "catheter/measured_tip_cov",  # geometry_msgs/msg/PoseWithCovarianceStamped (the tracker's)
+    "mri/image",  # sensor_msgs/msg/Image (32FC1: the scanner's MR images)
+    "mri/slice_plan",  # std_msgs/msg/String (latched: the slice plan, JSON)
 )
 
 #: Graph topics never recorded with ``all_topics``.

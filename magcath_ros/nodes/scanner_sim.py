@@ -31,6 +31,13 @@ Publishes (frame = base frame):
     ``catheter/true_tip`` (geometry_msgs/PoseStamped; empty ``true_tip_topic``: off):
     the simulated catheter's noise-free tip in each image, for evaluation only (a real
     scanner does not know it).
+    With ``images``: ``mri/image`` (sensor_msgs/Image ``32FC1``), one magnitude image per
+    planned slice (``slices``, :mod:`.slice_parameters`) of each frame, rendered from the
+    as-built shape and the currents delivered at the image time
+    (:mod:`magcath_ros.control.scanner_images`), frame_id = the slice, stamped with the
+    image time, delivered with the frame; and ``mri/slice_plan`` (std_msgs/String,
+    latched) at start. The ideal ``measured_tip`` and ``measured_path`` are then off
+    (the tracker node measures them from the images) unless ``ideal_tracking_with_images``.
 
 Inputs are reliable, volatile, keep-last ``qos_depth``; so are the outputs. Seeded
 (``seed``): the same commands at the same times give the same frames.
@@ -49,14 +56,16 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path as PathMsg
 from rcl_interfaces.msg import ParameterType
 from rclpy.node import Node
-from sensor_msgs.msg import JointState, MagneticField
+from sensor_msgs.msg import Image, JointState, MagneticField
+from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
 from magcath_ros.control import ScannerConfig, ScannerSim, TrackingFrame
+from magcath_ros.control.scanner_images import ImagingConfig, ScannerImages
 from magcath_ros.control.tracking import Picking
 from magcath_ros.model import DeflectionModel, load_catheter
 from magcath_ros.names import SCANNER_SIM_NODE
-from magcath_ros.nodes import conversions, markers
+from magcath_ros.nodes import conversions, markers, slice_parameters
 from magcath_ros.nodes.common import (
     ParameterSpec,
     ReasonThrottle,
@@ -65,7 +74,8 @@ from magcath_ros.nodes.common import (
     node_help,
     state_qos,
 )
-from magcath_ros.nodes.process import console_main, run_node
+from magcath_ros.nodes.images import image_msg
+from magcath_ros.nodes.process import console_main
 from magcath_ros.resources import share_path
 
 NODE_NAME = SCANNER_SIM_NODE
@@ -105,6 +115,14 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     ("field_period", 0.5, "s between two magnetic_field (and coil_currents) messages", _DOUBLE),
     ("qos_depth", 10, "keep-last depth of the input and the outputs", _INTEGER),
     ("warn_throttle_period", 1.0, "s between two warnings of one kind", _DOUBLE),
+    ("images", False, "render one MR image per planned slice of each frame (mri/image)", _BOOL),
+    slice_parameters.SLICES_SPEC,
+    ("image_shape", list(ImagingConfig().shape), "rows, columns of each image", ParameterType.PARAMETER_INTEGER_ARRAY),
+    ("echo_time", ImagingConfig().echo_time, "s: the gradient echo's TE (ASSUMPTION: the paper gives none)", _DOUBLE),
+    ("snr", ImagingConfig().snr, "the images' signal-to-noise ratio, water / noise sigma (ASSUMPTION)", _DOUBLE),
+    ("ideal_tracking_with_images", False, "with images, still publish the ideal measured tip and path", _BOOL),
+    ("image_topic", "mri/image", "output sensor_msgs/Image (32FC1): frame_id = slice, stamp = image time", _STRING),
+    ("slice_plan_topic", "mri/slice_plan", "output std_msgs/String (latched): the slice plan (JSON)", _STRING),
 )  # fmt: skip
 
 
@@ -140,6 +158,8 @@ class ScannerSimNode(Node):
             picking=_picking(int(value("path_points")), float(value("path_pixel"))),
         )
         self.sim = ScannerSim(model, config)
+        self.imager = _imager(self, model, config.seed)
+        self._ideal = self.imager is None or bool(value("ideal_tracking_with_images"))
         self._index = {name: i for i, name in enumerate(model.coil_names)}
         self._command = np.zeros(len(model.coil_names))
         self._published_currents: np.ndarray | None = None
@@ -162,7 +182,12 @@ class ScannerSimNode(Node):
         self.field_publisher = self.create_publisher(MagneticField, self._value("field_topic"), qos)
         self.tip_publisher = self.create_publisher(PoseStamped, self._value("measured_tip_topic"), qos)
         self.path_publisher = None
-        if self.sim.config.measured_path:
+        self.image_publisher = None
+        if self.imager is not None:
+            self.image_publisher = self.create_publisher(Image, self._value("image_topic"), qos)
+            plan = self.create_publisher(String, self._value("slice_plan_topic"), slice_parameters.plan_qos())
+            plan.publish(slice_parameters.plan_message(self.imager.config.slices))
+        if self.sim.config.measured_path and self._ideal:
             self.path_publisher = self.create_publisher(PathMsg, self._value("measured_path_topic"), qos)
         self.true_tip_publisher = None
         if self._value("true_tip_topic"):
@@ -234,13 +259,17 @@ class ScannerSimNode(Node):
                                 "no measurement published")  # fmt: skip
             return
         stamp, identity = self._stamp(frame.image_time), np.eye(3)
-        self.tip_publisher.publish(conversions.pose_stamped(frame.measured_tip, identity, self._base_frame, stamp))
+        if self.imager is not None and self.image_publisher is not None:
+            for frame_id, pixels in self.imager.images(frame).items():
+                self.image_publisher.publish(image_msg(pixels, frame_id, stamp))
+        if self._ideal:
+            self.tip_publisher.publish(conversions.pose_stamped(frame.measured_tip, identity, self._base_frame, stamp))
         if self.path_publisher is not None and frame.measured_path is not None:
             rotations = np.broadcast_to(identity, (len(frame.measured_path), 3, 3))
             self.path_publisher.publish(conversions.path(frame.measured_path, rotations, self._base_frame, stamp))
         if self.true_tip_publisher is not None:
             self.true_tip_publisher.publish(conversions.pose_stamped(frame.true_tip, identity, self._base_frame, stamp))
-        if self.markers_publisher.get_subscription_count() > 0:  # built only while someone watches
+        if self._ideal and self.markers_publisher.get_subscription_count() > 0:  # built only while someone watches
             self.markers_publisher.publish(
                 markers.measured_markers(frame.measured_tip, frame.measured_path, self._base_frame, stamp)
             )
@@ -265,6 +294,19 @@ class ScannerSimNode(Node):
         self._publish_currents(self.sim.applied_currents(now), now)
 
 
+def _imager(node: Node, model: DeflectionModel, seed: int) -> ScannerImages | None:
+    """The images of the node's parameters (``images``, ``slices``, ...), or ``None`` without images."""
+    plan = slice_parameters.declare_slices(node)
+    if not node.get_parameter("images").value:
+        return None
+    shape = tuple(int(n) for n in node.get_parameter("image_shape").value)
+    config = ImagingConfig(
+        slices=plan, shape=shape, echo_time=float(node.get_parameter("echo_time").value),  # type: ignore[arg-type]
+        snr=float(node.get_parameter("snr").value), seed=seed,
+    )  # fmt: skip
+    return ScannerImages(model, config)
+
+
 def _picking(points: int, pixel: float) -> Picking:
     """The sample sessions' picking (one pixel RMS in the plane) on ``points`` points and ``pixel`` m pixels."""
     default = Picking()
@@ -284,7 +326,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace, ros_args: list[str]) -> int:
     """Spin the simulator until Ctrl-C or shutdown."""
     del args
-    return run_node("scanner-sim", NODE_NAME, ros_args, lambda context: ScannerSimNode(context=context))
+    return slice_parameters.run_node_with_slices(
+        "scanner-sim", NODE_NAME, ros_args, lambda context: ScannerSimNode(context=context)
+    )
 
 
 def main() -> None:
