@@ -34,7 +34,11 @@ the target was set (frame 1 is the first image after it).
 Writes ``closed_loop.md`` (the tables), ``closed_loop.json`` (every error) and
 ``closed_loop.png`` (error against frames) to ``--out-dir``; prints the tables.
 
-    PYTHONPATH=. python bench/closed_loop.py [--targets 20] [--frames 30] [--seeds 10] [--robustness]
+* **On MR images** (``--images``): the sweep closed on the tracker's tip in rendered
+  images beside the ideal sensor; writes ``closed_loop_images.md`` only
+  (:mod:`bench.closed_loop_images`).
+
+    PYTHONPATH=. python bench/closed_loop.py [--targets 20] [--frames 30] [--seeds 10] [--robustness] [--images]
         [--reference-weights 0,0.005,0.0075,0.01,0.0125,0.015,0.02] [--target-seeds 12,13,14,15]
 """
 
@@ -392,6 +396,9 @@ def main() -> None:
                         help="other target sets, with and without the pull (writes closed_loop_seeds.md)")  # fmt: skip
     parser.add_argument("--target-seed-noise", type=int, default=5,
                         help="noise seeds per target set of --target-seeds (default 5)")  # fmt: skip
+    parser.add_argument("--images", action="store_true",
+                        help="instead: the closed loop on MR images (the tracker's tip) beside the ideal sensor "
+                             "(bench/closed_loop_images.py; writes closed_loop_images.md)")  # fmt: skip
     parser.add_argument("--out-dir", type=Path, default=ROOT / "bench" / "results")
     args = parser.parse_args()
     overrides = _overrides(args.set)
@@ -400,6 +407,11 @@ def main() -> None:
     if not _same(catheter_to_dict(as_built.catheter), catheter_to_dict(DEFAULT.catheter(load_catheter(NOMINAL)))):
         raise SystemExit(f"{AS_BUILT} is not the default setting {DEFAULT}")
     targets = workspace_targets(as_built, args.targets, args.frames, DEFAULT.frame_rate, args.target_seed)
+    if args.images:
+        from bench.closed_loop_images import images_report
+
+        images_report(args, targets, overrides)
+        return
     open_loop = summarise(run_setting(DEFAULT, targets, False, args.seed, overrides), DEFAULT.noise)
     closed_loop = summarise(run_setting(DEFAULT, targets, True, args.seed, overrides), DEFAULT.noise)
     report = [

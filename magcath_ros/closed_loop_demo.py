@@ -16,6 +16,11 @@ frames the closed loop took to settle within 1 mm, and draws ``OUT/closed_loop.p
 tip error against time, both phases, the targets marked. Exit status 0 when the outputs
 were written, every target was recorded in both phases and the closed loop ended every
 dwell within 1 mm; 1 otherwise, saying which.
+
+With ``--images`` the simulator renders MR images instead of measuring the tip, the
+tracker node (:mod:`magcath_ros.nodes.tracker`) measures it in them, in both phases, and
+the demo also draws ``OUT/closed_loop_image.png``: the last image of the closed loop
+with the tracked and the true tip over it (:mod:`magcath_ros.commands.image_overlay`).
 """
 
 from __future__ import annotations
@@ -39,7 +44,7 @@ DISCOVERY_TIMEOUT_S = 30.0
 SETTLED_WITHIN = 1e-3  # m
 RECORDED = ("catheter/target_tip", "catheter/true_tip", "catheter/measured_tip", "coil_currents_cmd",
             "coil_currents_request", "coil_currents", "magnetic_field", "catheter/tip", "catheter/path", "diagnostics",
-            "catheter/target_tip_reached", "catheter/measured_path")  # fmt: skip
+            "catheter/target_tip_reached", "catheter/measured_path", "mri/image", "mri/slice_plan")  # fmt: skip
 
 
 @dataclass
@@ -120,6 +125,7 @@ def _play_phase(
     from magcath_ros.nodes.scanner_sim import ScannerSimNode
     from magcath_ros.nodes.supervisor import SupervisorNode
     from magcath_ros.nodes.targets import TargetPlayer
+    from magcath_ros.nodes.tracker import TrackerNode
 
     context = executor.context
     overrides = [Parameter(name, value=value) for name, value in sim_parameters.items()]
@@ -129,6 +135,8 @@ def _play_phase(
     player = TargetPlayer(targets, context=context)
     player.on_publish = lambda _k, msg: phase.target_ns.append(_stamp(msg))
     nodes = [sim, supervisor, commander, player]
+    if sim_parameters.get("images"):
+        nodes.append(TrackerNode(context=context))  # it measures the tip in the images
     for node in nodes:
         executor.add_node(node)
     try:
@@ -268,10 +276,11 @@ def run(args: argparse.Namespace, ros_args: list[str], sim_parameters: dict[str,
     if earlier:
         print(f"magcath demo --closed-loop: replacing {' and '.join(earlier)} of an earlier run")
     out_dir.mkdir(parents=True, exist_ok=True)
+    sim_parameters = {**(sim_parameters or {}), **({"images": True} if getattr(args, "images", False) else {})}
     try:
         targets = targets or load_targets(share_path(TARGETS))
         timeout = max(args.timeout or 0.0, 4.0 * targets.duration)
-        phases = run_phases(targets, output, ros_args, timeout, sim_parameters or {})
+        phases = run_phases(targets, output, ros_args, timeout, sim_parameters)
     except (RuntimeError, ValueError, OSError) as exc:
         print(f"magcath demo --closed-loop: error: {exc}", file=sys.stderr)
         return 1
@@ -281,6 +290,14 @@ def run(args: argparse.Namespace, ros_args: list[str], sim_parameters: dict[str,
     print(table)
     plot(traces, targets, picture)
     print(f"\nrecorded {output}; wrote {picture}")
+    if sim_parameters.get("images"):
+        from magcath_ros.commands import image_overlay
+
+        overlay = out_dir / "closed_loop_image.png"
+        if image_overlay.draw(output, overlay, phases[1].target_ns[0]):
+            print(f"wrote {overlay}: the last closed-loop image, the tracked and true tips over it")
+        else:
+            problems.append("no closed-loop image with a tracked and a true tip was recorded")
     if problems:
         print("NOT verified:\n  " + "\n  ".join(problems), file=sys.stderr)
         return 1

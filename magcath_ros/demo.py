@@ -77,6 +77,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="instead: the stack with the scanner simulator, open then closed loop "
         "(out/closed_loop.mcap, out/closed_loop.png)",
     )
+    parser.add_argument(
+        "--images", action="store_true",
+        help="with --closed-loop: the simulator renders MR images and the tracker node measures the tip in them; "
+        "also out/closed_loop_image.png (the last image, the tracked and true tips over it)",
+    )  # fmt: skip
 
 
 # --------------------------------------------------------------------------- running the nodes

@@ -1,0 +1,113 @@
+"""The closed loop on MR images (``bench/closed_loop.py --images``): the tracker's tip in place of the ideal sensor.
+
+The workspace sweep of ``bench/closed_loop.py`` (the same targets, the default as-built
+catheter, 5 Hz, latency 1 frame, the quasi-static simulator), closed three ways:
+
+* on the ideal tip sensor (0.5 mm Gaussian noise per axis), as in ``closed_loop.md``;
+* on images, one coronal slice: each frame rendered by the simulator's renderer
+  (:class:`magcath_ros.control.scanner_images.ScannerImages`: 2.19 mm pixels, 128 x 128,
+  5 mm thick, TE 5 ms, SNR 20) and tracked by :class:`magcath_ros.imaging.tracker.Tracker`
+  on the nominal model (N = 27), as the tracker node does;
+* on images, coronal and sagittal slices.
+
+The controller is the same in all three (its defaults: it assumes 0.5 mm of noise).
+Errors are true tip errors; "within 1 mm in <= 10 frames" is the issue's target (at
+least 90 % of the targets). Also: the tracked tip's error against the truth over every
+frame of the loop, in the coronal plane (x-z) and out of it (y), and the frames the
+tracker could not track (not delivered to the controller). Writes
+``closed_loop_images.md`` and prints it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from bench.closed_loop import (
+    AS_BUILT,
+    DEFAULT,
+    FIELD,
+    MODEL_SEGMENTS,
+    NOMINAL,
+    SIM_SEGMENTS,
+    _frames,
+    _statuses,
+    run_setting,
+    summarise,
+)
+from magcath_ros.control import FeedbackConfig, FeedbackController, ScannerConfig, ScannerSim, TargetStep
+from magcath_ros.control.loop import TargetRun, run_loop
+from magcath_ros.control.scanner_images import ImagingConfig, ScannerImages, TrackedScanner
+from magcath_ros.imaging.slices import CORONAL, SAGITTAL, Slice
+from magcath_ros.imaging.tracker import Tracker
+from magcath_ros.model import DeflectionModel, InverseSolver, load_catheter
+
+PLANS: tuple[tuple[str, tuple[Slice, ...]], ...] = (("images, coronal slice", (CORONAL,)),
+                                                     ("images, coronal + sagittal", (CORONAL, SAGITTAL)))  # fmt: skip
+
+
+def run_on_images(
+    targets: Sequence[TargetStep], seed: int, overrides: dict[str, float], plan: tuple[Slice, ...]
+) -> tuple[list[TargetRun], TrackedScanner]:
+    """The closed loop through the renderer and the tracker, on the default setting's as-built catheter."""
+    as_built = DeflectionModel(load_catheter(AS_BUILT), SIM_SEGMENTS)
+    sim = ScannerSim(as_built, ScannerConfig(field=FIELD, frame_rate=DEFAULT.frame_rate, seed=seed))
+    nominal = load_catheter(NOMINAL)
+    scanner = TrackedScanner(sim, ScannerImages(as_built, ImagingConfig(slices=plan, seed=seed)),
+                             Tracker(DeflectionModel(nominal, MODEL_SEGMENTS), plan))  # fmt: skip
+    config = FeedbackConfig(feedback=True, stale_after=2.5 / sim.config.frame_rate, **overrides)
+    controller = FeedbackController(InverseSolver(DeflectionModel(nominal, MODEL_SEGMENTS)), config)
+    return run_loop(scanner, controller, targets), scanner  # type: ignore[arg-type]
+
+
+def _tracking_errors(scanner: TrackedScanner) -> tuple[np.ndarray, np.ndarray]:
+    """m: the tracked tip's error in the coronal plane (x-z) and out of it (y), per tracked frame."""
+    errors = np.array([np.asarray(r.tip) - f.true_tip for f, r in scanner.results]).reshape(-1, 3)
+    return np.hypot(errors[:, 0], errors[:, 2]), np.abs(errors[:, 1])
+
+
+def images_report(args: argparse.Namespace, targets: Sequence[TargetStep], overrides: dict[str, float]) -> str:
+    """The loop on the ideal sensor and on images (module docstring); writes ``closed_loop_images.md``."""
+    clock = time.perf_counter()
+    ideal = summarise(run_setting(DEFAULT, targets, True, args.seed, overrides), DEFAULT.noise)
+    rows: list[tuple[str, object, TrackedScanner | None]] = [("ideal tip sensor (0.5 mm noise)", ideal, None)]
+    for name, plan in PLANS:
+        runs, scanner = run_on_images(targets, args.seed, overrides, plan)
+        rows.append((name, summarise(runs, DEFAULT.noise), scanner))
+        print(f"{name}: done ({time.perf_counter() - clock:.0f} s)", flush=True)
+    lines = [
+        f"## The loop on images: {len(targets)} targets (target seed {args.target_seed}), {args.frames} frames each, "
+        f"5 Hz, latency 1 frame, quasi-static simulator (seed {args.seed})",
+        "",
+        "| tip from | within 1 mm in <= 10 frames | frames to 1 mm (median / max) "
+        "| steady-state error median / max (mm) | final status | frames not tracked |",
+        "|---|---:|---|---|---|---:|",
+    ]
+    for name, s, scanner in rows:
+        untracked = "-" if scanner is None else str(sum(scanner.untracked.values()))
+        lines.append(f"| {name} | {100 * s.met:.0f} % | {_frames(s.settle_1mm)} "
+                     f"| {1e3 * np.median(s.steady):.2f} / {1e3 * s.steady.max():.2f} | {_statuses(s.statuses)} "
+                     f"| {untracked} |")  # fmt: skip
+    lines += ["", "The tracked tip against the truth, every tracked frame of the loop:", "",
+              "| tip from | frames | in plane median / p95 (mm) | out of plane (y) median / p95 (mm) |",
+              "|---|---:|---|---|"]  # fmt: skip
+    for name, _s, scanner in rows[1:]:
+        in_plane, out_of_plane = _tracking_errors(scanner)
+        lines.append(f"| {name} | {len(in_plane)} | {1e3 * np.median(in_plane):.2f} / "
+                     f"{1e3 * np.percentile(in_plane, 95):.2f} | {1e3 * np.median(out_of_plane):.2f} / "
+                     f"{1e3 * np.percentile(out_of_plane, 95):.2f} |")  # fmt: skip
+    reasons = {name: dict(scanner.untracked) for name, _s, scanner in rows[1:] if scanner.untracked}
+    if reasons:
+        lines += ["", f"Frames not tracked, by reason: {reasons}"]
+    load = os.getloadavg()
+    lines += ["", f"Wall time {time.perf_counter() - clock:.0f} s; load average {load[0]:.1f} "
+              f"on {os.cpu_count()} cores (a shared machine)."]  # fmt: skip
+    text = "\n".join(lines) + "\n"
+    args.out_dir.mkdir(parents=True, exist_ok=True)
+    (args.out_dir / "closed_loop_images.md").write_text(text)
+    print("\n" + text, flush=True)
+    return text

@@ -1,0 +1,121 @@
+"""The simulated scanner's MR images, and the loop closed on what a tracker finds in them.
+
+* :class:`ScannerImages` renders, for a frame of :class:`~.scanner.ScannerSim`, one
+  magnitude image per planned slice (:func:`magcath_ros.imaging.render.render`): the
+  as-built shape in the image and the currents the amplifiers delivered at its
+  acquisition instant, at echo time ``echo_time`` and signal-to-noise ratio ``snr``.
+  The noise of slice j in image k comes from its own generator (``[seed, k, 2, j]``),
+  so a run repeats exactly.
+* :class:`TrackedScanner` is a :class:`~.scanner.ScannerSim` whose frames carry the
+  tip that :class:`magcath_ros.imaging.tracker.Tracker` finds in those images instead
+  of the ideal tip sensor's: the closed loop offline on images
+  (:func:`magcath_ros.control.loop.run_loop`, ``bench/closed_loop.py --images``). A
+  frame the tracker cannot track is not delivered (the node publishes nothing for it
+  either) and is counted.
+
+SI units, base frame. No ROS.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from magcath_ros.control.scanner import ScannerSim, TrackingFrame
+from magcath_ros.imaging.render import render, scene_from_solution
+from magcath_ros.imaging.slices import CORONAL, DEFAULT_SHAPE, Slice
+from magcath_ros.imaging.tracker import Tracker, TrackResult
+from magcath_ros.model import DeflectionModel, Solution
+
+DEFAULT_ECHO_TIME = 5e-3  # s; ASSUMPTION: the paper does not give its TE
+DEFAULT_SNR = 20.0  # water signal / noise sigma; ASSUMPTION
+
+
+@dataclass(frozen=True)
+class ImagingConfig:
+    """What the simulated scanner images (SI). Validated on construction, naming the bad field."""
+
+    slices: tuple[Slice, ...] = (CORONAL,)
+    shape: tuple[int, int] = DEFAULT_SHAPE  # rows, columns of every image
+    echo_time: float = DEFAULT_ECHO_TIME  # s
+    snr: float = DEFAULT_SNR
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not self.slices:
+            raise ValueError("slices: the plan needs at least one slice")
+        ids = [s.frame_id for s in self.slices]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"slices: frame_ids repeat: {ids}")
+        if len(self.shape) != 2 or any(int(n) != n or n < 8 for n in self.shape):
+            raise ValueError(f"image_shape must be two integers >= 8 (rows, columns), got {list(self.shape)}")
+        if not (math.isfinite(self.echo_time) and self.echo_time > 0.0):
+            raise ValueError(f"echo_time must be > 0 s, got {self.echo_time!r}")
+        if not (math.isfinite(self.snr) and self.snr > 0.0):
+            raise ValueError(f"snr must be > 0, got {self.snr!r}")
+
+
+class ScannerImages:
+    """The images of each frame (module docstring); ``model`` is the as-built catheter."""
+
+    def __init__(self, model: DeflectionModel, config: ImagingConfig | None = None) -> None:
+        self.model = model
+        self.config = config or ImagingConfig()
+
+    def images(self, frame: TrackingFrame) -> dict[str, np.ndarray]:
+        """frame_id -> the slice's image (float32, rows x columns) of ``frame``."""
+        if frame.solution is None:
+            raise ValueError(f"frame {frame.index} carries no as-built solution to render")
+        return self.images_of(frame.solution, frame.index)
+
+    def images_of(self, solution: Solution, index: int) -> dict[str, np.ndarray]:
+        """frame_id -> image of the as-built ``solution`` (its currents and field) as image ``index``."""
+        config = self.config
+        scene = scene_from_solution(solution, solution.currents, solution.field, config.echo_time, config.snr)
+        return {
+            s.frame_id: render(s, config.shape, scene, np.random.default_rng([config.seed, index, 2, j]))
+            for j, s in enumerate(config.slices)
+        }
+
+
+class TrackedScanner:
+    """A :class:`ScannerSim` whose delivered frames carry the tracked tip (module docstring).
+
+    It has what :func:`magcath_ros.control.loop.run_loop` uses of a scanner: ``command``,
+    ``advance``, ``field``, ``config``, ``next_image_time``. ``tracker`` works on the
+    nominal model, as the tracker node does.
+    """
+
+    def __init__(self, sim: ScannerSim, images: ScannerImages, tracker: Tracker) -> None:
+        self.sim, self.imager, self.tracker = sim, images, tracker
+        self.config, self.field = sim.config, sim.field
+        self.untracked: Counter[str] = Counter()
+        self.results: list[tuple[TrackingFrame, TrackResult]] = []  # every tracked frame, the truth beside it
+
+    @property
+    def next_image_time(self) -> float:
+        return self.sim.next_image_time
+
+    def command(self, currents: Sequence[float] | np.ndarray, t: float) -> np.ndarray:
+        return self.sim.command(currents, t)
+
+    def advance(self, t: float) -> list[TrackingFrame]:
+        """The frames delivered by ``t`` that the tracker could track, their tips the tracked ones."""
+        delivered = []
+        for frame in self.sim.advance(t):
+            if not frame.converged:
+                self.untracked["the simulated catheter did not converge"] += 1
+                continue
+            result = self.tracker.track(self.imager.images(frame), frame.currents, self.field)
+            if not result.ok or not np.all(np.isfinite(result.tip)):
+                self.untracked[result.reason or "non-finite tip"] += 1
+                continue
+            self.results.append((frame, result))
+            path = np.asarray(result.path, dtype=float).reshape(-1, 3)
+            delivered.append(dataclasses.replace(frame, measured_tip=np.asarray(result.tip, float), measured_path=path))
+        return delivered

@@ -1,0 +1,76 @@
+"""The closed loop on MR images, in-process: simulator with images -> tracker -> feedback -> supervisor.
+
+coil_currents_request (catheter_feedback) -> coil_supervisor -> coil_currents_cmd ->
+catheter_scanner_sim (images: true) -> mri/image -> catheter_tracker ->
+catheter/measured_tip -> catheter_feedback. No ideal tip sensor anywhere: the simulator
+publishes images only, and the true tip for the test.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import Image
+from std_msgs.msg import String
+
+from magcath_ros.control import feedback as loop
+from magcath_ros.nodes import conversions, slice_parameters
+from magcath_ros.nodes.feedback import FeedbackNode
+from magcath_ros.nodes.scanner_sim import ScannerSimNode
+from magcath_ros.nodes.supervisor import SupervisorNode
+from magcath_ros.nodes.tracker import TrackerNode
+
+FRAME = "catheter_base"
+FIELD = (-3.0, 0.0, 0.0)
+
+
+def _params(**values: Any) -> list[Parameter]:
+    return [Parameter(name, value=value) for name, value in values.items()]
+
+
+def _tip(msg: PoseStamped) -> np.ndarray:
+    return conversions.pose_arrays(msg)[0][0]
+
+
+def test_the_loop_settles_on_images_for_two_targets(executor, make_node, spin_until) -> None:
+    sim = make_node(ScannerSimNode, parameter_overrides=_params(segments=40, frame_rate=5.0, seed=4, images=True))
+    tracker = make_node(TrackerNode)
+    make_node(SupervisorNode)
+    feedback = make_node(FeedbackNode, parameter_overrides=_params(max_current_rate=0.5))
+    probe = make_node("probe")
+    targets = probe.create_publisher(PoseStamped, "catheter/target_tip", 10)
+    true_tips: list[PoseStamped] = []
+    images: list[Image] = []
+    plans: list[String] = []
+    probe.create_subscription(PoseStamped, "catheter/true_tip", true_tips.append, 100)
+    probe.create_subscription(Image, "mri/image", images.append, 10)
+    probe.create_subscription(String, "mri/slice_plan", plans.append, slice_parameters.plan_qos())
+    assert spin_until(executor, lambda: targets.get_subscription_count() > 0 and feedback.has_field, 10.0)
+    assert spin_until(executor, lambda: plans and images, 10.0)
+    assert [s.frame_id for s in slice_parameters.plan_from_text(plans[0].data)] == ["coronal"]
+    assert images[0].encoding == "32FC1" and images[0].header.frame_id == "coronal"
+    # With images on, the simulator's ideal sensor is off: the tracker alone measures the tip.
+    publishers = probe.get_publishers_info_by_topic("/catheter/measured_tip")
+    assert [p.node_name for p in publishers] == [tracker.get_name()]
+    as_built = sim.sim.model
+    goals = [as_built.solve(c, FIELD).tip_position for c in ([0.03, 0.0, 0.0, 0.05, -0.02, 0.02],
+                                                               [0.06, 0.02, 0.0, -0.04, 0.0, -0.02])]  # fmt: skip
+    for target in goals:
+        feedback.controller.planner.inverse.reset()
+        targets.publish(conversions.pose_stamped(target, np.eye(3), FRAME, probe.get_clock().now().to_msg()))
+        since = len(true_tips)
+
+        def settled(target: np.ndarray = target, since: int = since) -> bool:
+            recent = true_tips[since:][-3:]
+            return (feedback.state.status == loop.SETTLED and len(recent) == 3
+                    and all(np.linalg.norm(_tip(m) - target) < 1e-3 for m in recent))  # fmt: skip
+
+        assert spin_until(executor, settled, 60.0), (
+            feedback.state,
+            [np.round(1e3 * (_tip(m) - target), 2).tolist() for m in true_tips[since:]],
+            tracker.stats,
+        )
+    assert tracker.stats.tracked > 0 and feedback.stats.measurements >= tracker.stats.tracked - 1
