@@ -23,17 +23,17 @@ import math
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from magcath_ros.control.scanner import ScannerSim, TrackingFrame
-from magcath_ros.imaging.render import render, scene_from_solution
+from magcath_ros.imaging.render import ECHO_TIME, SNR, render, scene_from_solution
 from magcath_ros.imaging.slices import CORONAL, DEFAULT_SHAPE, Slice
-from magcath_ros.imaging.tracker import Tracker, TrackResult
 from magcath_ros.model import DeflectionModel, Solution
 
-DEFAULT_ECHO_TIME = 5e-3  # s; ASSUMPTION: the paper does not give its TE
-DEFAULT_SNR = 20.0  # water signal / noise sigma; ASSUMPTION
+if TYPE_CHECKING:
+    from magcath_ros.imaging.tracker import Tracker, TrackResult
 
 
 @dataclass(frozen=True)
@@ -42,8 +42,8 @@ class ImagingConfig:
 
     slices: tuple[Slice, ...] = (CORONAL,)
     shape: tuple[int, int] = DEFAULT_SHAPE  # rows, columns of every image
-    echo_time: float = DEFAULT_ECHO_TIME  # s
-    snr: float = DEFAULT_SNR
+    echo_time: float = ECHO_TIME  # s, ASSUMPTION (the paper gives none)
+    snr: float = SNR  # water signal / noise per channel, ASSUMPTION
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -76,7 +76,7 @@ class ScannerImages:
     def images_of(self, solution: Solution, index: int) -> dict[str, np.ndarray]:
         """frame_id -> image of the as-built ``solution`` (its currents and field) as image ``index``."""
         config = self.config
-        scene = scene_from_solution(solution, solution.currents, solution.field, config.echo_time, config.snr)
+        scene = scene_from_solution(self.model, solution, config.echo_time, config.snr)
         return {
             s.frame_id: render(s, config.shape, scene, np.random.default_rng([config.seed, index, 2, j]))
             for j, s in enumerate(config.slices)
