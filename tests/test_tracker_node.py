@@ -130,18 +130,20 @@ def test_an_image_of_a_slice_not_in_the_plan_is_rejected(executor, make_node, sp
     _ready(executor, spin_until, tracker, probe)
     probe.send_inputs(CURRENTS, 0)
     assert spin_until(executor, lambda: tracker._field is not None, 5.0)
-    _, images = _rendered(as_built, CURRENTS, (SAGITTAL,))
+    _, images = _rendered(as_built, CURRENTS, (CORONAL, SAGITTAL))
     probe.images.publish(image_msg(images["sagittal"], "sagittal", conversions.time_msg(10**9)))
     assert spin_until(executor, lambda: tracker.stats.rejected == 1 and probe.warnings(), 10.0)
     assert "'sagittal' is no slice of the plan ['coronal']" in probe.warnings()[0]
     assert spin_until(executor, lambda: probe.diagnostics, 5.0)
     assert probe.diagnostics[-1].level == DiagnosticStatus.WARN and "sagittal" in probe.diagnostics[-1].message
-    # Once the scanner's plan holds the slice, the same image is tracked.
+    assert not probe.tips
+    # Once the scanner's plan holds the slice, it joins the plan: the acquisition of both is tracked.
     probe.plan.publish(slice_parameters.plan_message((SAGITTAL,)))
-    assert spin_until(executor, lambda: "sagittal" in tracker.slices, 5.0)
-    probe.images.publish(image_msg(images["sagittal"], "sagittal", conversions.time_msg(2 * 10**9)))
-    assert spin_until(executor, lambda: tracker.stats.tracked + tracker.stats.untracked == 1, 20.0)
-    assert tracker.stats.rejected == 1 and len(probe.tips) == tracker.stats.tracked
+    assert spin_until(executor, lambda: sorted(tracker.slices) == ["coronal", "sagittal"], 5.0)
+    for frame_id in ("sagittal", "coronal"):
+        probe.images.publish(image_msg(images[frame_id], frame_id, conversions.time_msg(2 * 10**9)))
+    assert spin_until(executor, lambda: probe.tips, 20.0), probe.diagnostics[-1]
+    assert tracker.stats.rejected == 1 and tracker.stats.tracked == 1
 
 
 def test_noise_alone_gives_no_measurement_and_a_warning(executor, make_node, spin_until):
