@@ -57,9 +57,11 @@ class Phase:
     end_ns: int = 0
 
 
-def _matched(player: Any, sim: Any, supervisor: Any, commander: Any, recorder: Any, feedback: bool) -> bool:
+def _matched(player: Any, sim: Any, supervisor: Any, commander: Any, recorder: Any, feedback: bool,
+             measurer: Any = None) -> bool:  # fmt: skip
     """The player reaches the commanding node (inverse or feedback), the commander the supervisor, the
-    supervisor the simulator, the simulator's outputs their users, and all of them the recorder."""
+    supervisor the simulator, the simulator's outputs their users, and all of them the recorder.
+    ``measurer`` publishes the measured tip: the simulator, or with images the tracker node."""
     wanted = {f"/{topic}" for topic in ("catheter/target_tip", "catheter/true_tip", "catheter/measured_tip",
                                         "coil_currents_cmd", "coil_currents")}  # fmt: skip
     if not wanted <= set(recorder.recorded_topics):
@@ -68,7 +70,7 @@ def _matched(player: Any, sim: Any, supervisor: Any, commander: Any, recorder: A
     return (
         player.publisher.get_subscription_count() >= 2  # the commanding node and the recorder
         and commander.has_field
-        and sim.tip_publisher.get_subscription_count() >= measured_users
+        and (measurer or sim).tip_publisher.get_subscription_count() >= measured_users
         and sim.currents_publisher.get_subscription_count() >= 2  # the model node and the recorder
         and commander.command_publisher.get_subscription_count() >= 2  # the supervisor and the recorder
         and supervisor.command_publisher.get_subscription_count() >= 2  # the simulator and the recorder
@@ -135,14 +137,14 @@ def _play_phase(
     player = TargetPlayer(targets, context=context)
     player.on_publish = lambda _k, msg: phase.target_ns.append(_stamp(msg))
     nodes = [sim, supervisor, commander, player]
-    if sim_parameters.get("images"):
-        nodes.append(TrackerNode(context=context))  # it measures the tip in the images
+    tracker = TrackerNode(context=context) if sim_parameters.get("images") else None  # the tip from the images
+    nodes += [tracker] if tracker is not None else []
     for node in nodes:
         executor.add_node(node)
     try:
         if not spin_until(
             executor,
-            lambda: _matched(player, sim, supervisor, commander, recorder, phase.feedback),
+            lambda: _matched(player, sim, supervisor, commander, recorder, phase.feedback, tracker),
             DISCOVERY_TIMEOUT_S,
         ):
             raise RuntimeError(f"{phase.name}: discovery did not match the nodes within {DISCOVERY_TIMEOUT_S} s")

@@ -39,7 +39,9 @@ def test_the_loop_settles_on_images_for_two_targets(executor, make_node, spin_un
     sim = make_node(ScannerSimNode, parameter_overrides=_params(segments=40, frame_rate=5.0, seed=4, images=True))
     tracker = make_node(TrackerNode)
     make_node(SupervisorNode)
-    feedback = make_node(FeedbackNode, parameter_overrides=_params(max_current_rate=0.5))
+    # One process, one executor: rendering, tracking and the inverse run one after another, so an image's
+    # tip arrives later than in the stack of processes; stale_after is set above that latency.
+    feedback = make_node(FeedbackNode, parameter_overrides=_params(max_current_rate=0.5, stale_after=1.5))
     probe = make_node("probe")
     targets = probe.create_publisher(PoseStamped, "catheter/target_tip", 10)
     true_tips: list[PoseStamped] = []
@@ -56,8 +58,9 @@ def test_the_loop_settles_on_images_for_two_targets(executor, make_node, spin_un
     publishers = probe.get_publishers_info_by_topic("/catheter/measured_tip")
     assert [p.node_name for p in publishers] == [tracker.get_name()]
     as_built = sim.sim.model
-    goals = [as_built.solve(c, FIELD).tip_position for c in ([0.03, 0.0, 0.0, 0.05, -0.02, 0.02],
-                                                               [0.06, 0.02, 0.0, -0.04, 0.0, -0.02])]  # fmt: skip
+    # Two targets in the coronal plane (axial currents): one coronal slice sees them.
+    goals = [as_built.solve(c, FIELD).tip_position for c in ([0.05, 0.0, 0.0, 0.08, 0.0, 0.0],
+                                                               [-0.06, 0.0, 0.0, 0.04, 0.0, 0.0])]  # fmt: skip
     for target in goals:
         feedback.controller.planner.inverse.reset()
         targets.publish(conversions.pose_stamped(target, np.eye(3), FRAME, probe.get_clock().now().to_msg()))
@@ -69,7 +72,7 @@ def test_the_loop_settles_on_images_for_two_targets(executor, make_node, spin_un
                     and all(np.linalg.norm(_tip(m) - target) < 1e-3 for m in recent))  # fmt: skip
 
         assert spin_until(executor, settled, 60.0), (
-            feedback.state,
+            feedback.state.counts, feedback.state.reason,
             [np.round(1e3 * (_tip(m) - target), 2).tolist() for m in true_tips[since:]],
             tracker.stats,
         )

@@ -65,7 +65,7 @@ def test_the_simulator_publishes_an_image_per_slice_and_its_plan_instead_of_the_
         pixels = image_array(msg)
         assert pixels.shape == (128, 128) and msg.encoding == "32FC1"
         assert 0.8 < float(np.median(pixels)) < 1.2  # water, at SNR 20
-    assert not tips and not paths and sim.tip_publisher.get_subscription_count() == 1  # the ideal sensor is off
+    assert not tips and not paths and sim.tip_publisher is None and sim.path_publisher is None  # no ideal sensor
 
 
 def test_the_images_are_rendered_from_the_frame_and_repeat_with_the_seed() -> None:

@@ -180,7 +180,9 @@ class ScannerSimNode(Node):
         qos = input_qos(int(self._value("qos_depth")))
         self.currents_publisher = self.create_publisher(JointState, self._value("currents_topic"), qos)
         self.field_publisher = self.create_publisher(MagneticField, self._value("field_topic"), qos)
-        self.tip_publisher = self.create_publisher(PoseStamped, self._value("measured_tip_topic"), qos)
+        self.tip_publisher = None  # with images the tracker node measures the tip
+        if self._ideal:
+            self.tip_publisher = self.create_publisher(PoseStamped, self._value("measured_tip_topic"), qos)
         self.path_publisher = None
         self.image_publisher = None
         if self.imager is not None:
@@ -262,7 +264,7 @@ class ScannerSimNode(Node):
         if self.imager is not None and self.image_publisher is not None:
             for frame_id, pixels in self.imager.images(frame).items():
                 self.image_publisher.publish(image_msg(pixels, frame_id, stamp))
-        if self._ideal:
+        if self.tip_publisher is not None:
             self.tip_publisher.publish(conversions.pose_stamped(frame.measured_tip, identity, self._base_frame, stamp))
         if self.path_publisher is not None and frame.measured_path is not None:
             rotations = np.broadcast_to(identity, (len(frame.measured_path), 3, 3))
