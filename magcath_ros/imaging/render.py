@@ -48,6 +48,7 @@ ASSUMPTIONS (the paper's images do not state them): TE 5 ms, SNR 20 (:data:`ECHO
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -98,10 +99,13 @@ def scene_from_solution(
     echo_time: float = ECHO_TIME,
     snr: float = SNR,
     dipoles_per_set: int = DIPOLES_PER_SET,
+    set_offsets: Sequence[float] | None = None,
 ) -> Scene:
     """The scene of one equilibrium ``solution`` of ``model`` (the as-built catheter in
     the simulator): its shape, and the coils' moments from the currents and field the
-    solution was solved with (the currents delivered at the acquisition instant)."""
+    solution was solved with (the currents delivered at the acquisition instant).
+    ``set_offsets`` (m, one per coil set) moves each set's winding along the centreline
+    in the image only (the tracker's guess of where a hand-placed set sits)."""
     if dipoles_per_set < 1:
         raise ValueError(f"dipoles_per_set must be >= 1, got {dipoles_per_set!r}")
     catheter = model.catheter
@@ -114,25 +118,25 @@ def scene_from_solution(
     dipole_positions, dipole_moments = [], []
     currents = np.asarray(solution.currents, dtype=float)
     index = 0
-    for coil_set in catheter.coil_sets:
+    offsets = np.zeros(len(catheter.coil_sets)) if set_offsets is None else np.asarray(set_offsets, dtype=float)
+    for coil_set, offset in zip(catheter.coil_sets, offsets, strict=True):
         count = len(coil_set.coils)
         set_currents = currents[index : index + count]
         index += count
         winding = _winding_radius(coil_set.coils)
-        inside = (mids >= coil_set.start - 1e-12) & (mids <= coil_set.position + 1e-12)
+        inside = (mids >= coil_set.start + offset - 1e-12) & (mids <= coil_set.position + offset + 1e-12)
         radii[inside] = np.maximum(radii[inside], winding)
         local = sum(c.moment_per_ampere * i for c, i in zip(coil_set.coils, set_currents, strict=True))
         parts = dipoles_per_set if coil_set.length > 0.0 else 1
-        at = coil_set.start + (np.arange(parts) + 0.5) * coil_set.length / parts
-        for s in at:
-            p, R_base_local = _frame_at(arcs, positions, rotations, float(s))
-            dipole_positions.append(p)
-            dipole_moments.append(R_base_local @ np.asarray(local, dtype=float) / parts)
+        at = coil_set.start + offset + (np.arange(parts) + 0.5) * coil_set.length / parts
+        p, R_base_local = _frames_at(arcs, positions, rotations, at)
+        dipole_positions.append(p)
+        dipole_moments.append(R_base_local @ (np.asarray(local, dtype=float) / parts))
     return Scene(
         centreline=positions.copy(),
         radii=radii,
-        dipole_positions=np.array(dipole_positions, dtype=float).reshape(-1, 3),
-        dipole_moments=np.array(dipole_moments, dtype=float).reshape(-1, 3),
+        dipole_positions=np.concatenate(dipole_positions).reshape(-1, 3),
+        dipole_moments=np.concatenate(dipole_moments).reshape(-1, 3),
         field=np.asarray(solution.field, dtype=float).copy(),
         echo_time=float(echo_time),
         snr=float(snr),
@@ -145,13 +149,13 @@ def _winding_radius(coils) -> float:
     return math.sqrt(axial.area / math.pi)
 
 
-def _frame_at(arcs: np.ndarray, positions: np.ndarray, rotations: np.ndarray, s: float):
-    """The centreline point and frame at arc length ``s`` (linear between nodes, the frame
-    made orthonormal again)."""
-    k = int(np.clip(np.searchsorted(arcs, s) - 1, 0, len(arcs) - 2))
-    w = (s - arcs[k]) / (arcs[k + 1] - arcs[k])
+def _frames_at(arcs: np.ndarray, positions: np.ndarray, rotations: np.ndarray, s: np.ndarray):
+    """The centreline points (K, 3) and frames (K, 3, 3) at arc lengths ``s`` (linear
+    between nodes, each frame made orthonormal again)."""
+    k = np.clip(np.searchsorted(arcs, s) - 1, 0, len(arcs) - 2)
+    w = ((s - arcs[k]) / (arcs[k + 1] - arcs[k]))[:, None]
     p = (1.0 - w) * positions[k] + w * positions[k + 1]
-    u, _, vt = np.linalg.svd((1.0 - w) * rotations[k] + w * rotations[k + 1])
+    u, _, vt = np.linalg.svd((1.0 - w[..., None]) * rotations[k] + w[..., None] * rotations[k + 1])
     return p, u @ vt
 
 
@@ -163,6 +167,7 @@ def render(
     *,
     fine_samples: tuple[int, int, int] = FINE_SAMPLES,
     refine_phase: float = REFINE_PHASE,
+    phase_step: float = PHASE_STEP,
 ) -> np.ndarray:
     """The magnitude image (float32, rows x columns, water = 1) of ``scene`` in ``plane``,
     with Rician noise from ``rng`` at the scene's SNR (none when ``snr`` is inf or
@@ -172,7 +177,9 @@ def render(
     rows, columns = int(shape[0]), int(shape[1])
     if rows < 1 or columns < 1:
         raise ValueError(f"shape must be two positive integers, got {shape!r}")
-    clean = signal(plane, (rows, columns), scene, fine_samples=fine_samples, refine_phase=refine_phase)
+    clean = signal(
+        plane, (rows, columns), scene, fine_samples=fine_samples, refine_phase=refine_phase, phase_step=phase_step
+    )
     if rng is None or not math.isfinite(scene.snr):
         return clean.astype(np.float32)
     sigma = 1.0 / scene.snr
