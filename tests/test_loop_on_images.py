@@ -36,12 +36,13 @@ def _tip(msg: PoseStamped) -> np.ndarray:
 
 
 def test_the_loop_settles_on_images_for_two_targets(executor, make_node, spin_until) -> None:
-    sim = make_node(ScannerSimNode, parameter_overrides=_params(segments=40, frame_rate=5.0, seed=4, images=True))
+    # 1 Hz: in one process on one executor, rendering, tracking and the inverse of a frame run one after
+    # another (about 0.5 s on a loaded 2-core machine); the nodes' own processes run them side by side.
+    sim = make_node(ScannerSimNode, parameter_overrides=_params(segments=40, frame_rate=1.0, seed=4, images=True))
     tracker = make_node(TrackerNode)
     make_node(SupervisorNode)
-    # One process, one executor: rendering, tracking and the inverse run one after another, so an image's
-    # tip arrives later than in the stack of processes; stale_after is set above that latency.
-    feedback = make_node(FeedbackNode, parameter_overrides=_params(max_current_rate=0.5, stale_after=1.5))
+    # stale_after above the latency: one frame period, and the frame's rendering and tracking.
+    feedback = make_node(FeedbackNode, parameter_overrides=_params(max_current_rate=0.5, stale_after=2.5))
     probe = make_node("probe")
     targets = probe.create_publisher(PoseStamped, "catheter/target_tip", 10)
     true_tips: list[PoseStamped] = []
@@ -71,8 +72,9 @@ def test_the_loop_settles_on_images_for_two_targets(executor, make_node, spin_un
             return (feedback.state.status == loop.SETTLED and len(recent) == 3
                     and all(np.linalg.norm(_tip(m) - target) < 1e-3 for m in recent))  # fmt: skip
 
-        assert spin_until(executor, settled, 60.0), (
-            feedback.state.counts, feedback.state.reason,
+        assert spin_until(executor, settled, 120.0), (
+            feedback.state.counts,
+            feedback.state.reason,
             [np.round(1e3 * (_tip(m) - target), 2).tolist() for m in true_tips[since:]],
             tracker.stats,
         )
