@@ -14,7 +14,9 @@ There is no ``ros2 launch`` on PyPI, so this starts the nodes as separate proces
   publishes the field and the delivered currents;
 * ``tracker``, with ``--sim --images``: the simulator renders MR images
   (``-p images:=true``) and the catheter tracker (``tracker_node.yaml``) measures the tip
-  in them for the feedback node, in place of the simulator's ideal tip sensor;
+  in them for the feedback node, in place of the simulator's ideal tip sensor (the feedback
+  node then takes a tip up to ``IMAGES_STALE_AFTER`` = 1 s old: the tracker's work adds to
+  the latency);
 * ``record``, with ``--record FILE``: the recorder (every topic of the package), started
   first and stopped after every other node has exited, so that it records the whole
   session.
@@ -52,6 +54,7 @@ from magcath_ros.resources import share_path
 
 _PR_SET_PDEATHSIG = 1  # prctl option: a signal for the child when its parent dies (Linux)
 RECORDER = "record"  # the recorder's name in the stack (and its log prefix)
+IMAGES_STALE_AFTER = 1.0  # s: the feedback's stale_after with --images (rendering and tracking add to the latency)
 
 
 @dataclass
@@ -121,7 +124,9 @@ def plan(args: argparse.Namespace, ros_args: list[str]) -> list[NodeProcess]:
     nodes.append(node("supervisor", "supervisor", "supervisor.yaml"))
     nodes.append(node("model", "model-node", "model_node.yaml"))
     if args.sim or args.feedback:
-        nodes.append(node("feedback", "feedback", "feedback_node.yaml"))
+        # With images the tracker's work adds to the scanner's latency: a tip is up to a second old.
+        stale = ["-p", f"stale_after:={IMAGES_STALE_AFTER}"] if args.images else []
+        nodes.append(node("feedback", "feedback", "feedback_node.yaml", *stale))
     else:
         nodes.append(node("inverse", "inverse-node", "inverse_node.yaml"))
     return nodes

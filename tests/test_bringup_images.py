@@ -1,0 +1,35 @@
+"""``magcath bringup --sim --images``: the simulator with images, the tracker and the feedback node."""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+from pathlib import Path
+
+from magcath_ros import cli
+from magcath_ros.bringup import add_arguments, plan
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _parse(*argv: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    return parser.parse_args(list(argv))
+
+
+def test_images_start_the_tracker_and_switch_the_simulators_images_on(tmp_path: Path) -> None:
+    directory = tmp_path / "params"
+    shutil.copytree(ROOT / "msg_config", directory)
+    nodes = {n.name: n for n in plan(_parse("--sim", "--images", "--params-dir", str(directory)), [])}
+    assert list(nodes) == ["sim", "tracker", "supervisor", "model", "feedback"]
+    assert nodes["sim"].argv[-2:] == ["-p", "images:=true"]
+    assert nodes["tracker"].argv[3:5] == ["magcath_ros.cli", "tracker"]
+    assert str(directory / "tracker_node.yaml") in nodes["tracker"].argv
+    assert nodes["feedback"].argv[-2:] == ["-p", "stale_after:=1.0"]
+    assert "images:=true" not in " ".join(plan(_parse("--sim", "--params-dir", str(directory)), [])[0].argv)
+
+
+def test_images_without_the_simulator_is_a_usage_error(capsys) -> None:
+    assert cli.main(["bringup", "--images"]) == 2
+    assert "--images needs --sim" in capsys.readouterr().err
