@@ -18,7 +18,9 @@ were written, every target was recorded in both phases and the closed loop ended
 dwell within 1 mm; 1 otherwise, saying which.
 
 With ``--images`` the simulator renders MR images instead of measuring the tip, the
-tracker node (:mod:`magcath_ros.nodes.tracker`) measures it in them, in both phases, and
+tracker node (:mod:`magcath_ros.nodes.tracker`) measures it in them, in both phases (at
+``IMAGES_FRAME_RATE``, with the feedback's ``stale_after`` at ``IMAGES_STALE_AFTER``: on
+one executor a frame's rendering, tracking and inverse run one after another), and
 the demo also draws ``OUT/closed_loop_image.png``: the last image of the closed loop
 with the tracked and the true tip over it (:mod:`magcath_ros.commands.image_overlay`).
 """
@@ -42,6 +44,9 @@ from magcath_ros.resources import share_path
 TARGETS = "msg_config/closed_loop_targets.yaml"
 DISCOVERY_TIMEOUT_S = 30.0
 SETTLED_WITHIN = 1e-3  # m
+#: With images, on one executor: the simulator's frame rate (Hz) and the feedback's stale_after (s), since
+#: rendering, tracking and the inverse of a frame run one after another.
+IMAGES_FRAME_RATE, IMAGES_STALE_AFTER = 2.0, 2.5
 RECORDED = ("catheter/target_tip", "catheter/true_tip", "catheter/measured_tip", "coil_currents_cmd",
             "coil_currents_request", "coil_currents", "magnetic_field", "catheter/tip", "catheter/path", "diagnostics",
             "catheter/target_tip_reached", "catheter/measured_path", "mri/image", "mri/slice_plan")  # fmt: skip
@@ -133,7 +138,10 @@ def _play_phase(
     overrides = [Parameter(name, value=value) for name, value in sim_parameters.items()]
     sim = ScannerSimNode(context=context, parameter_overrides=overrides)
     supervisor = SupervisorNode(context=context)
-    commander = FeedbackNode(context=context) if phase.feedback else InverseNode(context=context)
+    late = [Parameter("stale_after", value=IMAGES_STALE_AFTER)] if sim_parameters.get("images") else []
+    commander = (
+        FeedbackNode(context=context, parameter_overrides=late) if phase.feedback else InverseNode(context=context)
+    )
     player = TargetPlayer(targets, context=context)
     player.on_publish = lambda _k, msg: phase.target_ns.append(_stamp(msg))
     nodes = [sim, supervisor, commander, player]
@@ -278,7 +286,9 @@ def run(args: argparse.Namespace, ros_args: list[str], sim_parameters: dict[str,
     if earlier:
         print(f"magcath demo --closed-loop: replacing {' and '.join(earlier)} of an earlier run")
     out_dir.mkdir(parents=True, exist_ok=True)
-    sim_parameters = {**(sim_parameters or {}), **({"images": True} if getattr(args, "images", False) else {})}
+    if getattr(args, "images", False):
+        sim_parameters = {"frame_rate": IMAGES_FRAME_RATE, **(sim_parameters or {}), "images": True}
+    sim_parameters = dict(sim_parameters or {})
     try:
         targets = targets or load_targets(share_path(TARGETS))
         timeout = max(args.timeout or 0.0, 4.0 * targets.duration)
