@@ -84,14 +84,14 @@ def images_report(args: argparse.Namespace, targets: Sequence[TargetStep], overr
         f"5 Hz, latency 1 frame, quasi-static simulator (seed {args.seed})",
         "",
         "| tip from | within 1 mm in <= 10 frames | frames to 1 mm (median / max) "
-        "| steady-state error median / max (mm) | final status | frames not tracked |",
-        "|---|---:|---|---|---|---:|",
+        "| steady-state error median / max (mm) | final status | 'settled' while > 2 mm off | frames not tracked |",
+        "|---|---:|---|---|---|---:|---:|",
     ]
     for name, s, scanner in rows:
         untracked = "-" if scanner is None else str(sum(scanner.untracked.values()))
         lines.append(f"| {name} | {100 * s.met:.0f} % | {_frames(s.settle_1mm)} "
                      f"| {1e3 * np.median(s.steady):.2f} / {1e3 * s.steady.max():.2f} | {_statuses(s.statuses)} "
-                     f"| {untracked} |")  # fmt: skip
+                     f"| {s.silent} | {untracked} |")  # fmt: skip
     lines += ["", "The tracked tip against the truth, every tracked frame of the loop:", "",
               "| tip from | frames | in plane median / p95 (mm) | out of plane (y) median / p95 (mm) |",
               "|---|---:|---|---|"]  # fmt: skip
@@ -100,6 +100,8 @@ def images_report(args: argparse.Namespace, targets: Sequence[TargetStep], overr
         lines.append(f"| {name} | {len(in_plane)} | {1e3 * np.median(in_plane):.2f} / "
                      f"{1e3 * np.percentile(in_plane, 95):.2f} | {1e3 * np.median(out_of_plane):.2f} / "
                      f"{1e3 * np.percentile(out_of_plane, 95):.2f} |")  # fmt: skip
+    lines += ["", "'settled' while > 2 mm off: the loop's final status is settled while the true steady-state "
+              "error is above 2 mm (the measured tip, not the true one, is on the target)."]  # fmt: skip
     reasons = {name: dict(scanner.untracked) for name, _s, scanner in rows[1:] if scanner.untracked}
     if reasons:
         lines += ["", f"Frames not tracked, by reason: {reasons}"]
