@@ -15,7 +15,7 @@ from magcath_ros.cli import main as magcath
 from magcath_ros.commands.inverse import format_result, result_exit_code
 from magcath_ros.commands.solve import solution_exit_code, solution_status
 from magcath_ros.model import DeflectionModel, InverseSolver, load_catheter
-from magcath_ros.nodes import feedback, inverse_node, model_node, scanner_sim
+from magcath_ros.nodes import feedback, inverse_node, model_node, scanner_sim, tracker
 from magcath_ros.nodes.recorder import Recorder
 from magcath_ros.version import package_version
 
@@ -147,7 +147,7 @@ def test_version_and_node_help_from_the_parameter_specs(capsys) -> None:
         magcath(["--version"])
     assert capsys.readouterr().out.strip() == f"magcath {package_version()}"
     nodes = (("model-node", model_node), ("inverse-node", inverse_node), ("feedback", feedback),
-             ("scanner-sim", scanner_sim))  # fmt: skip
+             ("scanner-sim", scanner_sim), ("tracker", tracker))  # fmt: skip
     for command, node in nodes:
         with pytest.raises(SystemExit):
             magcath([command, "--help"])

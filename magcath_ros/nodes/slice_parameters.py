@@ -71,7 +71,7 @@ _TYPES = {ParameterType.PARAMETER_DOUBLE_ARRAY: Parameter.Type.DOUBLE_ARRAY,
 SLICES_SPEC: ParameterSpec = (
     SLICES,
     [CORONAL.frame_id],
-    f"the slice plan: frame_ids, each with slices.<frame_id>.{{{','.join(f for f, *_ in FIELDS)}}} "
+    f"the slice plan: frame_ids, each with slices.<frame_id>.{', .'.join(f for f, *_ in FIELDS)} "
     f"(SI, base frame; {CORONAL.frame_id!r} has defaults; in YAML a list of mappings)",
     ParameterType.PARAMETER_STRING_ARRAY,
 )
