@@ -144,6 +144,33 @@ class CurvaturePiece:
 
 
 @dataclass(frozen=True)
+class FluidEnvironment:
+    """The fluid's dynamic parameters (optional keys of the YAML's ``environment``), which
+    only the dynamic model (:mod:`magcath_ros.model.dynamics`) reads; the fluid's density
+    and gravity are the :class:`Catheter`'s.
+
+    Per unit length of tube of outer diameter D, with v_n and v_t the normal and tangential
+    velocity of its axis in the (still) fluid of density rho and viscosity mu, the fluid acts with
+
+    * added mass ``added_mass_coefficient * rho * pi D^2 / 4`` on normal accelerations
+      (the displaced water; the lumen's water moves with the tube in any case);
+    * Morison's quadratic normal drag ``-1/2 rho normal_drag_coefficient D |v_n| v_n``;
+    * a linear viscous normal drag ``-viscous_drag_coefficient * mu * v_n`` (so that small
+      motions decay), and half of it tangentially;
+    * a quadratic tangential skin drag ``-1/2 rho tangential_drag_coefficient pi D |v_t| v_t``.
+
+    The defaults are the catheter in water; each is an assumption stated in
+    ``msg_config/prototype.yaml``.
+    """
+
+    fluid_viscosity: float = 1.0e-3  # Pa s
+    added_mass_coefficient: float = 1.0  # 1
+    normal_drag_coefficient: float = 1.2  # 1
+    viscous_drag_coefficient: float = 8.0 * math.pi  # 1
+    tangential_drag_coefficient: float = 0.01  # 1
+
+
+@dataclass(frozen=True)
 class Catheter:
     """A whole description: what :func:`load_catheter` returns."""
 
@@ -154,6 +181,7 @@ class Catheter:
     tip_force: tuple[float, float, float] = (0.0, 0.0, 0.0)  # N, base frame
     tip_moment: tuple[float, float, float] = (0.0, 0.0, 0.0)  # N m, base frame
     rest_curvature: tuple[CurvaturePiece, ...] = ()  # straight where no piece covers
+    fluid: FluidEnvironment = FluidEnvironment()  # the dynamic model's fluid parameters
     source: str = field(default="<memory>", compare=False)
 
     @property
@@ -177,7 +205,8 @@ _SECTIONS = {
     "catheter": {"length", "outer_diameter", "inner_diameter", "youngs_modulus", "poisson_ratio", "density"},
     "environment": {"fluid_density", "gravity"},
 }
-_OPTIONAL = {"catheter": frozenset({"rest_curvature"}), "environment": frozenset()}
+_FLUID_KEYS = tuple(FluidEnvironment.__dataclass_fields__)
+_OPTIONAL = {"catheter": frozenset({"rest_curvature"}), "environment": frozenset(_FLUID_KEYS)}
 _COIL_SET_KEYS = {"name", "position", "mass", "coils"}
 _COIL_SET_OPTIONAL = frozenset({"length", "stiffness_factor"})
 _PIECE_KEYS = {"from", "to", "curvature"}
@@ -254,6 +283,13 @@ def catheter_from_dict(data: Any, source: str = "<memory>") -> Catheter:
     env = data["environment"]
     fluid_density = check.number("environment.fluid_density", env["fluid_density"], non_negative=True)
     gravity = check.vector("environment.gravity", env["gravity"])
+    default_fluid = FluidEnvironment()
+    fluid = FluidEnvironment(
+        **{
+            key: check.number(f"environment.{key}", env.get(key, getattr(default_fluid, key)), non_negative=True)
+            for key in _FLUID_KEYS
+        }
+    )
 
     sets_data = data["coil_sets"]
     if sets_data is None:
@@ -328,6 +364,7 @@ def catheter_from_dict(data: Any, source: str = "<memory>") -> Catheter:
         tip_force=check.vector("external_loads.tip_force", loads.get("tip_force", zero)),
         tip_moment=check.vector("external_loads.tip_moment", loads.get("tip_moment", zero)),
         rest_curvature=_rest_curvature(check, c.get("rest_curvature"), tube.length),
+        fluid=fluid,
         source=source,
     )
 
@@ -442,7 +479,11 @@ def catheter_to_dict(catheter: Catheter) -> dict[str, Any]:
                 else {}
             ),
         },
-        "environment": {"fluid_density": catheter.fluid_density, "gravity": list(catheter.gravity)},
+        "environment": {
+            "fluid_density": catheter.fluid_density,
+            "gravity": list(catheter.gravity),
+            **{key: getattr(catheter.fluid, key) for key in _FLUID_KEYS},
+        },
         "coil_sets": [
             {
                 "name": s.name,

@@ -1,0 +1,310 @@
+"""The dynamic model's compiled kernels: inertia, added mass and drag as loads in the
+static model's tip-to-base balance, and one implicit Newmark step on them.
+
+The physics of the balance is :func:`magcath_ros.model.equilibrium.balance` (eq.
+(3)-(12), (20)), called unchanged on a :class:`~magcath_ros.model.recursion.Rod` whose
+dead forces (``segment_weight``, ``node_weight``) are this step's buffers: each holds
+the static weight plus the segment's or coil set's d'Alembert force and the fluid's
+force (:func:`point_loads`). The d'Alembert couples of the segments' rotary inertia
+are the one load the static rod has no slot for; :func:`add_couples` adds their
+moment about each cut to the residual, with the cut's share and frame of
+:mod:`magcath_ros.model.recursion`. See :mod:`magcath_ros.model.dynamics` for the model.
+
+Kinematics (:class:`Motion`) are Cartesian, base frame: the position, velocity and
+acceleration of each segment's centre (its arc midpoint, where Delta W acts) and of
+each node (where point coil sets sit), and each segment's midpoint frame with its
+angular velocity and acceleration in that frame. Newmark's relations (:func:`newmark`)
+give a step's velocities and accelerations from the positions and frames that the
+angles theta at the step's end place, so that the step's unknowns are the angles alone.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from magcath_ros.model import linalg3 as la
+from magcath_ros.model.equilibrium import Balance, balance, segment_frames
+from magcath_ros.model.recursion import Frames, LoadCase, Rod, cut_frame, cut_share
+
+
+class Inertia(NamedTuple):
+    """The discretised catheter's inertia and fluid constants (SI), per segment or node.
+
+    The translational masses act at the segment centres and nodes; ``segment_rotary``
+    holds the principal moments of inertia of each segment about its centre in its
+    midpoint frame (x, y bending, z the axis); the drag constants are per segment,
+    already times its length."""
+
+    segment_mass: np.ndarray  # (N,) kg: tube, lumen water, coil sections
+    segment_added_mass: np.ndarray  # (N,) kg: the displaced water's, on normal accelerations
+    node_mass: np.ndarray  # (N+1,) kg: point coil sets
+    segment_rotary: np.ndarray  # (N, 3) kg m^2
+    quadratic_normal: np.ndarray  # (N,) kg/m: 1/2 rho C_d D dz
+    linear_normal: np.ndarray  # (N,) N s/m: C_v mu dz
+    quadratic_tangential: np.ndarray  # (N,) kg/m: 1/2 rho C_t pi D dz
+    linear_tangential: np.ndarray  # (N,) N s/m: C_v mu dz / 2
+    segment_weight: np.ndarray  # (N, 3) N: the static rod's Delta W
+    node_weight: np.ndarray  # (N+1, 3) N: the static rod's W^p
+
+
+class Motion(NamedTuple):
+    """Cartesian kinematics of the mass points and segment frames (base frame, SI;
+    angular rates in each segment's midpoint frame)."""
+
+    p_mid: np.ndarray  # (N, 3) m
+    v_mid: np.ndarray  # (N, 3) m/s
+    a_mid: np.ndarray  # (N, 3) m/s^2
+    p_node: np.ndarray  # (N+1, 3) m
+    v_node: np.ndarray  # (N+1, 3) m/s
+    a_node: np.ndarray  # (N+1, 3) m/s^2
+    R_base_mid: np.ndarray  # (N, 3, 3)
+    w_mid: np.ndarray  # (N, 3) rad/s, midpoint frame
+    dw_mid: np.ndarray  # (N, 3) rad/s^2, midpoint frame
+
+
+class Scheme(NamedTuple):
+    """Newmark's parameters and the step: gamma, beta (1), dt (s)."""
+
+    gamma: float
+    beta: float
+    dt: float
+
+
+@njit(cache=True)
+def new_motion(n: int) -> Motion:
+    z = np.zeros
+    return Motion(z((n, 3)), z((n, 3)), z((n, 3)), z((n + 1, 3)), z((n + 1, 3)), z((n + 1, 3)), z((n, 3, 3)),
+                  z((n, 3)), z((n, 3)))  # fmt: skip
+
+
+@njit(cache=True)
+def motion_at_rest(frames: Frames, out: Motion) -> None:
+    """The kinematics of the frames at rest: positions and frames, zero rates."""
+    out.p_mid[:, :] = frames.p_base_mid
+    out.p_node[:, :] = frames.p_base_node
+    out.R_base_mid[:, :, :] = frames.R_base_mid
+    for rates in (out.v_mid, out.a_mid, out.v_node, out.a_node, out.w_mid, out.dw_mid):
+        rates[:, :] = 0.0
+
+
+@njit(cache=True, inline="always")
+def _rotation_log(R_a: np.ndarray, R_b: np.ndarray, out: np.ndarray) -> None:
+    """out = log(R_a^T R_b), the rotation vector of R_b in frame R_a, rad (|angle| < pi)."""
+    # The skew part and the trace of D = R_a^T R_b, without forming D.
+    d01 = d10 = d02 = d20 = d12 = d21 = trace = 0.0
+    for i in range(3):
+        trace += R_a[i, 0] * R_b[i, 0] + R_a[i, 1] * R_b[i, 1] + R_a[i, 2] * R_b[i, 2]
+        d01 += R_a[i, 0] * R_b[i, 1]
+        d10 += R_a[i, 1] * R_b[i, 0]
+        d02 += R_a[i, 0] * R_b[i, 2]
+        d20 += R_a[i, 2] * R_b[i, 0]
+        d12 += R_a[i, 1] * R_b[i, 2]
+        d21 += R_a[i, 2] * R_b[i, 1]
+    s0, s1, s2 = 0.5 * (d21 - d12), 0.5 * (d02 - d20), 0.5 * (d10 - d01)
+    sin = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+    angle = math.atan2(sin, 0.5 * (trace - 1.0))
+    factor = 1.0 + angle * angle / 6.0 if sin < 1e-6 else angle / sin
+    out[0], out[1], out[2] = factor * s0, factor * s1, factor * s2
+
+
+@njit(cache=True, inline="always")
+def _newmark_point(
+    p: np.ndarray, p_old: np.ndarray, v_old: np.ndarray, a_old: np.ndarray, scheme: Scheme,
+    v: np.ndarray, a: np.ndarray,
+) -> None:  # fmt: skip
+    """Newmark's a_{n+1} = (p_{n+1} - p_n - dt v_n - dt^2 (1/2 - beta) a_n) / (beta dt^2) and
+    v_{n+1} = v_n + dt ((1 - gamma) a_n + gamma a_{n+1}), for one point (or rotation vector,
+    with ``p - p_old`` the increment)."""
+    dt, beta, gamma = scheme.dt, scheme.beta, scheme.gamma
+    for i in range(3):
+        a[i] = (p[i] - p_old[i] - dt * v_old[i] - dt * dt * (0.5 - beta) * a_old[i]) / (beta * dt * dt)
+        v[i] = v_old[i] + dt * ((1.0 - gamma) * a_old[i] + gamma * a[i])
+
+
+@njit(cache=True)
+def newmark(frames: Frames, old: Motion, scheme: Scheme, new: Motion) -> None:
+    """The kinematics at the step's end from its frames (``new``), by Newmark from ``old``.
+
+    Each segment frame's angular increment is log(R_n^T R_{n+1}) in the midpoint frame;
+    its rates follow Newmark's relations in that frame (the body-frame update of Simo and
+    Vu-Quoc, 1988, without transporting the old rates between the two frames)."""
+    zero = np.zeros(3)
+    increment = np.empty(3)
+    new.p_mid[:, :] = frames.p_base_mid
+    new.p_node[:, :] = frames.p_base_node
+    new.R_base_mid[:, :, :] = frames.R_base_mid
+    for k in range(len(frames.p_base_mid)):
+        _newmark_point(new.p_mid[k], old.p_mid[k], old.v_mid[k], old.a_mid[k], scheme, new.v_mid[k], new.a_mid[k])
+        _rotation_log(old.R_base_mid[k], new.R_base_mid[k], increment)
+        _newmark_point(increment, zero, old.w_mid[k], old.dw_mid[k], scheme, new.w_mid[k], new.dw_mid[k])
+    for n in range(len(frames.p_base_node)):
+        _newmark_point(new.p_node[n], old.p_node[n], old.v_node[n], old.a_node[n], scheme, new.v_node[n],
+                       new.a_node[n])  # fmt: skip
+
+
+@njit(cache=True)
+def point_loads(inertia: Inertia, motion: Motion, rod: Rod, couples: np.ndarray) -> None:
+    """The dead forces of ``rod`` (its ``segment_weight`` and ``node_weight`` buffers):
+    the static weights, the d'Alembert forces -m a - m_added a_n and the fluid's drag; and the
+    segments' d'Alembert couples -(I dw + w x I w) into ``couples`` (N, 3), base frame.
+
+    Drag on segment k, with t its midpoint frame's axis and v = v_n + v_t:
+    -(q_n |v_n| + l_n) v_n - (q_t |v_t| + l_t) v_t (:class:`Inertia`)."""
+    body = np.empty(3)
+    for k in range(len(inertia.segment_mass)):
+        v, a, R = motion.v_mid[k], motion.a_mid[k], motion.R_base_mid[k]
+        along = v[0] * R[0, 2] + v[1] * R[1, 2] + v[2] * R[2, 2]
+        normal2 = 0.0
+        for i in range(3):
+            normal2 += (v[i] - along * R[i, 2]) ** 2
+        c_n = inertia.quadratic_normal[k] * math.sqrt(normal2) + inertia.linear_normal[k]
+        c_t = inertia.quadratic_tangential[k] * abs(along) + inertia.linear_tangential[k]
+        m, m_added = inertia.segment_mass[k], inertia.segment_added_mass[k]
+        a_along = a[0] * R[0, 2] + a[1] * R[1, 2] + a[2] * R[2, 2]
+        for i in range(3):
+            v_t = along * R[i, 2]
+            a_n = a[i] - a_along * R[i, 2]
+            rod.segment_weight[k, i] = (
+                inertia.segment_weight[k, i] - m * a[i] - m_added * a_n - c_n * (v[i] - v_t) - c_t * v_t
+            )
+        w, dw, J = motion.w_mid[k], motion.dw_mid[k], inertia.segment_rotary[k]
+        # body = -(J dw + w x J w), then into the base frame
+        body[0] = -(J[0] * dw[0] + w[1] * J[2] * w[2] - w[2] * J[1] * w[1])
+        body[1] = -(J[1] * dw[1] + w[2] * J[0] * w[0] - w[0] * J[2] * w[2])
+        body[2] = -(J[2] * dw[2] + w[0] * J[1] * w[1] - w[1] * J[0] * w[0])
+        la.matvec(R, body, couples[k])
+    for n in range(len(inertia.node_mass)):
+        m = inertia.node_mass[n]
+        for i in range(3):
+            rod.node_weight[n, i] = inertia.node_weight[n, i] - m * motion.a_node[n, i]
+
+
+@njit(cache=True)
+def add_couples(rod: Rod, frames: Frames, couples: np.ndarray, residual: np.ndarray) -> None:
+    """The couples' part of eq. (20)'s residual: a couple is a free vector, so the moment
+    about segment k's cut of those distal of it is the sum of the distal segments' couples
+    and the cut's share of segment k's own (:func:`recursion.cut_share`)."""
+    share = cut_share(rod)
+    distal = np.zeros(3)
+    moment = np.empty(3)
+    in_cut = np.empty(3)
+    for k in range(len(couples) - 1, -1, -1):
+        for i in range(3):
+            moment[i] = distal[i] + share * couples[k, i]
+        la.matTvec(cut_frame(rod, frames, k), moment, in_cut)
+        for i in range(3):
+            residual[k, i] -= in_cut[i]
+            distal[i] += couples[k, i]
+
+
+class Work(NamedTuple):
+    """A step's scratch (one allocation per stepper): frames, balance, couples, kinematics."""
+
+    frames: Frames
+    balance: Balance  # its residual is the step's, couples included
+    couples: np.ndarray  # (N, 3) N m, base frame
+    motion: Motion  # the step's end
+
+
+@njit(cache=True)
+def new_work(n: int) -> Work:
+    frames = Frames(np.empty((n + 1, 3, 3)), np.empty((n + 1, 3)), np.empty((n, 3, 3)), np.empty((n, 3)))
+    return Work(frames, Balance(np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))), np.empty((n, 3)), new_motion(n))
+
+
+@njit(cache=True)
+def loads_residual(theta: np.ndarray, rod: Rod, loads: LoadCase, inertia: Inertia, work: Work) -> float:
+    """Eq. (20)'s residual at ``theta`` with the frames and ``work.motion`` already set:
+    the static balance on the dynamic loads, plus the couples. Returns max |residual|
+    (N m), NaN if any is not finite."""
+    point_loads(inertia, work.motion, rod, work.couples)
+    balance(theta, rod, loads, work.frames, work.balance)
+    add_couples(rod, work.frames, work.couples, work.balance.residual)
+    worst = 0.0
+    for k in range(len(theta)):
+        for i in range(3):
+            r = work.balance.residual[k, i]
+            if not np.isfinite(r):
+                return np.nan
+            worst = max(worst, abs(r))
+    return worst
+
+
+@njit(cache=True)
+def step_residual(
+    theta: np.ndarray, rod: Rod, loads: LoadCase, inertia: Inertia, old: Motion, scheme: Scheme, work: Work
+) -> float:
+    """The residual of one Newmark step ending at ``theta``: frames (eq. (21)-(23)),
+    kinematics by Newmark from ``old``, then :func:`loads_residual`."""
+    segment_frames(theta, rod.segment_lengths, work.frames)
+    newmark(work.frames, old, scheme, work.motion)
+    return loads_residual(theta, rod, loads, inertia, work)
+
+
+@njit(cache=True)
+def step_jacobian(
+    theta: np.ndarray, rod: Rod, loads: LoadCase, inertia: Inertia, old: Motion, scheme: Scheme, work: Work,
+    out: np.ndarray,
+) -> None:  # fmt: skip
+    """d(step residual)/d(theta), (3N, 3N), by forward differences of the compiled
+    residual (one residual per column; the step's scale makes h = 1e-7 rad fine)."""
+    n = len(theta)
+    step_residual(theta, rod, loads, inertia, old, scheme, work)
+    base = work.balance.residual.copy()
+    h = 1e-7
+    for k in range(n):
+        for a in range(3):
+            kept = theta[k, a]
+            theta[k, a] = kept + h
+            step_residual(theta, rod, loads, inertia, old, scheme, work)
+            theta[k, a] = kept
+            column = 3 * k + a
+            for j in range(n):
+                for b in range(3):
+                    out[3 * j + b, column] = (work.balance.residual[j, b] - base[j, b]) / h
+
+
+@njit(cache=True)
+def newton(
+    theta: np.ndarray, rod: Rod, loads: LoadCase, inertia: Inertia, old: Motion, scheme: Scheme, work: Work,
+    inverse: np.ndarray, tolerance: float, max_iterations: int,
+) -> tuple[int, float, bool]:  # fmt: skip
+    """The chord Newton iteration of one step from ``theta`` (updated in place) with a
+    given inverse Jacobian, each update halved up to four times while it raises the
+    residual. Returns (iterations, max |residual|, converged); it stops early
+    (unconverged) when an iteration reduces the residual by less than half, for the
+    caller to refresh the Jacobian."""
+    n = len(theta)
+    update = np.empty((n, 3))
+    worst = step_residual(theta, rod, loads, inertia, old, scheme, work)
+    iterations = 0
+    while np.isfinite(worst) and worst > tolerance and iterations < max_iterations:
+        for j in range(3 * n):
+            d = 0.0
+            for c in range(3 * n):
+                d += inverse[j, c] * work.balance.residual[c // 3, c % 3]
+            update[j // 3, j % 3] = d
+        iterations += 1
+        last = worst
+        length = 1.0
+        for _ in range(5):
+            for k in range(n):
+                for a in range(3):
+                    theta[k, a] -= length * update[k, a]
+            worst = step_residual(theta, rod, loads, inertia, old, scheme, work)
+            if worst < last:
+                break
+            for k in range(n):
+                for a in range(3):
+                    theta[k, a] += length * update[k, a]
+            length *= 0.5
+        if not worst < last:
+            worst = step_residual(theta, rod, loads, inertia, old, scheme, work)
+            return iterations, worst, worst <= tolerance
+        if not worst < 0.5 * last:
+            return iterations, worst, worst <= tolerance
+    return iterations, worst, worst <= tolerance

@@ -1,0 +1,480 @@
+"""The catheter's motion in water: the quasi-static model's balance with inertia and the
+fluid's forces as loads, integrated in time by an implicit Newmark scheme (not in the
+paper, whose model is quasi-static; see docs/dynamics.md).
+
+Model. The unknowns are those of :class:`~magcath_ros.model.solver.DeflectionModel`: the
+segment angles theta (N, 3) of eq. (20), on the same split, loads and frames. At each
+instant the moment balance of eq. (3)-(12), (20), chained from the tip to the clamp,
+holds with these loads added to the dead loads (d'Alembert's principle):
+
+* the inertia of each segment's mass at its centre (tube wall, lumen water, a coil
+  section's share of its set), ``-m a``; of each point coil set at its node; and of each
+  segment's rotary inertia about its centre, the couple ``-(J dw + w x J w)``, J =
+  diag(m dz^2 / 12 + (rho I + rho_f I_lumen) dz, the same, rho J_p dz), midpoint frame;
+* the displaced water's added mass ``-C_a rho_f (pi D^2 / 4) dz a_n`` on the normal
+  acceleration;
+* the drag of :class:`~magcath_ros.model.catheter.FluidEnvironment`: Morison's quadratic
+  normal drag, a linear viscous normal drag, half of it tangentially, and a quadratic
+  tangential skin drag, on the segment's centre velocity relative to still water. With
+  ``fluid_density`` 0 there is no fluid: no added mass, lumen water or drag at all.
+
+The weight (net of buoyancy for the tube, without it for the coil sets) stays a dead
+load at its point, so the tension of a hanging catheter's own weight stiffens it by
+itself (its geometric stiffness is the balance's dependence on the lever arms).
+
+Integrator. Newmark's scheme on the Cartesian kinematics of the mass points and
+segment frames (:mod:`magcath_ros.model.dyn_kernels`), with gamma = 1/2 + alpha and
+beta = (1 + alpha)^2 / 4, ``alpha = numerical_damping`` (default 0.05): implicit and
+unconditionally stable for the linearised motion; alpha = 0 is the trapezoidal rule,
+which keeps a linear oscillator's energy exactly and has no numerical damping; alpha > 0
+damps a mode of angular frequency omega by the ratio :func:`numerical_damping_ratio`
+(about alpha omega dt / 2 for omega dt << 1) and the high frequencies strongly, at first
+order in dt. One step solves the balance at the step's end for theta by a chord Newton
+iteration on a finite-difference Jacobian of the compiled step residual, which is kept
+from step to step while it converges fast (so that a step costs a few residuals), and
+refreshed when it does not. ``q_dot`` and ``q_ddot`` are Newmark's rates of the angles
+themselves, which the residual does not use: the model's velocities are the points'.
+
+At rest (``rest``) the state is :meth:`DeflectionModel.solve`'s equilibrium with zero
+rates. A step that does not converge, or whose residual is not finite, is returned with
+``converged=False`` and a message, never as a good state. One instance keeps scratch
+arrays: use one per thread.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+
+from magcath_ros.model import dyn_kernels as kern
+from magcath_ros.model.catheter import FluidEnvironment
+from magcath_ros.model.discretisation import node_at, section_shares
+from magcath_ros.model.equilibrium import moment_scale, new_frames, segment_frames
+from magcath_ros.model.recursion import LoadCase
+from magcath_ros.model.solver import CurrentsLike, DeflectionModel
+
+__all__ = [
+    "CatheterDynamics",
+    "DynamicState",
+    "FluidEnvironment",
+    "Modes",
+    "Trajectory",
+    "amplification",
+    "energy_ratio_per_step",
+    "inertia_of",
+    "newmark_parameters",
+    "numerical_damping_ratio",
+]
+
+DEFAULT_NUMERICAL_DAMPING = 0.05
+
+
+@dataclass(frozen=True)
+class DynamicState:
+    """The moving catheter at time ``t`` (s). SI units, base frame.
+
+    ``q`` (N, 3) are the segment angles (rad, as ``Solution.angles``), ``q_dot`` and
+    ``q_ddot`` their rates (rad/s, rad/s^2); ``positions`` (N+1, 3) the segment ends
+    (m), ``tip`` the last of them, ``tip_velocity`` its velocity (m/s). ``residual`` is
+    the largest residual of the step's balance (N m); ``converged`` says whether it met
+    the tolerance, and ``message`` why not when it did not."""
+
+    t: float
+    q: np.ndarray
+    q_dot: np.ndarray
+    tip: np.ndarray
+    positions: np.ndarray
+    converged: bool
+    residual: float
+    message: str = ""
+    q_ddot: np.ndarray | None = None
+    tip_velocity: np.ndarray | None = None
+    rotations: np.ndarray | None = None  # (N+1, 3, 3) R_base_node
+    _motion: kern.Motion | None = field(default=None, compare=False, repr=False)
+
+
+@dataclass(frozen=True)
+class Modes:
+    """Small motions about an equilibrium: ``frequencies`` (Hz, undamped natural, ascending),
+    ``damping_ratios`` (1), ``damped_frequencies`` (Hz) and ``shapes`` (count, N, 3), the
+    angles' mode shapes, each scaled to a largest component of 1."""
+
+    frequencies: np.ndarray
+    damping_ratios: np.ndarray
+    shapes: np.ndarray
+    damped_frequencies: np.ndarray
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """States at ``times`` (s): ``tips`` (K, 3) m, ``states``; ``converged`` is False if
+    a step failed, and the trajectory then ends at that step (``message`` says why)."""
+
+    times: np.ndarray
+    tips: np.ndarray
+    states: tuple[DynamicState, ...]
+    converged: bool
+    message: str = ""
+
+
+def newmark_parameters(numerical_damping: float) -> tuple[float, float]:
+    """(gamma, beta) = (1/2 + alpha, (1 + alpha)^2 / 4) for ``alpha = numerical_damping`` >= 0."""
+    alpha = float(numerical_damping)
+    if not (np.isfinite(alpha) and 0.0 <= alpha < 0.5):
+        raise ValueError(f"numerical_damping must lie in [0, 0.5), got {numerical_damping!r}")
+    return 0.5 + alpha, (1.0 + alpha) ** 2 / 4.0
+
+
+def amplification(omega_dt: float, numerical_damping: float) -> np.ndarray:
+    """The 3x3 matrix that maps (x, dt v, dt^2 a) of an undamped oscillator
+    x'' + omega^2 x = 0 over one Newmark step, at omega dt = ``omega_dt``."""
+    gamma, beta = newmark_parameters(numerical_damping)
+    w2 = omega_dt**2
+    # x1 (1 + beta w2) = x + v + (1/2 - beta) a   (v = dt v, a = dt^2 a); a1 = -w2 x1
+    row_x = np.array([1.0, 1.0, 0.5 - beta]) / (1.0 + beta * w2)
+    row_a = -w2 * row_x
+    row_v = np.array([0.0, 1.0, 1.0 - gamma]) + gamma * row_a
+    return np.array([row_x, row_v, row_a])
+
+
+def numerical_damping_ratio(omega: float, dt: float, numerical_damping: float = DEFAULT_NUMERICAL_DAMPING) -> float:
+    """The damping ratio the scheme adds to an undamped mode of angular frequency ``omega``
+    (rad/s) at step ``dt`` (s): with lambda the amplification's oscillating eigenvalue and
+    ln lambda = s + i phi, xi = -s / |ln lambda|. A mode's energy falls by |lambda|^2 a step."""
+    lam = _oscillating_eigenvalue(omega * dt, numerical_damping)
+    log = np.log(lam)
+    return float(-log.real / abs(log))
+
+
+def energy_ratio_per_step(omega: float, dt: float, numerical_damping: float = DEFAULT_NUMERICAL_DAMPING) -> float:
+    """|lambda|^2: the factor by which the scheme alone multiplies a mode's energy in one step."""
+    return float(abs(_oscillating_eigenvalue(omega * dt, numerical_damping)) ** 2)
+
+
+def _oscillating_eigenvalue(omega_dt: float, numerical_damping: float) -> complex:
+    values = np.linalg.eigvals(amplification(omega_dt, numerical_damping))
+    return complex(values[np.argmax(values.imag)])
+
+
+class CatheterDynamics:
+    """The dynamics of ``model``'s catheter (its split, scheme and loads).
+
+    ``environment`` replaces the catheter's own fluid parameters
+    (``model.catheter.fluid``); ``numerical_damping`` is Newmark's alpha (see the module
+    docstring); ``rtol`` the step residual's tolerance relative to the load case's
+    moment scale plus EI/L; ``max_iterations`` bounds one step's Newton iterations.
+    """
+
+    def __init__(
+        self,
+        model: DeflectionModel,
+        environment: FluidEnvironment | None = None,
+        *,
+        numerical_damping: float = DEFAULT_NUMERICAL_DAMPING,
+        rtol: float = 1e-9,
+        max_iterations: int = 40,
+    ) -> None:
+        self.model = model
+        self.environment = model.catheter.fluid if environment is None else environment
+        self.gamma, self.beta = newmark_parameters(numerical_damping)
+        self.numerical_damping = float(numerical_damping)
+        self.rtol = float(rtol)
+        self.max_iterations = int(max_iterations)
+        self.inertia = inertia_of(model, self.environment)
+        static = model.rod
+        # The rod whose dead forces are this step's loads (point_loads writes them).
+        self.rod = static._replace(segment_weight=static.segment_weight.copy(), node_weight=static.node_weight.copy())
+        n = model.segments
+        self._work = kern.new_work(n)
+        self._inverse: np.ndarray | None = None
+        self._inverse_dt = math.nan
+        self._jacobian = np.empty((3 * n, 3 * n))
+        tube = model.catheter.tube
+        self._elastic_scale = tube.bending_stiffness / tube.length
+
+    # -- inputs ---------------------------------------------------------------
+
+    def loads(self, currents: CurrentsLike, field_base: Sequence[float] | np.ndarray) -> LoadCase:
+        """The load case of ``currents`` and ``field_base``, validated as ``DeflectionModel.solve`` does."""
+        return LoadCase(self.model.currents_vector(currents), self.model.field_vector(field_base), 1.0)
+
+    def tolerance(self, loads: LoadCase) -> float:
+        """The step residual's tolerance, N m."""
+        return self.rtol * (moment_scale(self.model.rod, loads) + self._elastic_scale)
+
+    # -- states ---------------------------------------------------------------
+
+    def rest(self, currents: CurrentsLike, field_base: Sequence[float] | np.ndarray) -> DynamicState:
+        """The static equilibrium of ``DeflectionModel.solve`` under these loads, at rest, t = 0."""
+        solution = self.model.solve(currents, field_base)
+        return self.at_rest(solution.angles, t=0.0, converged=solution.converged, residual=solution.residual,
+                            message=solution.message)  # fmt: skip
+
+    def at_rest(
+        self, q: np.ndarray, t: float = 0.0, converged: bool = True, residual: float = 0.0, message: str = ""
+    ) -> DynamicState:
+        """The catheter at angles ``q`` (N, 3), not moving (e.g. released from a deflection)."""
+        q = np.array(q, dtype=float).reshape(self.model.segments, 3)
+        frames = new_frames(self.model.segments)
+        segment_frames(q, self.model.segment_lengths, frames)
+        motion = kern.new_motion(self.model.segments)
+        kern.motion_at_rest(frames, motion)
+        zero = np.zeros_like(q)
+        return DynamicState(
+            t=float(t), q=q, q_dot=zero, tip=frames.p_base_node[-1].copy(), positions=frames.p_base_node.copy(),
+            converged=converged, residual=float(residual), message=message, q_ddot=zero.copy(),
+            tip_velocity=np.zeros(3), rotations=frames.R_base_node.copy(), _motion=motion,
+        )  # fmt: skip
+
+    def step(
+        self, state: DynamicState, currents: CurrentsLike, field_base: Sequence[float] | np.ndarray, dt: float
+    ) -> DynamicState:
+        """One implicit Newmark step of ``dt`` (s) from ``state`` under the loads at its end."""
+        if not (np.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        if state._motion is None:
+            raise ValueError("state carries no kinematics: start from rest(), at_rest() or step()")
+        loads = self.loads(currents, field_base)
+        scheme = kern.Scheme(self.gamma, self.beta, float(dt))
+        predictor = state.q + dt * state.q_dot + dt * dt * (0.5 - self.beta) * state.q_ddot
+        tolerance = self.tolerance(loads)
+        theta = predictor.copy()
+        old = state._motion
+        iterations, worst, ok = 0, math.inf, False
+        if self._inverse is not None and self._inverse_dt == dt:
+            iterations, worst, ok = kern.newton(
+                theta, self.rod, loads, self.inertia, old, scheme, self._work, self._inverse, tolerance, 6
+            )
+        while not ok and iterations < self.max_iterations:
+            # Slow or no convergence: a fresh Jacobian at the iterate (Newton's method).
+            if not np.isfinite(worst):
+                theta = predictor.copy()
+            self._refresh(theta, loads, old, scheme)
+            more, worst, ok = kern.newton(
+                theta, self.rod, loads, self.inertia, old, scheme, self._work, self._inverse, tolerance,
+                min(6, self.max_iterations - iterations),
+            )  # fmt: skip
+            iterations += max(more, 1)
+        return self._state_after(state, theta, dt, ok, worst, tolerance, iterations)
+
+    def _refresh(self, theta: np.ndarray, loads: LoadCase, old: kern.Motion, scheme: kern.Scheme) -> None:
+        kern.step_jacobian(theta.copy(), self.rod, loads, self.inertia, old, scheme, self._work, self._jacobian)
+        try:
+            self._inverse = np.linalg.inv(self._jacobian)
+        except np.linalg.LinAlgError:
+            self._inverse = np.linalg.pinv(self._jacobian)
+        self._inverse_dt = scheme.dt
+
+    def _state_after(
+        self, state: DynamicState, theta: np.ndarray, dt: float, ok: bool, worst: float, tolerance: float,
+        iterations: int,
+    ) -> DynamicState:  # fmt: skip
+        t = state.t + dt
+        if not np.isfinite(worst):
+            self._inverse = None
+            return _failed(state, t, math.nan, f"the step to t = {t:.6g} s has a residual that is not finite")
+        if not ok:
+            self._inverse = None
+            return _failed(
+                state, t, worst,
+                f"the step to t = {t:.6g} s did not converge: residual {worst:.3g} N m after {iterations} "
+                f"iterations (tolerance {tolerance:.3g} N m)",
+            )  # fmt: skip
+        work = self._work
+        q_ddot = (theta - state.q - dt * state.q_dot - dt * dt * (0.5 - self.beta) * state.q_ddot) / (
+            self.beta * dt * dt
+        )
+        q_dot = state.q_dot + dt * ((1.0 - self.gamma) * state.q_ddot + self.gamma * q_ddot)
+        motion = kern.Motion(*(a.copy() for a in work.motion))
+        return DynamicState(
+            t=t, q=theta, q_dot=q_dot, tip=work.frames.p_base_node[-1].copy(),
+            positions=work.frames.p_base_node.copy(), converged=True, residual=float(worst), q_ddot=q_ddot,
+            tip_velocity=motion.v_node[-1].copy(), rotations=work.frames.R_base_node.copy(), _motion=motion,
+        )  # fmt: skip
+
+    def simulate(
+        self,
+        state: DynamicState,
+        currents_of_t: Callable[[float], CurrentsLike] | CurrentsLike,
+        field_base: Sequence[float] | np.ndarray,
+        t_end: float,
+        dt: float,
+    ) -> Trajectory:
+        """Steps of ``dt`` from ``state`` to ``t_end`` (s), the last one shortened to land on it.
+        ``currents_of_t`` is a function of t (s) or constant currents."""
+        currents = currents_of_t if callable(currents_of_t) else (lambda _t: currents_of_t)
+        states = [state]
+        current = state
+        while current.t < t_end - 1e-12 * max(1.0, abs(t_end)):
+            h = min(dt, t_end - current.t)
+            if h < 1e-9 * dt:
+                break
+            current = self.step(current, currents(current.t + h), field_base, h)
+            states.append(current)
+            if not current.converged:
+                break
+        return Trajectory(
+            times=np.array([s.t for s in states]), tips=np.array([s.tip for s in states]), states=tuple(states),
+            converged=current.converged, message=current.message,
+        )  # fmt: skip
+
+    # -- linearisation ----------------------------------------------------------
+
+    def matrices(self, q: np.ndarray, loads: LoadCase) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(K, C, M), each (3N, 3N): the residual's derivatives in the angles, their rates and
+        their accelerations about ``q`` at rest (central differences of the compiled residual)."""
+        n = self.model.segments
+        q = np.array(q, dtype=float).reshape(n, 3)
+        work = self._work
+
+        def residual(theta: np.ndarray, velocity: np.ndarray | None = None, scale: float = 0.0) -> np.ndarray:
+            segment_frames(theta, self.model.segment_lengths, work.frames)
+            kern.motion_at_rest(work.frames, work.motion)
+            if velocity is not None:
+                rates = velocity
+                for target, source in zip(
+                    (work.motion.a_mid, work.motion.a_node, work.motion.dw_mid) if scale == 0.0
+                    else (work.motion.v_mid, work.motion.v_node, work.motion.w_mid),
+                    rates, strict=True,
+                ):  # fmt: skip
+                    target[:, :] = source
+            kern.loads_residual(theta, self.rod, loads, self.inertia, work)
+            return work.balance.residual.reshape(-1).copy()
+
+        h = 1e-6
+        K = np.empty((3 * n, 3 * n))
+        C = np.empty((3 * n, 3 * n))
+        M = np.empty((3 * n, 3 * n))
+        base = residual(q)
+        for column in range(3 * n):
+            step = np.zeros(3 * n)
+            step[column] = h
+            plus, minus = q + step.reshape(n, 3), q - step.reshape(n, 3)
+            K[:, column] = (residual(plus) - residual(minus)) / (2.0 * h)
+            rates = self._rates(plus, minus, h)
+            M[:, column] = residual(q, rates) - base
+            eps = 1e-6
+            C[:, column] = (residual(q, tuple(eps * r for r in rates), scale=1.0) - base) / eps
+        return K, C, M
+
+    def _rates(self, plus: np.ndarray, minus: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The points' and frames' rates per unit rate of one angle: (d p_mid, d p_node, d w_mid)."""
+        n = self.model.segments
+        a, b = new_frames(n), new_frames(n)
+        segment_frames(plus, self.model.segment_lengths, a)
+        segment_frames(minus, self.model.segment_lengths, b)
+        mid = (a.p_base_mid - b.p_base_mid) / (2.0 * h)
+        node = (a.p_base_node - b.p_base_node) / (2.0 * h)
+        # The angular rate in the midpoint frame: vee(R^T dR), R at the centre of the two.
+        R_mid = 0.5 * (a.R_base_mid + b.R_base_mid)
+        dR = (a.R_base_mid - b.R_base_mid) / (2.0 * h)
+        W = np.einsum("kji,kjl->kil", R_mid, dR)
+        spin = np.stack([W[:, 2, 1] - W[:, 1, 2], W[:, 0, 2] - W[:, 2, 0], W[:, 1, 0] - W[:, 0, 1]], axis=1) / 2.0
+        return mid, node, spin
+
+    def modes(self, currents: CurrentsLike, field_base: Sequence[float] | np.ndarray, count: int = 2) -> Modes:
+        """The ``count`` lowest modes of small motions about ``DeflectionModel.solve``'s
+        equilibrium under these loads: eig of (K, C, M) of :meth:`matrices` in first-order form."""
+        solution = self.model.solve(currents, field_base)
+        if not solution.converged:
+            raise ValueError(f"no equilibrium to linearise about: {solution.message}")
+        K, C, M = self.matrices(solution.angles, self.loads(currents, field_base))
+        size = len(K)
+        identity, zero = np.eye(size), np.zeros((size, size))
+        A = np.block([[zero, identity], [-K, -C]])
+        B = np.block([[identity, zero], [zero, M]])
+        values, vectors = scipy.linalg.eig(A, B)
+        finite = np.isfinite(values) & (values.imag > 0.0)
+        values, vectors = values[finite], vectors[:, finite]
+        order = np.argsort(np.abs(values))[:count]
+        values, vectors = values[order], vectors[:size, order]
+        shapes = []
+        for column in vectors.T:
+            column = column * np.exp(-1j * np.angle(column[np.argmax(np.abs(column))]))
+            real = column.real
+            shapes.append((real / np.max(np.abs(real))).reshape(-1, 3))
+        natural = np.abs(values)
+        return Modes(
+            frequencies=natural / (2.0 * np.pi), damping_ratios=-values.real / natural,
+            shapes=np.array(shapes), damped_frequencies=values.imag / (2.0 * np.pi),
+        )  # fmt: skip
+
+    # -- energy -----------------------------------------------------------------
+
+    def energy(self, state: DynamicState, currents: CurrentsLike, field_base: Sequence[float] | np.ndarray) -> float:
+        """The state's total mechanical energy, J: kinetic (masses, added mass on the normal
+        velocity, rotary inertia), elastic, and the potential of the dead loads and of the
+        coils' moments in the field (-mu . B). Drag and the scheme only take from it."""
+        if state._motion is None:
+            raise ValueError("state carries no kinematics")
+        inertia, motion, rod = self.inertia, state._motion, self.model.rod
+        loads = self.loads(currents, field_base)
+        axis = motion.R_base_mid[:, :, 2]
+        v_normal = motion.v_mid - np.sum(motion.v_mid * axis, axis=1)[:, None] * axis
+        kinetic = 0.5 * (
+            np.sum(inertia.segment_mass * np.sum(motion.v_mid**2, axis=1))
+            + np.sum(inertia.segment_added_mass * np.sum(v_normal**2, axis=1))
+            + np.sum(inertia.node_mass * np.sum(motion.v_node**2, axis=1))
+            + np.sum(inertia.segment_rotary * motion.w_mid**2)
+        )
+        bent = state.q - rod.rest_angles
+        elastic = 0.5 * np.sum(np.einsum("ki,kij,kj->k", bent, rod.stiffness, bent) / rod.segment_lengths)
+        frames = new_frames(self.model.segments)
+        segment_frames(state.q, self.model.segment_lengths, frames)
+        dead = -np.sum(rod.segment_weight * frames.p_base_mid) - np.sum(rod.node_weight * frames.p_base_node)
+        dead -= rod.tip_force @ frames.p_base_node[-1]
+        node_mu = np.einsum("nij,njc,c->ni", frames.R_base_node, rod.node_moment_per_ampere, loads.currents)
+        segment_mu = np.einsum("kij,kjc,c->ki", frames.R_base_mid, rod.segment_moment_per_ampere, loads.currents)
+        magnetic = -(node_mu.sum(axis=0) + segment_mu.sum(axis=0)) @ loads.field
+        return float(kinetic + elastic + dead + magnetic)
+
+
+def _failed(state: DynamicState, t: float, residual: float, message: str) -> DynamicState:
+    """An unconverged step: the last good shape, marked as not converged, with why."""
+    return DynamicState(
+        t=t, q=state.q, q_dot=state.q_dot, tip=state.tip, positions=state.positions, converged=False,
+        residual=residual, message=message, q_ddot=state.q_ddot, tip_velocity=state.tip_velocity,
+        rotations=state.rotations, _motion=None,
+    )  # fmt: skip
+
+
+def inertia_of(model: DeflectionModel, environment: FluidEnvironment) -> kern.Inertia:
+    """The masses, rotary inertias and drag constants of ``model``'s split (SI)."""
+    catheter, tube = model.catheter, model.catheter.tube
+    dz = np.asarray(model.segment_lengths, dtype=float)
+    arc = model.arc_lengths
+    rho_f = catheter.fluid_density
+    inner_area = math.pi / 4.0 * tube.inner_diameter**2
+    outer_area = math.pi / 4.0 * tube.outer_diameter**2
+    per_length = tube.density * tube.wall_area + rho_f * inner_area  # kg/m, moves with the tube
+    segment_mass = per_length * dz
+    node_mass = np.zeros(len(arc))
+    for coil_set in catheter.coil_sets:
+        if coil_set.length > 0.0:
+            segment_mass = segment_mass + coil_set.mass * section_shares(coil_set.start, coil_set.position, arc)
+        else:
+            node_mass[node_at(arc, coil_set.position, tube.length, coil_set.name)] += coil_set.mass
+    node_mass[0] = 0.0  # the clamp holds it
+    added = environment.added_mass_coefficient * rho_f * outer_area * dz
+    inner_second_moment = math.pi / 64.0 * tube.inner_diameter**4
+    bending = (segment_mass + added) * dz**2 / 12.0 + (tube.density * tube.second_moment
+                                                      + rho_f * inner_second_moment) * dz  # fmt: skip
+    axial = tube.density * tube.polar_moment * dz
+    fluid = rho_f > 0.0
+    D = tube.outer_diameter
+    return kern.Inertia(
+        segment_mass=np.ascontiguousarray(segment_mass),
+        segment_added_mass=np.ascontiguousarray(added),
+        node_mass=node_mass,
+        segment_rotary=np.ascontiguousarray(np.stack([bending, bending, axial], axis=1)),
+        quadratic_normal=0.5 * rho_f * environment.normal_drag_coefficient * D * dz,
+        linear_normal=(environment.viscous_drag_coefficient * environment.fluid_viscosity * dz) * fluid,
+        quadratic_tangential=0.5 * rho_f * environment.tangential_drag_coefficient * math.pi * D * dz,
+        linear_tangential=(0.5 * environment.viscous_drag_coefficient * environment.fluid_viscosity * dz) * fluid,
+        segment_weight=np.ascontiguousarray(model.rod.segment_weight, dtype=float),
+        node_weight=np.ascontiguousarray(model.rod.node_weight, dtype=float),
+    )
