@@ -27,7 +27,7 @@ import numpy as np
 from numba import njit
 
 from magcath_ros.model import linalg3 as la
-from magcath_ros.model.equilibrium import Balance, balance, segment_frames
+from magcath_ros.model.equilibrium import Balance, balance, moment_scale, segment_frames
 from magcath_ros.model.recursion import Frames, LoadCase, Rod, cut_frame, cut_share
 
 
@@ -74,11 +74,27 @@ class Scheme(NamedTuple):
     dt: float
 
 
+def motion_size(n: int) -> int:
+    """The length of the flat array that holds a :class:`Motion` of ``n`` segments."""
+    return 33 * n + 9
+
+
+@njit(cache=True)
+def motion_view(flat: np.ndarray, n: int) -> Motion:
+    """The :class:`Motion` of ``n`` segments whose arrays are views of ``flat``
+    (:func:`motion_size`), so that a state's kinematics are one array to copy or store."""
+    a, b, c = 3 * n, 3 * (n + 1), 9 * n
+    o = np.cumsum(np.array([0, a, a, a, b, b, b, c, a, a]))
+    return Motion(
+        flat[o[0] : o[1]].reshape(n, 3), flat[o[1] : o[2]].reshape(n, 3), flat[o[2] : o[3]].reshape(n, 3),
+        flat[o[3] : o[4]].reshape(n + 1, 3), flat[o[4] : o[5]].reshape(n + 1, 3), flat[o[5] : o[6]].reshape(n + 1, 3),
+        flat[o[6] : o[7]].reshape(n, 3, 3), flat[o[7] : o[8]].reshape(n, 3), flat[o[8] : o[9]].reshape(n, 3),
+    )  # fmt: skip
+
+
 @njit(cache=True)
 def new_motion(n: int) -> Motion:
-    z = np.zeros
-    return Motion(z((n, 3)), z((n, 3)), z((n, 3)), z((n + 1, 3)), z((n + 1, 3)), z((n + 1, 3)), z((n, 3, 3)),
-                  z((n, 3)), z((n, 3)))  # fmt: skip
+    return motion_view(np.zeros(33 * n + 9), n)
 
 
 @njit(cache=True)
@@ -271,40 +287,154 @@ def step_jacobian(
 @njit(cache=True)
 def newton(
     theta: np.ndarray, rod: Rod, loads: LoadCase, inertia: Inertia, old: Motion, scheme: Scheme, work: Work,
-    inverse: np.ndarray, tolerance: float, max_iterations: int,
+    inverse: np.ndarray, tolerance: float, max_iterations: int, contraction: float,
 ) -> tuple[int, float, bool]:  # fmt: skip
-    """The chord Newton iteration of one step from ``theta`` (updated in place) with a
-    given inverse Jacobian, each update halved up to four times while it raises the
-    residual. Returns (iterations, max |residual|, converged); it stops early
-    (unconverged) when an iteration reduces the residual by less than half, for the
-    caller to refresh the Jacobian."""
+    """Newton's iteration of one step from ``theta`` (updated in place) on an approximate
+    inverse Jacobian ``inverse``, which each iteration improves by Broyden's ("good")
+    rank-one update, so that an inverse kept from earlier steps converges superlinearly;
+    each update is halved up to four times while it raises the residual. Returns
+    (iterations, max |residual|, converged); it stops early (unconverged) when an
+    iteration reduces the residual by less than ``contraction``, for the caller to
+    refresh the Jacobian."""
     n = len(theta)
-    update = np.empty((n, 3))
+    size = 3 * n
+    update = np.empty(size)
+    before = np.empty(size)
+    h_y = np.empty(size)
+    s_h = np.empty(size)
+    residual = work.balance.residual.reshape(size)
     worst = step_residual(theta, rod, loads, inertia, old, scheme, work)
+    flat = theta.reshape(size)
     iterations = 0
     while np.isfinite(worst) and worst > tolerance and iterations < max_iterations:
-        for j in range(3 * n):
+        for j in range(size):
             d = 0.0
-            for c in range(3 * n):
-                d += inverse[j, c] * work.balance.residual[c // 3, c % 3]
-            update[j // 3, j % 3] = d
+            for c in range(size):
+                d += inverse[j, c] * residual[c]
+            update[j] = d
+            before[j] = residual[j]
         iterations += 1
         last = worst
         length = 1.0
         for _ in range(5):
-            for k in range(n):
-                for a in range(3):
-                    theta[k, a] -= length * update[k, a]
+            for j in range(size):
+                flat[j] -= length * update[j]
             worst = step_residual(theta, rod, loads, inertia, old, scheme, work)
             if worst < last:
                 break
-            for k in range(n):
-                for a in range(3):
-                    theta[k, a] += length * update[k, a]
+            for j in range(size):
+                flat[j] += length * update[j]
             length *= 0.5
         if not worst < last:
             worst = step_residual(theta, rod, loads, inertia, old, scheme, work)
             return iterations, worst, worst <= tolerance
-        if not worst < 0.5 * last:
+        # Broyden: H += (s - H y) (s^T H) / (s^T H y), s = -length update, y the residual's change.
+        for j in range(size):
+            d = 0.0
+            for c in range(size):
+                d += inverse[j, c] * (residual[c] - before[c])
+            h_y[j] = d
+        for c in range(size):
+            d = 0.0
+            for j in range(size):
+                d -= length * update[j] * inverse[j, c]
+            s_h[c] = d
+        denominator = 0.0
+        for j in range(size):
+            denominator -= length * update[j] * h_y[j]
+        if abs(denominator) > 1e-300:
+            for j in range(size):
+                u = (-length * update[j] - h_y[j]) / denominator
+                for c in range(size):
+                    inverse[j, c] += u * s_h[c]
+        if not worst < contraction * last:
             return iterations, worst, worst <= tolerance
     return iterations, worst, worst <= tolerance
+
+
+@njit(cache=True)
+def advance(
+    theta: np.ndarray, q_dot: np.ndarray, q_ddot: np.ndarray, motions: np.ndarray, rod: Rod, static_rod: Rod,
+    inertia: Inertia, gamma: float, beta: float, dt: float, currents: np.ndarray, field: np.ndarray, work: Work,
+    inverse: np.ndarray, fresh: np.ndarray, rtol: float, elastic_scale: float, max_iterations: int,
+    out_q: np.ndarray, out_q_dot: np.ndarray, out_q_ddot: np.ndarray, out_p: np.ndarray, out_R: np.ndarray,
+    out_residual: np.ndarray, out_iterations: np.ndarray, out_refreshes: np.ndarray,
+) -> int:  # fmt: skip
+    """Steps of ``dt`` from ``theta``, ``q_dot``, ``q_ddot`` and the kinematics ``motions[0]``
+    (flat, :func:`motion_size`), step j under ``currents[j]`` (K, n_coils) and ``field``.
+
+    Each step starts from the angles' Taylor predictor q + dt q' + dt^2 q'' / 2 and runs :func:`newton` with
+    ``inverse`` (3N, 3N) while ``fresh[0]`` says it belongs to this dt; when that does
+    not converge quickly, it refreshes the Jacobian at the iterate (:func:`step_jacobian`)
+    and goes on, up to ``max_iterations`` in all. Writes step j's state to ``out_*[j]`` and
+    ``motions[j + 1]``, its Newton iterations and Jacobian refreshes; returns the number
+    of steps that converged (it stops at the first
+    that does not, whose residual, NaN if not finite, is in ``out_residual``)."""
+    n = len(theta)
+    scheme = Scheme(gamma, beta, dt)
+    jacobian = np.empty((3 * n, 3 * n))
+    predictor = np.empty((n, 3))
+    q, qd, qdd = theta.copy(), q_dot.copy(), q_ddot.copy()
+    for j in range(len(currents)):
+        loads = LoadCase(currents[j], field, 1.0)
+        tolerance = rtol * (moment_scale(static_rod, loads) + elastic_scale)
+        old = motion_view(motions[j], n)
+        for k in range(n):
+            for a in range(3):
+                predictor[k, a] = q[k, a] + dt * qd[k, a] + 0.5 * dt * dt * qdd[k, a]
+        x = predictor.copy()
+        iterations, worst, ok = 0, np.inf, False
+        if fresh[0]:
+            iterations, worst, ok = newton(x, rod, loads, inertia, old, scheme, work, inverse, tolerance, 12, 0.6)
+        while not ok and iterations < max_iterations:
+            if not np.isfinite(worst):
+                x[:, :] = predictor
+            step_jacobian(x.copy(), rod, loads, inertia, old, scheme, work, jacobian)
+            inverse[:, :] = np.linalg.inv(jacobian)
+            fresh[0] = True
+            out_refreshes[j] += 1
+            more, worst, ok = newton(
+                x, rod, loads, inertia, old, scheme, work, inverse, tolerance, min(12, max_iterations - iterations),
+                0.6,
+            )  # fmt: skip
+            iterations += max(more, 1)
+        out_residual[j] = worst if np.isfinite(worst) else np.nan
+        out_iterations[j] = iterations
+        if not ok:
+            fresh[0] = False
+            return j
+        for k in range(n):
+            for a in range(3):
+                acc = (x[k, a] - q[k, a] - dt * qd[k, a] - dt * dt * (0.5 - beta) * qdd[k, a]) / (beta * dt * dt)
+                qd[k, a] += dt * ((1.0 - gamma) * qdd[k, a] + gamma * acc)
+                qdd[k, a] = acc
+        q[:, :] = x
+        out_q[j] = q
+        out_q_dot[j] = qd
+        out_q_ddot[j] = qdd
+        out_p[j] = work.frames.p_base_node
+        out_R[j] = work.frames.R_base_node
+        # work.motion holds the kinematics of the last residual, the converged one.
+        _pack(work.motion, motions[j + 1])
+    return len(currents)
+
+
+@njit(cache=True)
+def _pack(motion: Motion, flat: np.ndarray) -> None:
+    """Copy ``motion`` into ``flat`` in :func:`motion_view`'s order."""
+    i = 0
+    for part in (motion.p_mid, motion.v_mid, motion.a_mid, motion.p_node, motion.v_node, motion.a_node):
+        for row in range(part.shape[0]):
+            for c in range(3):
+                flat[i] = part[row, c]
+                i += 1
+    for k in range(motion.R_base_mid.shape[0]):
+        for r in range(3):
+            for c in range(3):
+                flat[i] = motion.R_base_mid[k, r, c]
+                i += 1
+    for part in (motion.w_mid, motion.dw_mid):
+        for row in range(part.shape[0]):
+            for c in range(3):
+                flat[i] = part[row, c]
+                i += 1

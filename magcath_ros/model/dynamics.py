@@ -53,7 +53,7 @@ import scipy.linalg
 from magcath_ros.model import dyn_kernels as kern
 from magcath_ros.model.catheter import FluidEnvironment
 from magcath_ros.model.discretisation import node_at, section_shares
-from magcath_ros.model.equilibrium import moment_scale, new_frames, segment_frames
+from magcath_ros.model.equilibrium import new_frames, segment_frames
 from magcath_ros.model.recursion import LoadCase
 from magcath_ros.model.solver import CurrentsLike, DeflectionModel
 
@@ -94,7 +94,9 @@ class DynamicState:
     q_ddot: np.ndarray | None = None
     tip_velocity: np.ndarray | None = None
     rotations: np.ndarray | None = None  # (N+1, 3, 3) R_base_node
-    _motion: kern.Motion | None = field(default=None, compare=False, repr=False)
+    iterations: int = 0  # the step's Newton iterations
+    refreshes: int = 0  # the step's Jacobian refreshes (each costs 3N residuals)
+    _motion: np.ndarray | None = field(default=None, compare=False, repr=False)  # kern.motion_view's
 
 
 @dataclass(frozen=True)
@@ -175,7 +177,7 @@ class CatheterDynamics:
         environment: FluidEnvironment | None = None,
         *,
         numerical_damping: float = DEFAULT_NUMERICAL_DAMPING,
-        rtol: float = 1e-9,
+        rtol: float = 1e-6,
         max_iterations: int = 40,
     ) -> None:
         self.model = model
@@ -190,9 +192,10 @@ class CatheterDynamics:
         self.rod = static._replace(segment_weight=static.segment_weight.copy(), node_weight=static.node_weight.copy())
         n = model.segments
         self._work = kern.new_work(n)
-        self._inverse: np.ndarray | None = None
+        # The inverse Jacobian kept from step to step, valid while _fresh[0] and for _inverse_dt.
+        self._inverse = np.zeros((3 * n, 3 * n))
+        self._fresh = np.zeros(1, dtype=np.bool_)
         self._inverse_dt = math.nan
-        self._jacobian = np.empty((3 * n, 3 * n))
         tube = model.catheter.tube
         self._elastic_scale = tube.bending_stiffness / tube.length
 
@@ -201,10 +204,6 @@ class CatheterDynamics:
     def loads(self, currents: CurrentsLike, field_base: Sequence[float] | np.ndarray) -> LoadCase:
         """The load case of ``currents`` and ``field_base``, validated as ``DeflectionModel.solve`` does."""
         return LoadCase(self.model.currents_vector(currents), self.model.field_vector(field_base), 1.0)
-
-    def tolerance(self, loads: LoadCase) -> float:
-        """The step residual's tolerance, N m."""
-        return self.rtol * (moment_scale(self.model.rod, loads) + self._elastic_scale)
 
     # -- states ---------------------------------------------------------------
 
@@ -221,80 +220,20 @@ class CatheterDynamics:
         q = np.array(q, dtype=float).reshape(self.model.segments, 3)
         frames = new_frames(self.model.segments)
         segment_frames(q, self.model.segment_lengths, frames)
-        motion = kern.new_motion(self.model.segments)
-        kern.motion_at_rest(frames, motion)
+        flat = np.zeros(kern.motion_size(self.model.segments))
+        kern.motion_at_rest(frames, kern.motion_view(flat, self.model.segments))
         zero = np.zeros_like(q)
         return DynamicState(
             t=float(t), q=q, q_dot=zero, tip=frames.p_base_node[-1].copy(), positions=frames.p_base_node.copy(),
             converged=converged, residual=float(residual), message=message, q_ddot=zero.copy(),
-            tip_velocity=np.zeros(3), rotations=frames.R_base_node.copy(), _motion=motion,
+            tip_velocity=np.zeros(3), rotations=frames.R_base_node.copy(), _motion=flat,
         )  # fmt: skip
 
     def step(
         self, state: DynamicState, currents: CurrentsLike, field_base: Sequence[float] | np.ndarray, dt: float
     ) -> DynamicState:
         """One implicit Newmark step of ``dt`` (s) from ``state`` under the loads at its end."""
-        if not (np.isfinite(dt) and dt > 0.0):
-            raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
-        if state._motion is None:
-            raise ValueError("state carries no kinematics: start from rest(), at_rest() or step()")
-        loads = self.loads(currents, field_base)
-        scheme = kern.Scheme(self.gamma, self.beta, float(dt))
-        predictor = state.q + dt * state.q_dot + dt * dt * (0.5 - self.beta) * state.q_ddot
-        tolerance = self.tolerance(loads)
-        theta = predictor.copy()
-        old = state._motion
-        iterations, worst, ok = 0, math.inf, False
-        if self._inverse is not None and self._inverse_dt == dt:
-            iterations, worst, ok = kern.newton(
-                theta, self.rod, loads, self.inertia, old, scheme, self._work, self._inverse, tolerance, 6
-            )
-        while not ok and iterations < self.max_iterations:
-            # Slow or no convergence: a fresh Jacobian at the iterate (Newton's method).
-            if not np.isfinite(worst):
-                theta = predictor.copy()
-            self._refresh(theta, loads, old, scheme)
-            more, worst, ok = kern.newton(
-                theta, self.rod, loads, self.inertia, old, scheme, self._work, self._inverse, tolerance,
-                min(6, self.max_iterations - iterations),
-            )  # fmt: skip
-            iterations += max(more, 1)
-        return self._state_after(state, theta, dt, ok, worst, tolerance, iterations)
-
-    def _refresh(self, theta: np.ndarray, loads: LoadCase, old: kern.Motion, scheme: kern.Scheme) -> None:
-        kern.step_jacobian(theta.copy(), self.rod, loads, self.inertia, old, scheme, self._work, self._jacobian)
-        try:
-            self._inverse = np.linalg.inv(self._jacobian)
-        except np.linalg.LinAlgError:
-            self._inverse = np.linalg.pinv(self._jacobian)
-        self._inverse_dt = scheme.dt
-
-    def _state_after(
-        self, state: DynamicState, theta: np.ndarray, dt: float, ok: bool, worst: float, tolerance: float,
-        iterations: int,
-    ) -> DynamicState:  # fmt: skip
-        t = state.t + dt
-        if not np.isfinite(worst):
-            self._inverse = None
-            return _failed(state, t, math.nan, f"the step to t = {t:.6g} s has a residual that is not finite")
-        if not ok:
-            self._inverse = None
-            return _failed(
-                state, t, worst,
-                f"the step to t = {t:.6g} s did not converge: residual {worst:.3g} N m after {iterations} "
-                f"iterations (tolerance {tolerance:.3g} N m)",
-            )  # fmt: skip
-        work = self._work
-        q_ddot = (theta - state.q - dt * state.q_dot - dt * dt * (0.5 - self.beta) * state.q_ddot) / (
-            self.beta * dt * dt
-        )
-        q_dot = state.q_dot + dt * ((1.0 - self.gamma) * state.q_ddot + self.gamma * q_ddot)
-        motion = kern.Motion(*(a.copy() for a in work.motion))
-        return DynamicState(
-            t=t, q=theta, q_dot=q_dot, tip=work.frames.p_base_node[-1].copy(),
-            positions=work.frames.p_base_node.copy(), converged=True, residual=float(worst), q_ddot=q_ddot,
-            tip_velocity=motion.v_node[-1].copy(), rotations=work.frames.R_base_node.copy(), _motion=motion,
-        )  # fmt: skip
+        return self._advance(state, [self.model.currents_vector(currents)], field_base, dt)[-1]
 
     def simulate(
         self,
@@ -304,23 +243,86 @@ class CatheterDynamics:
         t_end: float,
         dt: float,
     ) -> Trajectory:
-        """Steps of ``dt`` from ``state`` to ``t_end`` (s), the last one shortened to land on it.
-        ``currents_of_t`` is a function of t (s) or constant currents."""
-        currents = currents_of_t if callable(currents_of_t) else (lambda _t: currents_of_t)
+        """Steps of ``dt`` from ``state`` to ``t_end`` (s), the last one shortened to land on it,
+        under ``currents_of_t`` at each step's end: a function of t (s) or constant currents."""
+        if not (np.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        span = float(t_end) - state.t
+        whole = max(0, math.floor(span / dt * (1.0 + 1e-12)))
+        rest = span - whole * dt
+        steps = [(dt, whole)] + ([(rest, 1)] if rest > 1e-9 * dt else [])
         states = [state]
-        current = state
-        while current.t < t_end - 1e-12 * max(1.0, abs(t_end)):
-            h = min(dt, t_end - current.t)
-            if h < 1e-9 * dt:
+        for h, count in steps:
+            if count == 0:
+                continue
+            times = states[-1].t + h * np.arange(1, count + 1)
+            currents = [self.model.currents_vector(currents_of_t(t) if callable(currents_of_t) else currents_of_t)
+                        for t in times]  # fmt: skip
+            states += self._advance(states[-1], currents, field_base, h)
+            if not states[-1].converged:
                 break
-            current = self.step(current, currents(current.t + h), field_base, h)
-            states.append(current)
-            if not current.converged:
-                break
+        last = states[-1]
         return Trajectory(
             times=np.array([s.t for s in states]), tips=np.array([s.tip for s in states]), states=tuple(states),
-            converged=current.converged, message=current.message,
+            converged=last.converged, message=last.message,
         )  # fmt: skip
+
+    def _advance(
+        self, state: DynamicState, currents: list[np.ndarray], field_base: Sequence[float] | np.ndarray, dt: float
+    ) -> list[DynamicState]:
+        """The states after each of ``len(currents)`` steps of ``dt`` (:func:`dyn_kernels.advance`),
+        ending at the first that fails (``converged=False``, the last good shape, and why)."""
+        if not (np.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        if state._motion is None:
+            raise ValueError(f"state at t = {state.t:.6g} s carries no kinematics: start from rest() or at_rest()")
+        if not state.converged:
+            raise ValueError(f"state at t = {state.t:.6g} s did not converge ({state.message}): start from rest()")
+        b = self.model.field_vector(field_base)
+        count, n = len(currents), self.model.segments
+        motions = np.empty((count + 1, kern.motion_size(n)))
+        motions[0] = state._motion
+        q, q_dot, q_ddot = (np.empty((count, n, 3)) for _ in range(3))
+        positions, rotations = np.empty((count, n + 1, 3)), np.empty((count, n + 1, 3, 3))
+        residuals, iterations, refreshes = np.empty(count), np.zeros(count, dtype=np.int64), np.zeros(count, np.int64)
+        if self._inverse_dt != dt:
+            self._fresh[0] = False
+        self._inverse_dt = dt
+        done = kern.advance(
+            state.q, state.q_dot, state.q_ddot, motions, self.rod, self.model.rod, self.inertia, self.gamma,
+            self.beta, float(dt), np.ascontiguousarray(currents, dtype=float).reshape(count, -1), b, self._work,
+            self._inverse, self._fresh, self.rtol, self._elastic_scale, self.max_iterations, q, q_dot, q_ddot,
+            positions, rotations, residuals, iterations, refreshes,
+        )  # fmt: skip
+        out = [
+            DynamicState(
+                t=state.t + (j + 1) * dt,
+                q=q[j],
+                q_dot=q_dot[j],
+                tip=positions[j, -1],
+                positions=positions[j],
+                converged=True,
+                residual=float(residuals[j]),
+                q_ddot=q_ddot[j],
+                iterations=int(iterations[j]),
+                refreshes=int(refreshes[j]),
+                tip_velocity=kern.motion_view(motions[j + 1], n).v_node[-1],
+                rotations=rotations[j],
+                _motion=motions[j + 1],
+            )
+            for j in range(done)
+        ]
+        if done < count:
+            last = out[-1] if out else state
+            t = state.t + (done + 1) * dt
+            worst = residuals[done]
+            why = (
+                "has a residual that is not finite"
+                if not np.isfinite(worst)
+                else f"did not converge: residual {worst:.3g} N m after {iterations[done]} iterations"
+            )
+            out.append(_failed(last, t, float(worst), f"the step to t = {t:.6g} s {why}"))
+        return out
 
     # -- linearisation ----------------------------------------------------------
 
@@ -411,7 +413,7 @@ class CatheterDynamics:
         coils' moments in the field (-mu . B). Drag and the scheme only take from it."""
         if state._motion is None:
             raise ValueError("state carries no kinematics")
-        inertia, motion, rod = self.inertia, state._motion, self.model.rod
+        inertia, motion, rod = self.inertia, kern.motion_view(state._motion, self.model.segments), self.model.rod
         loads = self.loads(currents, field_base)
         axis = motion.R_base_mid[:, :, 2]
         v_normal = motion.v_mid - np.sum(motion.v_mid * axis, axis=1)[:, None] * axis
