@@ -12,6 +12,22 @@ environment:
   # Base frame: z along the clamped catheter, base to tip; the catheter hangs
   # from the clamp, so gravity points along +z. x points against the field.
   gravity: [0.0, 0.0, 9.81]
+  # The fluid's dynamic parameters (read only by the dynamic model, magcath_ros/model/dynamics.py;
+  # each optional, these are the defaults). Per unit length of tube, D the outer diameter:
+  fluid_viscosity: 1.0e-3  # Pa s, water at 20 degC
+  # ASSUMPTION (added_mass_coefficient): the potential-flow value of a circular cylinder moving
+  # sideways, 1: the displaced water, rho pi D^2 / 4 per metre, moves with the tube.
+  added_mass_coefficient: 1.0
+  # ASSUMPTION (normal_drag_coefficient): Morison's quadratic drag -1/2 rho C_d D |v_n| v_n with
+  # the steady cross-flow C_d of a cylinder, 1.2 (Re ~ 100-1e5); not measured on this catheter.
+  normal_drag_coefficient: 1.2
+  # ASSUMPTION (viscous_drag_coefficient): a linear drag -C_v mu v_n so that small motions decay:
+  # 8 pi = 25.1, between Lamb's Stokes-flow drag of a cylinder at Re ~ 1 (4 pi / 1.5 = 8.4) and the
+  # Stokes boundary layer of a cylinder oscillating at 1.3 Hz (about 40); half of it tangentially.
+  viscous_drag_coefficient: 25.132741228718345
+  # ASSUMPTION (tangential_drag_coefficient): skin drag -1/2 rho C_t pi D |v_t| v_t along the
+  # tube, C_t = 0.01 (a turbulent flat plate's order); small, as the tube hardly moves along itself.
+  tangential_drag_coefficient: 0.01
 coil_sets:
   - name: proximal
     # ASSUMPTION: the text does not say where the proximal set sits. 0.100 m from

@@ -14,6 +14,10 @@ catheter_scanner_sim:
     tracking_noise: 5.0e-4                        # m, standard deviation of the tracked tip, per axis
     current_time_constant: 0.02                   # s, the amplifiers' first-order lag
     seed: 0                                       # seed of the tracking noise (the same run repeats exactly)
+    dynamics: true                                # the catheter moves in water between images (false: quasi-static)
+    dynamics_step: 0.01                           # s, the dynamics' integration step
+    acquisition_time: 0.0                         # s, the window an image averages the moving shape over (0: an instant)
+    true_tip_rate: 50.0                           # Hz, true tip samples while dynamics is on
     publish_measured_path: true                   # pick the centreline on each image (as the sample sessions)
     path_points: 19                               # points picked per image, clamp to tip
     path_pixel: 2.19e-3                           # m, the image's in-plane pixel

@@ -17,6 +17,12 @@ runs in simulated time: the caller says what time it is.
   ``tracking_noise``, m, per axis) and optionally the centreline picked as in the
   sample sessions (:mod:`.tracking`).
 
+* **The motion** (``dynamics``, off by default here; the node's parameter is on): the
+  catheter moves in water between images (:class:`.moving_catheter.MovingCatheter`,
+  steps of ``dynamics_step``, s) under the delivered currents, and image k shows it at
+  its instant, or averaged over the ``acquisition_time`` (s) before it. Off, image k is
+  the quasi-static equilibrium described above.
+
 Deterministic given ``seed``: the noise of image k comes from its own generator
 (``[seed, k]``), so a run repeats exactly whatever else the caller does. No ROS.
 """
@@ -31,6 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from magcath_ros.control.moving_catheter import MovingCatheter
 from magcath_ros.control.tracking import Picking, noisy_tip, points_at_even_arc
 from magcath_ros.model import DeflectionModel, Solution
 
@@ -89,6 +96,10 @@ class ScannerConfig:
     measured_path: bool = True  # pick the centreline on each image too
     picking: Picking = dataclasses.field(default_factory=Picking)
     first_frame: float = 0.0  # s, time of image 0
+    dynamics: bool = False  # the catheter moves (CatheterDynamics) instead of jumping to equilibrium
+    dynamics_step: float = 0.01  # s, the integrator's step
+    acquisition_time: float = 0.0  # s, the window an image averages the moving shape over (0: an instant)
+    true_tip_rate: float = 50.0  # Hz, the true tip's samples while dynamics is on
 
     def __post_init__(self) -> None:
         b = np.asarray(self.field, dtype=float)
@@ -106,6 +117,12 @@ class ScannerConfig:
             raise ValueError(f"current_time_constant must be >= 0 s, got {self.current_time_constant!r}")
         if not math.isfinite(self.first_frame):
             raise ValueError(f"first_frame must be finite (s), got {self.first_frame!r}")
+        if not (math.isfinite(self.dynamics_step) and self.dynamics_step > 0.0):
+            raise ValueError(f"dynamics_step must be > 0 s, got {self.dynamics_step!r}")
+        if not (math.isfinite(self.acquisition_time) and self.acquisition_time >= 0.0):
+            raise ValueError(f"acquisition_time must be >= 0 s, got {self.acquisition_time!r}")
+        if not (math.isfinite(self.true_tip_rate) and self.true_tip_rate > 0.0):
+            raise ValueError(f"true_tip_rate must be > 0 Hz, got {self.true_tip_rate!r}")
 
     @property
     def frame_period(self) -> float:
@@ -155,6 +172,13 @@ class ScannerSim:
         self._solution: Solution = model.solve(np.zeros(len(model.coil_names)), self.field)
         if not self._solution.converged:
             raise ValueError(f"the as-built catheter does not solve at rest: {self._solution.message}")
+        self.moving: MovingCatheter | None = None
+        if self.config.dynamics:
+            config = self.config
+            self.moving = MovingCatheter(
+                model, self.field, self.amplifiers.output, step=config.dynamics_step, start=config.first_frame,
+                window=config.acquisition_time, sample_period=1.0 / config.true_tip_rate,
+            )  # fmt: skip
         self._next_image = 0
         self._in_flight: deque[TrackingFrame] = deque()
         self.frames_taken = 0
@@ -172,9 +196,15 @@ class ScannerSim:
     def next_image_time(self) -> float:
         return self.image_time(self._next_image)
 
+    def true_tips(self) -> list[tuple[float, np.ndarray]]:
+        """With ``dynamics``: the moving catheter's tips (t in s, m) at ``true_tip_rate`` since
+        the last call, oldest first (for evaluation only); without, none."""
+        return self.moving.take_samples() if self.moving is not None else []
+
     @property
     def solution(self) -> Solution:
-        """The as-built equilibrium of the latest image (the rest shape before any)."""
+        """The as-built equilibrium of the latest image (the rest shape before any); with
+        ``dynamics`` the rest shape only (the moving shape is :attr:`moving`'s)."""
         return self._solution
 
     def command(self, currents: Sequence[float] | np.ndarray, t: float) -> np.ndarray:
@@ -183,6 +213,8 @@ class ScannerSim:
         Images due at or before ``t`` are taken first, with the currents before this command.
         """
         self._take_images(t)
+        if self.moving is not None:
+            self.moving.advance_to(t)  # the motion up to now, under the currents before this command
         return self.amplifiers.command(currents, t)
 
     def applied_currents(self, t: float) -> np.ndarray:
@@ -192,6 +224,8 @@ class ScannerSim:
     def advance(self, t: float) -> list[TrackingFrame]:
         """Take the images due by ``t`` (s); the frames delivered by ``t``, oldest first."""
         self._take_images(t)
+        if self.moving is not None:
+            self.moving.advance_to(t)
         delivered = []
         while self._in_flight and self._in_flight[0].delivery_time <= t + 1e-12:
             delivered.append(self._in_flight.popleft())
@@ -206,28 +240,32 @@ class ScannerSim:
         config = self.config
         t_image = self.image_time(index)
         currents = self.amplifiers.output(t_image)
-        solution = self.model.solve(currents, self.field, initial=self._solution)
-        converged = solution.converged
-        if converged:
-            self._solution = solution
+        if self.moving is not None:
+            moving = self.moving.shape(t_image, config.acquisition_time)
+            positions, converged, message = moving.positions, moving.converged, moving.message
         else:
-            self.failed_solves += 1
-        shape = self._solution
+            solution = self.model.solve(currents, self.field, initial=self._solution)
+            converged, message = solution.converged, solution.message
+            if converged:
+                self._solution = solution
+            else:
+                self.failed_solves += 1
+            positions = self._solution.positions
         rng = np.random.default_rng([config.seed, index])
         path = None
         if config.measured_path:
-            true_points = points_at_even_arc(shape.positions, self.model.arc_lengths, config.picking.picks)
+            true_points = points_at_even_arc(positions, self.model.arc_lengths, config.picking.picks)
             path = config.picking.pick(true_points, np.random.default_rng([config.seed, index, 1]), self._phase)
         self.frames_taken += 1
         return TrackingFrame(
             index=index,
             image_time=t_image,
             delivery_time=t_image + config.latency_frames * config.frame_period,
-            true_tip=shape.tip_position.copy(),
-            measured_tip=noisy_tip(shape.tip_position, config.tracking_noise, rng),
+            true_tip=positions[-1].copy(),
+            measured_tip=noisy_tip(positions[-1], config.tracking_noise, rng),
             measured_path=path,
-            true_positions=shape.positions.copy(),
+            true_positions=positions.copy(),
             currents=currents,
             converged=converged,
-            message=solution.message,
+            message=message,
         )

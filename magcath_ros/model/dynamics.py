@@ -25,9 +25,10 @@ itself (its geometric stiffness is the balance's dependence on the lever arms).
 Integrator. Newmark's scheme on the Cartesian kinematics of the mass points and
 segment frames (:mod:`magcath_ros.model.dyn_kernels`), with gamma = 1/2 + alpha and
 beta = (1 + alpha)^2 / 4, ``alpha = numerical_damping`` (default 0.05): implicit and
-unconditionally stable for the linearised motion; alpha = 0 is the trapezoidal rule,
-which keeps a linear oscillator's energy exactly and has no numerical damping; alpha > 0
-damps a mode of angular frequency omega by the ratio :func:`numerical_damping_ratio`
+unconditionally stable for the linearised motion. alpha = 0 is the trapezoidal rule,
+which keeps a linear oscillator's energy exactly, but on these Cartesian kinematics tied
+to the angles it is only marginally stable and was seen to diverge within seconds on
+the swinging catheter: use alpha >= 0.01. alpha > 0 damps a mode of angular frequency omega by the ratio :func:`numerical_damping_ratio`
 (about alpha omega dt / 2 for omega dt << 1) and the high frequencies strongly, at first
 order in dt. One step solves the balance at the step's end for theta by a chord Newton
 iteration on a finite-difference Jacobian of the compiled step residual, which is kept
@@ -274,10 +275,10 @@ class CatheterDynamics:
         ending at the first that fails (``converged=False``, the last good shape, and why)."""
         if not (np.isfinite(dt) and dt > 0.0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
-        if state._motion is None:
-            raise ValueError(f"state at t = {state.t:.6g} s carries no kinematics: start from rest() or at_rest()")
         if not state.converged:
             raise ValueError(f"state at t = {state.t:.6g} s did not converge ({state.message}): start from rest()")
+        if state._motion is None:
+            raise ValueError(f"state at t = {state.t:.6g} s carries no kinematics: start from rest() or at_rest()")
         b = self.model.field_vector(field_base)
         count, n = len(currents), self.model.segments
         motions = np.empty((count + 1, kern.motion_size(n)))

@@ -29,8 +29,16 @@ Publishes (frame = base frame):
     measured tip as a sphere and the measured path as a line, each image, built only
     while someone subscribes (RViz, Foxglove, the recorder).
     ``catheter/true_tip`` (geometry_msgs/PoseStamped; empty ``true_tip_topic``: off):
-    the simulated catheter's noise-free tip in each image, for evaluation only (a real
-    scanner does not know it).
+    the simulated catheter's noise-free tip, for evaluation only (a real scanner does not
+    know it): with ``dynamics``, at ``true_tip_rate`` (stamped on the integration grid,
+    which holds the image times when its step divides the frame period); without, the
+    tip in each image.
+
+With ``dynamics`` (default) the catheter moves in water between images under the
+delivered currents (:mod:`magcath_ros.model.dynamics`, steps of ``dynamics_step``), and
+each image shows it at its instant, or averaged over the ``acquisition_time`` before it;
+``dynamics: false`` is the quasi-static simulator, each image the equilibrium of the
+currents at its instant.
 
 Inputs are reliable, volatile, keep-last ``qos_depth``; so are the outputs. Seeded
 (``seed``): the same commands at the same times give the same frames.
@@ -89,6 +97,10 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     ("tracking_noise", 5e-4, "m: standard deviation of the tracked tip, per axis", _DOUBLE),
     ("current_time_constant", 0.02, "s: the amplifiers' first-order lag", _DOUBLE),
     ("seed", 0, "seed of the tracking noise", _INTEGER),
+    ("dynamics", True, "the catheter moves in water between images (false: each image is the equilibrium)", _BOOL),
+    ("dynamics_step", 0.01, "s: the dynamics' integration step", _DOUBLE),
+    ("acquisition_time", 0.0, "s: the window an image averages the moving shape over (0: an instant)", _DOUBLE),
+    ("true_tip_rate", 50.0, "Hz: true tip samples while dynamics is on", _DOUBLE),
     ("publish_measured_path", True, "pick the centreline on each image too", _BOOL),
     ("path_points", 19, "points picked per image, clamp to tip", _INTEGER),
     ("path_pixel", 2.19e-3, "m: the image's in-plane pixel", _DOUBLE),
@@ -138,6 +150,10 @@ class ScannerSimNode(Node):
             seed=int(value("seed")),
             measured_path=bool(value("publish_measured_path")),
             picking=_picking(int(value("path_points")), float(value("path_pixel"))),
+            dynamics=bool(value("dynamics")),
+            dynamics_step=float(value("dynamics_step")),
+            acquisition_time=float(value("acquisition_time")),
+            true_tip_rate=float(value("true_tip_rate")),
         )
         self.sim = ScannerSim(model, config)
         self._index = {name: i for i, name in enumerate(model.coil_names)}
@@ -150,7 +166,8 @@ class ScannerSimNode(Node):
         self.get_logger().info(
             f"simulating {catheter_file} at N={model.segments}: {config.frame_rate:g} Hz, latency "
             f"{config.latency_frames} frame(s), tracking noise {config.tracking_noise * 1e3:g} mm, field "
-            f"{list(config.field)} T, amplifier lag {config.current_time_constant:g} s, seed {config.seed}"
+            f"{list(config.field)} T, amplifier lag {config.current_time_constant:g} s, seed {config.seed}, "
+            + (f"moving (dynamics step {config.dynamics_step:g} s)" if config.dynamics else "quasi-static")
         )
 
     def _value(self, name: str) -> Any:
@@ -223,6 +240,10 @@ class ScannerSimNode(Node):
         now = self._now()
         for frame in self.sim.advance(now):
             self._publish_frame(frame)
+        if self.true_tip_publisher is not None:
+            for t, tip in self.sim.true_tips():
+                pose = conversions.pose_stamped(tip, np.eye(3), self._base_frame, self._stamp(t))
+                self.true_tip_publisher.publish(pose)
         if now - self._last_currents_time >= self._currents_period:
             applied = self.sim.applied_currents(now)
             if self._published_currents is None or np.max(np.abs(applied - self._published_currents)) > 1e-6:
@@ -238,7 +259,7 @@ class ScannerSimNode(Node):
         if self.path_publisher is not None and frame.measured_path is not None:
             rotations = np.broadcast_to(identity, (len(frame.measured_path), 3, 3))
             self.path_publisher.publish(conversions.path(frame.measured_path, rotations, self._base_frame, stamp))
-        if self.true_tip_publisher is not None:
+        if self.true_tip_publisher is not None and self.sim.moving is None:
             self.true_tip_publisher.publish(conversions.pose_stamped(frame.true_tip, identity, self._base_frame, stamp))
         if self.markers_publisher.get_subscription_count() > 0:  # built only while someone watches
             self.markers_publisher.publish(
