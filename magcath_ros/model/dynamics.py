@@ -28,13 +28,15 @@ beta = (1 + alpha)^2 / 4, ``alpha = numerical_damping`` (default 0.05): implicit
 unconditionally stable for the linearised motion. alpha = 0 is the trapezoidal rule,
 which keeps a linear oscillator's energy exactly, but on these Cartesian kinematics tied
 to the angles it is only marginally stable and was seen to diverge within seconds on
-the swinging catheter: use alpha >= 0.01. alpha > 0 damps a mode of angular frequency omega by the ratio :func:`numerical_damping_ratio`
-(about alpha omega dt / 2 for omega dt << 1) and the high frequencies strongly, at first
-order in dt. One step solves the balance at the step's end for theta by a chord Newton
-iteration on a finite-difference Jacobian of the compiled step residual, which is kept
-from step to step while it converges fast (so that a step costs a few residuals), and
-refreshed when it does not. ``q_dot`` and ``q_ddot`` are Newmark's rates of the angles
-themselves, which the residual does not use: the model's velocities are the points'.
+the swinging catheter: use alpha >= 0.01. alpha > 0 damps a mode of angular frequency
+omega by the ratio :func:`numerical_damping_ratio` (about alpha omega dt / 2 for
+omega dt << 1; its energy falls by :func:`energy_ratio_per_step` a step) and the high
+frequencies strongly, at first order in dt. One step solves the balance at the step's
+end for theta by Newton's method on an inverse Jacobian kept from step to step and
+improved by Broyden's update at each iteration (a finite-difference Jacobian of the
+compiled step residual, recomputed only when the iteration slows), so that a step costs
+a few residuals. ``q_dot`` and ``q_ddot`` are Newmark's rates of the angles themselves,
+which the residual does not use: the model's velocities are the points'.
 
 At rest (``rest``) the state is :meth:`DeflectionModel.solve`'s equilibrium with zero
 rates. A step that does not converge, or whose residual is not finite, is returned with
