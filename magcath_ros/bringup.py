@@ -13,7 +13,8 @@ There is no ``ros2 launch`` on PyPI, so this starts the nodes as separate proces
 * ``sim``, with ``--sim``: the scanner simulator (``scanner_sim.yaml``), which also
   publishes the field and the delivered currents;
 * ``tracker``, with ``--sim --images``: the simulator renders MR images
-  (``-p images:=true``) and the catheter tracker (``tracker_node.yaml``) measures the tip
+  (``-p images:=true``, quasi-static: ``-p dynamics:=false``, the moving catheter is not
+  rendered yet) and the catheter tracker (``tracker_node.yaml``) measures the tip
   in them for the feedback node, in place of the simulator's ideal tip sensor (the feedback
   node then takes a tip up to ``IMAGES_STALE_AFTER`` = 1 s old: the tracker's work adds to
   the latency);
@@ -118,7 +119,8 @@ def plan(args: argparse.Namespace, ros_args: list[str]) -> list[NodeProcess]:
     if args.images and not args.sim:
         raise ValueError("--images needs --sim: the simulated scanner renders the images")
     if args.sim:
-        nodes.append(node("sim", "scanner-sim", "scanner_sim.yaml", *(["-p", "images:=true"] if args.images else [])))
+        images = ["-p", "images:=true", "-p", "dynamics:=false"] if args.images else []  # images: quasi-static
+        nodes.append(node("sim", "scanner-sim", "scanner_sim.yaml", *images))
     if args.images:
         nodes.append(node("tracker", "tracker", "tracker_node.yaml"))
     nodes.append(node("supervisor", "supervisor", "supervisor.yaml"))

@@ -287,7 +287,7 @@ def run(args: argparse.Namespace, ros_args: list[str], sim_parameters: dict[str,
         print(f"magcath demo --closed-loop: replacing {' and '.join(earlier)} of an earlier run")
     out_dir.mkdir(parents=True, exist_ok=True)
     if getattr(args, "images", False):
-        sim_parameters = {"frame_rate": IMAGES_FRAME_RATE, **(sim_parameters or {}), "images": True}
+        sim_parameters = {"frame_rate": IMAGES_FRAME_RATE, **(sim_parameters or {}), "images": True, "dynamics": False}
     sim_parameters = dict(sim_parameters or {})
     try:
         targets = targets or load_targets(share_path(TARGETS))

@@ -23,7 +23,7 @@ def test_images_start_the_tracker_and_switch_the_simulators_images_on(tmp_path: 
     shutil.copytree(ROOT / "msg_config", directory)
     nodes = {n.name: n for n in plan(_parse("--sim", "--images", "--params-dir", str(directory)), [])}
     assert list(nodes) == ["sim", "tracker", "supervisor", "model", "feedback"]
-    assert nodes["sim"].argv[-2:] == ["-p", "images:=true"]
+    assert nodes["sim"].argv[-4:] == ["-p", "images:=true", "-p", "dynamics:=false"]
     assert nodes["tracker"].argv[3:5] == ["magcath_ros.cli", "tracker"]
     assert str(directory / "tracker_node.yaml") in nodes["tracker"].argv
     assert nodes["feedback"].argv[-2:] == ["-p", "stale_after:=1.0"]

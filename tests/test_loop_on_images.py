@@ -44,7 +44,9 @@ def _tip(msg: PoseStamped) -> np.ndarray:
 def test_the_loop_settles_on_images_for_two_targets(executor, make_node, spin_until) -> None:
     # 1 Hz: in one process on one executor, rendering, tracking and the inverse of a frame run one after
     # another (about 0.5 s on a loaded 2-core machine); the nodes' own processes run them side by side.
-    sim = make_node(ScannerSimNode, parameter_overrides=_params(segments=40, frame_rate=1.0, seed=4, images=True))
+    sim = make_node(
+        ScannerSimNode, parameter_overrides=_params(segments=40, frame_rate=1.0, seed=4, images=True, dynamics=False)
+    )
     tracker = make_node(TrackerNode)
     make_node(SupervisorNode)
     # stale_after above the latency: one frame period, and the frame's rendering and tracking.

@@ -33,7 +33,10 @@ def test_the_simulator_publishes_an_image_per_slice_and_its_plan_instead_of_the_
     executor, make_node, spin_until
 ) -> None:
     plan = (CORONAL, SAGITTAL)
-    overrides = [*_params(segments=30, frame_rate=10.0, images=True), *slice_parameters.slice_overrides(plan)]
+    overrides = [
+        *_params(segments=30, frame_rate=10.0, images=True, dynamics=False),
+        *slice_parameters.slice_overrides(plan),
+    ]
     sim = make_node(ScannerSimNode, parameter_overrides=overrides)
     probe = make_node("probe")
     images: list[Image] = []
@@ -106,3 +109,8 @@ def test_the_simulator_params_file_lists_the_declared_parameters() -> None:
             assert params[name] == default, name
     (coronal,) = slice_parameters.slices_from_mappings(params["slices"])
     assert np.allclose(coronal.origin, CORONAL.origin, atol=1e-9) and coronal.thickness == CORONAL.thickness
+
+
+def test_images_of_the_moving_catheter_are_refused_with_the_reason(make_node) -> None:
+    with pytest.raises(ValueError, match="images: true needs dynamics: false"):
+        make_node(ScannerSimNode, parameter_overrides=_params(segments=30, images=True, dynamics=True))
