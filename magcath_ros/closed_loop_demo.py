@@ -271,7 +271,9 @@ def run(args: argparse.Namespace, ros_args: list[str], sim_parameters: dict[str,
     try:
         targets = targets or load_targets(share_path(TARGETS))
         timeout = max(args.timeout or 0.0, 4.0 * targets.duration)
-        phases = run_phases(targets, output, ros_args, timeout, sim_parameters or {})
+        # The quasi-static simulator until the loop settles the swinging catheter (issue 19, section 4).
+        sim = {"dynamics": False, **(sim_parameters or {})}
+        phases = run_phases(targets, output, ros_args, timeout, sim)
     except (RuntimeError, ValueError, OSError) as exc:
         print(f"magcath demo --closed-loop: error: {exc}", file=sys.stderr)
         return 1

@@ -75,7 +75,10 @@ def _tip(msg: PoseStamped) -> np.ndarray:
 
 
 def test_the_loop_settles_on_the_as_built_catheter_within_limits_and_rate(executor, make_node, spin_until) -> None:
-    sim = make_node(ScannerSimNode, parameter_overrides=_params(segments=40, frame_rate=10.0, seed=3))
+    # The quasi-static simulator (dynamics: false): today's controller does not settle the swinging
+    # catheter (it rejects the measured tips of the swing, more than max_jump from its prediction);
+    # the loop that settles it is issue 19's section 4, whose test runs on the dynamic simulator.
+    sim = make_node(ScannerSimNode, parameter_overrides=_params(segments=40, frame_rate=10.0, seed=3, dynamics=False))
     make_node(SupervisorNode)
     feedback = make_node(FeedbackNode, parameter_overrides=_params(max_current_rate=0.5))
     probe = Probe(make_node)

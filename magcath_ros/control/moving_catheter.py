@@ -64,6 +64,7 @@ class MovingCatheter:
         state = self.dynamics.rest(currents_at(self.start), self.field)
         if not state.converged:
             raise ValueError(f"the as-built catheter does not solve at rest: {state.message}")
+        self.dynamics.load_kernels(state, currents_at(self.start), self.field, self.step)
         self._index = 0  # grid index of self.state
         self.state = _at(state, self.start)
         keep = int(np.ceil(window / self.step)) + 2

@@ -385,7 +385,7 @@ def advance(
         x = predictor.copy()
         iterations, worst, ok = 0, np.inf, False
         if fresh[0]:
-            iterations, worst, ok = newton(x, rod, loads, inertia, old, scheme, work, inverse, tolerance, 12, 0.6)
+            iterations, worst, ok = newton(x, rod, loads, inertia, old, scheme, work, inverse, tolerance, 10, 0.9)
         while not ok and iterations < max_iterations:
             if not np.isfinite(worst):
                 x[:, :] = predictor

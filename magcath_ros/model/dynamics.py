@@ -232,6 +232,14 @@ class CatheterDynamics:
             tip_velocity=np.zeros(3), rotations=frames.R_base_node.copy(), _motion=flat,
         )  # fmt: skip
 
+    def load_kernels(
+        self, state: DynamicState, currents: CurrentsLike, field_base: Sequence[float] | np.ndarray, dt: float
+    ) -> None:
+        """Load (or on a first run compile) the stepping kernels now, with one step from
+        ``state`` that is thrown away, so that the first real step is as fast as the next."""
+        self.step(state, currents, field_base, dt)
+        self._fresh[0] = False
+
     def step(
         self, state: DynamicState, currents: CurrentsLike, field_base: Sequence[float] | np.ndarray, dt: float
     ) -> DynamicState:

@@ -140,7 +140,6 @@ class ScannerSimNode(Node):
             rtol=float(value("rtol")), max_iterations=int(value("max_iterations")),
         )  # fmt: skip
         model.load_kernels()  # now, not in the first image's latency
-        self._start_ns = self.get_clock().now().nanoseconds
         config = ScannerConfig(
             field=tuple(float(b) for b in value("field")),
             frame_rate=float(value("frame_rate")),
@@ -155,7 +154,8 @@ class ScannerSimNode(Node):
             acquisition_time=float(value("acquisition_time")),
             true_tip_rate=float(value("true_tip_rate")),
         )
-        self.sim = ScannerSim(model, config)
+        self.sim = ScannerSim(model, config)  # with dynamics, its kernels loaded too
+        self._start_ns = self.get_clock().now().nanoseconds  # time 0: the simulator is ready
         self._index = {name: i for i, name in enumerate(model.coil_names)}
         self._command = np.zeros(len(model.coil_names))
         self._published_currents: np.ndarray | None = None
