@@ -287,11 +287,12 @@ def step_jacobian(
 @njit(cache=True)
 def newton(
     theta: np.ndarray, rod: Rod, loads: LoadCase, inertia: Inertia, old: Motion, scheme: Scheme, work: Work,
-    inverse: np.ndarray, tolerance: float, max_iterations: int, contraction: float,
+    inverse: np.ndarray, tolerance: float, max_iterations: int, contraction: float, broyden: bool,
 ) -> tuple[int, float, bool]:  # fmt: skip
     """Newton's iteration of one step from ``theta`` (updated in place) on an approximate
-    inverse Jacobian ``inverse``, which each iteration improves by Broyden's ("good")
-    rank-one update, so that an inverse kept from earlier steps converges superlinearly;
+    inverse Jacobian ``inverse``, which with ``broyden`` each iteration improves by
+    Broyden's ("good") rank-one update, so that an inverse kept from earlier steps
+    converges superlinearly (at three matrix-vector products an iteration);
     each update is halved up to four times while it raises the residual. Returns
     (iterations, max |residual|, converged); it stops early (unconverged) when an
     iteration reduces the residual by less than ``contraction``, for the caller to
@@ -328,6 +329,10 @@ def newton(
         if not worst < last:
             worst = step_residual(theta, rod, loads, inertia, old, scheme, work)
             return iterations, worst, worst <= tolerance
+        if not broyden:
+            if not worst < contraction * last:
+                return iterations, worst, worst <= tolerance
+            continue
         # Broyden: H += (s - H y) (s^T H) / (s^T H y), s = -length update, y the residual's change.
         for j in range(size):
             d = 0.0
@@ -356,7 +361,7 @@ def newton(
 def advance(
     theta: np.ndarray, q_dot: np.ndarray, q_ddot: np.ndarray, motions: np.ndarray, rod: Rod, static_rod: Rod,
     inertia: Inertia, gamma: float, beta: float, dt: float, currents: np.ndarray, field: np.ndarray, work: Work,
-    inverse: np.ndarray, fresh: np.ndarray, rtol: float, elastic_scale: float, max_iterations: int,
+    inverse: np.ndarray, fresh: np.ndarray, rtol: float, elastic_scale: float, max_iterations: int, broyden: bool,
     out_q: np.ndarray, out_q_dot: np.ndarray, out_q_ddot: np.ndarray, out_p: np.ndarray, out_R: np.ndarray,
     out_residual: np.ndarray, out_iterations: np.ndarray, out_refreshes: np.ndarray,
 ) -> int:  # fmt: skip
@@ -385,7 +390,9 @@ def advance(
         x = predictor.copy()
         iterations, worst, ok = 0, np.inf, False
         if fresh[0]:
-            iterations, worst, ok = newton(x, rod, loads, inertia, old, scheme, work, inverse, tolerance, 10, 0.9)
+            iterations, worst, ok = newton(
+                x, rod, loads, inertia, old, scheme, work, inverse, tolerance, 10, 0.9, broyden
+            )
         while not ok and iterations < max_iterations:
             if not np.isfinite(worst):
                 x[:, :] = predictor
@@ -395,7 +402,7 @@ def advance(
             out_refreshes[j] += 1
             more, worst, ok = newton(
                 x, rod, loads, inertia, old, scheme, work, inverse, tolerance, min(12, max_iterations - iterations),
-                0.6,
+                0.6, broyden,
             )  # fmt: skip
             iterations += max(more, 1)
         out_residual[j] = worst if np.isfinite(worst) else np.nan

@@ -32,10 +32,10 @@ the swinging catheter: use alpha >= 0.01. alpha > 0 damps a mode of angular freq
 omega by the ratio :func:`numerical_damping_ratio` (about alpha omega dt / 2 for
 omega dt << 1; its energy falls by :func:`energy_ratio_per_step` a step) and the high
 frequencies strongly, at first order in dt. One step solves the balance at the step's
-end for theta by Newton's method on an inverse Jacobian kept from step to step and
-improved by Broyden's update at each iteration (a finite-difference Jacobian of the
-compiled step residual, recomputed only when the iteration slows), so that a step costs
-a few residuals. ``q_dot`` and ``q_ddot`` are Newmark's rates of the angles themselves,
+end for theta by Newton's method on an inverse Jacobian kept from step to step (a
+finite-difference Jacobian of the compiled step residual, recomputed only when the
+iteration stagnates), so that a step costs a few residuals; all the steps of a call run
+compiled. ``q_dot`` and ``q_ddot`` are Newmark's rates of the angles themselves,
 which the residual does not use: the model's velocities are the points'.
 
 At rest (``rest``) the state is :meth:`DeflectionModel.solve`'s equilibrium with zero
@@ -182,6 +182,7 @@ class CatheterDynamics:
         numerical_damping: float = DEFAULT_NUMERICAL_DAMPING,
         rtol: float = 1e-6,
         max_iterations: int = 40,
+        broyden: bool = False,
     ) -> None:
         self.model = model
         self.environment = model.catheter.fluid if environment is None else environment
@@ -189,6 +190,7 @@ class CatheterDynamics:
         self.numerical_damping = float(numerical_damping)
         self.rtol = float(rtol)
         self.max_iterations = int(max_iterations)
+        self.broyden = bool(broyden)
         self.inertia = inertia_of(model, self.environment)
         static = model.rod
         # The rod whose dead forces are this step's loads (point_loads writes them).
@@ -302,7 +304,8 @@ class CatheterDynamics:
         done = kern.advance(
             state.q, state.q_dot, state.q_ddot, motions, self.rod, self.model.rod, self.inertia, self.gamma,
             self.beta, float(dt), np.ascontiguousarray(currents, dtype=float).reshape(count, -1), b, self._work,
-            self._inverse, self._fresh, self.rtol, self._elastic_scale, self.max_iterations, q, q_dot, q_ddot,
+            self._inverse, self._fresh, self.rtol, self._elastic_scale, self.max_iterations, self.broyden, q, q_dot,
+            q_ddot,
             positions, rotations, residuals, iterations, refreshes,
         )  # fmt: skip
         out = [
