@@ -397,7 +397,9 @@ def advance(
             if not np.isfinite(worst):
                 x[:, :] = predictor
             step_jacobian(x.copy(), rod, loads, inertia, old, scheme, work, jacobian)
-            inverse[:, :] = np.linalg.inv(jacobian)
+            if not invert(jacobian, inverse):  # a singular Jacobian: the step fails, and says so
+                fresh[0] = False
+                break
             fresh[0] = True
             out_refreshes[j] += 1
             more, worst, ok = newton(
@@ -424,6 +426,40 @@ def advance(
         # work.motion holds the kinematics of the last residual, the converged one.
         _pack(work.motion, motions[j + 1])
     return len(currents)
+
+
+@njit(cache=True)
+def invert(matrix: np.ndarray, out: np.ndarray) -> bool:
+    """out = matrix^-1 by Gauss-Jordan elimination with partial pivoting, in plain loops
+    (LAPACK's threads, on a small machine, cost far more than the flops); ``matrix`` is
+    overwritten. Returns False (``out`` undefined) if a pivot vanishes."""
+    size = len(matrix)
+    for i in range(size):
+        for j in range(size):
+            out[i, j] = 1.0 if i == j else 0.0
+    for c in range(size):
+        pivot = c
+        for r in range(c + 1, size):
+            if abs(matrix[r, c]) > abs(matrix[pivot, c]):
+                pivot = r
+        if matrix[pivot, c] == 0.0:
+            return False
+        if pivot != c:
+            for j in range(size):
+                matrix[c, j], matrix[pivot, j] = matrix[pivot, j], matrix[c, j]
+                out[c, j], out[pivot, j] = out[pivot, j], out[c, j]
+        scale = 1.0 / matrix[c, c]
+        for j in range(size):
+            matrix[c, j] *= scale
+            out[c, j] *= scale
+        for r in range(size):
+            factor = matrix[r, c]
+            if r == c or factor == 0.0:
+                continue
+            for j in range(size):
+                matrix[r, j] -= factor * matrix[c, j]
+                out[r, j] -= factor * out[c, j]
+    return True
 
 
 @njit(cache=True)
