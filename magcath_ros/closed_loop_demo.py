@@ -16,6 +16,13 @@ frames the closed loop took to settle within 1 mm, and draws ``OUT/closed_loop.p
 tip error against time, both phases, the targets marked. Exit status 0 when the outputs
 were written, every target was recorded in both phases and the closed loop ended every
 dwell within 1 mm; 1 otherwise, saying which.
+
+With ``--images`` the simulator renders MR images instead of measuring the tip, the
+tracker node (:mod:`magcath_ros.nodes.tracker`) measures it in them, in both phases (at
+``IMAGES_FRAME_RATE``, with the feedback's ``stale_after`` at ``IMAGES_STALE_AFTER``: on
+one executor a frame's rendering, tracking and inverse run one after another), and
+the demo also draws ``OUT/closed_loop_image.png``: the last image of the closed loop
+with the tracked and the true tip over it (:mod:`magcath_ros.commands.image_overlay`).
 """
 
 from __future__ import annotations
@@ -37,9 +44,12 @@ from magcath_ros.resources import share_path
 TARGETS = "msg_config/closed_loop_targets.yaml"
 DISCOVERY_TIMEOUT_S = 30.0
 SETTLED_WITHIN = 1e-3  # m
+#: With images, on one executor: the simulator's frame rate (Hz) and the feedback's stale_after (s), since
+#: rendering, tracking and the inverse of a frame run one after another.
+IMAGES_FRAME_RATE, IMAGES_STALE_AFTER = 2.0, 2.5
 RECORDED = ("catheter/target_tip", "catheter/true_tip", "catheter/measured_tip", "coil_currents_cmd",
             "coil_currents_request", "coil_currents", "magnetic_field", "catheter/tip", "catheter/path", "diagnostics",
-            "catheter/target_tip_reached", "catheter/measured_path")  # fmt: skip
+            "catheter/target_tip_reached", "catheter/measured_path", "mri/image", "mri/slice_plan")  # fmt: skip
 
 
 @dataclass
@@ -52,9 +62,11 @@ class Phase:
     end_ns: int = 0
 
 
-def _matched(player: Any, sim: Any, supervisor: Any, commander: Any, recorder: Any, feedback: bool) -> bool:
+def _matched(player: Any, sim: Any, supervisor: Any, commander: Any, recorder: Any, feedback: bool,
+             measurer: Any = None) -> bool:  # fmt: skip
     """The player reaches the commanding node (inverse or feedback), the commander the supervisor, the
-    supervisor the simulator, the simulator's outputs their users, and all of them the recorder."""
+    supervisor the simulator, the simulator's outputs their users, and all of them the recorder.
+    ``measurer`` publishes the measured tip: the simulator, or with images the tracker node."""
     wanted = {f"/{topic}" for topic in ("catheter/target_tip", "catheter/true_tip", "catheter/measured_tip",
                                         "coil_currents_cmd", "coil_currents")}  # fmt: skip
     if not wanted <= set(recorder.recorded_topics):
@@ -63,7 +75,7 @@ def _matched(player: Any, sim: Any, supervisor: Any, commander: Any, recorder: A
     return (
         player.publisher.get_subscription_count() >= 2  # the commanding node and the recorder
         and commander.has_field
-        and sim.tip_publisher.get_subscription_count() >= measured_users
+        and (measurer or sim).tip_publisher.get_subscription_count() >= measured_users
         and sim.currents_publisher.get_subscription_count() >= 2  # the model node and the recorder
         and commander.command_publisher.get_subscription_count() >= 2  # the supervisor and the recorder
         and supervisor.command_publisher.get_subscription_count() >= 2  # the simulator and the recorder
@@ -120,21 +132,27 @@ def _play_phase(
     from magcath_ros.nodes.scanner_sim import ScannerSimNode
     from magcath_ros.nodes.supervisor import SupervisorNode
     from magcath_ros.nodes.targets import TargetPlayer
+    from magcath_ros.nodes.tracker import TrackerNode
 
     context = executor.context
     overrides = [Parameter(name, value=value) for name, value in sim_parameters.items()]
     sim = ScannerSimNode(context=context, parameter_overrides=overrides)
     supervisor = SupervisorNode(context=context)
-    commander = FeedbackNode(context=context) if phase.feedback else InverseNode(context=context)
+    late = [Parameter("stale_after", value=IMAGES_STALE_AFTER)] if sim_parameters.get("images") else []
+    commander = (
+        FeedbackNode(context=context, parameter_overrides=late) if phase.feedback else InverseNode(context=context)
+    )
     player = TargetPlayer(targets, context=context)
     player.on_publish = lambda _k, msg: phase.target_ns.append(_stamp(msg))
     nodes = [sim, supervisor, commander, player]
+    tracker = TrackerNode(context=context) if sim_parameters.get("images") else None  # the tip from the images
+    nodes += [tracker] if tracker is not None else []
     for node in nodes:
         executor.add_node(node)
     try:
         if not spin_until(
             executor,
-            lambda: _matched(player, sim, supervisor, commander, recorder, phase.feedback),
+            lambda: _matched(player, sim, supervisor, commander, recorder, phase.feedback, tracker),
             DISCOVERY_TIMEOUT_S,
         ):
             raise RuntimeError(f"{phase.name}: discovery did not match the nodes within {DISCOVERY_TIMEOUT_S} s")
@@ -268,10 +286,15 @@ def run(args: argparse.Namespace, ros_args: list[str], sim_parameters: dict[str,
     if earlier:
         print(f"magcath demo --closed-loop: replacing {' and '.join(earlier)} of an earlier run")
     out_dir.mkdir(parents=True, exist_ok=True)
+    if getattr(args, "images", False):
+        sim_parameters = {"frame_rate": IMAGES_FRAME_RATE, **(sim_parameters or {}), "images": True, "dynamics": False}
+    sim_parameters = dict(sim_parameters or {})
     try:
         targets = targets or load_targets(share_path(TARGETS))
         timeout = max(args.timeout or 0.0, 4.0 * targets.duration)
-        phases = run_phases(targets, output, ros_args, timeout, sim_parameters or {})
+        # The quasi-static simulator until the loop settles the swinging catheter (issue 19, section 4).
+        sim = {"dynamics": False, **sim_parameters}
+        phases = run_phases(targets, output, ros_args, timeout, sim)
     except (RuntimeError, ValueError, OSError) as exc:
         print(f"magcath demo --closed-loop: error: {exc}", file=sys.stderr)
         return 1
@@ -281,6 +304,14 @@ def run(args: argparse.Namespace, ros_args: list[str], sim_parameters: dict[str,
     print(table)
     plot(traces, targets, picture)
     print(f"\nrecorded {output}; wrote {picture}")
+    if sim_parameters.get("images"):
+        from magcath_ros.commands import image_overlay
+
+        overlay = out_dir / "closed_loop_image.png"
+        if image_overlay.draw(output, overlay, phases[1].target_ns[0]):
+            print(f"wrote {overlay}: the last closed-loop image, the tracked and true tips over it")
+        else:
+            problems.append("no closed-loop image with a tracked and a true tip was recorded")
     if problems:
         print("NOT verified:\n  " + "\n  ".join(problems), file=sys.stderr)
         return 1
