@@ -116,9 +116,10 @@ def test_the_straight_scenes_include_stable_and_unstable_ones() -> None:
 
 def test_each_kernel_compiles_once_for_every_kind_of_solve() -> None:
     """The kernels take their bundles (load case, settings, factorisation) as NamedTuples of
-    one type each: cold, warm and relaxed solves, a state's Jacobian and the tip Jacobian
-    all use one compiled version of each kernel that Python calls (a kernel called only
-    from other kernels lists no signature when those load from the cache)."""
+    one type each (Python passes the continuation's as plain tuples to its entry points):
+    cold, warm and relaxed solves, a state's Jacobian and the tip Jacobian all use one
+    compiled version of each kernel that Python calls (a kernel called only from other
+    kernels lists no signature when those load from the cache)."""
     from magcath_ros.model import continuation, equilibrium, jacobian, newton
 
     model = DeflectionModel(load_catheter(PROTOTYPE), 9)
@@ -130,8 +131,8 @@ def test_each_kernel_compiles_once_for_every_kind_of_solve() -> None:
     model.equilibrium(cold.angles, model.loads(cold.currents, cold.field)).jacobian().factor()
     for kernel in (
         newton.relax,
-        continuation.follow,
-        continuation.from_rest,
+        continuation.follow_of_tuples,
+        continuation.from_rest_of_tuples,
         equilibrium.evaluate,
         jacobian.jacobian_blocks,
     ):

@@ -201,6 +201,25 @@ def from_rest(rod: Rod, loads: LoadCase, budget: Budget) -> tuple[newton.Run, in
     return follow(rod.rest_angles, rod, Ends(start, end), budget, at_rest, regular, first)
 
 
+# The entry points for Python: the same kernels, each bundle passed as a plain tuple of its
+# fields. Numba types a NamedTuple argument from Python through its slow path, about 3 us
+# each, eight times what a plain tuple costs; a warm solve takes 0.1 ms.
+
+
+@njit(cache=True)
+def from_rest_of_tuples(rod: tuple, loads: tuple, budget: tuple) -> tuple[newton.Run, int, int, float, int, bool]:
+    """:func:`from_rest` on ``Rod(*rod)``, ``LoadCase(*loads)``, ``Budget(*budget)``."""
+    return from_rest(Rod(*rod), LoadCase(*loads), Budget(*budget))
+
+
+@njit(cache=True)
+def follow_of_tuples(
+    theta0: np.ndarray, rod: tuple, ends: tuple, budget: tuple, given: tuple, use_given: bool, first: float
+) -> tuple[newton.Run, int, int, float, int, bool]:
+    """:func:`follow` on ``Rod(*rod)``, ``Ends(*ends)``, ``Budget(*budget)``, ``Factored(*given)``."""
+    return follow(theta0, Rod(*rod), Ends(*ends), Budget(*budget), Factored(*given), use_given, first)
+
+
 @dataclass(frozen=True)
 class Outcome:
     """A compiled run (:class:`newton.Run`), the factorisation it ended with (reused by
@@ -235,12 +254,12 @@ class LoadPath:
         self.rod = rod
         self.rtol = rtol
         self.stable_sign = stable_sign
+        self._rod_fields = tuple(rod)  # for the entry points of tuples
 
     def from_rest(self, currents: np.ndarray, field: np.ndarray, budget: int) -> tuple[Outcome, int, int, str]:
         """Continuation from the unloaded catheter to ``currents`` (A) in ``field`` (T):
         (outcome, Newton iterations, accepted steps, message: empty when it converged)."""
-        loads = LoadCase(currents, field, 1.0)
-        result = from_rest(self.rod, loads, Budget(budget, self.rtol, self.stable_sign))
+        result = from_rest_of_tuples(self._rod_fields, (currents, field, 1.0), (budget, self.rtol, self.stable_sign))
         return self._outcome(result, None)
 
     def from_equilibrium(
@@ -255,10 +274,10 @@ class LoadPath:
     ) -> tuple[Outcome, int, int, str]:
         """Continuation from the equilibrium ``theta0`` under ``currents0`` in ``field0``
         (``given``: its factorised Jacobian, if kept) to ``currents`` in ``field``."""
-        ends = Ends(np.concatenate([currents0, field0, [1.0]]), np.concatenate([currents, field, [1.0]]))
-        factored = Factored(given.blocks, given.factor, given.sign) if given else NO_FACTORISATION
-        budget_ = Budget(budget, self.rtol, self.stable_sign)
-        result = follow(theta0, self.rod, ends, budget_, factored, given is not None, 1.0)
+        ends = (np.concatenate([currents0, field0, [1.0]]), np.concatenate([currents, field, [1.0]]))
+        factored = (given.blocks, given.factor, given.sign) if given else tuple(NO_FACTORISATION)
+        budget_ = (budget, self.rtol, self.stable_sign)
+        result = follow_of_tuples(theta0, self._rod_fields, ends, budget_, factored, given is not None, 1.0)
         return self._outcome(result, given)
 
     def relax(self, theta: np.ndarray, currents: np.ndarray, field: np.ndarray, budget: int) -> Outcome:
