@@ -1,7 +1,8 @@
 """Before and after in one run: the issue 9 targets, timed on an old checkout and on this one.
 
-The "before" is a checkout of an earlier main (``git worktree add /tmp/before <rev>``);
-both trees are timed with the same programs, through the public API only
+The "before" is a checkout of an earlier main (``git worktree add /tmp/before <rev>``),
+or several (``--before A B``: a column each, named by its commit; the ratio is the first
+one's over this tree's); all trees are timed with the same programs, through the public API only
 (``DeflectionModel``, ``solve``, ``InverseSolver``, ``fit``, the model node as a
 process), alternately, ``--rounds`` times, on the same catheter: the point-set
 prototype of the *before* tree's ``msg_config/prototype.yaml`` (the paper's model; this
@@ -11,8 +12,10 @@ and writes it to ``--out`` (default ``bench/results/before_after.md``); ``--part
 times only some of the programs (``compile``, not by default: the first compilation
 with an empty kernel cache, about a minute per tree and round).
 
-    PYTHONPATH=. .venv/bin/python bench/before_after.py --before /tmp/before [--rounds 3] [--quick]
-        [--parts solver first fit node compile] [--out bench/results/before_after.md]
+    PYTHONPATH=. .venv/bin/python bench/before_after.py --before /tmp/before [/tmp/before2 ...] [--rounds 3]
+        [--quick] [--parts solver first fit node compile] [--out bench/results/before_after.md]
+
+The header line gives the 1-minute load average at the start and the end of the run.
 """
 
 from __future__ import annotations
@@ -230,6 +233,12 @@ def node_latency(tree: Path, config: str, samples: int) -> dict[str, list[float]
     return {"model node, JointState to Path, two processes": latencies}
 
 
+def _revision(tree: Path) -> str:
+    """The short commit of a checkout, to name its column."""
+    result = subprocess.run(["git", "-C", str(tree), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
+    return result.stdout.strip() or tree.name
+
+
 def summary(values: list[float], tails: bool) -> str:
     ms = [1e3 * v for v in values]
     median = statistics.median(ms)
@@ -242,15 +251,16 @@ def summary(values: list[float], tails: bool) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--before", type=Path, required=True, help="a checkout of the earlier main")
+    parser.add_argument("--before", type=Path, nargs="+", required=True, help="checkouts of earlier mains")
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--samples", type=int, default=200, help="node latency samples per round")
     parser.add_argument("--quick", action="store_true", help="fewer solves and targets (a smoke run)")
     parser.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS[:4]), help="which programs to time")
     parser.add_argument("--out", type=Path, default=RESULTS / "before_after.md", help="the markdown table's file")
     args = parser.parse_args()
-    config = str(args.before / "msg_config" / "prototype.yaml")  # the point-set prototype, for both
-    trees = {"before": args.before.resolve(), "after": ROOT}
+    config = str(args.before[0] / "msg_config" / "prototype.yaml")  # the point-set prototype, for all
+    trees = {_revision(tree): tree.resolve() for tree in args.before} | {"after": ROOT}
+    load_at_start = os.getloadavg()[0]
     rounds: dict[str, dict[str, list[list[float]]]] = {name: {} for name in trees}
     for r in range(args.rounds):
         for name, tree in trees.items():
@@ -269,13 +279,15 @@ def main() -> None:
                 measured |= node_latency(tree, config, args.samples)
             for key, values in measured.items():
                 rounds[name].setdefault(key, []).append(values)
+    befores = list(trees)[:-1]
     lines = [
-        f"Before: {args.before} ; after: this tree. {args.rounds} rounds, alternating"
-        f"{', quick' if args.quick else ''}; parts: {' '.join(args.parts)}; medians (ms); "
-        "for the inverse's warm rows median / p90 / max over all rounds.",
+        f"Before: {', '.join(f'{name} ({tree})' for name, tree in zip(befores, args.before, strict=True))}; "
+        f"after: this tree. {args.rounds} rounds, alternating{', quick' if args.quick else ''}; "
+        f"parts: {' '.join(args.parts)}; medians (ms); for the inverse's warm rows median / p90 / max over all "
+        f"rounds. Load average (1 min) {load_at_start:.1f} at the start, {os.getloadavg()[0]:.1f} at the end.",
         "",
-        "| what | before | after | before / after | target |",
-        "|---|---:|---:|---:|---|",
+        f"| what | {' | '.join(befores)} | after | {befores[0]} / after | target |",
+        f"|---|{'---:|' * len(trees)}---:|---|",
     ]
     for key in rounds["after"]:
         tails = key in WITH_TAILS
@@ -291,8 +303,8 @@ def main() -> None:
                 m = statistics.median(statistics.median(values) for values in per_round)
                 cells.append(summary([m], False))
                 medians.append(m)
-        ratio = medians[0] / medians[1] if medians[1] > 0 else float("nan")
-        lines.append(f"| {key} | {cells[0]} | {cells[1]} | {ratio:.1f} | {TARGETS.get(key, '')} |")
+        ratio = medians[0] / medians[-1] if medians[-1] > 0 else float("nan")
+        lines.append(f"| {key} | {' | '.join(cells)} | {ratio:.2f} | {TARGETS.get(key, '')} |")
     text = "\n".join(lines)
     print(text)
     args.out.parent.mkdir(parents=True, exist_ok=True)
