@@ -13,7 +13,7 @@ times only some of the programs (``compile``, not by default: the first compilat
 with an empty kernel cache, about a minute per tree and round).
 
     PYTHONPATH=. .venv/bin/python bench/before_after.py --before /tmp/before [/tmp/before2 ...] [--rounds 3]
-        [--quick] [--parts solver first fit node compile] [--out bench/results/before_after.md]
+        [--quick] [--parts solver first fit node compile] [--note TEXT] [--out bench/results/before_after.md]
 
 The header line gives the 1-minute load average at the start and the end of the run.
 """
@@ -154,13 +154,15 @@ TARGETS = {
     "model node, JointState to Path, two processes": "<= 2.5 ms",
     "start-up to the first solve": "<= today + 1 s",
 }
+BOOTSTRAP = ("_ROS_WHEELS_BOOTSTRAP_COMPLETE", "LD_LIBRARY_PATH")  # the ROS wheels' bootstrap variables
 PARTS = ("solver", "first", "fit", "node", "compile")
 WITH_TAILS = ("inverse warm, 1 mm from the last", "inverse walk, 1 mm steps")
 
 
 def run_program(tree: Path, program: str, *args: str, cache: Path | None = None) -> dict[str, list[float]]:
-    """Run ``program`` in ``tree``; with ``cache``, numba's cache is that directory."""
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    """Run ``program`` in ``tree``; with ``cache``, numba's cache is that directory. None of
+    the ROS wheels' bootstrap reaches it (the programs import no ROS)."""
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", *BOOTSTRAP)}
     if cache is not None:
         env["NUMBA_CACHE_DIR"] = str(cache)
     result = subprocess.run(
@@ -256,6 +258,7 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=200, help="node latency samples per round")
     parser.add_argument("--quick", action="store_true", help="fewer solves and targets (a smoke run)")
     parser.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS[:4]), help="which programs to time")
+    parser.add_argument("--note", default="", help="a sentence for the header, e.g. how loaded the machine was")
     parser.add_argument("--out", type=Path, default=RESULTS / "before_after.md", help="the markdown table's file")
     args = parser.parse_args()
     config = str(args.before[0] / "msg_config" / "prototype.yaml")  # the point-set prototype, for all
@@ -284,7 +287,8 @@ def main() -> None:
         f"Before: {', '.join(f'{name} ({tree})' for name, tree in zip(befores, args.before, strict=True))}; "
         f"after: this tree. {args.rounds} rounds, alternating{', quick' if args.quick else ''}; "
         f"parts: {' '.join(args.parts)}; medians (ms); for the inverse's warm rows median / p90 / max over all "
-        f"rounds. Load average (1 min) {load_at_start:.1f} at the start, {os.getloadavg()[0]:.1f} at the end.",
+        f"rounds. Load average (1 min) {load_at_start:.1f} at the start, {os.getloadavg()[0]:.1f} at the end."
+        f"{' ' + args.note if args.note else ''}",
         "",
         f"| what | {' | '.join(befores)} | after | {befores[0]} / after | target |",
         f"|---|{'---:|' * len(trees)}---:|---|",

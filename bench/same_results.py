@@ -109,7 +109,9 @@ TAGS = ("cold", "95%", "warm")
 
 
 def solve_in(tree: Path, config: Path, out: Path) -> None:
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    """Run the scene program in ``tree``, without the ROS wheels' bootstrap variables (it imports no ROS)."""
+    bootstrap = ("PYTHONPATH", "_ROS_WHEELS_BOOTSTRAP_COMPLETE", "LD_LIBRARY_PATH")
+    env = {k: v for k, v in os.environ.items() if k not in bootstrap}
     subprocess.run([sys.executable, "-c", PROGRAM, str(out), str(config), json.dumps(CASES)], cwd=tree,
                    env={**env, "PYTHONPATH": str(tree)}, check=True, timeout=7200)  # fmt: skip
 
