@@ -202,8 +202,8 @@ def from_rest(rod: Rod, loads: LoadCase, budget: Budget) -> tuple[newton.Run, in
 
 
 # The entry points for Python: the same kernels, each bundle passed as a plain tuple of its
-# fields. Numba types a NamedTuple argument from Python through its slow path, about 3 us
-# each, eight times what a plain tuple costs; a warm solve takes 0.1 ms.
+# fields. Numba types a NamedTuple argument from Python through its slow path, several
+# times slower than a plain tuple, which a warm solve would feel (bench/before_after.py).
 
 
 @njit(cache=True)
