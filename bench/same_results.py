@@ -167,7 +167,9 @@ def main() -> None:
         paths = [tmp / "before.pkl", tmp / "after.pkl"]
         for tree, path in zip((args.before.resolve(), ROOT), paths, strict=True):
             solve_in(tree, config, path)
-        title = f"Before: {args.before}; after: this tree; the before tree's prototype for both."
+        revision = subprocess.run(["git", "-C", str(args.before), "rev-parse", "--short", "HEAD"],
+                                  capture_output=True, text=True).stdout.strip()  # fmt: skip
+        title = f"Before: {args.before} ({revision}); after: this tree; the before tree's prototype for both."
     before, after = (pickle.loads(p.read_bytes()) for p in paths)
     text = "\n".join([title, "", *compare(before, after)])
     print(text)
