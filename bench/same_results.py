@@ -109,7 +109,9 @@ TAGS = ("cold", "95%", "warm")
 
 
 def solve_in(tree: Path, config: Path, out: Path) -> None:
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    """Run the scene program in ``tree``, without the ROS wheels' bootstrap variables (it imports no ROS)."""
+    bootstrap = ("PYTHONPATH", "_ROS_WHEELS_BOOTSTRAP_COMPLETE", "LD_LIBRARY_PATH")
+    env = {k: v for k, v in os.environ.items() if k not in bootstrap}
     subprocess.run([sys.executable, "-c", PROGRAM, str(out), str(config), json.dumps(CASES)], cwd=tree,
                    env={**env, "PYTHONPATH": str(tree)}, check=True, timeout=7200)  # fmt: skip
 
@@ -165,7 +167,9 @@ def main() -> None:
         paths = [tmp / "before.pkl", tmp / "after.pkl"]
         for tree, path in zip((args.before.resolve(), ROOT), paths, strict=True):
             solve_in(tree, config, path)
-        title = f"Before: {args.before}; after: this tree; the before tree's prototype for both."
+        revision = subprocess.run(["git", "-C", str(args.before), "rev-parse", "--short", "HEAD"],
+                                  capture_output=True, text=True).stdout.strip()  # fmt: skip
+        title = f"Before: {args.before} ({revision}); after: this tree; the before tree's prototype for both."
     before, after = (pickle.loads(p.read_bytes()) for p in paths)
     text = "\n".join([title, "", *compare(before, after)])
     print(text)
