@@ -14,8 +14,9 @@ import numpy as np
 import pytest
 
 from bench import independent
-from bench.fit_coverage import one_fit, point_coils, reason
-from magcath_ros.model import load_catheter
+from bench.fit_alarm_diagnosis import model_truths
+from bench.fit_coverage import SEGMENTS, one_fit, point_coils, reason
+from magcath_ros.model import fit_uncertainty, load_catheter
 from magcath_ros.model.calibration import fit
 from magcath_ros.model.catheter import Catheter
 from magcath_ros.model.evaluation import resample_polyline
@@ -85,6 +86,28 @@ def test_family_thresholds_hold_the_family_wise_rate() -> None:
     rate = np.mean(np.any(fresh[:, :5] > threshold[:5], axis=1))
     assert 0.04 <= rate <= 0.06
     assert np.all(threshold[:5] > 2.0)  # each parameter alone near 1 % (2.33), far from 5 % (1.64)
+
+
+def test_noise_estimate_through_the_exact_matching(catheter: Catheter, monkeypatch: pytest.MonkeyPatch) -> None:
+    # Data our model describes exactly (its shapes at 2N, as r_sys assumes), picks 3.2 mm
+    # apart with 1 mm of noise: the matching linearised at the noisy picks put sigma at
+    # two thirds of the truth and the scatter test fired in about 1 fit in 6
+    # (bench/results/fit_alarm_diagnosis.md); through the exact matching it is within a
+    # tenth (a little low still: the noise-free picks sit at the noisy picks' arc fractions,
+    # so the draws' picks carry the along-curve noise twice).
+    seen = []
+    original = fit_uncertainty.covariances
+
+    def record(*args):
+        seen.append(original(*args))
+        return seen[-1]
+
+    monkeypatch.setattr(fit_uncertainty, "covariances", record)
+    sessions = independent.measure(model_truths(catheter, 2 * SEGMENTS), catheter.coil_names, picks=50,
+                                   noise=1e-3, noisy_clamp=False, seed=[2204])  # fmt: skip
+    result, _, _ = one_fit(catheter, sessions)
+    assert result.success, result.message
+    assert 0.9 <= seen[-1].sigma <= 1.1, seen[-1].sigma  # mm
 
 
 def test_intervals_hold_on_sessions_from_the_independent_rod(quick: dict) -> None:

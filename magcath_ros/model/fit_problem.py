@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from magcath_ros.model.discretisation import node_arc_lengths
-from magcath_ros.model.evaluation import chord_fractions, match_measured, project
+from magcath_ros.model.evaluation import chord_fractions, match_measured, project, resample_polyline
 from magcath_ros.model.fit_parameters import Parameterisation
 from magcath_ros.model.solver import DeflectionModel, Solution
 
@@ -196,24 +196,54 @@ class FitProblem:
                 out.append(np.vstack([M, self.tip_weight * M[-d:]]))
         return out
 
-    def systematic_residuals(self, x: np.ndarray, refine: int = 2) -> np.ndarray:
-        """The residuals (mm) that a noise-free measurement would leave at ``x``: each used
-        step's shape solved ``refine`` times finer (the model's own discretisation error),
-        picked at the measured points' arc fractions and matched like the data (the error of
-        sampling a centreline at K points), against this model's prediction at ``x``."""
-        parts = []
+    def noise_free_picks(self, x: np.ndarray, refine: int = 2) -> list[np.ndarray]:
+        """Per used step, the picks (image plane, mm) a noise-free measurement of the fitted
+        shape at ``x`` would give: the shape solved ``refine`` times finer (the model's own
+        discretisation error), picked at the measured points' arc fractions, smoothed over
+        the pick index (:func:`smooth_fractions`)."""
+        out = []
         for k, s in enumerate(self.sessions):
             fine_model = DeflectionModel(self.parameters.catheter(x, k), refine * self.segments, self.scheme)
-            fine = predict(fine_model, self.steps[s.name])
-            coarse = predict(self.model(x, k), self.steps[s.name], self.cache[s.name])
-            for o, f, c in zip(self.steps[s.name], fine, coarse, strict=True):
-                s_picks = chord_fractions(project(o.measured, self.plane_axes)) * fine_model.arc_lengths[-1]
+            for o, f in zip(self.steps[s.name], predict(fine_model, self.steps[s.name]), strict=True):
                 arcs = fine_model.arc_lengths
-                picks = np.column_stack([np.interp(s_picks, arcs, f.positions[:, j]) for j in range(3)])
-                matched = match_measured(picks, self.arc_lengths, self.plane_axes)[1:]
-                diff = (matched - project(c.positions, self.plane_axes)[1:]) / RESIDUAL_UNIT
+                at = smooth_fractions(chord_fractions(project(o.measured, self.plane_axes))) * arcs[-1]
+                picks = np.column_stack([np.interp(at, arcs, f.positions[:, j]) for j in self.plane_axes])
+                out.append(picks / RESIDUAL_UNIT)
+        return out
+
+    def systematic_residuals(self, x: np.ndarray, clean: Sequence[np.ndarray]) -> np.ndarray:
+        """The residuals (mm) that the noise-free picks ``clean`` (:meth:`noise_free_picks`)
+        would leave at ``x``: the error of the model's discretisation and of sampling a
+        centreline at K points, matched like the data, against this model's prediction."""
+        parts, fractions, i = [], self.arc_lengths / self.arc_lengths[-1], 0
+        for k, s in enumerate(self.sessions):
+            coarse = predict(self.model(x, k), self.steps[s.name], self.cache[s.name])
+            for c in coarse:
+                matched = resample_polyline(clean[i], fractions)[1:]
+                i += 1
+                diff = matched - project(c.positions, self.plane_axes)[1:] / RESIDUAL_UNIT
                 parts += [diff.reshape(-1), self.tip_weight * diff[-1]]
         return np.concatenate(parts)
+
+    def picking_draws(self, clean: Sequence[np.ndarray], noise: np.ndarray) -> np.ndarray:
+        """(m, draws) residual changes (mm) that picking errors ``noise`` (draws, K, d) per step
+        (mm, one array per used step) cause through the exact matching: the noise-free picks
+        ``clean`` plus the errors, matched, minus the noise-free picks matched. A first pick
+        at the clamp (:data:`EXACT_CLAMP`) was set, not picked: it gets no error."""
+        fractions = self.arc_lengths / self.arc_lengths[-1]
+        parts = []
+        for obs, (picks, e) in zip(self.observations(), zip(clean, noise, strict=True), strict=True):
+            e = e.copy()
+            if np.all(np.abs(project(obs.measured, self.plane_axes)[0]) <= EXACT_CLAMP):
+                e[:, 0] = 0.0
+            moved = resample_many(picks[None] + e, fractions)[:, 1:] - resample_polyline(picks, fractions)[None, 1:]
+            draws = moved.reshape(len(e), -1)
+            parts.append(np.hstack([draws, self.tip_weight * moved[:, -1]]).T)
+        return np.vstack(parts)
+
+    def observations(self) -> list[Observation]:
+        """The used steps, session after session, in the residuals' order."""
+        return [o for s in self.sessions for o in self.steps[s.name]]
 
     def step_rows(self) -> list[slice]:
         """The residual rows of each used step, in order."""
@@ -231,6 +261,40 @@ class FitProblem:
         return sum(
             len(self.plane_axes) * min(len(o.measured) - 1, self.segments) for obs in self.steps.values() for o in obs
         )
+
+
+def smooth_fractions(fractions: np.ndarray) -> np.ndarray:
+    """The picks' arc fractions (K,) without their noise: f(t) = t + t (1 - t) (a + b t) over
+    the pick index t in [0, 1], fitted by least squares (0 and 1 at the ends, as they are).
+
+    A pick's error along the curve moves its chord fraction; taken as it is, the noise-free
+    picks would carry that error and the noise drawn on them would carry it again, their
+    chords made uneven, the shorter ones lengthened by the noise more than the data's. A
+    pick spacing that varies smoothly along the shape is kept.
+    """
+    f = np.asarray(fractions, dtype=float)
+    t = np.linspace(0.0, 1.0, len(f))
+    basis = np.column_stack([t * (1.0 - t), t**2 * (1.0 - t)])
+    coefficients = np.linalg.lstsq(basis, f - t, rcond=None)[0]
+    return np.clip(np.maximum.accumulate(t + basis @ coefficients), 0.0, 1.0)
+
+
+def resample_many(points: np.ndarray, fractions: np.ndarray) -> np.ndarray:
+    """:func:`~magcath_ros.model.evaluation.resample_polyline` of many polylines at once:
+    ``points`` (D, K, d) resampled at ``fractions`` (M,) of each one's chord length, (D, M, d)."""
+    p = np.asarray(points, dtype=float)
+    D, K, _ = p.shape
+    lengths = np.linalg.norm(np.diff(p, axis=1), axis=2)
+    cumulative = np.concatenate([np.zeros((D, 1)), np.cumsum(lengths, axis=1)], axis=1)
+    target = np.clip(np.asarray(fractions, dtype=float), 0.0, 1.0)[None, :] * cumulative[:, -1:]
+    # One search over all polylines: each one's cumulative lengths offset above the last's.
+    offset = (np.arange(D) * (2.0 * cumulative[:, -1].max() + 1.0))[:, None]
+    flat = np.searchsorted((cumulative + offset).ravel(), (target + offset).ravel(), side="right") - 1
+    i = np.clip(flat.reshape(target.shape) - np.arange(D)[:, None] * K, 0, K - 2)
+    rows = np.arange(D)[:, None]
+    chord = lengths[rows, i]
+    w = np.divide(target - cumulative[rows, i], chord, out=np.zeros_like(target), where=chord > 0.0)
+    return p[rows, i] + w[..., None] * (p[rows, i + 1] - p[rows, i])
 
 
 def matching_map(points: np.ndarray, fractions: np.ndarray) -> np.ndarray:

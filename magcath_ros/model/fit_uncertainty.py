@@ -10,14 +10,20 @@ narrow and ignores any bias (``bench/fit_coverage.py`` measures both). The inter
 has three terms:
 
 * **Picking noise.** Each picked coordinate carries independent noise of variance
-  sigma^2. It reaches the residuals through the matching, linearised whole
-  (``FitProblem.pick_maps``, :func:`~magcath_ros.model.fit_problem.matching_map`: r = A e,
-  the two picks around each matched point and the chord lengths that place it; a pick's
-  error along the curve slides the whole shape's matched points, so a step's residuals
-  are correlated from clamp to tip), so Cov(r) = sigma^2 A A^T step by step, and the
-  least-squares estimate moves by -G J^T r with G = (J^T J)^-1:
-  Cov_noise = sigma^2 G (J^T A A^T J) G. sigma^2 is estimated from the residuals,
-  unbiased under this model: |r|^2 / (tr(A A^T) - tr(G J^T A A^T J)).
+  sigma^2. It reaches the residuals through the matching: the two picks around each
+  matched point and the chord lengths that place it, so a pick's error along the curve
+  slides the whole shape's matched points and a step's residuals are correlated from
+  clamp to tip. Picks 3 mm apart with 1 mm of noise zig-zag, and the noise lengthens
+  every chord: the matched points then wander along the shape in a way that the
+  matching linearised at the noisy picks (``FitProblem.pick_maps``) gets wrong: its
+  sigma came out low and the test below fired too often, on data from this very model
+  too (``bench/fit_alarm_diagnosis.py``). So the noise is drawn instead: seeded draws of
+  picking errors of sigma added to the noise-free picks of the fitted shapes
+  (``FitProblem.noise_free_picks``) and matched exactly (``FitProblem.picking_draws``);
+  the least-squares estimate moves by G J^T r with G = (J^T J)^-1, and Cov_noise is the
+  mean of its outer product over the draws. sigma solves E|r|^2 = |r|^2 for the draws
+  plus the systematic residuals below, projected off J's columns as the fit's residuals
+  are (a few fixed-point steps from the linearised estimate).
 * **Discretisation.** The residuals r_sys that a noise-free measurement of the fitted
   shapes would leave (``FitProblem.systematic_residuals``: the shapes solved twice as
   finely, picked at the measured points' arc fractions and matched like the data) shift
@@ -26,9 +32,9 @@ has three terms:
 * **Model discrepancy.** A cluster-robust (sandwich) covariance with one cluster per step
   measures how much the steps scatter about each parameter. The ratio of its standard
   deviation to the picking noise's is compared, for every determined parameter at once,
-  with its distribution without a discrepancy (seeded draws of picking noise e through
-  A, plus the systematic residuals r_sys, projected off J's columns as the fit's
-  residuals are): each parameter's threshold is
+  with its distribution without a discrepancy (the same draws of picking noise, plus
+  the systematic residuals r_sys, projected off J's columns as the fit's residuals are,
+  each scaled by its own sigma estimate as the data's): each parameter's threshold is
   the same quantile of its own null distribution, chosen so that noise and r_sys alone
   push some parameter over its threshold in :data:`FAMILY_FALSE_ALARM` of fits (family-wise, not
   per parameter). A parameter over it is flagged: the model misses something the data
@@ -55,10 +61,12 @@ from scipy import special
 from magcath_ros.model.fit_problem import FitProblem
 
 _RANK_TOLERANCE = 1e-7  # scaled singular values below this times the largest: not determined
-_NULL_DRAWS = 2000  # draws of picking noise alone, for the discrepancy test
+_NULL_DRAWS = 1000  # draws of picking noise through the exact matching: its covariance, the tests' null
+_SIGMA_DRAWS = 250  # the first of them, for the noise estimate
 #: The share of fits on data the model describes in which the scatter test flags some parameter.
 FAMILY_FALSE_ALARM = 0.05
 _NULL_SEED = 13  # fixed: the same data always give the same intervals
+_SIGMA_ITERATIONS = 3  # fixed-point steps of the noise estimate through the exact matching
 
 
 @dataclass(frozen=True)
@@ -130,29 +138,35 @@ def covariances(problem: FitProblem, x: np.ndarray, J: np.ndarray, r: np.ndarray
         g = J[sl].T @ r[sl]
         meat += np.outer(g, g)
     robust = G @ meat @ G * (len(rows) / max(len(rows) - n, 1))
-    spread = np.zeros((n, n))
-    trace = 0.0
-    maps = problem.pick_maps()
-    for sl, A in zip(rows, maps, strict=True):
-        AJ = A.T @ J[sl]
-        spread += AJ.T @ AJ
-        trace += float(np.sum(A * A))
-    free = max(trace - float(np.trace(G @ spread)), 1e-300)  # E|r|^2 / sigma^2 under picking noise
-    sigma2 = float(r @ r) / free
-    noise = sigma2 * G @ spread @ G
+    # Picking noise through the exact matching, at the noise-free picks of the fitted shapes;
+    # sigma from the residuals: E|r|^2 (noise and r_sys, projected off J) = |r|^2.
+    clean = problem.noise_free_picks(x)
+    systematic = problem.systematic_residuals(x, clean)
+    rss = float(r @ r)
+    sigma = _linear_sigma(problem, J, G, rows, rss)
+    rng = np.random.default_rng(_NULL_SEED)
+    unit_draws = [rng.standard_normal((_NULL_DRAWS, *c.shape)) for c in clean]
+    for _ in range(_SIGMA_ITERATIONS):
+        R = problem.picking_draws(clean, [sigma * e[:_SIGMA_DRAWS] for e in unit_draws])
+        expected = float(np.mean(np.sum(_project_off(J, G, R + systematic[:, None]) ** 2, axis=0)))
+        sigma *= np.sqrt(rss / max(expected, 1e-300))
+    R = problem.picking_draws(clean, [sigma * e for e in unit_draws])
+    moves = G @ (J.T @ R)  # the estimate moves by -moves
+    noise = moves @ moves.T / R.shape[1]
+    sigma2 = sigma**2
     # r = d - f(x): data d = f(x) + r_sys move the estimate by -(J^T J)^-1 J^T r_sys.
-    systematic = problem.systematic_residuals(x)
     bias = -G @ J.T @ systematic
     dof = max(problem.observation_count() - n, 1)
     # Model discrepancy: where the steps scatter about a parameter more than picking noise
     # alone would make them (family-wise), the scatter between steps sets its interval.
     ratio = np.sqrt(np.maximum(np.diag(robust), 0.0) / np.maximum(np.diag(noise), 1e-300))
     tested = ~undetermined
-    unit = np.sqrt(max(sigma2, 1e-300))
-    residuals = _null_residuals(J, G, maps, systematic / unit)
-    residuals /= np.sqrt(np.sum(residuals**2, axis=0) / free)  # each draw's own sigma estimate, as the data's
+    # The null's residuals, each draw scaled to the data's |r| (its own sigma estimate, as
+    # the data's), in units of the data's sigma.
+    residuals = _project_off(J, G, R + systematic[:, None])
+    residuals *= np.sqrt(rss / np.maximum(np.sum(residuals**2, axis=0), 1e-300)) / sigma
     null = _ratios(J, G, rows, residuals, np.diag(noise) / sigma2)
-    sessions = SessionAgreement(problem, J, maps, tested)
+    sessions = SessionAgreement(problem, J, R / sigma, tested)
     if sessions.tested:
         # One family: the scatter of each parameter and the sessions' agreement on the shared ones.
         limits = family_thresholds(np.column_stack([null, sessions.statistic(residuals)]), np.append(tested, True))
@@ -160,6 +174,7 @@ def covariances(problem: FitProblem, x: np.ndarray, J: np.ndarray, r: np.ndarray
     else:
         threshold, session_limit = family_thresholds(null, tested), float("inf")
     discrepant = tested & (ratio > threshold)
+    unit = max(sigma, 1e-300)
     if sessions.tested and float(sessions.statistic(r[:, None] / unit)[0]) > session_limit:
         warnings.append(sessions.warning(x, r / unit))
     stretch = np.where(discrepant, ratio, 1.0)
@@ -185,13 +200,19 @@ def family_thresholds(null: np.ndarray, tested: np.ndarray, alarm: float = FAMIL
     return out
 
 
-def _null_residuals(J: np.ndarray, G: np.ndarray, maps: list[np.ndarray], systematic: np.ndarray) -> np.ndarray:
-    """(m, draws): residuals without a model discrepancy, in units of the picking noise: the
-    ``systematic`` ones (a noise-free measurement's) plus seeded draws of unit picking noise
-    through the matching, projected off J's columns as the fit's residuals are. The caller
-    scales each draw by its own estimate of sigma, as the data's residuals are scaled by theirs."""
-    rng = np.random.default_rng(_NULL_SEED)
-    R = np.vstack([A @ rng.standard_normal((A.shape[1], _NULL_DRAWS)) for A in maps]) + systematic[:, None]
+def _linear_sigma(problem: FitProblem, J: np.ndarray, G: np.ndarray, rows: list[slice], rss: float) -> float:
+    """A first estimate of the picking noise (mm): |r|^2 over its expectation at unit noise
+    through the matching linearised at the picks (:meth:`FitProblem.pick_maps`)."""
+    spread, trace = np.zeros((J.shape[1],) * 2), 0.0
+    for sl, A in zip(rows, problem.pick_maps(), strict=True):
+        AJ = A.T @ J[sl]
+        spread += AJ.T @ AJ
+        trace += float(np.sum(A * A))
+    return float(np.sqrt(rss / max(trace - float(np.trace(G @ spread)), 1e-300)))
+
+
+def _project_off(J: np.ndarray, G: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Residuals ``R`` (m, draws) without their part along J's columns, as a fit leaves them."""
     return R - J @ (G @ (J.T @ R))
 
 
@@ -218,7 +239,8 @@ class SessionAgreement:
     steps, since each session's own tip force takes up part of it step by step.
     """
 
-    def __init__(self, problem: FitProblem, J: np.ndarray, maps: list[np.ndarray], determined: np.ndarray) -> None:
+    def __init__(self, problem: FitProblem, J: np.ndarray, noise: np.ndarray, determined: np.ndarray) -> None:
+        """``noise`` (m, draws): draws of picking noise at unit sigma through the matching."""
         specs = problem.parameters.specs
         self.names = problem.parameters.names
         self.shared = [j for j, spec in enumerate(specs) if spec.session is None and determined[j]]
@@ -234,10 +256,10 @@ class SessionAgreement:
             columns = problem.parameters.columns(k)
             Jk = J[np.ix_(rows, columns)]
             H = np.linalg.pinv(Jk.T @ Jk, rcond=1e-12)
-            AJ = np.vstack([maps[i].T @ J[step_rows[i], columns] for i in steps])
-            V = H @ (AJ.T @ AJ) @ H
             where = [columns.index(j) for j in self.shared]
-            self.parts.append((rows, columns, H @ Jk.T, where, np.linalg.pinv(V[np.ix_(where, where)], rcond=1e-12)))
+            moves = (H @ Jk.T @ noise[rows])[where]
+            V = moves @ moves.T / noise.shape[1]
+            self.parts.append((rows, columns, H @ Jk.T, where, np.linalg.pinv(V, rcond=1e-12)))
         self.specs = specs
 
     @property
