@@ -169,7 +169,9 @@ def main() -> None:
     print(f"true shapes from the reference rod in {time.perf_counter() - start:.1f} s", flush=True)
     table, times = coverage_rows(catheter, truths, args.trials, args.seed)
     alarms = alarm_rows(catheter, args.alarm_trials, args.seed)
-    noise_map = "whole matching" if _has_matching_map() else "interpolation between two picks"
+    noise_map = {2: "exact matching (drawn)", 1: "whole matching, linearised", 0: "interpolation between two picks"}[
+        _matching()
+    ]
     truth = independent.true_values()
     lines = [
         f"Sessions from the independent Kirchhoff rod (`bench/independent.py`: 3 sessions of 9, 9 and 7 steps, "
@@ -192,12 +194,16 @@ def main() -> None:
     print(f"wrote {args.output}")
 
 
-def _has_matching_map() -> bool:
+def _matching() -> int:
+    """How the tree under test carries picking noise: 2 drawn through the exact matching,
+    1 through the linearised whole matching, 0 through the interpolation between two picks."""
     try:
         from magcath_ros.model import fit_problem
     except ImportError:
-        return False
-    return hasattr(fit_problem, "matching_map")
+        return 0
+    if hasattr(fit_problem.FitProblem, "picking_draws"):
+        return 2
+    return 1 if hasattr(fit_problem, "matching_map") else 0
 
 
 if __name__ == "__main__":
