@@ -78,7 +78,8 @@ def main() -> None:
             "",
             "One simulated second of the prototype hanging in water after a current step "
             "(`python bench/dynamics_cost.py`), medians of "
-            f"{args.repeats} runs. The target is CPU time per simulated second (issue 19).",
+            f"{args.repeats} runs. The issue's targets (50 ms at N = 27, 0.5 s at N = 100) are compared "
+            "with the CPU time, which is the wall time on a quiet machine.",
             "",
             "| N | step (ms) | CPU (ms) | wall (ms) | target (ms, met) | Newton iterations per step | "
             "Jacobian refreshes | tip vs half the step at 1 s (mm) | largest swing (mm) |",

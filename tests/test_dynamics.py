@@ -74,14 +74,18 @@ def test_free_vibration_at_n27_matches_the_euler_bernoulli_cantilever(prototype)
     assert 1.0 / period == pytest.approx(expected[0], rel=0.02)
 
 
-def test_the_hanging_catheter_in_water_is_stiffened_by_its_weight(prototype) -> None:
+def test_the_hanging_catheter_in_water_is_stiffened_by_its_weight_as_the_modal_analysis_says(prototype) -> None:
     dynamics = CatheterDynamics(DeflectionModel(prototype, 27))
     hanging = dynamics.modes(np.zeros(6), FIELD, count=1).frequencies[0]
     weightless = CatheterDynamics(DeflectionModel(dataclasses.replace(prototype, gravity=(0.0, 0.0, 0.0)), 27))
     floating = weightless.modes(np.zeros(6), FIELD, count=1).frequencies[0]
-    # The independent modal analysis (ENVIRONMENT.md): 1.29 Hz hanging in water, 0.95 Hz without gravity.
+    vacuum = dataclasses.replace(prototype, gravity=(0.0, 0.0, 0.0), fluid_density=0.0)
+    bare = CatheterDynamics(DeflectionModel(vacuum, 27)).modes(np.zeros(6), FIELD, count=1).frequencies[0]
+    # The independent modal analysis (ENVIRONMENT.md): 1.29 Hz hanging in water, 0.95 Hz without
+    # gravity, 1.28 Hz in vacuum without gravity.
     assert hanging == pytest.approx(1.29, rel=0.02)
     assert floating == pytest.approx(0.95, rel=0.02)
+    assert bare == pytest.approx(1.28, rel=0.02)
 
 
 @pytest.mark.parametrize("alpha", [0.01, 0.05])
