@@ -121,3 +121,24 @@ def test_gravity_across_the_catheter_is_refused():
     catheter = load_catheter(PROTOTYPE)
     with pytest.raises(ValueError, match="not along the catheter"):
         beam_from_catheter(replace(catheter, gravity=(9.81, 0.0, 0.0)))
+
+
+@pytest.mark.slow
+def test_pyelastica_free_vibration_converges_to_the_modal_reference():
+    """PyElastica's catheter (drag off, a small current step) swings at the FE reference's first mode:
+    its first-order error in 1/n extrapolated away from n = 20 and 40."""
+    pytest.importorskip("elastica")
+    from bench.dynamics import fit_damped_sine
+    from bench.reference.elastica_catheter import step_response
+
+    catheter = load_catheter(PROTOTYPE)
+    currents = {"proximal_axial": 0.002, "distal_axial": 0.002}
+    frequencies = {}
+    for n in (20, 40):
+        run = step_response(catheter, currents, [-3.0, 0.0, 0.0], duration=2.0, elements=n, drag=False)
+        assert run.finite, run.message
+        keep = run.times >= 0.2
+        frequencies[n] = fit_damped_sine(run.times[keep], run.tip[keep, 0]).frequency
+    reference = catheter_frequencies(PROTOTYPE, 1)[0]
+    assert frequencies[40] == pytest.approx(reference, rel=0.05)
+    assert 2 * frequencies[40] - frequencies[20] == pytest.approx(reference, rel=0.01)
