@@ -19,8 +19,12 @@ Frequencies and decay times come from a least-squares fit of a damped sinusoid a
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
+import json
 import math
+import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -238,3 +242,467 @@ def frequency_rows(catheter: Catheter, free: bool = True) -> list[dict]:
             row["free_message"] = why
         rows.append(row)
     return rows
+
+
+# -- the step response -----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Trace:
+    """One code's tip trajectory after the step: label, resolution, times (s), tips (m), cost."""
+
+    label: str
+    code: str  # "ours" or "pyelastica"
+    resolution: int  # segments or elements
+    dt: float  # s
+    times: np.ndarray
+    tips: np.ndarray
+    wall_time: float  # s
+    ok: bool
+    message: str
+
+    def to_json(self) -> dict:
+        return {
+            "label": self.label, "code": self.code, "resolution": self.resolution, "dt": self.dt,
+            "wall_time": self.wall_time, "ok": self.ok, "message": self.message,
+            "times": self.times.tolist(), "tips": self.tips.tolist(),
+        }  # fmt: skip
+
+    @classmethod
+    def from_json(cls, data: dict) -> Trace:
+        return cls(
+            data["label"], data["code"], int(data["resolution"]), float(data["dt"]), np.array(data["times"]),
+            np.array(data["tips"]).reshape(-1, 3), float(data["wall_time"]), bool(data["ok"]), data["message"],
+        )  # fmt: skip
+
+
+def pyelastica_trace(catheter: Catheter, elements: int, dt_factor: float = 1.0) -> Trace:
+    from bench.reference.elastica_catheter import COURANT, step_response
+
+    dt = None
+    if dt_factor != 1.0:
+        t = catheter.tube
+        from bench.reference.elastica_catheter import rod_properties
+
+        wave_speed = math.sqrt(t.youngs_modulus * t.wall_area / rod_properties(catheter).mass_per_length)
+        dt = dt_factor * COURANT * t.length / elements / wave_speed
+    run = step_response(catheter, STEP_CURRENTS, FIELD, STEP_DURATION, elements, dt)
+    label = f"PyElastica n = {elements}" + (f", dt x {dt_factor:g}" if dt_factor != 1.0 else "")
+    return Trace(label, "pyelastica", elements, run.dt, run.times, run.tip, run.wall_time, run.finite, run.message)
+
+
+def our_trace(catheter: Catheter, segments: int, dt: float) -> Trace:
+    from magcath_ros.model.dynamics import CatheterDynamics
+    from magcath_ros.model.solver import DeflectionModel
+
+    dyn = CatheterDynamics(DeflectionModel(catheter, segments))
+    rest = dyn.rest(zero_currents(catheter), FIELD)
+    start = time.perf_counter()
+    run = dyn.simulate(rest, step_vector(catheter), FIELD, STEP_DURATION, dt)
+    wall = time.perf_counter() - start
+    ok = bool(run.converged and rest.converged)
+    message = run.message or rest.message or f"{len(run.times) - 1} steps in {wall:.2f} s wall"
+    return Trace(
+        f"ours N = {segments}, dt {1e3 * dt:g} ms", "ours", segments, dt, run.times, run.tips, wall, ok, message
+    )
+
+
+def pyelastica_traces(catheter: Catheter) -> list[Trace]:
+    coarse, fine = ELASTICA_ELEMENTS
+    return [
+        pyelastica_trace(catheter, coarse),
+        pyelastica_trace(catheter, fine),
+        pyelastica_trace(catheter, coarse, 0.5),
+    ]
+
+
+def our_traces(catheter: Catheter) -> list[Trace]:
+    n, n2 = OURS_SEGMENTS
+    return [our_trace(catheter, n, OURS_DT), our_trace(catheter, n2, OURS_DT), our_trace(catheter, n, OURS_DT / 2)]
+
+
+@dataclass(frozen=True)
+class StepComparison:
+    """Ours (N = 27) against PyElastica (its finest grid), with the tolerance from both codes' convergence."""
+
+    difference: float  # m, max over 3 s of |tip_ours - tip_pyelastica|
+    tolerance: float  # m, the sum of the four convergence estimates below
+    parts: dict  # name -> m
+    ours_fit: DampedSine
+    pyelastica_fit: DampedSine
+    pyelastica_coarse_fit: DampedSine
+    extrapolated_frequency: float  # Hz, PyElastica's first order in 1/n removed
+    extrapolated_decay_time: float  # s
+
+
+def compare_steps(ours: list[Trace], peer: list[Trace]) -> StepComparison:
+    """``ours`` = (N, dt), (2N, dt), (N, dt/2); ``peer`` = (n, dt), (2n, dt), (n, dt/2).
+
+    The tolerance is what each code's convergence says about its own error: PyElastica converges
+    at first order in 1/n (its clamped first element), so its 2n trace's error is about its
+    distance to the n trace; ours by its distance to 2N, and each code's time-step error by the
+    distance to the half step (both schemes converge at least at first order in dt)."""
+    base, grid, half = ours
+    p_coarse, p_fine, p_half = peer
+
+    def dist(a: Trace, b: Trace) -> float:
+        return max_distance(a.times, a.tips, b.times, b.tips)
+
+    parts = {
+        "ours: N = 27 against N = 54": dist(base, grid),
+        "ours: dt against dt / 2": dist(base, half),
+        f"PyElastica: n = {p_coarse.resolution} against n = {p_fine.resolution}": dist(p_fine, p_coarse),
+        f"PyElastica: dt against dt / 2 (n = {p_coarse.resolution})": dist(p_coarse, p_half),
+    }
+
+    def fit(trace: Trace) -> DampedSine:
+        keep = trace.times >= FIT_FROM
+        return fit_damped_sine(trace.times[keep], trace.tips[keep, 0])
+
+    fine_fit, coarse_fit = fit(p_fine), fit(p_coarse)
+    return StepComparison(
+        difference=dist(base, p_fine),
+        tolerance=sum(parts.values()),
+        parts=parts,
+        ours_fit=fit(base),
+        pyelastica_fit=fine_fit,
+        pyelastica_coarse_fit=coarse_fit,
+        extrapolated_frequency=2 * fine_fit.frequency - coarse_fit.frequency,
+        extrapolated_decay_time=2 * fine_fit.decay_time - coarse_fit.decay_time,
+    )
+
+
+# -- energy ------------------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class EnergyRun:
+    """Our model without drag, released from a small deflection, over ``periods`` first-mode periods."""
+
+    numerical_damping: float
+    dt: float  # s
+    periods: int
+    frequency: float  # Hz, the first mode's (modes())
+    kept: float  # the oscillation's energy at the end over its start (E - E_rest)
+    predicted: float  # the scheme's |lambda|^2 per step, to the power of the steps, at the first mode
+    worst_excess: float  # the largest (E(t) - E_rest) / (E_0 - E_rest) - 1 over the run: energy gained
+    ok: bool
+    message: str
+
+
+def energy_runs(catheter: Catheter, segments: int = 27, dt: float = OURS_DT, periods: int = 10) -> list[EnergyRun]:
+    from magcath_ros.model.dynamics import DEFAULT_NUMERICAL_DAMPING, CatheterDynamics, energy_ratio_per_step
+    from magcath_ros.model.solver import DeflectionModel
+
+    runs = []
+    zero = zero_currents(catheter)
+    for alpha in (0.0, DEFAULT_NUMERICAL_DAMPING):
+        dyn = CatheterDynamics(
+            DeflectionModel(catheter, segments), without_drag(catheter.fluid), numerical_damping=alpha
+        )
+        f1 = bending_frequencies(dyn.modes(zero, FIELD, 12), 1)[0]
+        e_rest = dyn.energy(dyn.rest(zero, FIELD), zero, FIELD)
+        start = released(dyn, catheter, {"distal_axial": 0.002})
+        run = dyn.simulate(start, zero, FIELD, periods / f1, dt)
+        oscillation = np.array([dyn.energy(s, zero, FIELD) for s in run.states if s.converged]) - e_rest
+        steps = len(run.times) - 1
+        predicted = energy_ratio_per_step(2 * math.pi * f1, dt, alpha) ** steps
+        runs.append(
+            EnergyRun(
+                alpha, dt, periods, f1, float(oscillation[-1] / oscillation[0]), float(predicted),
+                float(oscillation.max() / oscillation[0] - 1.0), run.converged, run.message,
+            )
+        )  # fmt: skip
+    return runs
+
+
+# -- cost ------------------------------------------------------------------------------------------------------------
+
+
+def our_cost(catheter: Catheter, segments: int, dt: float = OURS_DT, repeats: int = 3) -> float:
+    """Median wall time (s) of one simulated second of the step response at ``segments``."""
+    from magcath_ros.model.dynamics import CatheterDynamics
+    from magcath_ros.model.solver import DeflectionModel
+
+    dyn = CatheterDynamics(DeflectionModel(catheter, segments))
+    rest = dyn.rest(zero_currents(catheter), FIELD)
+    dyn.simulate(rest, step_vector(catheter), FIELD, 10 * dt, dt)  # warm: kernels loaded
+    walls = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        run = dyn.simulate(rest, step_vector(catheter), FIELD, 1.0, dt)
+        walls.append(time.perf_counter() - start)
+        if not run.converged:
+            return math.nan
+    return float(np.median(walls))
+
+
+def reference_trace(peer: list[Trace]) -> tuple[np.ndarray, np.ndarray]:
+    """PyElastica's first-order error in 1/n removed: 2 x(2n) - x(n), at the 2n trace's times."""
+    coarse, fine = peer[0], peer[1]
+    at = np.column_stack([np.interp(fine.times, coarse.times, coarse.tips[:, i]) for i in range(3)])
+    return fine.times, 2 * fine.tips - at
+
+
+def cost_rows(ours: dict[int, tuple[float, Trace]], peer: list[Trace]) -> list[dict]:
+    """Wall time per simulated second and the tip error against the extrapolated PyElastica trace;
+    PyElastica's cost at our accuracy from a power law through its two grids (error ~ 1/n)."""
+    times, reference = reference_trace(peer)
+    rows = []
+    for n, (cost, trace) in sorted(ours.items()):
+        error = max_distance(trace.times, trace.tips, times, reference)
+        rows.append({"code": "ours", "resolution": n, "dt": trace.dt, "cost": cost, "error": error})
+    measured = []
+    for trace in peer[:2]:
+        error = max_distance(trace.times, trace.tips, times, reference)
+        cost = trace.wall_time / trace.times[-1]
+        measured.append((trace.resolution, cost, error))
+        rows.append(
+            {"code": "PyElastica", "resolution": trace.resolution, "dt": trace.dt, "cost": cost, "error": error}
+        )
+    (n1, c1, _), (n2, c2, e2) = measured
+    exponent = math.log(c2 / c1) / math.log(n2 / n1)
+    for n in sorted(ours):
+        target = next(r["error"] for r in rows if r["code"] == "ours" and r["resolution"] == n)
+        needed = n2 * e2 / max(target, 1e-12)
+        rows.append({
+            "code": f"PyElastica at the accuracy of ours N = {n} (extrapolated)", "resolution": needed,
+            "dt": math.nan, "cost": c2 * (needed / n2) ** exponent, "error": target,
+        })  # fmt: skip
+    return rows
+
+
+def _pct(a: float, b: float) -> str:
+    return f"{100 * (a / b - 1):+.2f} %"
+
+
+def render(closed, frequencies, comparison, ours, peer, costs, energy, load) -> str:
+    """The results file's Markdown."""
+    lines = [
+        "# Dynamics: verification",
+        "",
+        f"Written by `bench/dynamics.py`; load average during the run {load[0]:.1f} / {load[1]:.1f} "
+        f"(1 / 5 min) on a 2-core machine shared with other work, so wall times are upper bounds.",
+        "",
+        "## Closed forms",
+        "",
+        "The independent modal analysis (`bench/reference/modal.py`: Hermite beam elements, consistent mass, "
+        "the weight's geometric stiffness) against closed forms.",
+        "",
+        "| case | closed form | FE reference | difference |",
+        "|---|---|---|---|",
+    ]
+    for case, exact, fe in closed:
+        lines.append(f"| {case} | {exact:.6f} | {fe:.6f} | {100 * (fe / exact - 1):+.1e} % |")
+    lines += [
+        "",
+        "## Frequencies",
+        "",
+        "First two bending modes of `msg_config/prototype.yaml` (sets spread over their sections as the model "
+        "spreads them): the FE reference; ours from `CatheterDynamics.modes()` at N = 27 and 54, and from a fit "
+        "to a free vibration at N = 27 (released from a small deflection, drag off, dt = "
+        f"{1e3 * OURS_DT:g} ms). Target: within 2 %.",
+        "",
+        "| environment | mode | FE reference (Hz) | modes() N = 27 | modes() N = 54 | free vibration N = 27 "
+        "| within 2 % |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    failures = []
+    for row in frequencies:
+        for k in range(2):
+            ref = row["reference"][k]
+            values = [row["modes_27"][k], row["modes_54"][k], row.get("free", [math.nan] * 2)[k]]
+            cells = [f"{v:.3f} ({_pct(v, ref)})" if math.isfinite(v) else "not found" for v in values]
+            judged = [values[0]] + [v for v in values[1:] if math.isfinite(v)]  # N = 27 must exist
+            met = all(math.isfinite(v) and abs(v / ref - 1) <= 0.02 for v in judged)
+            if not met:
+                failures.append(f"{row['environment']}, mode {k + 1}: ours {cells[0]} / free {cells[2]} "
+                                f"against {ref:.3f} Hz")  # fmt: skip
+            lines.append(f"| {row['environment']} | {k + 1} | {ref:.3f} | " + " | ".join(cells) +
+                         f" | {'yes' if met else '**no**'} |")  # fmt: skip
+        if row.get("free_message"):
+            lines.append(f"| {row['environment']} | free vibration failed: {row['free_message']} | | | | | |")
+    c = comparison
+    freq_ok = abs(c.ours_fit.frequency / c.pyelastica_fit.frequency - 1) <= 0.03
+    decay_ok = abs(c.ours_fit.decay_time / c.pyelastica_fit.decay_time - 1) <= 0.15
+    path_ok = c.difference <= c.tolerance
+    currents = ", ".join(f"{k} {1e3 * v:g} mA" for k, v in STEP_CURRENTS.items())
+    lines += [
+        "",
+        "## Step response against PyElastica",
+        "",
+        f"From rest hanging in water (no current) to {currents} at t = 0 in B = {list(FIELD)} T, "
+        f"{STEP_DURATION:g} s, drag on (the `FluidEnvironment` law in both codes). Ours: {ours[0].label}; "
+        f"PyElastica: {peer[1].label}, dt {peer[1].dt:.3g} s. Frequency and decay time: a damped sine fitted "
+        f"to the tip's x from t = {FIT_FROM:g} s.",
+        "",
+        "| quantity | ours | PyElastica | difference | target | met |",
+        "|---|---|---|---|---|---|",
+        f"| tip trajectory, largest distance | | | {1e3 * c.difference:.3f} mm | <= {1e3 * c.tolerance:.3f} mm "
+        f"(derived below) | {'yes' if path_ok else '**no**'} |",
+        f"| first-mode frequency | {c.ours_fit.frequency:.3f} Hz | {c.pyelastica_fit.frequency:.3f} Hz | "
+        f"{_pct(c.ours_fit.frequency, c.pyelastica_fit.frequency)} | 3 % | {'yes' if freq_ok else '**no**'} |",
+        f"| decay time | {c.ours_fit.decay_time:.3f} s | {c.pyelastica_fit.decay_time:.3f} s | "
+        f"{_pct(c.ours_fit.decay_time, c.pyelastica_fit.decay_time)} | 15 % | {'yes' if decay_ok else '**no**'} |",
+        "",
+        "The tolerance is the sum of each code's convergence estimates (the largest tip distance over the "
+        "3 s between two resolutions; PyElastica converges at first order in 1/n, so its finer grid's error "
+        "is about its distance to the coarser):",
+        "",
+        "| estimate | mm |",
+        "|---|---|",
+    ]
+    for name, value in c.parts.items():
+        lines.append(f"| {name} | {1e3 * value:.3f} |")
+    lines += [
+        f"| **tolerance** | **{1e3 * c.tolerance:.3f}** |",
+        "",
+        f"PyElastica with its first-order error in 1/n extrapolated away (2 x(n = {peer[1].resolution}) - "
+        f"x(n = {peer[0].resolution})): first mode {c.extrapolated_frequency:.3f} Hz "
+        f"(ours {_pct(c.ours_fit.frequency, c.extrapolated_frequency)}), decay time "
+        f"{c.extrapolated_decay_time:.3f} s (ours {_pct(c.ours_fit.decay_time, c.extrapolated_decay_time)}).",
+        "",
+        "Every trace:",
+        "",
+        "| run | dt (s) | ok | first mode (Hz) | decay time (s) | wall (s) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for trace in (*ours, *peer):
+        keep = trace.times >= FIT_FROM
+        fit = fit_damped_sine(trace.times[keep], trace.tips[keep, 0]) if trace.ok else None
+        lines.append(
+            f"| {trace.label} | {trace.dt:.3g} | {'yes' if trace.ok else '**no**: ' + trace.message} | "
+            f"{fit.frequency:.3f} | {fit.decay_time:.3f} | {trace.wall_time:.2f} |"
+            if fit
+            else f"| {trace.label} | {trace.dt:.3g} | **no**: {trace.message} | | | |"
+        )
+    if not path_ok:
+        failures.append(f"step response: tip trajectories {1e3 * c.difference:.2f} mm apart, tolerance "
+                        f"{1e3 * c.tolerance:.2f} mm")  # fmt: skip
+    if not freq_ok:
+        failures.append(f"step response: first mode {_pct(c.ours_fit.frequency, c.pyelastica_fit.frequency)}")
+    if not decay_ok:
+        failures.append(f"step response: decay time {_pct(c.ours_fit.decay_time, c.pyelastica_fit.decay_time)}")
+    lines += [
+        "",
+        "## Cost per simulated second",
+        "",
+        "Wall time of one simulated second of the step response (ours: median of 3 after a warm-up), and the "
+        "largest tip distance over the 3 s from the extrapolated PyElastica trace. PyElastica's cost at our "
+        "accuracy is extrapolated from its two grids (error ~ 1/n, cost a power law in n fitted through them).",
+        "",
+        "| code | resolution | dt (s) | wall per simulated s | tip error (mm) |",
+        "|---|---|---|---|---|",
+    ]
+    for row in costs:
+        resolution = f"{row['resolution']:.0f}" if isinstance(row["resolution"], float) else str(row["resolution"])
+        dt = f"{row['dt']:.3g}" if math.isfinite(row["dt"]) else ""
+        lines.append(f"| {row['code']} | {resolution} | {dt} | {row['cost']:.3g} s | {1e3 * row['error']:.3f} |")
+    lines += [
+        "",
+        "## Energy without drag",
+        "",
+        "Ours at N = 27, released from a small deflection in water, hanging, every drag coefficient 0 "
+        "(`CatheterDynamics.energy`: kinetic, elastic, the dead loads' potential; E_rest the equilibrium's). "
+        "Predicted: the scheme's own energy ratio per step at the first mode (`energy_ratio_per_step`) to the "
+        "power of the steps. Target: the kept fraction within 0.02 of the prediction, and never more than 1 % "
+        "above the start.",
+        "",
+        "| numerical damping | dt (s) | periods | first mode (Hz) | (E - E_rest) kept | predicted | largest gain "
+        "| met |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for run in energy:
+        met = run.ok and abs(run.kept - run.predicted) <= 0.02 and run.worst_excess <= 0.01
+        if not met:
+            failures.append(f"energy at numerical damping {run.numerical_damping:g}: kept {run.kept:.4f}, "
+                            f"predicted {run.predicted:.4f}, largest gain {100 * run.worst_excess:.2f} % "
+                            f"{run.message}")  # fmt: skip
+        lines.append(
+            f"| {run.numerical_damping:g} | {run.dt:g} | {run.periods} | {run.frequency:.3f} | {run.kept:.4f} | "
+            f"{run.predicted:.4f} | {100 * run.worst_excess:+.2f} % | {'yes' if met else '**no**'} |"
+        )
+    lines += ["", "## Findings", ""]
+    lines += [f"- **not met**: {f}" for f in failures] or ["- Every target above is met."]
+    return "\n".join(lines) + "\n"
+
+
+def plot(ours: list[Trace], peer: list[Trace], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    styles = [(ours[0], "C0", "-"), (peer[1], "C3", "--"), (peer[0], "C1", ":")]
+    for trace, colour, style in styles:
+        for axis, k, name in ((axes[0], 0, "tip x (mm)"), (axes[1], 2, "tip z (mm)")):
+            axis.plot(trace.times, 1e3 * trace.tips[:, k], style, color=colour, label=trace.label)
+            axis.set_ylabel(name)
+    axes[0].legend(loc="lower right", fontsize=8)
+    axes[1].set_xlabel("t (s)")
+    currents = ", ".join(f"{k} {1e3 * v:g} mA" for k, v in STEP_CURRENTS.items())
+    axes[0].set_title(f"Step response in water: {currents}, B = {list(FIELD)} T")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--reuse-pyelastica", action="store_true",
+        help="take PyElastica's traces from bench/results/dynamics_step.json (they take minutes)",
+    )  # fmt: skip
+    parser.add_argument("--pyelastica-only", action="store_true", help="only PyElastica's traces, into the JSON")
+    args = parser.parse_args()
+    if args.pyelastica_only:
+        _pyelastica_main()
+        return
+    from magcath_ros.model.catheter import load_catheter
+
+    catheter = load_catheter(PROTOTYPE)
+    json_path = RESULTS / "dynamics_step.json"
+    loads = [os.getloadavg()]
+    if args.reuse_pyelastica:
+        data = json.loads(json_path.read_text())
+        peer = [Trace.from_json(t) for t in data["pyelastica"]]
+    else:
+        peer = pyelastica_traces(catheter)
+    loads.append(os.getloadavg())
+    closed = closed_form_rows()
+    frequencies = frequency_rows(catheter)
+    ours = our_traces(catheter)
+    comparison = compare_steps(ours, peer)
+    big = our_trace(catheter, 100, OURS_DT)
+    costs = cost_rows({27: (our_cost(catheter, 27), ours[0]), 100: (our_cost(catheter, 100), big)}, peer)
+    energy = energy_runs(catheter)
+    loads.append(os.getloadavg())
+    load = tuple(float(np.max([l_[i] for l_ in loads])) for i in range(2))
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / "dynamics.md").write_text(render(closed, frequencies, comparison, ours, peer, costs, energy, load))
+    json_path.write_text(json.dumps({
+        "about": "tip trajectories (m, base frame) after the current step of bench/dynamics.py; times in s",
+        "step_currents": STEP_CURRENTS, "field": list(FIELD),
+        "ours": [t.to_json() for t in (*ours, big)], "pyelastica": [t.to_json() for t in peer],
+    }))  # fmt: skip
+    plot(ours, peer, RESULTS / "dynamics_step.png")
+    print((RESULTS / "dynamics.md").read_text())
+
+
+def _pyelastica_main() -> None:
+    """``--pyelastica-only``: PyElastica's traces into the JSON (the expensive part), nothing else."""
+    from magcath_ros.model.catheter import load_catheter
+
+    traces = pyelastica_traces(load_catheter(PROTOTYPE))
+    path = RESULTS / "dynamics_step.json"
+    data = json.loads(path.read_text()) if path.exists() else {}
+    data["pyelastica"] = [t.to_json() for t in traces]
+    data["pyelastica_load_average"] = os.getloadavg()
+    path.write_text(json.dumps(data))
+    for t in traces:
+        print(t.label, t.message)
+
+
+if __name__ == "__main__":
+    main()
