@@ -104,6 +104,10 @@ FIT_FROM = 0.3  # s: the damped-sine fits of the step start here (the second mod
 OURS_DT = 5e-3  # s, our step; halved for the time-step convergence
 OURS_SEGMENTS = (27, 54)  # our default split and twice it, for the grid convergence
 ELASTICA_ELEMENTS = (40, 80)  # PyElastica's two grids; the time-step check halves dt at the first
+#: (segments, dt) of our cost rows: our two splits at our step and at the coarser steps a simulator may take.
+COST_SETTINGS = [(n, dt) for n in (27, 100) for dt in (OURS_DT, 2 * OURS_DT, 4 * OURS_DT)]
+#: Issue 19's bound on our wall time per simulated second, s, by segments.
+COST_TARGETS = {27: 0.05, 100: 0.5}
 ENVIRONMENTS = {
     # name: (in water, under gravity)
     "vacuum, no gravity": (False, False),
@@ -377,9 +381,10 @@ def compare_steps(ours: list[Trace], peer: list[Trace]) -> StepComparison:
 
 @dataclass(frozen=True)
 class EnergyRun:
-    """Our model without drag, released from a small deflection, over ``periods`` first-mode periods."""
+    """Our model without drag, released at rest from ``release``, over ``periods`` first-mode periods."""
 
     numerical_damping: float
+    release: str  # "first mode" (its shape, tip 11 mm aside) or "static deflection" (of a distal couple)
     dt: float  # s
     periods: int
     frequency: float  # Hz, the first mode's (modes())
@@ -389,6 +394,15 @@ class EnergyRun:
     ok: bool
     message: str
 
+    @property
+    def met(self) -> bool:
+        """In the first mode, the kept fraction is the prediction's (within 0.02); from a static
+        deflection, whose higher modes the scheme damps more, at most the prediction; never a gain
+        above 1 %."""
+        close = abs(self.kept - self.predicted) <= 0.02 if self.release == "first mode" else (
+            self.kept <= self.predicted + 0.02)  # fmt: skip
+        return self.ok and close and self.worst_excess <= 0.01
+
 
 def energy_runs(catheter: Catheter, segments: int = 27, dt: float = OURS_DT, periods: int = 10) -> list[EnergyRun]:
     from magcath_ros.model.dynamics import DEFAULT_NUMERICAL_DAMPING, CatheterDynamics, energy_ratio_per_step
@@ -396,23 +410,30 @@ def energy_runs(catheter: Catheter, segments: int = 27, dt: float = OURS_DT, per
 
     runs = []
     zero = zero_currents(catheter)
-    for alpha in (0.0, DEFAULT_NUMERICAL_DAMPING):
+    for alpha in (DEFAULT_NUMERICAL_DAMPING, 0.0):
         dyn = CatheterDynamics(
             DeflectionModel(catheter, segments), without_drag(catheter.fluid), numerical_damping=alpha
         )
-        f1 = bending_frequencies(dyn.modes(zero, FIELD, 12), 1)[0]
-        e_rest = dyn.energy(dyn.rest(zero, FIELD), zero, FIELD)
-        start = released(dyn, catheter, {"distal_axial": 0.002})
-        run = dyn.simulate(start, zero, FIELD, periods / f1, dt)
-        oscillation = np.array([dyn.energy(s, zero, FIELD) for s in run.states if s.converged]) - e_rest
-        steps = len(run.times) - 1
-        predicted = energy_ratio_per_step(2 * math.pi * f1, dt, alpha) ** steps
-        runs.append(
-            EnergyRun(
-                alpha, dt, periods, f1, float(oscillation[-1] / oscillation[0]), float(predicted),
-                float(oscillation.max() / oscillation[0] - 1.0), run.converged, run.message,
-            )
-        )  # fmt: skip
+        modes = dyn.modes(zero, FIELD, 12)
+        f1 = bending_frequencies(modes, 1)[0]
+        shape = modes.shapes[int(np.argmin(np.abs(modes.frequencies - f1)))]
+        rest = dyn.rest(zero, FIELD)
+        e_rest = dyn.energy(rest, zero, FIELD)
+        starts = {
+            "first mode": dyn.at_rest(rest.q + 0.01 * shape),
+            "static deflection": released(dyn, catheter, {"distal_axial": 0.002}),
+        }
+        for release, start in starts.items():
+            run = dyn.simulate(start, zero, FIELD, periods / f1, dt)
+            oscillation = np.array([dyn.energy(s, zero, FIELD) for s in run.states if s.converged]) - e_rest
+            steps = len(run.times) - 1
+            predicted = energy_ratio_per_step(2 * math.pi * f1, dt, alpha) ** steps
+            runs.append(
+                EnergyRun(
+                    alpha, release, dt, periods, f1, float(oscillation[-1] / oscillation[0]), float(predicted),
+                    float(oscillation.max() / oscillation[0] - 1.0), run.converged, run.message,
+                )
+            )  # fmt: skip
     return runs
 
 
@@ -444,15 +465,15 @@ def reference_trace(peer: list[Trace]) -> tuple[np.ndarray, np.ndarray]:
     return fine.times, 2 * fine.tips - at
 
 
-def cost_rows(ours: dict[int, tuple[float, Trace]], peer: list[Trace]) -> list[dict]:
-    """Wall time per simulated second and the tip error against the extrapolated PyElastica trace;
-    PyElastica's cost at our accuracy from a power law through its two grids (error ~ 1/n)."""
+def cost_rows(ours: list[tuple[float, Trace]], peer: list[Trace]) -> list[dict]:
+    """Wall time per simulated second and the tip error against the extrapolated PyElastica trace
+    (``ours``: (cost, trace) per setting); PyElastica's cost at each of our accuracies from a power
+    law through its two grids (its error ~ 1/n)."""
     times, reference = reference_trace(peer)
-    rows = []
-    for n, (cost, trace) in sorted(ours.items()):
+    rows, measured = [], []
+    for cost, trace in ours:
         error = max_distance(trace.times, trace.tips, times, reference)
-        rows.append({"code": "ours", "resolution": n, "dt": trace.dt, "cost": cost, "error": error})
-    measured = []
+        rows.append({"code": "ours", "resolution": trace.resolution, "dt": trace.dt, "cost": cost, "error": error})
     for trace in peer[:2]:
         error = max_distance(trace.times, trace.tips, times, reference)
         cost = trace.wall_time / trace.times[-1]
@@ -462,12 +483,12 @@ def cost_rows(ours: dict[int, tuple[float, Trace]], peer: list[Trace]) -> list[d
         )
     (n1, c1, _), (n2, c2, e2) = measured
     exponent = math.log(c2 / c1) / math.log(n2 / n1)
-    for n in sorted(ours):
-        target = next(r["error"] for r in rows if r["code"] == "ours" and r["resolution"] == n)
-        needed = n2 * e2 / max(target, 1e-12)
+    for row in list(rows[: len(ours)]):
+        needed = n2 * e2 / max(row["error"], 1e-12)
         rows.append({
-            "code": f"PyElastica at the accuracy of ours N = {n} (extrapolated)", "resolution": needed,
-            "dt": math.nan, "cost": c2 * (needed / n2) ** exponent, "error": target,
+            "code": f"PyElastica at the accuracy of ours N = {row['resolution']}, dt {1e3 * row['dt']:g} ms "
+            "(extrapolated)", "resolution": needed, "dt": math.nan, "cost": c2 * (needed / n2) ** exponent,
+            "error": row["error"],
         })  # fmt: skip
     return rows
 
@@ -588,39 +609,55 @@ def render(closed, frequencies, comparison, ours, peer, costs, energy, load) -> 
         "## Cost per simulated second",
         "",
         "Wall time of one simulated second of the step response (ours: median of 3 after a warm-up), and the "
-        "largest tip distance over the 3 s from the extrapolated PyElastica trace. PyElastica's cost at our "
-        "accuracy is extrapolated from its two grids (error ~ 1/n, cost a power law in n fitted through them).",
+        "largest tip distance over the 3 s from the extrapolated PyElastica trace (which has an error of its own, "
+        "unknown but below its n = 80 trace's). PyElastica's cost at our accuracy is extrapolated from its two "
+        "grids (error ~ 1/n, cost a power law in n fitted through them).",
         "",
-        "| code | resolution | dt (s) | wall per simulated s | tip error (mm) |",
-        "|---|---|---|---|---|",
+        "| code | resolution | dt (s) | wall per simulated s | tip error (mm) | issue 19's target |",
+        "|---|---|---|---|---|---|",
     ]
     for row in costs:
         resolution = f"{row['resolution']:.0f}" if isinstance(row["resolution"], float) else str(row["resolution"])
         dt = f"{row['dt']:.3g}" if math.isfinite(row["dt"]) else ""
-        lines.append(f"| {row['code']} | {resolution} | {dt} | {row['cost']:.3g} s | {1e3 * row['error']:.3f} |")
+        target = COST_TARGETS.get(row["resolution"]) if row["code"] == "ours" else None
+        verdict = ""
+        if target is not None:
+            met = row["cost"] <= target
+            verdict = f"<= {target:g} s: {'yes' if met else '**no**'}"
+            if not met:
+                failures.append(
+                    f"cost: ours N = {row['resolution']}, dt {1e3 * row['dt']:g} ms takes {row['cost']:.3g} s per "
+                    f"simulated second (target {target:g} s; load average {load[0]:.1f} on 2 cores)"
+                )
+        lines.append(
+            f"| {row['code']} | {resolution} | {dt} | {row['cost']:.3g} s | {1e3 * row['error']:.3f} | {verdict} |"
+        )
     lines += [
         "",
         "## Energy without drag",
         "",
-        "Ours at N = 27, released from a small deflection in water, hanging, every drag coefficient 0 "
-        "(`CatheterDynamics.energy`: kinetic, elastic, the dead loads' potential; E_rest the equilibrium's). "
-        "Predicted: the scheme's own energy ratio per step at the first mode (`energy_ratio_per_step`) to the "
-        "power of the steps. Target: the kept fraction within 0.02 of the prediction, and never more than 1 % "
-        "above the start.",
+        "Ours at N = 27 in water, hanging, every drag coefficient 0 (`CatheterDynamics.energy`: kinetic, elastic, "
+        "the dead loads' potential; E_rest the equilibrium's), released at rest in the first mode's shape (tip "
+        "11 mm aside) or from the static deflection of a distal couple (tip 2 mm aside, with much of its energy "
+        "in higher modes). Predicted: the scheme's own energy ratio per step at the first mode "
+        "(`energy_ratio_per_step`) to the power of the steps. Target: in the first mode, the kept fraction within "
+        "0.02 of the prediction; from the static deflection at most the prediction + 0.02 (the scheme damps "
+        "higher modes more); never more than 1 % above the start.",
         "",
-        "| numerical damping | dt (s) | periods | first mode (Hz) | (E - E_rest) kept | predicted | largest gain "
-        "| met |",
-        "|---|---|---|---|---|---|---|---|",
+        "| numerical damping | release | dt (s) | periods | first mode (Hz) | (E - E_rest) kept | predicted "
+        "| largest gain | met |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for run in energy:
-        met = run.ok and abs(run.kept - run.predicted) <= 0.02 and run.worst_excess <= 0.01
-        if not met:
-            failures.append(f"energy at numerical damping {run.numerical_damping:g}: kept {run.kept:.4f}, "
-                            f"predicted {run.predicted:.4f}, largest gain {100 * run.worst_excess:.2f} % "
-                            f"{run.message}")  # fmt: skip
+        if not run.met:
+            why = f"; {run.message}" if run.message else ""
+            failures.append(f"energy at numerical damping {run.numerical_damping:g}, released from the "
+                            f"{run.release}: kept {run.kept:.4g}, predicted {run.predicted:.4f}, largest gain "
+                            f"{100 * run.worst_excess:.3g} %{why}")  # fmt: skip
         lines.append(
-            f"| {run.numerical_damping:g} | {run.dt:g} | {run.periods} | {run.frequency:.3f} | {run.kept:.4f} | "
-            f"{run.predicted:.4f} | {100 * run.worst_excess:+.2f} % | {'yes' if met else '**no**'} |"
+            f"| {run.numerical_damping:g} | {run.release} | {run.dt:g} | {run.periods} | {run.frequency:.3f} | "
+            f"{run.kept:.4g} | {run.predicted:.4f} | {100 * run.worst_excess:+.3g} % | "
+            f"{'yes' if run.met else '**no**'} |"
         )
     lines += ["", "## Findings", ""]
     lines += [f"- **not met**: {f}" for f in failures] or ["- Every target above is met."]
@@ -674,8 +711,10 @@ def main() -> None:
     frequencies = frequency_rows(catheter)
     ours = our_traces(catheter)
     comparison = compare_steps(ours, peer)
-    big = our_trace(catheter, 100, OURS_DT)
-    costs = cost_rows({27: (our_cost(catheter, 27), ours[0]), 100: (our_cost(catheter, 100), big)}, peer)
+    timed = [ours[0]] + [
+        our_trace(catheter, n, dt) for n, dt in COST_SETTINGS if (n, dt) != (ours[0].resolution, ours[0].dt)
+    ]
+    costs = cost_rows([(our_cost(catheter, t.resolution, t.dt), t) for t in timed], peer)
     energy = energy_runs(catheter)
     loads.append(os.getloadavg())
     load = tuple(float(np.max([l_[i] for l_ in loads])) for i in range(2))
@@ -684,7 +723,7 @@ def main() -> None:
     json_path.write_text(json.dumps({
         "about": "tip trajectories (m, base frame) after the current step of bench/dynamics.py; times in s",
         "step_currents": STEP_CURRENTS, "field": list(FIELD),
-        "ours": [t.to_json() for t in (*ours, big)], "pyelastica": [t.to_json() for t in peer],
+        "ours": [t.to_json() for t in (*ours, *timed[1:])], "pyelastica": [t.to_json() for t in peer],
     }))  # fmt: skip
     plot(ours, peer, RESULTS / "dynamics_step.png")
     print((RESULTS / "dynamics.md").read_text())
