@@ -142,3 +142,19 @@ def test_pyelastica_free_vibration_converges_to_the_modal_reference():
     reference = catheter_frequencies(PROTOTYPE, 1)[0]
     assert frequencies[40] == pytest.approx(reference, rel=0.05)
     assert 2 * frequencies[40] - frequencies[20] == pytest.approx(reference, rel=0.01)
+
+
+@pytest.mark.parametrize("water, gravity", [(False, False), (True, False), (True, True)])
+def test_the_dynamic_models_modes_match_the_modal_reference(water, gravity):
+    """Issue 19: the first two bending frequencies of CatheterDynamics at N = 27 within 2 % of the
+    independent reference, in vacuum, in water, and hanging in water."""
+    from bench.dynamics import FIELD, bending_frequencies, environment_catheter, zero_currents
+    from magcath_ros.model.dynamics import CatheterDynamics
+    from magcath_ros.model.solver import DeflectionModel
+
+    catheter = environment_catheter(load_catheter(PROTOTYPE), water, gravity)
+    reference = modal_analysis(
+        beam_from_catheter(catheter, added_mass_coefficient=catheter.fluid.added_mass_coefficient), 2
+    )
+    modes = CatheterDynamics(DeflectionModel(catheter, 27)).modes(zero_currents(catheter), FIELD, 12)
+    assert bending_frequencies(modes, 2) == pytest.approx(reference.frequencies, rel=0.02)
