@@ -121,6 +121,7 @@ class StepResponse:
     elements: int
     dt: float  # s
     wall_time: float  # s
+    cpu_time: float  # s, this process's
     finite: bool  # False: the run blew up (the trace stops there)
     message: str
 
@@ -279,7 +280,7 @@ def step_response(
     tips = [rod.position_collection[:, -1].copy()]
     t = 0.0
     finite = True
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     for k in range(1, samples + 1):
         for _ in range(per_sample):
             t = stepper.step(sim, t, dt)
@@ -289,10 +290,10 @@ def step_response(
             break
         times.append(k * per_sample * dt)
         tips.append(tip)
-    wall = time.perf_counter() - start
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     message = (
         f"PyElastica {elements} elements, dt {dt:.3g} s: {times[-1]:.3g} s simulated in {wall:.1f} s wall"
         if finite
         else f"PyElastica {elements} elements, dt {dt:.3g} s: blew up at t = {t:.4g} s"
     )
-    return StepResponse(np.array(times), np.array(tips), elements, dt, wall, finite, message)
+    return StepResponse(np.array(times), np.array(tips), elements, dt, wall, cpu, finite, message)
