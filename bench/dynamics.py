@@ -270,7 +270,7 @@ class Trace:
         return {
             "label": self.label, "code": self.code, "resolution": self.resolution, "dt": self.dt,
             "wall_time": self.wall_time, "cpu_time": self.cpu_time, "ok": self.ok, "message": self.message,
-            "times": self.times.tolist(), "tips": self.tips.tolist(),
+            "times": np.round(self.times, 7).tolist(), "tips": np.round(self.tips, 8).tolist(),  # 10 nm
         }  # fmt: skip
 
     @classmethod
