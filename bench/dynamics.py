@@ -503,13 +503,20 @@ def _pct(a: float, b: float) -> str:
     return f"{100 * (a / b - 1):+.2f} %"
 
 
-def render(closed, frequencies, comparison, ours, peer, costs, energy, load) -> str:
-    """The results file's Markdown."""
+def render(closed, frequencies, comparison, ours, peer, costs, energy, load, peer_load=None) -> str:
+    """The results file's Markdown; ``peer_load``: the load average of PyElastica's runs when they
+    come from an earlier run (``--reuse-pyelastica``)."""
+    reused = (
+        f" PyElastica's traces and times come from an earlier run (load average {peer_load[0]:.1f} / "
+        f"{peer_load[1]:.1f} then), stored in `dynamics_step.json`."
+        if peer_load
+        else ""
+    )
     lines = [
         "# Dynamics: verification",
         "",
         f"Written by `bench/dynamics.py`; load average during the run {load[0]:.1f} / {load[1]:.1f} "
-        f"(1 / 5 min) on a 2-core machine shared with other work, so wall times are upper bounds.",
+        f"(1 / 5 min) on a 2-core machine shared with other work, so wall times are upper bounds.{reused}",
         "",
         "## Closed forms",
         "",
@@ -711,12 +718,15 @@ def main() -> None:
     catheter = load_catheter(PROTOTYPE)
     json_path = RESULTS / "dynamics_step.json"
     loads = [os.getloadavg()]
+    peer_load = None  # PyElastica's runs' load average when they come from an earlier run
     if args.reuse_pyelastica:
         data = json.loads(json_path.read_text())
         peer = [Trace.from_json(t) for t in data["pyelastica"]]
+        peer_load = stored_load = data["pyelastica_load_average"]
     else:
         peer = pyelastica_traces(catheter)
-    loads.append(os.getloadavg())
+        loads.append(os.getloadavg())
+        stored_load = [float(np.max([l_[i] for l_ in loads])) for i in range(2)]
     closed = closed_form_rows()
     frequencies = frequency_rows(catheter)
     ours = our_traces(catheter)
@@ -729,11 +739,14 @@ def main() -> None:
     loads.append(os.getloadavg())
     load = tuple(float(np.max([l_[i] for l_ in loads])) for i in range(2))
     RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "dynamics.md").write_text(render(closed, frequencies, comparison, ours, peer, costs, energy, load))
+    (RESULTS / "dynamics.md").write_text(
+        render(closed, frequencies, comparison, ours, peer, costs, energy, load, peer_load)
+    )
     json_path.write_text(json.dumps({
         "about": "tip trajectories (m, base frame) after the current step of bench/dynamics.py; times in s",
         "step_currents": STEP_CURRENTS, "field": list(FIELD),
         "ours": [t.to_json() for t in (*ours, *timed[1:])], "pyelastica": [t.to_json() for t in peer],
+        "pyelastica_load_average": list(stored_load),
     }))  # fmt: skip
     plot(ours, peer, RESULTS / "dynamics_step.png")
     print((RESULTS / "dynamics.md").read_text())
@@ -747,7 +760,7 @@ def _pyelastica_main() -> None:
     path = RESULTS / "dynamics_step.json"
     data = json.loads(path.read_text()) if path.exists() else {}
     data["pyelastica"] = [t.to_json() for t in traces]
-    data["pyelastica_load_average"] = os.getloadavg()
+    data["pyelastica_load_average"] = list(os.getloadavg()[:2])
     path.write_text(json.dumps(data))
     for t in traces:
         print(t.label, t.message)
