@@ -139,4 +139,6 @@ def test_magcath_compile_loads_the_kernels_the_nodes_use(capsys: pytest.CaptureF
     used = [k for k in _kernels() if k.stats.cache_hits or k.stats.cache_misses]
     assert used, line
     assert all(_cached(k) for k in used), [k.py_func.__qualname__ for k in used if not _cached(k)]
-    assert f"cache: {used[0].stats.cache_path}" in line, line
+    assert all(str(k.stats.cache_path) in line for k in used), line
+    modules = {k.py_func.__module__.split(".")[1] for k in used}
+    assert modules == {"model", "imaging"}, modules  # the dynamics are in model

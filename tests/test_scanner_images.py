@@ -79,9 +79,8 @@ def test_the_images_are_rendered_from_the_frame_and_repeat_with_the_seed() -> No
     assert frame.solution is not None and np.allclose(frame.solution.currents, frame.currents)
     imager = ScannerImages(model, ImagingConfig(seed=3))
     first, again = imager.images(frame)["coronal"], imager.images(frame)["coronal"]
-    # The same seed, the same noise. Not bit for bit: imaging.render repeats only to about 1e-2 in a few
-    # pixels of the voids' edges (its refinement; reported to its owner), far below the noise (1/SNR).
-    assert np.max(np.abs(first - again)) < 0.02
+    # The same seed, the same noise: bit for bit.
+    np.testing.assert_array_equal(first, again)
     other = ScannerImages(model, ImagingConfig(seed=4)).images(frame)["coronal"]
     assert np.max(np.abs(first - other)) > 0.1
     # The proximal set at 0.2 A: a void (well below the water's 1) around the set's place in the image.

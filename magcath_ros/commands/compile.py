@@ -1,8 +1,9 @@
 """``magcath compile``: compile every kernel the nodes use into numba's cache, now.
 
-The model's kernels (numba, ``cache=True``) compile on their first use after an install
-or an upgrade (``bench/results/compile_time.md`` says how long): without this step, the
-first start of a node spends that time before it subscribes to anything. Run it once
+The kernels of the model, its dynamics and the MR images (numba, ``cache=True``) compile
+on their first use after an install or an upgrade (``bench/results/compile_time.md``
+says how long): without this step, the first start of a node spends that time before it
+subscribes to anything. Run it once
 after ``pip install`` or ``colcon build``, as the user the nodes run as:
 
     magcath compile [--cache-dir DIR]
@@ -24,6 +25,8 @@ import pkgutil
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 from magcath_ros.exit_codes import EXIT_ERROR, EXIT_OK
 
@@ -58,6 +61,7 @@ def run(args: argparse.Namespace, ros_args: list[str]) -> int:
     # inverse node's iteration (tip Jacobian, bounded quadratic step), for both schemes.
     for scheme in ("midpoint", "paper"):
         InverseSolver(DeflectionModel(catheter, segments=7, scheme=scheme))
+    _warm_dynamics_and_imaging(DeflectionModel(catheter, segments=7))
     kernels = _kernels()
     compiled = sum(sum(k.stats.cache_misses.values()) for k in kernels)
     loaded = sum(sum(k.stats.cache_hits.values()) for k in kernels)
@@ -78,20 +82,41 @@ def run(args: argparse.Namespace, ros_args: list[str]) -> int:
     return EXIT_OK
 
 
+def _warm_dynamics_and_imaging(model) -> None:  # type: ignore[no-untyped-def]
+    """The simulator's moving catheter (a few steps of the dynamics) and the images: one
+    rendered and tracked, as the simulator and the tracker node do at their first frame."""
+    from magcath_ros.imaging.render import render, scene_from_solution
+    from magcath_ros.imaging.slices import CORONAL
+    from magcath_ros.imaging.tracker import Tracker
+    from magcath_ros.model.dynamics import CatheterDynamics
+
+    field = (-3.0, 0.0, 0.0)
+    currents = np.zeros(len(model.coil_names))
+    currents[0] = 0.05
+    dynamics = CatheterDynamics(model)
+    state = dynamics.rest(np.zeros_like(currents), field)
+    dynamics.simulate(state, lambda _t: currents, field, 0.03, 0.01)
+    solution = model.solve(currents=currents, field=field)
+    image = render(CORONAL, scene=scene_from_solution(model, solution), rng=np.random.default_rng(0))
+    Tracker(model, [CORONAL]).track({CORONAL.frame_id: image}, currents, field)
+
+
 def _kernels() -> list:
-    """Every numba kernel defined in ``magcath_ros.model``."""
+    """Every numba kernel defined in ``magcath_ros.model`` and ``magcath_ros.imaging``."""
     from numba.core.registry import CPUDispatcher
 
+    import magcath_ros.imaging as imaging
     import magcath_ros.model as model
 
     found = []
-    for info in pkgutil.iter_modules(model.__path__):
-        module = importlib.import_module(f"{model.__name__}.{info.name}")
-        found.extend(
-            obj
-            for obj in vars(module).values()
-            if isinstance(obj, CPUDispatcher) and obj.py_func.__module__ == module.__name__
-        )
+    for package in (model, imaging):
+        for info in pkgutil.iter_modules(package.__path__):
+            module = importlib.import_module(f"{package.__name__}.{info.name}")
+            found.extend(
+                obj
+                for obj in vars(module).values()
+                if isinstance(obj, CPUDispatcher) and obj.py_func.__module__ == module.__name__
+            )
     return found
 
 
