@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
+from magcath_ros.control.modal_shaping import ModalShaper, merged
 from magcath_ros.control.shaping import (
     UNSHAPED,
     ShapedCommand,
@@ -141,3 +142,44 @@ def test_a_change_keeps_the_shaper_it_was_made_with() -> None:
 def test_bad_modes_name_the_field(frequency: float, damping: float, word: str) -> None:
     with pytest.raises(ValueError, match=word):
         zv(frequency, damping)
+
+
+class _Modes:
+    def __init__(self, frequencies: list[float], dampings: list[float]) -> None:
+        self.frequencies, self.damping_ratios = np.array(frequencies), np.array(dampings)
+
+
+class _Source:
+    """A mode source whose modes depend on the currents, as the catheter's do with its shape."""
+
+    def __init__(self) -> None:
+        self.calls: list[np.ndarray] = []
+
+    def modes(self, currents: np.ndarray, field: np.ndarray, count: int = 2) -> _Modes:
+        self.calls.append(currents.copy())
+        if not np.all(np.isfinite(currents)):
+            raise ValueError("the equilibrium does not solve")
+        f = 1.0 + float(np.sum(np.abs(currents)))
+        return _Modes([f, 1.05 * f, 6.0 * f][:count], [0.05, 0.06, 0.02][:count])
+
+
+def test_the_shaper_is_designed_at_the_destinations_modes() -> None:
+    source = _Source()
+    shaper = ModalShaper(ShaperKind.ZVD, source, 2, 3)
+    shaper.design_at(np.array([0.1, 0.0]), np.zeros(3))
+    # the two bending planes, 5 % apart, are shaped as one at their geometric mean; the third apart
+    assert shaper.frequencies == pytest.approx([1.1 * math.sqrt(1.05), 6.6])
+    assert shaper.dampings == pytest.approx([0.055, 0.02])
+    assert residual_vibration(shaper.shaper, 1.1, 0.05) < 0.02 and residual_vibration(shaper.shaper, 6.6, 0.02) < 1e-9
+    first = shaper.shaper
+    shaper.design_at(np.array([0.2, 0.1]), np.zeros(3))  # another destination: another mode
+    assert shaper.frequencies[0] == pytest.approx(1.3 * math.sqrt(1.05)) and shaper.shaper != first
+    assert "zvd at" in shaper.message
+    kept = shaper.shaper
+    shaper.design_at(np.array([np.nan, 0.0]), np.zeros(3))
+    assert shaper.shaper is kept and "failed" in shaper.message and "last design stays" in shaper.message
+
+
+def test_merged_modes() -> None:
+    f, z = merged(np.array([2.0, 1.0, 1.1]), np.array([0.1, 0.2, 0.4]))
+    assert f == pytest.approx([math.sqrt(1.1), 2.0]) and z == pytest.approx([0.3, 0.1])

@@ -23,6 +23,12 @@ thin; each job is a part of its own:
 * :mod:`.rate_limit`: ``max_current_rate`` (A/s) scales the whole step, so the currents
   move on a straight line, the load path the model's warm solves follow; always within
   the coils' limits;
+* :mod:`.modal_shaping` (``shaping``, off by default: the quasi-static loop): a catheter
+  that swings after a change of current gets its commands shaped (ZV or ZVD,
+  :mod:`.shaping`) at the modes of the dynamic model linearised at each target's
+  destination; an image taken within ``settle_wait`` s of a command that moved the model's
+  tip by more than ``settle_motion`` shows the catheter on its way and corrects nothing
+  (verdict ``moving``: it counts for the status);
 * :mod:`.recovery`: back to rest when the catheter sits on another equilibrium than the model's;
 * :mod:`.settling`: frames since the target and whether the measured tip is settled;
 * :mod:`.mode`: the status, an enum, decided in one place from what the parts know.
@@ -66,14 +72,16 @@ from enum import IntEnum
 
 import numpy as np
 
-from magcath_ros.control.history import CommandHistory
+from magcath_ros.control.history import Command, CommandHistory
+from magcath_ros.control.modal_shaping import ModalShaper, ModeSource
 from magcath_ros.control.mode import Facts, Mode, decide
 from magcath_ros.control.model_error import ModelErrorFilter
 from magcath_ros.control.planner import CommandPlanner
 from magcath_ros.control.rate_limit import RateLimiter
 from magcath_ros.control.recovery import Recovery
 from magcath_ros.control.settling import Settling
-from magcath_ros.model import InverseResult, InverseSolver
+from magcath_ros.control.shaping import ShaperKind
+from magcath_ros.model import InverseResult, InverseSolver, Solution
 
 NO_TARGET = Mode.NO_TARGET.value
 SETTLING = Mode.SETTLING.value
@@ -84,6 +92,9 @@ RECOVERING = Mode.RECOVERING.value
 NO_MEASUREMENT = Mode.NO_MEASUREMENT.value
 FAILED = Mode.FAILED.value
 STATUSES = (NO_TARGET, SETTLING, SETTLED, NOT_SETTLING, OUT_OF_REACH, RECOVERING, NO_MEASUREMENT, FAILED)
+
+#: The values of ``FeedbackConfig.shaping``.
+SHAPINGS = tuple(kind.value for kind in ShaperKind)
 
 #: Verdict kinds that deserve a warning (the others are normal).
 WARNING_KINDS = frozenset({"frame", "not finite", "stale", "jump", "no prediction"})
@@ -116,26 +127,32 @@ class FeedbackConfig:
     correction_steps: int = 6  # damped least-squares steps allowed per correction
     reference_weight: float = 0.01  # 1: a correction's pull towards the target's inverse currents, relative to |J|
     max_step_interval: float = 0.1  # s: the longest interval the rate limit credits to one step
+    shaping: str = "none"  # "none", "zv" or "zvd": input shaping at the destination's modes (needs a mode source)
+    shaping_modes: int = 2  # modes of the linearisation at the destination that the shaper cancels
+    settle_wait: float = 0.0  # s: an image within this after the commands moved the tip corrects nothing (0: off)
+    settle_motion: float = 1e-3  # m: the model's tip motion over settle_wait that counts as moving
     base_frame: str = "catheter_base"
 
     def __post_init__(self) -> None:
         positive = ("max_offset", "max_current_rate", "stale_after", "max_jump", "settle_tolerance",
                     "max_step_interval", "model_error", "model_error_length", "correction_damping",
-                    "correction_tolerance")  # fmt: skip
+                    "correction_tolerance", "settle_motion")  # fmt: skip
         for name in positive:
             value = getattr(self, name)
             if isinstance(value, bool) or not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name} must be a positive number, got {value!r}")
-        for name in ("tracking_noise", "model_error_drift", "reference_weight"):
+        for name in ("tracking_noise", "model_error_drift", "reference_weight", "settle_wait"):
             value = getattr(self, name)
             if isinstance(value, bool) or not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be >= 0, got {value!r}")
         if not 0.0 < self.max_gain <= 1.0:
             raise ValueError(f"max_gain must lie in (0, 1], got {self.max_gain!r}")
-        for name in ("resync_after", "settle_frames", "settle_timeout_frames", "correction_steps"):
+        for name in ("resync_after", "settle_frames", "settle_timeout_frames", "correction_steps", "shaping_modes"):
             value = getattr(self, name)
             if isinstance(value, bool) or int(value) != value or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if self.shaping not in SHAPINGS:
+            raise ValueError(f"shaping must be one of {', '.join(SHAPINGS)}, got {self.shaping!r}")
         if not self.base_frame:
             raise ValueError("base_frame must not be empty")
 
@@ -190,6 +207,7 @@ class LoopState:
     inverse_status: str
     recoveries: int
     counts: dict[str, int] = field(default_factory=dict)
+    shaping: str = ""  # the shaper's design ("": no shaping)
 
 
 class _Work(IntEnum):
@@ -210,7 +228,9 @@ class FeedbackController:
     stays. ``state(t)`` is the status. The controller owns ``inverse`` (and its warm state).
     """
 
-    def __init__(self, inverse: InverseSolver, config: FeedbackConfig | None = None) -> None:
+    def __init__(
+        self, inverse: InverseSolver, config: FeedbackConfig | None = None, modes: ModeSource | None = None
+    ) -> None:
         self.config = config = config or FeedbackConfig()
         self.model = inverse.model
         self.max_currents = np.asarray(self.model.max_currents, dtype=float)
@@ -218,11 +238,17 @@ class FeedbackController:
             inverse, reference_weight=config.reference_weight, correction_damping=config.correction_damping,
             correction_steps=config.correction_steps, correction_tolerance=config.correction_tolerance,
         )  # fmt: skip
-        self.history = CommandHistory(self.model, config.stale_after + 1.0)
+        self.history = CommandHistory(self.model, config.stale_after + config.settle_wait + 1.0)
         self.limiter = RateLimiter(self.max_currents, config.max_current_rate, config.max_step_interval)
         self.filter = ModelErrorFilter(config)
         self.recovery = Recovery(config.resync_after, config.max_jump)
         self.settling = Settling(config.settle_tolerance, config.settle_frames, config.tracking_noise)
+        self.shaping: ModalShaper | None = None
+        if config.shaping != ShaperKind.NONE.value:
+            if modes is None:
+                raise ValueError(f"shaping {config.shaping!r} needs the dynamic model's modes (a mode source)")
+            self.shaping = ModalShaper(ShaperKind(config.shaping), modes, len(self.max_currents), config.shaping_modes)
+        self._sent = np.zeros(len(self.max_currents))  # the last command returned (shaped, if shaping)
         self.commands = 0
         self.limit_hits = 0  # commands with a current at its limit
         self.counts: Counter[str] = Counter()  # verdicts by kind
@@ -284,9 +310,19 @@ class FeedbackController:
         predicted = self.history.prediction(command, self._field, self.planner.solution)
         if predicted is None:
             return self._verdict("no prediction", "the model did not converge for the currents at the image time")
+        motion = self._motion(stamp, command, predicted)
+        if motion > config.settle_motion:
+            # The catheter swings after such a move: the image shows the way, not the equilibrium.
+            self._measured, self._measured_stamp, self._accepted_at = p, stamp, float(now)
+            if self._target is not None:
+                self.settling.add(self._target - p, stamp)
+            return self._verdict(
+                "moving", f"taken while the commands moved the model's tip by {motion * 1e3:.2f} mm within "
+                f"settle_wait = {config.settle_wait:g} s: for the status only, no correction"
+            )  # fmt: skip
         innovation = p - (predicted.tip_position + self.filter.offset)
         jump = float(np.linalg.norm(innovation))
-        at_rest = not np.any(command.currents) and not np.any(self.limiter.commanded)
+        at_rest = not np.any(command.currents) and not np.any(self._sent)
         if jump > config.max_jump:
             # (open loop only reports: it commands the model's currents)
             if self.recovery.on_jump(jump, at_rest) and config.feedback:
@@ -311,6 +347,21 @@ class FeedbackController:
         if self._target is not None:
             self.settling.add(self._target - p, stamp)
         return self._verdict("accepted", "used")
+
+    def _motion(self, stamp: float, command: Command, predicted: Solution) -> float:
+        """m: how far the model's tip moved between the commands in force ``settle_wait`` before
+        ``stamp`` (s) and at it (``command``, its equilibrium ``predicted``); 0 when ``settle_wait``
+        is 0, inf when the earlier one does not solve."""
+        wait = self.config.settle_wait
+        if wait <= 0.0:
+            return 0.0
+        earlier = self.history.at(stamp - wait)
+        if earlier is command or np.array_equal(earlier.currents, command.currents):
+            return 0.0
+        before = self.history.prediction(earlier, self._field, self.planner.solution)
+        if before is None:
+            return math.inf
+        return float(np.linalg.norm(predicted.tip_position - before.tip_position))
 
     def _verdict(self, kind: str, message: str) -> Verdict:
         self.counts[kind] += 1
@@ -346,18 +397,28 @@ class FeedbackController:
             if work is _Work.INVERSE:
                 self._work = _Work.NONE
                 planner.solve(aim, self._field, self._direction)
+                if self.shaping is not None and planner.solution is not None and not planner.failure:
+                    self.shaping.design_at(planner.desired, self._field)  # the modes at the destination
             elif work is _Work.CORRECTION:
                 self._work = _Work.NONE
-                planner.correct(aim, self._field, self._direction, self.limiter.ramping(planner.desired))
+                planner.correct(aim, self._field, self._direction, self._ramping())
         command = self.limiter.step(planner.desired, t)
+        if self.shaping is not None:
+            shaped = self.shaping.update(t, self.limiter.commanded)
+            command = None if np.array_equal(shaped, self._sent) else shaped
         if command is None:
             return None
-        reached = planner.solution is not None and not self.limiter.ramping(planner.desired)
+        self._sent = command.copy()
+        reached = planner.solution is not None and not self._ramping()
         self.history.record(t, command, planner.solution if reached else None)
         self.commands += 1
         if self.limiter.at_limit:
             self.limit_hits += 1
         return command
+
+    def _ramping(self) -> bool:
+        """Whether the command is still on its way to the desired currents (rate limit or shaper)."""
+        return self.limiter.ramping(self.planner.desired) or (self.shaping is not None and self.shaping.busy)
 
     def _aim(self) -> np.ndarray:
         """The target the model is asked for: the target less the model error estimate (open loop: the target)."""
@@ -401,13 +462,14 @@ class FeedbackController:
             frames_since_target=self.settling.frames_since_target,
             offset=self.filter.offset.copy(),
             gain=self.filter.gain,
-            commanded=self.limiter.commanded.copy(),
+            commanded=self._sent.copy(),
             desired=self.planner.desired.copy(),
-            rate_limited=self.limiter.ramping(self.planner.desired),
+            rate_limited=self._ramping(),
             at_limit=self.limiter.at_limit,
             inverse_status=self.planner.status,
             recoveries=self.recovery.count,
             counts=dict(self.counts),
+            shaping="" if self.shaping is None else self.shaping.message,
         )
 
     @property
@@ -417,4 +479,5 @@ class FeedbackController:
 
     @property
     def commanded(self) -> np.ndarray:
-        return self.limiter.commanded.copy()
+        """The last command returned (A): shaped, if shaping."""
+        return self._sent.copy()
