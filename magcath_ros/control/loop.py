@@ -14,7 +14,7 @@ the true tip error (which only a simulation knows) against frames since the targ
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -74,8 +74,11 @@ def run_loop(
     controller: FeedbackController,
     targets: Sequence[TargetStep],
     control_period: float = 0.01,
+    observe: Callable[[float], None] | None = None,
 ) -> list[TargetRun]:
-    """Play ``targets`` (each held for its dwell) through the loop; one :class:`TargetRun` each."""
+    """Play ``targets`` (each held for its dwell) through the loop; one :class:`TargetRun` each.
+    ``observe(t)``, if given, is called at every control step after the command (e.g. to sample
+    a moving simulator's true tip)."""
     if not (math.isfinite(control_period) and control_period > 0.0):
         raise ValueError(f"control_period must be > 0 s, got {control_period!r}")
     period = sim.config.frame_period
@@ -105,6 +108,8 @@ def run_loop(
                     rate = float(np.max(np.abs(command - last_command[1]))) / (t - last_command[0])
                     run.max_rate = max(run.max_rate, rate)
                 last_command = (t, command)
+            if observe is not None:
+                observe(t)
             tick += 1
             t = t0 + tick * control_period
         run.final = controller.state(t)
