@@ -33,6 +33,8 @@ the target was set (frame 1 is the first image after it).
 
 Writes ``closed_loop.md`` (the tables), ``closed_loop.json`` (every error) and
 ``closed_loop.png`` (error against frames) to ``--out-dir``; prints the tables.
+``--dynamics`` runs the catheter that swings instead (:mod:`bench.closed_loop_dynamic`,
+before and after; writes ``closed_loop_dynamic.md``).
 
     PYTHONPATH=. python bench/closed_loop.py [--targets 20] [--frames 30] [--seeds 10] [--robustness]
         [--reference-weights 0,0.005,0.0075,0.01,0.0125,0.015,0.02] [--target-seeds 12,13,14,15]
@@ -87,6 +89,8 @@ class Setting:
     proximal_shift: float = 3e-3  # m, distal
     noise: float = 5e-4  # m per axis
     frame_rate: float = 5.0  # Hz
+    drag_factor: float = 1.0  # the fluid's drag coefficients times this (--dynamics)
+    added_mass: float = 1.0  # the fluid's added-mass coefficient (--dynamics)
 
     def catheter(self, nominal: Catheter) -> Catheter:
         tube = dataclasses.replace(nominal.tube, youngs_modulus=nominal.tube.youngs_modulus * self.youngs_factor)
@@ -94,7 +98,13 @@ class Setting:
             dataclasses.replace(s, position=s.position + self.proximal_shift) if s.name == "proximal" else s
             for s in nominal.coil_sets
         )
-        return dataclasses.replace(nominal, tube=tube, coil_sets=sets, tip_force=(self.rest_force, 0.0, 0.0))
+        fluid = nominal.fluid
+        if (self.drag_factor, self.added_mass) != (1.0, 1.0):
+            drag = ("normal_drag_coefficient", "viscous_drag_coefficient", "tangential_drag_coefficient")
+            fluid = dataclasses.replace(fluid, added_mass_coefficient=self.added_mass,
+                                        **{k: self.drag_factor * getattr(fluid, k) for k in drag})  # fmt: skip
+        return dataclasses.replace(nominal, tube=tube, coil_sets=sets, tip_force=(self.rest_force, 0.0, 0.0),
+                                   fluid=fluid)  # fmt: skip
 
 
 DEFAULT = Setting("default as-built")
@@ -393,7 +403,15 @@ def main() -> None:
     parser.add_argument("--target-seed-noise", type=int, default=5,
                         help="noise seeds per target set of --target-seeds (default 5)")  # fmt: skip
     parser.add_argument("--out-dir", type=Path, default=ROOT / "bench" / "results")
+    parser.add_argument("--dynamics", action="store_true",
+                        help="the moving catheter, before and after (bench/closed_loop_dynamic.py)")  # fmt: skip
+    parser.add_argument("--dynamic-segments", type=int, default=SIM_SEGMENTS, help="N of the moving catheter")
     args = parser.parse_args()
+    if args.dynamics:
+        from bench.closed_loop_dynamic import main_dynamic
+
+        main_dynamic(args)
+        return
     overrides = _overrides(args.set)
     clock = time.perf_counter()
     as_built = DeflectionModel(load_catheter(AS_BUILT), SIM_SEGMENTS)

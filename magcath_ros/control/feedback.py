@@ -29,6 +29,9 @@ thin; each job is a part of its own:
   destination; an image taken within ``settle_wait`` s of a command that moved the model's
   tip by more than ``settle_motion`` shows the catheter on its way and corrects nothing
   (verdict ``moving``: it counts for the status);
+* :mod:`.observer` (``observe_motion``, off by default): the dynamic model moved by the
+  commands sent, so that each image is compared with the model's moving tip at its time,
+  not with the equilibrium: the swing the model predicts is no model error;
 * :mod:`.recovery`: back to rest when the catheter sits on another equilibrium than the model's;
 * :mod:`.settling`: frames since the target and whether the measured tip is settled;
 * :mod:`.mode`: the status, an enum, decided in one place from what the parts know.
@@ -69,6 +72,7 @@ from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
+from typing import Protocol
 
 import numpy as np
 
@@ -76,6 +80,7 @@ from magcath_ros.control.history import Command, CommandHistory
 from magcath_ros.control.modal_shaping import ModalShaper, ModeSource
 from magcath_ros.control.mode import Facts, Mode, decide
 from magcath_ros.control.model_error import ModelErrorFilter
+from magcath_ros.control.observer import Dynamics, MotionObserver
 from magcath_ros.control.planner import CommandPlanner
 from magcath_ros.control.rate_limit import RateLimiter
 from magcath_ros.control.recovery import Recovery
@@ -92,6 +97,11 @@ RECOVERING = Mode.RECOVERING.value
 NO_MEASUREMENT = Mode.NO_MEASUREMENT.value
 FAILED = Mode.FAILED.value
 STATUSES = (NO_TARGET, SETTLING, SETTLED, NOT_SETTLING, OUT_OF_REACH, RECOVERING, NO_MEASUREMENT, FAILED)
+
+
+class DynamicModel(ModeSource, Dynamics, Protocol):
+    """The dynamic model's modes and steps (:class:`magcath_ros.model.dynamics.CatheterDynamics`)."""
+
 
 #: The values of ``FeedbackConfig.shaping``.
 SHAPINGS = tuple(kind.value for kind in ShaperKind)
@@ -129,8 +139,10 @@ class FeedbackConfig:
     max_step_interval: float = 0.1  # s: the longest interval the rate limit credits to one step
     shaping: str = "none"  # "none", "zv" or "zvd": input shaping at the destination's modes (needs a mode source)
     shaping_modes: int = 2  # modes of the linearisation at the destination that the shaper cancels
+    shape_moves: bool = True  # False: only corrections are shaped, not the ramp to a new target's inverse
     settle_wait: float = 0.0  # s: an image within this after the commands moved the tip corrects nothing (0: off)
     settle_motion: float = 1e-3  # m: the model's tip motion over settle_wait that counts as moving
+    observe_motion: bool = False  # compare each image with the dynamic model's moving tip (needs the dynamics)
     base_frame: str = "catheter_base"
 
     def __post_init__(self) -> None:
@@ -229,7 +241,7 @@ class FeedbackController:
     """
 
     def __init__(
-        self, inverse: InverseSolver, config: FeedbackConfig | None = None, modes: ModeSource | None = None
+        self, inverse: InverseSolver, config: FeedbackConfig | None = None, dynamics: DynamicModel | None = None
     ) -> None:
         self.config = config = config or FeedbackConfig()
         self.model = inverse.model
@@ -243,12 +255,17 @@ class FeedbackController:
         self.filter = ModelErrorFilter(config)
         self.recovery = Recovery(config.resync_after, config.max_jump)
         self.settling = Settling(config.settle_tolerance, config.settle_frames, config.tracking_noise)
+        if dynamics is None and (config.shaping != ShaperKind.NONE.value or config.observe_motion):
+            raise ValueError("shaping and observe_motion need the dynamic model (dynamics)")
         self.shaping: ModalShaper | None = None
         if config.shaping != ShaperKind.NONE.value:
-            if modes is None:
-                raise ValueError(f"shaping {config.shaping!r} needs the dynamic model's modes (a mode source)")
-            self.shaping = ModalShaper(ShaperKind(config.shaping), modes, len(self.max_currents), config.shaping_modes)
+            kind = ShaperKind(config.shaping)
+            self.shaping = ModalShaper(kind, dynamics, len(self.max_currents), config.shaping_modes)
+        self.observer: MotionObserver | None = None
+        if config.observe_motion:
+            self.observer = MotionObserver(dynamics, config.stale_after + 1.0, config.max_step_interval)
         self._sent = np.zeros(len(self.max_currents))  # the last command returned (shaped, if shaping)
+        self._on_move = False  # ramping to a new target's inverse (not a correction)
         self.commands = 0
         self.limit_hits = 0  # commands with a current at its limit
         self.counts: Counter[str] = Counter()  # verdicts by kind
@@ -272,6 +289,8 @@ class FeedbackController:
         if self._field is not None and np.array_equal(b, self._field):
             return
         self._field = b
+        if self.observer is not None:
+            self.observer.set_field(b, self._sent)
         self.planner.inverse.prepare(b)
         if self._target is not None and not self.recovery.active:
             self._work = _Work.INVERSE
@@ -320,7 +339,9 @@ class FeedbackController:
                 "moving", f"taken while the commands moved the model's tip by {motion * 1e3:.2f} mm within "
                 f"settle_wait = {config.settle_wait:g} s: for the status only, no correction"
             )  # fmt: skip
-        innovation = p - (predicted.tip_position + self.filter.offset)
+        moving = None if self.observer is None else self.observer.tip_at(stamp)
+        expected = predicted.tip_position if moving is None else moving  # the model's tip at the image time
+        innovation = p - (expected + self.filter.offset)
         jump = float(np.linalg.norm(innovation))
         at_rest = not np.any(command.currents) and not np.any(self._sent)
         if jump > config.max_jump:
@@ -399,16 +420,22 @@ class FeedbackController:
                 planner.solve(aim, self._field, self._direction)
                 if self.shaping is not None and planner.solution is not None and not planner.failure:
                     self.shaping.design_at(planner.desired, self._field)  # the modes at the destination
+                    self._on_move = True
             elif work is _Work.CORRECTION:
                 self._work = _Work.NONE
                 planner.correct(aim, self._field, self._direction, self._ramping())
         command = self.limiter.step(planner.desired, t)
         if self.shaping is not None:
-            shaped = self.shaping.update(t, self.limiter.commanded)
+            unshaped = self._on_move and not self.config.shape_moves
+            shaped = self.shaping.update(t, self.limiter.commanded, not unshaped)
+            self._on_move = self._on_move and self.limiter.ramping(planner.desired)
             command = None if np.array_equal(shaped, self._sent) else shaped
+        if command is not None:
+            self._sent = command.copy()
+        if self.observer is not None:
+            self.observer.advance(t, self._sent)
         if command is None:
             return None
-        self._sent = command.copy()
         reached = planner.solution is not None and not self._ramping()
         self.history.record(t, command, planner.solution if reached else None)
         self.commands += 1

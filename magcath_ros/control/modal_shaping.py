@@ -92,9 +92,16 @@ class ModalShaper:
             else f"unshaped: no mode rings ({described})"
         )
 
-    def update(self, t: float, command: np.ndarray) -> np.ndarray:
-        """The shaped command at ``t`` (s) for the rate-limited ``command`` (A)."""
-        return self.command.update(t, command)
+    def update(self, t: float, command: np.ndarray, shaped: bool = True) -> np.ndarray:
+        """The shaped command at ``t`` (s) for the rate-limited ``command`` (A); a change made with
+        ``shaped`` False goes out unshaped (the earlier changes keep their parts)."""
+        if shaped:
+            return self.command.update(t, command)
+        designed, self.command.shaper = self.command.shaper, UNSHAPED
+        try:
+            return self.command.update(t, command)
+        finally:
+            self.command.shaper = designed
 
     @property
     def busy(self) -> bool:

@@ -61,6 +61,7 @@ from sensor_msgs.msg import JointState, MagneticField
 from magcath_ros.control import FeedbackConfig, FeedbackController, LoopState, TipMeasurement, Verdict
 from magcath_ros.control.mode import Mode
 from magcath_ros.model import InverseSolver
+from magcath_ros.model.dynamics import CatheterDynamics
 from magcath_ros.names import FEEDBACK_NODE
 from magcath_ros.nodes import conversions
 from magcath_ros.nodes.common import (
@@ -107,6 +108,13 @@ LOOP_PARAMETERS: tuple[ParameterSpec, ...] = (
      _INTEGER),
     ("reference_weight", _DEFAULTS.reference_weight,
      "a correction's pull towards the target's inverse currents, relative to |J|", _DOUBLE),
+    ("shaping", _DEFAULTS.shaping, "input shaping at the destination's modes: none, zv or zvd", _STRING),
+    ("shaping_modes", _DEFAULTS.shaping_modes, "modes of the dynamic model at the destination to shape", _INTEGER),
+    ("settle_wait", _DEFAULTS.settle_wait, "s: an image this soon after a command moved the tip corrects nothing",
+     _DOUBLE),
+    ("settle_motion", _DEFAULTS.settle_motion, "m: the model's tip motion within settle_wait that counts as moving",
+     _DOUBLE),
+    ("observe_motion", _DEFAULTS.observe_motion, "compare each image with the dynamic model's moving tip", _BOOL),
 )  # fmt: skip
 
 #: The feedback node's parameters (read-only): the shared model parameters, its topics and solver, the loop's.
@@ -176,7 +184,10 @@ class FeedbackNode(Node):
             self.model, tolerance=float(value("tolerance")), direction_tolerance=float(value("direction_tolerance")),
             direction_weight=float(value("direction_weight")), max_iterations=int(value("max_iterations")),
         )  # fmt: skip
-        self.controller = FeedbackController(inverse, config)
+        dynamics = None
+        if config.shaping != "none" or config.observe_motion:
+            dynamics = CatheterDynamics(self.model)  # the catheter YAML's fluid
+        self.controller = FeedbackController(inverse, config, dynamics)
         self.stats = FeedbackStats()
         self._has_field = False
         self._status = ""
@@ -311,6 +322,7 @@ class FeedbackNode(Node):
             "solve_time": f"{result.solve_time:.6f}" if result is not None else "nan",
             "commanded": " ".join(f"{c:.6f}" for c in state.commanded),
             "measurements": " ".join(f"{kind}={n}" for kind, n in sorted(state.counts.items())),
+            "shaping": state.shaping,
             "rejected": str(self.stats.rejected),
             "last_rejection": self._last_rejection,
         }

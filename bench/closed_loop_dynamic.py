@@ -1,0 +1,329 @@
+"""The closed loop on a catheter that swings (issue 19, section 4): before and after, in one run.
+
+``bench/closed_loop.py --dynamics`` runs this. The simulated as-built catheter moves: the
+scanner simulator's catheter (:class:`~magcath_ros.control.ScannerSim`, its amplifiers, its
+noise and latency) integrated in water between images by the dynamic model
+(:class:`~magcath_ros.model.dynamics.CatheterDynamics`, steps of 10 ms under the currents
+the amplifiers deliver), :class:`MovingScanner`: the bench's own until the simulator's
+``dynamics`` (issue 19, section 3) lands. The controller is the nominal model at N = 27 as
+in the quasi-static sweep. In the same run, on the same targets and noise:
+
+* **before**: today's controller, unchanged (``FeedbackConfig`` defaults, the quasi-static
+  sweep's settings);
+* **after**: the same controller with the commands shaped at the destination's modes of
+  the nominal dynamic model (``shaping``), the images compared with the model's moving tip
+  (``observe_motion``) and no correction from images taken while a command moves the tip
+  (``settle_wait``): :data:`AFTER`.
+
+Per target: frames to 1 mm (true tip at the images, as the quasi-static table), the time
+to 1 mm of the true tip sampled at 50 Hz (from then on every sample of the dwell within),
+and the **residual swing**: the largest distance, after that time, of the true tip (50 Hz)
+from the as-built catheter's equilibrium for the currents delivered at that instant (the
+part of the error that is motion, not the loop's aim). Targets: within 1 mm in at most
+3 s (15 frames), swing below 0.3 mm. The robustness sweep changes the simulated
+catheter's fluid (drag coefficients x 0.5 and x 1.5, added-mass coefficient 0.5 and 1.5)
+and a few of the quasi-static sweep's departures; the controller keeps its nominal fluid.
+
+Writes ``closed_loop_dynamic.md`` and ``closed_loop_dynamic.json`` to ``--out-dir``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from bench.closed_loop import (
+    AS_BUILT,
+    DEFAULT,
+    FIELD,
+    MODEL_SEGMENTS,
+    NOMINAL,
+    SIM_SEGMENTS,
+    Setting,
+    workspace_targets,
+)
+from magcath_ros.control import FeedbackConfig, FeedbackController, ScannerConfig, ScannerSim, TargetStep
+from magcath_ros.control.feedback import SETTLED
+from magcath_ros.control.loop import TargetRun, run_loop, settle_frame
+from magcath_ros.control.scanner import TrackingFrame
+from magcath_ros.control.tracking import noisy_tip
+from magcath_ros.model import DeflectionModel, InverseSolver, load_catheter
+from magcath_ros.model.dynamics import CatheterDynamics
+
+SAMPLE_PERIOD = 0.02  # s: the true tip at 50 Hz
+STEP = 0.01  # s: the moving catheter's time step
+WITHIN = 1e-3  # m
+WITHIN_S = 3.0  # s: the target's time to 1 mm
+WITHIN_FRAMES = 15
+SWING_LIMIT = 3e-4  # m
+
+#: The after controller's settings (on top of the quasi-static sweep's).
+AFTER = {"shaping": "zvd", "observe_motion": True, "settle_wait": 0.3}
+
+
+class MovingScanner(ScannerSim):
+    """The scanner simulator with its catheter moving: between images (and commands) the as-built
+    catheter is integrated in steps of at most ``STEP`` s under the currents the amplifiers deliver
+    at each step's end; each image shows it at its acquisition instant (the tracked tip with the
+    simulator's noise; no picked centreline). A step that does not converge raises: the run is void."""
+
+    def __init__(self, model: DeflectionModel, config: ScannerConfig) -> None:
+        super().__init__(model, dataclasses.replace(config, measured_path=False))
+        self.dynamics = CatheterDynamics(model)  # the as-built catheter's fluid
+        self.state = self.dynamics.rest(np.zeros(len(model.coil_names)), self.field)
+        self.time = self.config.first_frame
+
+    def _integrate(self, t: float) -> None:
+        while self.time < t - 1e-9:
+            h = min(STEP, t - self.time)
+            state = self.dynamics.step(self.state, self.amplifiers.output(self.time + h), self.field, h)
+            if not state.converged:
+                raise RuntimeError(f"the moving catheter's step at {self.time:.3f} s failed: {state.message}")
+            self.state, self.time = state, self.time + h
+
+    def true_tip(self, t: float) -> np.ndarray:
+        """m: the moving catheter's tip at ``t`` (s), integrated to it."""
+        self._take_images(t)
+        self._integrate(t)
+        return self.state.tip.copy()
+
+    def command(self, currents: Sequence[float] | np.ndarray, t: float) -> np.ndarray:
+        self._take_images(t)
+        self._integrate(t)
+        return self.amplifiers.command(currents, t)
+
+    def _image(self, index: int) -> TrackingFrame:
+        config = self.config
+        t_image = self.image_time(index)
+        self._integrate(t_image)
+        tip = self.state.tip.copy()
+        self.frames_taken += 1
+        rng = np.random.default_rng([config.seed, index])
+        return TrackingFrame(
+            index=index, image_time=t_image, delivery_time=t_image + config.latency_frames * config.frame_period,
+            true_tip=tip, measured_tip=noisy_tip(tip, config.tracking_noise, rng),
+            measured_path=None, true_positions=self.state.positions.copy(), currents=self.amplifiers.output(t_image),
+            converged=True,
+        )  # fmt: skip
+
+
+def dynamic_settings() -> list[Setting]:
+    """The fluid's departures (the simulated catheter's only), then some of the quasi-static sweep's."""
+    return [
+        Setting("drag x 0.5", drag_factor=0.5),
+        Setting("drag x 1.5", drag_factor=1.5),
+        Setting("added mass 0.5", added_mass=0.5),
+        Setting("added mass 1.5", added_mass=1.5),
+        Setting("E x 0.7", youngs_factor=0.7),
+        Setting("E x 1.3", youngs_factor=1.3),
+        Setting("rest force 1 mN", rest_force=1e-3),
+        Setting("noise 1 mm", noise=1e-3),
+        Setting("10 Hz", frame_rate=10.0),
+    ]
+
+
+@dataclass
+class DynamicRun:
+    """One target on the moving catheter: the loop's record and the true tip at 50 Hz."""
+
+    run: TargetRun
+    times: np.ndarray  # s since the target was set
+    tips: np.ndarray  # (K, 3) m
+    equilibria: np.ndarray  # (K, 3) m: the as-built equilibrium tip for the currents delivered then
+
+    @property
+    def frames_to_1mm(self) -> int | None:
+        k = settle_frame(self.run.true_errors, WITHIN)
+        return None if k is None else k + 1
+
+    @property
+    def time_to_1mm(self) -> float | None:
+        """s from the target to the first 50 Hz sample from which all are within 1 mm; ``None``: never."""
+        errors = np.linalg.norm(self.tips - self.run.target.position, axis=1)
+        outside = np.flatnonzero(errors > WITHIN)
+        if len(outside) == 0:
+            return 0.0
+        last = int(outside[-1]) + 1
+        return None if last >= len(errors) else float(self.times[last])
+
+    @property
+    def swing(self) -> float | None:
+        """m: the largest distance of the true tip from the equilibrium after the time to 1 mm."""
+        start = self.time_to_1mm
+        if start is None:
+            return None
+        after = self.times >= start
+        return float(np.max(np.linalg.norm(self.tips[after] - self.equilibria[after], axis=1)))
+
+
+def run_dynamic(
+    setting: Setting, targets: Sequence[TargetStep], after: bool, seed: int, segments: int
+) -> list[DynamicRun]:
+    """The loop (``after``: with :data:`AFTER`) on the moving as-built catheter of ``setting``."""
+    catheter = setting.catheter(load_catheter(NOMINAL))
+    as_built = DeflectionModel(catheter, segments)
+    sim = MovingScanner(
+        as_built, ScannerConfig(field=FIELD, frame_rate=setting.frame_rate, tracking_noise=setting.noise, seed=seed)
+    )
+    nominal = DeflectionModel(load_catheter(NOMINAL), MODEL_SEGMENTS)
+    config = FeedbackConfig(stale_after=2.5 / setting.frame_rate, **(AFTER if after else {}))
+    controller = FeedbackController(InverseSolver(nominal), config, CatheterDynamics(nominal) if after else None)
+    samples: list[tuple[float, np.ndarray, np.ndarray]] = []
+    start = sim.next_image_time
+
+    def observe(t: float) -> None:
+        if t + 1e-9 >= start + (len(samples) + 1) * SAMPLE_PERIOD:
+            samples.append((t, sim.true_tip(t), sim.applied_currents(t)))
+
+    steps = [dataclasses.replace(t, dwell=t.dwell * DEFAULT.frame_rate / setting.frame_rate) for t in targets]
+    runs = run_loop(sim, controller, steps, observe=observe)
+    times = np.array([s[0] for s in samples])
+    out = []
+    solution = None
+    for run in runs:
+        chosen = [k for k, t in enumerate(times) if run.start <= t < run.start + run.target.dwell]
+        tips = np.array([samples[k][1] for k in chosen]).reshape(-1, 3)
+        equilibria = []
+        for k in chosen:
+            solution = as_built.solve(samples[k][2], FIELD, initial=solution)
+            equilibria.append(solution.tip_position if solution.converged else np.full(3, np.nan))
+        out.append(DynamicRun(run, times[chosen] - run.start, tips, np.array(equilibria).reshape(-1, 3)))
+    return out
+
+
+@dataclass
+class DynamicSummary:
+    frames: list[int | None]
+    seconds: list[float | None]
+    swings: list[float | None]  # m
+    steady: np.ndarray  # m
+    statuses: dict[str, int]
+    silent: int  # "settled" at the end while the true error is above 2 mm
+    diverged: int  # never within 1 mm and not said so (the final status "settled")
+
+    @property
+    def met(self) -> float:
+        """Share of targets within 1 mm of the true tip (50 Hz) in at most 3 s."""
+        return float(np.mean([s is not None and s <= WITHIN_S for s in self.seconds]))
+
+    @property
+    def swing_met(self) -> float:
+        return float(np.mean([s is not None and s < SWING_LIMIT for s in self.swings]))
+
+
+def summarise_dynamic(runs: Sequence[DynamicRun]) -> DynamicSummary:
+    steady = np.array([r.run.steady_error() for r in runs])
+    statuses: dict[str, int] = {}
+    for r in runs:
+        statuses[r.run.final.status] = statuses.get(r.run.final.status, 0) + 1
+    return DynamicSummary(
+        frames=[r.frames_to_1mm for r in runs],
+        seconds=[r.time_to_1mm for r in runs],
+        swings=[r.swing for r in runs],
+        steady=steady,
+        statuses=statuses,
+        silent=sum(int(r.run.final.status == SETTLED and e > 2e-3) for r, e in zip(runs, steady, strict=True)),
+        diverged=sum(int(r.time_to_1mm is None and r.run.final.status == SETTLED) for r in runs),
+    )
+
+
+def _median_max(values: Sequence[float | None], scale: float = 1.0, digits: int = 2) -> str:
+    known = [scale * v for v in values if v is not None]
+    never = len(values) - len(known)
+    if not known:
+        return f"never ({never})"
+    text = f"{np.median(known):.{digits}f} / {max(known):.{digits}f}"
+    return text + (f", {never} never" if never else "")
+
+
+HEADER = (
+    "| controller | within 1 mm in <= 3 s (50 Hz true tip) | time to 1 mm, s (median / max) "
+    "| frames to 1 mm (median / max) | residual swing after it, mm (median / max) | swing < 0.3 mm "
+    "| steady-state error, mm (median / max) | final status | silent failures |"
+)
+RULE = "|---|---:|---|---|---|---:|---|---|---:|"
+
+
+def row(name: str, s: DynamicSummary) -> str:
+    statuses = ", ".join(f"{k} {n}" for k, n in sorted(s.statuses.items(), key=lambda kv: -kv[1]))
+    return (
+        f"| {name} | {100 * s.met:.0f} % | {_median_max(s.seconds)} | {_median_max(s.frames, digits=0)} "
+        f"| {_median_max(s.swings, 1e3)} | {100 * s.swing_met:.0f} % "
+        f"| {1e3 * np.median(s.steady):.2f} / {1e3 * s.steady.max():.2f} | {statuses} | {s.silent + s.diverged} |"
+    )
+
+
+def per_target(targets: Sequence[TargetStep], before: Sequence[DynamicRun], after: Sequence[DynamicRun]) -> str:
+    lines = [
+        "| target | position (mm) | before: time to 1 mm (s) | before: swing (mm) | after: time to 1 mm (s) "
+        "| after: swing (mm) | after: error in frames 1..15 (mm) |",
+        "|---:|---|---:|---:|---:|---:|---|",
+    ]
+
+    def cell(v: float | None, scale: float = 1.0) -> str:
+        return "never" if v is None else f"{scale * v:.2f}"
+
+    for k, target in enumerate(targets):
+        errors = " ".join(f"{1e3 * e:.1f}" for e in after[k].run.true_errors[:15])
+        lines.append(
+            f"| {k + 1} | {np.round(1e3 * target.position, 1).tolist()} | {cell(before[k].time_to_1mm)} "
+            f"| {cell(before[k].swing, 1e3)} | {cell(after[k].time_to_1mm)} | {cell(after[k].swing, 1e3)} | {errors} |"
+        )
+    return "\n".join(lines)
+
+
+def main_dynamic(args) -> None:
+    """``bench/closed_loop.py --dynamics``: the sweep (and ``--robustness``) before and after."""
+    clock = time.perf_counter()
+    as_built = DeflectionModel(load_catheter(AS_BUILT), SIM_SEGMENTS)
+    targets = workspace_targets(as_built, args.targets, args.frames, DEFAULT.frame_rate, args.target_seed)
+    segments = args.dynamic_segments
+    before = run_dynamic(DEFAULT, targets, False, args.seed, segments)
+    print(f"before: done ({time.perf_counter() - clock:.0f} s)", flush=True)
+    after = run_dynamic(DEFAULT, targets, True, args.seed, segments)
+    print(f"after: done ({time.perf_counter() - clock:.0f} s)", flush=True)
+    load = os.getloadavg()
+    report = [
+        f"## A catheter that swings: {len(targets)} targets (target seed {args.target_seed}), {args.frames} frames "
+        f"each, 5 Hz, 0.5 mm noise, latency 1 frame (seed {args.seed}); the moving as-built catheter at "
+        f"N = {segments}, the controller at N = {MODEL_SEGMENTS}",
+        "",
+        f"Before: today's controller unchanged; after: {AFTER}. One run, interleaved per controller on the same "
+        f"targets and noise; the machine was shared (load average {load[0]:.1f} at the end of the sweep).",
+        "",
+        HEADER,
+        RULE,
+        row("before", summarise_dynamic(before)),
+        row("after", summarise_dynamic(after)),
+        "",
+        per_target(targets, before, after),
+    ]
+    print("\n".join(report), flush=True)
+    raw = {"targets": [t.position.tolist() for t in targets], "after": AFTER}
+    for name, runs in (("before", before), ("after", after)):
+        raw[name] = [{"times": np.round(r.times, 4).tolist(), "tips": np.round(r.tips, 7).tolist(),
+                      "image_errors": np.round(r.run.true_errors, 7).tolist()} for r in runs]  # fmt: skip
+    if args.robustness:
+        lines = ["", f"## Robustness on the moving catheter: the first {args.robust_targets} targets per setting",
+                 "", HEADER.replace("| controller |", "| setting | controller |"),
+                 RULE.replace("|---|", "|---|---|", 1)]  # fmt: skip
+        subset = targets[: args.robust_targets]
+        for setting in dynamic_settings():
+            for name, flag in (("before", False), ("after", True)):
+                summary = summarise_dynamic(run_dynamic(setting, subset, flag, args.seed, segments))
+                lines.append(row(name, summary).replace("| ", f"| {setting.name} | ", 1))
+            print(f"{setting.name}: done ({time.perf_counter() - clock:.0f} s)", flush=True)
+        report += lines
+        print("\n".join(lines), flush=True)
+    out: Path = args.out_dir
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "closed_loop_dynamic.md").write_text("\n".join(report) + "\n")
+    (out / "closed_loop_dynamic.json").write_text(json.dumps(raw))
+    print(f"\nwall time {time.perf_counter() - clock:.0f} s; wrote closed_loop_dynamic.{{md,json}} to {out}")
