@@ -22,7 +22,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
-        (f"share/{PACKAGE}/msg_config", glob("msg_config/*.yaml")),
+        (f"share/{PACKAGE}/msg_config", glob("msg_config/*.yaml") + glob("msg_config/*.json")),
         (f"share/{PACKAGE}/bags", glob("bags/*.mcap")),
     ],
     python_requires=">=3.10",

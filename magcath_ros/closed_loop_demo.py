@@ -13,8 +13,9 @@ sleeps.
 Afterwards the demo reads the recording back, prints per target the true tip error (the
 simulator's ``catheter/true_tip``) at the end of its dwell, open and closed loop, and the
 frames the closed loop took to settle within 1 mm, and draws ``OUT/closed_loop.png``: the
-tip error against time, both phases, the targets marked. Exit status 0 when the outputs
-were written, every target was recorded in both phases and the closed loop ended every
+tip error against time, both phases, the targets marked; and ``OUT/step_response.png``: the
+tip's response to a current step, the dynamic model against PyElastica (:data:`STEP_TRACES`).
+Exit status 0 when the outputs were written, every target was recorded in both phases and the closed loop ended every
 dwell within 1 mm; 1 otherwise, saying which.
 """
 
@@ -35,6 +36,10 @@ from magcath_ros.control.targets import TargetList, load_targets
 from magcath_ros.resources import share_path
 
 TARGETS = "msg_config/closed_loop_targets.yaml"
+#: The step response of the dynamic model against PyElastica's: package data, reduced from the
+#: results of ``bench/dynamics.py`` (its ``provenance`` says which run), so that the demo needs
+#: neither pyelastica nor bench/.
+STEP_TRACES = "msg_config/dynamics_step.json"
 DISCOVERY_TIMEOUT_S = 30.0
 SETTLED_WITHIN = 1e-3  # m
 RECORDED = ("catheter/target_tip", "catheter/true_tip", "catheter/measured_tip", "coil_currents_cmd",
@@ -256,6 +261,33 @@ def plot(traces: Sequence[PhaseTrace], targets: TargetList, path: Path) -> None:
     plt.close(fig)
 
 
+def plot_step_response(traces_path: Path, path: Path) -> None:
+    """The tip's displacement after the current step of ``traces_path`` (:data:`STEP_TRACES`), each code's trace."""
+    import json
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    data = json.loads(traces_path.read_text())
+    fig, ax = plt.subplots(figsize=(7.0, 3.8), dpi=120)
+    for trace, style in zip(data["traces"], ("-", "--", ":", "-."), strict=False):
+        tips = np.asarray(trace["tips"], dtype=float)
+        moved = 1e3 * np.linalg.norm(tips - tips[0], axis=1)
+        ax.plot(trace["times"], moved, style, lw=1.4, label=trace["label"])
+    step = ", ".join(f"{name} {1e3 * amps:g} mA" for name, amps in data["step_currents"].items())
+    ax.set_xlabel("time since the current step (s)")
+    ax.set_ylabel("tip displacement (mm)")
+    ax.set_title(f"step response in water ({step}): ours against PyElastica", fontsize=9)
+    ax.grid(True, lw=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
 # --------------------------------------------------------------------------- command
 
 
@@ -280,7 +312,9 @@ def run(args: argparse.Namespace, ros_args: list[str], sim_parameters: dict[str,
     print(f"played {len(targets.steps)} targets open loop, then closed loop, on the simulated as-built catheter\n")
     print(table)
     plot(traces, targets, picture)
-    print(f"\nrecorded {output}; wrote {picture}")
+    step_picture = out_dir / "step_response.png"
+    plot_step_response(share_path(STEP_TRACES), step_picture)
+    print(f"\nrecorded {output}; wrote {picture} and {step_picture}")
     if problems:
         print("NOT verified:\n  " + "\n  ".join(problems), file=sys.stderr)
         return 1

@@ -39,3 +39,10 @@ catheter_feedback:
     settle_frames: 3                            # frames averaged for "settled"
     settle_timeout_frames: 20                   # frames after a target before "not settling"
     reference_weight: 0.01                      # a correction's pull towards the target's inverse currents, of |J|
+    # A catheter that swings (docs/closed_loop.md, "A catheter that swings"): off by default, the quasi-static loop.
+    shaping: none                               # none, zv or zvd: shape the commands at the dynamic model's modes at each destination
+    shaping_modes: 2                            # modes of the linearisation at the destination to shape
+    shape_moves: true                           # false: shape only the corrections, not the ramp to a new target
+    settle_wait: 0.0                            # s: an image this soon after a command moved the tip corrects nothing (0: off)
+    settle_motion: 1.0e-3                       # m: the model's tip motion within settle_wait that counts as moving
+    observe_motion: false                       # compare each image with the dynamic model's moving tip

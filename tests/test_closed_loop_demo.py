@@ -46,3 +46,14 @@ def test_closed_loop_demo_records_both_phases_and_settles(tmp_path: Path, capsys
     assert np.allclose([sent[0].pose.position.x, sent[0].pose.position.z], targets.steps[0].position[[0, 2]])
     assert sum(topic == "/catheter/true_tip" for topic, _ in messages) >= 2 * 2 * 10
     assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_step_response_picture_from_the_shipped_traces(tmp_path: Path) -> None:
+    """The demo's second picture: the package data's traces (ours and PyElastica's), with their provenance."""
+    import json
+
+    data = json.loads((ROOT / closed_loop_demo.STEP_TRACES).read_text())
+    assert "bench/dynamics.py" in data["provenance"]
+    assert {t["code"] for t in data["traces"]} == {"ours", "pyelastica"}
+    closed_loop_demo.plot_step_response(ROOT / closed_loop_demo.STEP_TRACES, tmp_path / "step.png")
+    assert (tmp_path / "step.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -110,6 +110,7 @@ LOOP_PARAMETERS: tuple[ParameterSpec, ...] = (
      "a correction's pull towards the target's inverse currents, relative to |J|", _DOUBLE),
     ("shaping", _DEFAULTS.shaping, "input shaping at the destination's modes: none, zv or zvd", _STRING),
     ("shaping_modes", _DEFAULTS.shaping_modes, "modes of the dynamic model at the destination to shape", _INTEGER),
+    ("shape_moves", _DEFAULTS.shape_moves, "shape the ramp to a new target too, not only the corrections", _BOOL),
     ("settle_wait", _DEFAULTS.settle_wait, "s: an image this soon after a command moved the tip corrects nothing",
      _DOUBLE),
     ("settle_motion", _DEFAULTS.settle_motion, "m: the model's tip motion within settle_wait that counts as moving",
