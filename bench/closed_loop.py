@@ -406,6 +406,7 @@ def main() -> None:
     parser.add_argument("--dynamics", action="store_true",
                         help="the moving catheter, before and after (bench/closed_loop_dynamic.py)")  # fmt: skip
     parser.add_argument("--dynamic-segments", type=int, default=SIM_SEGMENTS, help="N of the moving catheter")
+    parser.add_argument("--jobs", type=int, default=1, help="--dynamics: processes to spread the runs over")
     args = parser.parse_args()
     if args.dynamics:
         from bench.closed_loop_dynamic import main_dynamic

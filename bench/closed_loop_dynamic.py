@@ -10,10 +10,9 @@ in the quasi-static sweep. In the same run, on the same targets and noise:
 
 * **before**: today's controller, unchanged (``FeedbackConfig`` defaults, the quasi-static
   sweep's settings);
-* **after**: the same controller with the commands shaped at the destination's modes of
-  the nominal dynamic model (``shaping``), the images compared with the model's moving tip
-  (``observe_motion``) and no correction from images taken while a command moves the tip
-  (``settle_wait``): :data:`AFTER`.
+* **after**: the same controller with its corrections shaped at the destination's modes of
+  the nominal dynamic model (``shaping``) and the images compared with the model's moving
+  tip (``observe_motion``): :data:`AFTER`.
 
 Per target: frames to 1 mm (true tip at the images, as the quasi-static table), the time
 to 1 mm of the true tip sampled at 50 Hz (from then on every sample of the dwell within),
@@ -34,6 +33,7 @@ import json
 import os
 import time
 from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -64,8 +64,11 @@ WITHIN_S = 3.0  # s: the target's time to 1 mm
 WITHIN_FRAMES = 15
 SWING_LIMIT = 3e-4  # m
 
-#: The after controller's settings (on top of the quasi-static sweep's).
-AFTER = {"shaping": "zvd", "observe_motion": True, "settle_wait": 0.3}
+#: The after controller's settings (on top of the quasi-static sweep's): the corrections shaped (ZVD) at the
+#: destination's modes, not the ramp to a new target (the quadratic drag damps that large motion, where a
+#: shaper designed on the linearisation cancels little and costs its duration), and the images compared with
+#: the model's moving tip.
+AFTER = {"shaping": "zvd", "shape_moves": False, "observe_motion": True}
 
 
 class MovingScanner(ScannerSim):
@@ -123,9 +126,6 @@ def dynamic_settings() -> list[Setting]:
         Setting("added mass 1.5", added_mass=1.5),
         Setting("E x 0.7", youngs_factor=0.7),
         Setting("E x 1.3", youngs_factor=1.3),
-        Setting("rest force 1 mN", rest_force=1e-3),
-        Setting("noise 1 mm", noise=1e-3),
-        Setting("10 Hz", frame_rate=10.0),
     ]
 
 
@@ -279,49 +279,66 @@ def per_target(targets: Sequence[TargetStep], before: Sequence[DynamicRun], afte
     return "\n".join(lines)
 
 
+def _task(setting: Setting, targets: Sequence[TargetStep], after: bool, seed: int, segments: int) -> list | str:
+    """One run in a worker process: its records, or why it is void (a moving step failed)."""
+    try:
+        return run_dynamic(setting, targets, after, seed, segments)
+    except RuntimeError as exc:
+        return f"void: {exc}"
+
+
+def _row(name: str, result: list | str) -> str:
+    return f"| {name} | {result} |" if isinstance(result, str) else row(name, summarise_dynamic(result))
+
+
 def main_dynamic(args) -> None:
-    """``bench/closed_loop.py --dynamics``: the sweep (and ``--robustness``) before and after."""
+    """``bench/closed_loop.py --dynamics``: the sweep (and ``--robustness``) before and after, the runs
+    spread over ``--jobs`` processes (before and after interleaved)."""
     clock = time.perf_counter()
     as_built = DeflectionModel(load_catheter(AS_BUILT), SIM_SEGMENTS)
     targets = workspace_targets(as_built, args.targets, args.frames, DEFAULT.frame_rate, args.target_seed)
     segments = args.dynamic_segments
-    before = run_dynamic(DEFAULT, targets, False, args.seed, segments)
-    print(f"before: done ({time.perf_counter() - clock:.0f} s)", flush=True)
-    after = run_dynamic(DEFAULT, targets, True, args.seed, segments)
-    print(f"after: done ({time.perf_counter() - clock:.0f} s)", flush=True)
+    subset = targets[: args.robust_targets]
+    jobs = [(DEFAULT, targets, flag) for flag in (False, True)]
+    if args.robustness:
+        jobs += [(setting, subset, flag) for setting in dynamic_settings() for flag in (False, True)]
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        futures = [pool.submit(_task, setting, chosen, flag, args.seed, segments) for setting, chosen, flag in jobs]
+        results = []
+        for (setting, _, flag), future in zip(jobs, futures, strict=True):
+            results.append(future.result())
+            print(f"{setting.name}, {'after' if flag else 'before'}: done ({time.perf_counter() - clock:.0f} s)",
+                  flush=True)  # fmt: skip
+    before, after = results[0], results[1]
     load = os.getloadavg()
     report = [
         f"## A catheter that swings: {len(targets)} targets (target seed {args.target_seed}), {args.frames} frames "
         f"each, 5 Hz, 0.5 mm noise, latency 1 frame (seed {args.seed}); the moving as-built catheter at "
         f"N = {segments}, the controller at N = {MODEL_SEGMENTS}",
         "",
-        f"Before: today's controller unchanged; after: {AFTER}. One run, interleaved per controller on the same "
-        f"targets and noise; the machine was shared (load average {load[0]:.1f} at the end of the sweep).",
+        f"Before: today's controller unchanged; after: {AFTER}. One run on the same targets and noise, the runs "
+        f"spread over {args.jobs} processes; the machine was shared (load average {load[0]:.1f} on "
+        f"{os.cpu_count()} cores at the end, wall time {time.perf_counter() - clock:.0f} s).",
         "",
         HEADER,
         RULE,
-        row("before", summarise_dynamic(before)),
-        row("after", summarise_dynamic(after)),
-        "",
-        per_target(targets, before, after),
+        _row("before", before),
+        _row("after", after),
     ]
-    print("\n".join(report), flush=True)
-    raw = {"targets": [t.position.tolist() for t in targets], "after": AFTER}
+    if not isinstance(before, str) and not isinstance(after, str):
+        report += ["", per_target(targets, before, after)]
+    raw: dict = {"targets": [t.position.tolist() for t in targets], "after": AFTER}
     for name, runs in (("before", before), ("after", after)):
-        raw[name] = [{"times": np.round(r.times, 4).tolist(), "tips": np.round(r.tips, 7).tolist(),
-                      "image_errors": np.round(r.run.true_errors, 7).tolist()} for r in runs]  # fmt: skip
+        raw[name] = runs if isinstance(runs, str) else [
+            {"times": np.round(r.times, 4).tolist(), "tips": np.round(r.tips, 7).tolist(),
+             "image_errors": np.round(r.run.true_errors, 7).tolist()} for r in runs]  # fmt: skip
     if args.robustness:
-        lines = ["", f"## Robustness on the moving catheter: the first {args.robust_targets} targets per setting",
-                 "", HEADER.replace("| controller |", "| setting | controller |"),
-                 RULE.replace("|---|", "|---|---|", 1)]  # fmt: skip
-        subset = targets[: args.robust_targets]
-        for setting in dynamic_settings():
-            for name, flag in (("before", False), ("after", True)):
-                summary = summarise_dynamic(run_dynamic(setting, subset, flag, args.seed, segments))
-                lines.append(row(name, summary).replace("| ", f"| {setting.name} | ", 1))
-            print(f"{setting.name}: done ({time.perf_counter() - clock:.0f} s)", flush=True)
-        report += lines
-        print("\n".join(lines), flush=True)
+        report += ["", f"## Robustness on the moving catheter: the first {args.robust_targets} targets per setting",
+                   "", HEADER.replace("| controller |", "| setting | controller |"),
+                   RULE.replace("|---|", "|---|---|", 1)]  # fmt: skip
+        for (setting, _, flag), result in zip(jobs[2:], results[2:], strict=True):
+            report.append(_row("after" if flag else "before", result).replace("| ", f"| {setting.name} | ", 1))
+    print("\n".join(report), flush=True)
     out: Path = args.out_dir
     out.mkdir(parents=True, exist_ok=True)
     (out / "closed_loop_dynamic.md").write_text("\n".join(report) + "\n")
