@@ -59,6 +59,7 @@ from magcath_ros.model.dynamics import CatheterDynamics
 
 SAMPLE_PERIOD = 0.02  # s: the true tip at 50 Hz
 STEP = 0.01  # s: the moving catheter's time step
+RETRY_SPLIT = 4  # a step that does not converge is taken again in this many
 WITHIN = 1e-3  # m
 WITHIN_S = 3.0  # s: the target's time to 1 mm
 WITHIN_FRAMES = 15
@@ -75,20 +76,37 @@ class MovingScanner(ScannerSim):
     """The scanner simulator with its catheter moving: between images (and commands) the as-built
     catheter is integrated in steps of at most ``STEP`` s under the currents the amplifiers deliver
     at each step's end; each image shows it at its acquisition instant (the tracked tip with the
-    simulator's noise; no picked centreline). A step that does not converge raises: the run is void."""
+    simulator's noise; no picked centreline). A step that does not converge is taken again in
+    ``RETRY_SPLIT`` shorter ones (counted in ``retries``); if one of those fails too, the failure is
+    kept in ``failures`` (its target's run is void) and the catheter goes on from the equilibrium of
+    the currents then."""
 
     def __init__(self, model: DeflectionModel, config: ScannerConfig) -> None:
         super().__init__(model, dataclasses.replace(config, measured_path=False))
         self.dynamics = CatheterDynamics(model)  # the as-built catheter's fluid
         self.state = self.dynamics.rest(np.zeros(len(model.coil_names)), self.field)
         self.time = self.config.first_frame
+        self.retries = 0  # steps taken again in RETRY_SPLIT shorter steps
+        self.failures: list[tuple[float, str]] = []  # (s, why): steps that failed even so
 
     def _integrate(self, t: float) -> None:
         while self.time < t - 1e-9:
             h = min(STEP, t - self.time)
             state = self.dynamics.step(self.state, self.amplifiers.output(self.time + h), self.field, h)
-            if not state.converged:
-                raise RuntimeError(f"the moving catheter's step at {self.time:.3f} s failed: {state.message}")
+            if not state.converged:  # once more in RETRY_SPLIT steps; still failing voids the run
+                self.retries += 1
+                state, step_time = self.state, self.time
+                for _ in range(RETRY_SPLIT):
+                    step_time += h / RETRY_SPLIT
+                    state = self.dynamics.step(state, self.amplifiers.output(step_time), self.field, h / RETRY_SPLIT)
+                    if not state.converged:
+                        break
+                if not state.converged:  # the motion is lost: its target's run is void, the catheter put at rest
+                    self.failures.append((self.time, state.message))
+                    rest = self.dynamics.rest(self.amplifiers.output(self.time + h), self.field)
+                    if not rest.converged:
+                        raise RuntimeError(f"the moving catheter's step at {self.time:.3f} s failed: {state.message}")
+                    state = rest
             self.state, self.time = state, self.time + h
 
     def true_tip(self, t: float) -> np.ndarray:
@@ -134,6 +152,7 @@ class DynamicRun:
     """One target on the moving catheter: the loop's record and the true tip at 50 Hz."""
 
     run: TargetRun
+    void: str  # why the moving catheter's motion was lost during this target ("": it was not)
     times: np.ndarray  # s since the target was set
     tips: np.ndarray  # (K, 3) m
     equilibria: np.ndarray  # (K, 3) m: the as-built equilibrium tip for the currents delivered then
@@ -194,7 +213,9 @@ def run_dynamic(
         for k in chosen:
             solution = as_built.solve(samples[k][2], FIELD, initial=solution)
             equilibria.append(solution.tip_position if solution.converged else np.full(3, np.nan))
-        out.append(DynamicRun(run, times[chosen] - run.start, tips, np.array(equilibria).reshape(-1, 3)))
+        lost = [why for t, why in sim.failures if run.start <= t < run.start + run.target.dwell]
+        out.append(DynamicRun(run, lost[0] if lost else "", times[chosen] - run.start, tips,
+                              np.array(equilibria).reshape(-1, 3)))  # fmt: skip
     return out
 
 
@@ -207,6 +228,7 @@ class DynamicSummary:
     statuses: dict[str, int]
     silent: int  # "settled" at the end while the true error is above 2 mm
     diverged: int  # never within 1 mm and not said so (the final status "settled")
+    void: int  # targets during which the moving catheter's motion was lost (not judged)
 
     @property
     def met(self) -> float:
@@ -218,7 +240,9 @@ class DynamicSummary:
         return float(np.mean([s is not None and s < SWING_LIMIT for s in self.swings]))
 
 
-def summarise_dynamic(runs: Sequence[DynamicRun]) -> DynamicSummary:
+def summarise_dynamic(every: Sequence[DynamicRun]) -> DynamicSummary:
+    """The figures over the runs that are not void (a void one is counted, not judged)."""
+    runs = [r for r in every if not r.void]
     steady = np.array([r.run.steady_error() for r in runs])
     statuses: dict[str, int] = {}
     for r in runs:
@@ -231,6 +255,7 @@ def summarise_dynamic(runs: Sequence[DynamicRun]) -> DynamicSummary:
         statuses=statuses,
         silent=sum(int(r.run.final.status == SETTLED and e > 2e-3) for r, e in zip(runs, steady, strict=True)),
         diverged=sum(int(r.time_to_1mm is None and r.run.final.status == SETTLED) for r in runs),
+        void=len(every) - len(runs),
     )
 
 
@@ -253,6 +278,8 @@ RULE = "|---|---:|---|---|---|---:|---|---|---:|"
 
 def row(name: str, s: DynamicSummary) -> str:
     statuses = ", ".join(f"{k} {n}" for k, n in sorted(s.statuses.items(), key=lambda kv: -kv[1]))
+    if s.void:
+        statuses += f"; {s.void} void (a step of the moving catheter failed)"
     return (
         f"| {name} | {100 * s.met:.0f} % | {_median_max(s.seconds)} | {_median_max(s.frames, digits=0)} "
         f"| {_median_max(s.swings, 1e3)} | {100 * s.swing_met:.0f} % "
@@ -271,6 +298,10 @@ def per_target(targets: Sequence[TargetStep], before: Sequence[DynamicRun], afte
         return "never" if v is None else f"{scale * v:.2f}"
 
     for k, target in enumerate(targets):
+        if before[k].void or after[k].void:
+            why = before[k].void or after[k].void
+            lines.append(f"| {k + 1} | {np.round(1e3 * target.position, 1).tolist()} | void: {why} | | | | |")
+            continue
         errors = " ".join(f"{1e3 * e:.1f}" for e in after[k].run.true_errors[:15])
         lines.append(
             f"| {k + 1} | {np.round(1e3 * target.position, 1).tolist()} | {cell(before[k].time_to_1mm)} "

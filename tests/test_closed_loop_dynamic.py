@@ -1,0 +1,72 @@
+"""The closed loop on a catheter that swings (issue 19, section 4): it settles, in frames.
+
+The moving as-built catheter is the closed-loop benchmark's (:class:`bench.closed_loop_dynamic.MovingScanner`,
+the scanner simulator's catheter integrated in water between images), at N = 27 to keep the
+test short; the controller is the benchmark's "after" (:data:`bench.closed_loop_dynamic.AFTER`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bench.closed_loop import AS_BUILT, FIELD, NOMINAL
+from bench.closed_loop_dynamic import AFTER, MovingScanner
+from magcath_ros.control import FeedbackConfig, FeedbackController, ScannerConfig, TargetStep
+from magcath_ros.control.feedback import SETTLED
+from magcath_ros.control.loop import run_loop, settle_frame
+from magcath_ros.control.observer import MotionObserver
+from magcath_ros.model import DeflectionModel, InverseSolver, load_catheter
+from magcath_ros.model.dynamics import CatheterDynamics
+
+N = 27
+
+
+@pytest.fixture(scope="module")
+def nominal() -> DeflectionModel:
+    return DeflectionModel(load_catheter(NOMINAL), N)
+
+
+def test_the_loop_settles_a_swinging_catheter_on_two_targets(nominal: DeflectionModel) -> None:
+    as_built = DeflectionModel(load_catheter(AS_BUILT), N)
+    targets = []
+    for currents in (np.array([0.05, 0.03, -0.04, 0.05, 0.03, -0.05]), np.array([-0.04, -0.05, 0.03, -0.05, 0.0, 0.04])):
+        targets.append(TargetStep(as_built.solve(currents, FIELD).tip_position.copy(), 25 / 5.0))
+    sim = MovingScanner(as_built, ScannerConfig(field=FIELD, seed=3))
+    config = FeedbackConfig(stale_after=0.5, **AFTER)
+    controller = FeedbackController(InverseSolver(nominal), config, CatheterDynamics(nominal))
+    runs = run_loop(sim, controller, targets)
+    for run in runs:
+        frames = settle_frame(run.true_errors, 1e-3)
+        assert frames is not None and frames + 1 <= 20, (run.true_errors * 1e3).round(2)
+        assert run.final.status == SETTLED, run.final.reason
+        assert run.steady_error() < 1e-3
+    assert "zvd at" in controller.state(0.0).shaping
+    assert controller.observer.failures == 0
+    # the move swings: the catheter was not at the static equilibrium of the currents in every image
+    first = runs[0].frames[3].frame
+    assert np.linalg.norm(first.true_tip - as_built.solve(first.currents, FIELD).tip_position) > 1e-3
+
+
+def test_the_observer_follows_the_models_motion(nominal: DeflectionModel) -> None:
+    dynamics = CatheterDynamics(nominal)
+    observer = MotionObserver(CatheterDynamics(nominal), keep_for=1.0, max_step=0.01)
+    zero, step = np.zeros(6), np.array([0.1, 0.0, 0.0, 0.1, 0.0, 0.0])
+    observer.set_field(np.array(FIELD), zero)
+    observer.advance(0.0, step)  # the step from t = 0
+    for k in range(1, 31):
+        observer.advance(0.01 * k, step)
+    state = dynamics.rest(zero, FIELD)
+    for _ in range(30):
+        state = dynamics.step(state, step, FIELD, 0.01)
+    assert np.allclose(observer.tip_at(0.3), state.tip, atol=1e-9)
+    assert observer.tip_at(0.4) is None  # not integrated that far
+    # on its way, far from the equilibrium of the currents in force
+    assert np.linalg.norm(observer.tip_at(0.1) - nominal.solve(step, FIELD).tip_position) > 5e-3
+
+
+def test_shaping_needs_the_dynamics(nominal: DeflectionModel) -> None:
+    with pytest.raises(ValueError, match="dynamic model"):
+        FeedbackController(InverseSolver(nominal), FeedbackConfig(shaping="zvd"))
+    with pytest.raises(ValueError, match="shaping"):
+        FeedbackConfig(shaping="ei")
