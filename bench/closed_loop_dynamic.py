@@ -12,7 +12,7 @@ in the quasi-static sweep. In the same run, on the same targets and noise:
   sweep's settings);
 * **after**: the same controller with its corrections shaped at the destination's modes of
   the nominal dynamic model (``shaping``) and the images compared with the model's moving
-  tip (``observe_motion``): :data:`AFTER`.
+  tip (``observe_motion``): :data:`AFTER`, and the same with ZV shapers (:data:`CONTROLLERS`).
 
 Per target: frames to 1 mm (true tip at the images, as the quasi-static table), the time
 to 1 mm of the true tip sampled at 50 Hz (from then on every sample of the dwell within),
@@ -70,6 +70,9 @@ SWING_LIMIT = 3e-4  # m
 #: shaper designed on the linearisation cancels little and costs its duration), and the images compared with
 #: the model's moving tip.
 AFTER = {"shaping": "zvd", "shape_moves": False, "observe_motion": True}
+
+#: The controllers compared: today's, and the after with each shaper (ZV: half the delay, less robust).
+CONTROLLERS = {"before": {}, "after, ZVD": AFTER, "after, ZV": {**AFTER, "shaping": "zv"}}
 
 
 class MovingScanner(ScannerSim):
@@ -183,17 +186,18 @@ class DynamicRun:
 
 
 def run_dynamic(
-    setting: Setting, targets: Sequence[TargetStep], after: bool, seed: int, segments: int
+    setting: Setting, targets: Sequence[TargetStep], controller_name: str, seed: int, segments: int
 ) -> list[DynamicRun]:
-    """The loop (``after``: with :data:`AFTER`) on the moving as-built catheter of ``setting``."""
+    """The loop (the controller of :data:`CONTROLLERS` named) on the moving as-built catheter of ``setting``."""
     catheter = setting.catheter(load_catheter(NOMINAL))
     as_built = DeflectionModel(catheter, segments)
     sim = MovingScanner(
         as_built, ScannerConfig(field=FIELD, frame_rate=setting.frame_rate, tracking_noise=setting.noise, seed=seed)
     )
     nominal = DeflectionModel(load_catheter(NOMINAL), MODEL_SEGMENTS)
-    config = FeedbackConfig(stale_after=2.5 / setting.frame_rate, **(AFTER if after else {}))
-    controller = FeedbackController(InverseSolver(nominal), config, CatheterDynamics(nominal) if after else None)
+    settings = CONTROLLERS[controller_name]
+    config = FeedbackConfig(stale_after=2.5 / setting.frame_rate, **settings)
+    controller = FeedbackController(InverseSolver(nominal), config, CatheterDynamics(nominal) if settings else None)
     samples: list[tuple[float, np.ndarray, np.ndarray]] = []
     start = sim.next_image_time
 
@@ -289,8 +293,8 @@ def row(name: str, s: DynamicSummary) -> str:
 
 def per_target(targets: Sequence[TargetStep], before: Sequence[DynamicRun], after: Sequence[DynamicRun]) -> str:
     lines = [
-        "| target | position (mm) | before: time to 1 mm (s) | before: swing (mm) | after: time to 1 mm (s) "
-        "| after: swing (mm) | after: error in frames 1..15 (mm) |",
+        "| target | position (mm) | before: time to 1 mm (s) | before: swing (mm) | after, ZVD: time to 1 mm (s) "
+        "| after, ZVD: swing (mm) | after, ZVD: error in frames 1..15 (mm) |",
         "|---:|---|---:|---:|---:|---:|---|",
     ]
 
@@ -310,10 +314,10 @@ def per_target(targets: Sequence[TargetStep], before: Sequence[DynamicRun], afte
     return "\n".join(lines)
 
 
-def _task(setting: Setting, targets: Sequence[TargetStep], after: bool, seed: int, segments: int) -> list | str:
-    """One run in a worker process: its records, or why it is void (a moving step failed)."""
+def _task(setting: Setting, targets: Sequence[TargetStep], name: str, seed: int, segments: int) -> list | str:
+    """One run in a worker process: its records, or why it is void."""
     try:
-        return run_dynamic(setting, targets, after, seed, segments)
+        return run_dynamic(setting, targets, name, seed, segments)
     except RuntimeError as exc:
         return f"void: {exc}"
 
@@ -330,16 +334,16 @@ def main_dynamic(args) -> None:
     targets = workspace_targets(as_built, args.targets, args.frames, DEFAULT.frame_rate, args.target_seed)
     segments = args.dynamic_segments
     subset = targets[: args.robust_targets]
-    jobs = [(DEFAULT, targets, flag) for flag in (False, True)]
+    jobs = [(DEFAULT, targets, name) for name in CONTROLLERS]
     if args.robustness:
-        jobs += [(setting, subset, flag) for setting in dynamic_settings() for flag in (False, True)]
+        jobs += [(setting, subset, name) for setting in dynamic_settings() for name in CONTROLLERS]
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         futures = [pool.submit(_task, setting, chosen, flag, args.seed, segments) for setting, chosen, flag in jobs]
         results = []
-        for (setting, _, flag), future in zip(jobs, futures, strict=True):
+        for (setting, _, name), future in zip(jobs, futures, strict=True):
             results.append(future.result())
-            print(f"{setting.name}, {'after' if flag else 'before'}: done ({time.perf_counter() - clock:.0f} s)",
-                  flush=True)  # fmt: skip
+            print(f"{setting.name}, {name}: done ({time.perf_counter() - clock:.0f} s)", flush=True)
+    count = len(CONTROLLERS)
     before, after = results[0], results[1]
     load = os.getloadavg()
     report = [
@@ -347,19 +351,19 @@ def main_dynamic(args) -> None:
         f"each, 5 Hz, 0.5 mm noise, latency 1 frame (seed {args.seed}); the moving as-built catheter at "
         f"N = {segments}, the controller at N = {MODEL_SEGMENTS}",
         "",
-        f"Before: today's controller unchanged; after: {AFTER}. One run on the same targets and noise, the runs "
+        f"Before: today's controller unchanged; after: {AFTER}, with ZVD or ZV shapers. One run on the same "
+        "targets and noise, the runs "
         f"spread over {args.jobs} processes; the machine was shared (load average {load[0]:.1f} on "
         f"{os.cpu_count()} cores at the end, wall time {time.perf_counter() - clock:.0f} s).",
         "",
         HEADER,
         RULE,
-        _row("before", before),
-        _row("after", after),
+        *[_row(name, result) for name, result in zip(CONTROLLERS, results[:count], strict=True)],
     ]
     if not isinstance(before, str) and not isinstance(after, str):
         report += ["", per_target(targets, before, after)]
     raw: dict = {"targets": [t.position.tolist() for t in targets], "after": AFTER}
-    for name, runs in (("before", before), ("after", after)):
+    for name, runs in zip(CONTROLLERS, results[:count], strict=True):
         raw[name] = runs if isinstance(runs, str) else [
             {"times": np.round(r.times, 4).tolist(), "tips": np.round(r.tips, 7).tolist(),
              "image_errors": np.round(r.run.true_errors, 7).tolist()} for r in runs]  # fmt: skip
@@ -367,8 +371,8 @@ def main_dynamic(args) -> None:
         report += ["", f"## Robustness on the moving catheter: the first {args.robust_targets} targets per setting",
                    "", HEADER.replace("| controller |", "| setting | controller |"),
                    RULE.replace("|---|", "|---|---|", 1)]  # fmt: skip
-        for (setting, _, flag), result in zip(jobs[2:], results[2:], strict=True):
-            report.append(_row("after" if flag else "before", result).replace("| ", f"| {setting.name} | ", 1))
+        for (setting, _, name), result in zip(jobs[count:], results[count:], strict=True):
+            report.append(_row(name, result).replace("| ", f"| {setting.name} | ", 1))
     print("\n".join(report), flush=True)
     out: Path = args.out_dir
     out.mkdir(parents=True, exist_ok=True)
