@@ -1,12 +1,11 @@
 """The closed loop on a catheter that swings (issue 19, section 4): before and after, in one run.
 
-``bench/closed_loop.py --dynamics`` runs this. The simulated as-built catheter moves: the
-scanner simulator's catheter (:class:`~magcath_ros.control.ScannerSim`, its amplifiers, its
-noise and latency) integrated in water between images by the dynamic model
-(:class:`~magcath_ros.model.dynamics.CatheterDynamics`, steps of 10 ms under the currents
-the amplifiers deliver), :class:`MovingScanner`: the bench's own until the simulator's
-``dynamics`` (issue 19, section 3) lands. The controller is the nominal model at N = 27 as
-in the quasi-static sweep. In the same run, on the same targets and noise:
+``bench/closed_loop.py --dynamics`` runs this. The simulated as-built catheter moves
+(``ScannerConfig(dynamics=True)``: integrated in water between images in steps of 10 ms
+under the currents the amplifiers deliver, each image at its acquisition instant); the
+controller is the nominal model at N = 27 as in the quasi-static sweep. A target during
+which a step of the moving catheter failed (the simulator then restarts it at rest) is
+void: counted, not judged. In the same run, on the same targets and noise:
 
 * **before**: today's controller, unchanged (``FeedbackConfig`` defaults, the quasi-static
   sweep's settings);
@@ -52,14 +51,10 @@ from bench.closed_loop import (
 from magcath_ros.control import FeedbackConfig, FeedbackController, ScannerConfig, ScannerSim, TargetStep
 from magcath_ros.control.feedback import SETTLED
 from magcath_ros.control.loop import TargetRun, run_loop, settle_frame
-from magcath_ros.control.scanner import TrackingFrame
-from magcath_ros.control.tracking import noisy_tip
 from magcath_ros.model import DeflectionModel, InverseSolver, load_catheter
 from magcath_ros.model.dynamics import CatheterDynamics
 
 SAMPLE_PERIOD = 0.02  # s: the true tip at 50 Hz
-STEP = 0.01  # s: the moving catheter's time step
-RETRY_SPLIT = 4  # a step that does not converge is taken again in this many
 WITHIN = 1e-3  # m
 WITHIN_S = 3.0  # s: the target's time to 1 mm
 WITHIN_FRAMES = 15
@@ -73,69 +68,6 @@ AFTER = {"shaping": "zvd", "shape_moves": False, "observe_motion": True}
 
 #: The controllers compared: today's, and the after with each shaper (ZV: half the delay, less robust).
 CONTROLLERS = {"before": {}, "after, ZVD": AFTER, "after, ZV": {**AFTER, "shaping": "zv"}}
-
-
-class MovingScanner(ScannerSim):
-    """The scanner simulator with its catheter moving: between images (and commands) the as-built
-    catheter is integrated in steps of at most ``STEP`` s under the currents the amplifiers deliver
-    at each step's end; each image shows it at its acquisition instant (the tracked tip with the
-    simulator's noise; no picked centreline). A step that does not converge is taken again in
-    ``RETRY_SPLIT`` shorter ones (counted in ``retries``); if one of those fails too, the failure is
-    kept in ``failures`` (its target's run is void) and the catheter goes on from the equilibrium of
-    the currents then."""
-
-    def __init__(self, model: DeflectionModel, config: ScannerConfig) -> None:
-        super().__init__(model, dataclasses.replace(config, measured_path=False))
-        self.dynamics = CatheterDynamics(model)  # the as-built catheter's fluid
-        self.state = self.dynamics.rest(np.zeros(len(model.coil_names)), self.field)
-        self.time = self.config.first_frame
-        self.retries = 0  # steps taken again in RETRY_SPLIT shorter steps
-        self.failures: list[tuple[float, str]] = []  # (s, why): steps that failed even so
-
-    def _integrate(self, t: float) -> None:
-        while self.time < t - 1e-9:
-            h = min(STEP, t - self.time)
-            state = self.dynamics.step(self.state, self.amplifiers.output(self.time + h), self.field, h)
-            if not state.converged:  # once more in RETRY_SPLIT steps; still failing voids the run
-                self.retries += 1
-                state, step_time = self.state, self.time
-                for _ in range(RETRY_SPLIT):
-                    step_time += h / RETRY_SPLIT
-                    state = self.dynamics.step(state, self.amplifiers.output(step_time), self.field, h / RETRY_SPLIT)
-                    if not state.converged:
-                        break
-                if not state.converged:  # the motion is lost: its target's run is void, the catheter put at rest
-                    self.failures.append((self.time, state.message))
-                    rest = self.dynamics.rest(self.amplifiers.output(self.time + h), self.field)
-                    if not rest.converged:
-                        raise RuntimeError(f"the moving catheter's step at {self.time:.3f} s failed: {state.message}")
-                    state = rest
-            self.state, self.time = state, self.time + h
-
-    def true_tip(self, t: float) -> np.ndarray:
-        """m: the moving catheter's tip at ``t`` (s), integrated to it."""
-        self._take_images(t)
-        self._integrate(t)
-        return self.state.tip.copy()
-
-    def command(self, currents: Sequence[float] | np.ndarray, t: float) -> np.ndarray:
-        self._take_images(t)
-        self._integrate(t)
-        return self.amplifiers.command(currents, t)
-
-    def _image(self, index: int) -> TrackingFrame:
-        config = self.config
-        t_image = self.image_time(index)
-        self._integrate(t_image)
-        tip = self.state.tip.copy()
-        self.frames_taken += 1
-        rng = np.random.default_rng([config.seed, index])
-        return TrackingFrame(
-            index=index, image_time=t_image, delivery_time=t_image + config.latency_frames * config.frame_period,
-            true_tip=tip, measured_tip=noisy_tip(tip, config.tracking_noise, rng),
-            measured_path=None, true_positions=self.state.positions.copy(), currents=self.amplifiers.output(t_image),
-            converged=True,
-        )  # fmt: skip
 
 
 def dynamic_settings() -> list[Setting]:
@@ -191,19 +123,18 @@ def run_dynamic(
     """The loop (the controller of :data:`CONTROLLERS` named) on the moving as-built catheter of ``setting``."""
     catheter = setting.catheter(load_catheter(NOMINAL))
     as_built = DeflectionModel(catheter, segments)
-    sim = MovingScanner(
-        as_built, ScannerConfig(field=FIELD, frame_rate=setting.frame_rate, tracking_noise=setting.noise, seed=seed)
-    )
+    sim = ScannerSim(as_built, ScannerConfig(field=FIELD, frame_rate=setting.frame_rate, tracking_noise=setting.noise,
+                                             seed=seed, dynamics=True, true_tip_rate=1.0 / SAMPLE_PERIOD))  # fmt: skip
     nominal = DeflectionModel(load_catheter(NOMINAL), MODEL_SEGMENTS)
     settings = CONTROLLERS[controller_name]
     config = FeedbackConfig(stale_after=2.5 / setting.frame_rate, **settings)
     controller = FeedbackController(InverseSolver(nominal), config, CatheterDynamics(nominal) if settings else None)
     samples: list[tuple[float, np.ndarray, np.ndarray]] = []
-    start = sim.next_image_time
+    failures: list[float] = []  # s: when a step of the moving catheter failed
 
     def observe(t: float) -> None:
-        if t + 1e-9 >= start + (len(samples) + 1) * SAMPLE_PERIOD:
-            samples.append((t, sim.true_tip(t), sim.applied_currents(t)))
+        samples.extend((ts, tip, sim.applied_currents(ts)) for ts, tip in sim.true_tips())
+        failures.extend([t] * (sim.moving.failed_steps - len(failures)))
 
     steps = [dataclasses.replace(t, dwell=t.dwell * DEFAULT.frame_rate / setting.frame_rate) for t in targets]
     runs = run_loop(sim, controller, steps, observe=observe)
@@ -217,8 +148,9 @@ def run_dynamic(
         for k in chosen:
             solution = as_built.solve(samples[k][2], FIELD, initial=solution)
             equilibria.append(solution.tip_position if solution.converged else np.full(3, np.nan))
-        lost = [why for t, why in sim.failures if run.start <= t < run.start + run.target.dwell]
-        out.append(DynamicRun(run, lost[0] if lost else "", times[chosen] - run.start, tips,
+        lost = [t for t in failures if run.start <= t < run.start + run.target.dwell]
+        void = f"a step of the moving catheter failed at {lost[0]:.2f} s" if lost else ""
+        out.append(DynamicRun(run, void, times[chosen] - run.start, tips,
                               np.array(equilibria).reshape(-1, 3)))  # fmt: skip
     return out
 

@@ -1,8 +1,8 @@
 """The closed loop on a catheter that swings (issue 19, section 4): it settles, in frames.
 
-The moving as-built catheter is the closed-loop benchmark's (:class:`bench.closed_loop_dynamic.MovingScanner`,
-the scanner simulator's catheter integrated in water between images), at N = 27 to keep the
-test short; the controller is the benchmark's "after" (:data:`bench.closed_loop_dynamic.AFTER`).
+The simulated scanner with its catheter moving (``ScannerConfig(dynamics=True)``), the as-built
+catheter at N = 27 to keep the test short; the controller is the closed-loop benchmark's "after"
+(:data:`bench.closed_loop_dynamic.AFTER`).
 """
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from bench.closed_loop import AS_BUILT, FIELD, NOMINAL
-from bench.closed_loop_dynamic import AFTER, MovingScanner
-from magcath_ros.control import FeedbackConfig, FeedbackController, ScannerConfig, TargetStep
+from bench.closed_loop_dynamic import AFTER
+from magcath_ros.control import FeedbackConfig, FeedbackController, ScannerConfig, ScannerSim, TargetStep
 from magcath_ros.control.feedback import SETTLED
 from magcath_ros.control.loop import run_loop, settle_frame
 from magcath_ros.control.observer import MotionObserver
@@ -30,9 +30,12 @@ def nominal() -> DeflectionModel:
 def test_the_loop_settles_a_swinging_catheter_on_two_targets(nominal: DeflectionModel) -> None:
     as_built = DeflectionModel(load_catheter(AS_BUILT), N)
     targets = []
-    for currents in (np.array([0.05, 0.03, -0.04, 0.05, 0.03, -0.05]), np.array([-0.04, -0.05, 0.03, -0.05, 0.0, 0.04])):
-        targets.append(TargetStep(as_built.solve(currents, FIELD).tip_position.copy(), 25 / 5.0))
-    sim = MovingScanner(as_built, ScannerConfig(field=FIELD, seed=3))
+    for currents in (
+        np.array([0.05, 0.03, -0.04, 0.05, 0.03, -0.05]),
+        np.array([-0.04, -0.05, 0.03, -0.05, 0.0, 0.04]),
+    ):
+        targets.append(TargetStep(as_built.solve(np.array(currents), FIELD).tip_position.copy(), 25 / 5.0))
+    sim = ScannerSim(as_built, ScannerConfig(field=FIELD, seed=3, dynamics=True))
     config = FeedbackConfig(stale_after=0.5, **AFTER)
     controller = FeedbackController(InverseSolver(nominal), config, CatheterDynamics(nominal))
     runs = run_loop(sim, controller, targets)
@@ -42,7 +45,7 @@ def test_the_loop_settles_a_swinging_catheter_on_two_targets(nominal: Deflection
         assert run.final.status == SETTLED, run.final.reason
         assert run.steady_error() < 1e-3
     assert "zvd at" in controller.state(0.0).shaping
-    assert controller.observer.failures == 0
+    assert controller.observer.failures == 0 and sim.moving.failed_steps == 0
     # the move swings: the catheter was not at the static equilibrium of the currents in every image
     first = runs[0].frames[3].frame
     assert np.linalg.norm(first.true_tip - as_built.solve(first.currents, FIELD).tip_position) > 1e-3
