@@ -9,7 +9,9 @@
   composed of its parts: :mod:`.history` (the commands in force, a Smith predictor),
   :mod:`.model_error` (the filter), :mod:`.planner` and :mod:`.corrector` (the desired
   currents), :mod:`.rate_limit`, :mod:`.recovery`, :mod:`.settling` and :mod:`.mode`
-  (the status, an enum decided in one place).
+  (the status, an enum decided in one place); for a catheter that swings (off by default)
+  :mod:`.shaping` and :mod:`.modal_shaping` (ZV/ZVD input shaping at the destination's
+  modes) and :mod:`.observer` (the dynamic model's moving tip for each image).
 * :mod:`.loop`: the two run together offline (simulated time, no ROS), and the
   settling metrics of the benchmark.
 * :mod:`.targets`: target lists (``magcath targets FILE.yaml``).
