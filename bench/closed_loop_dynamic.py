@@ -1,0 +1,313 @@
+"""The closed loop on a catheter that swings (issue 19, section 4): before and after, in one run.
+
+``bench/closed_loop.py --dynamics`` runs this. The simulated as-built catheter moves
+(``ScannerConfig(dynamics=True)``: integrated in water between images in steps of 10 ms
+under the currents the amplifiers deliver, each image at its acquisition instant); the
+controller is the nominal model at N = 27 as in the quasi-static sweep. A target during
+which a step of the moving catheter failed (the simulator then restarts it at rest) is
+void: counted, not judged. In the same run, on the same targets and noise:
+
+* **before**: today's controller, unchanged (``FeedbackConfig`` defaults, the quasi-static
+  sweep's settings);
+* **after**: the same controller with its corrections shaped at the destination's modes of
+  the nominal dynamic model (``shaping``) and the images compared with the model's moving
+  tip (``observe_motion``): :data:`AFTER`, and the same with ZV shapers (:data:`CONTROLLERS`).
+
+Per target: frames to 1 mm (true tip at the images, as the quasi-static table), the time
+to 1 mm of the true tip sampled at 50 Hz (from then on every sample of the dwell within),
+and the **residual swing**: the largest distance, after that time, of the true tip (50 Hz)
+from the as-built catheter's equilibrium for the currents delivered at that instant (the
+part of the error that is motion, not the loop's aim). Targets: within 1 mm in at most
+3 s (15 frames), swing below 0.3 mm. The robustness sweep changes the simulated
+catheter's fluid (drag coefficients x 0.5 and x 1.5, added-mass coefficient 0.5 and 1.5)
+and a few of the quasi-static sweep's departures; the controller keeps its nominal fluid.
+
+Writes ``closed_loop_dynamic.md`` and ``closed_loop_dynamic.json`` to ``--out-dir``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from bench.closed_loop import (
+    AS_BUILT,
+    DEFAULT,
+    FIELD,
+    MODEL_SEGMENTS,
+    NOMINAL,
+    SIM_SEGMENTS,
+    Setting,
+    workspace_targets,
+)
+from magcath_ros.control import FeedbackConfig, FeedbackController, ScannerConfig, ScannerSim, TargetStep
+from magcath_ros.control.feedback import SETTLED
+from magcath_ros.control.loop import TargetRun, run_loop, settle_frame
+from magcath_ros.model import DeflectionModel, InverseSolver, load_catheter
+from magcath_ros.model.dynamics import CatheterDynamics
+
+SAMPLE_PERIOD = 0.02  # s: the true tip at 50 Hz
+WITHIN = 1e-3  # m
+WITHIN_S = 3.0  # s: the target's time to 1 mm
+WITHIN_FRAMES = 15
+SWING_LIMIT = 3e-4  # m
+
+#: The after controller's settings (on top of the quasi-static sweep's): the corrections shaped (ZVD) at the
+#: destination's modes, not the ramp to a new target (the quadratic drag damps that large motion, where a
+#: shaper designed on the linearisation cancels little and costs its duration), and the images compared with
+#: the model's moving tip.
+AFTER = {"shaping": "zvd", "shape_moves": False, "observe_motion": True}
+
+#: The controllers compared: today's, and the after with each shaper (ZV: half the delay, less robust).
+CONTROLLERS = {"before": {}, "after, ZVD": AFTER, "after, ZV": {**AFTER, "shaping": "zv"}}
+
+
+def dynamic_settings() -> list[Setting]:
+    """The fluid's departures (the simulated catheter's only), then some of the quasi-static sweep's."""
+    return [
+        Setting("drag x 0.5", drag_factor=0.5),
+        Setting("drag x 1.5", drag_factor=1.5),
+        Setting("added mass 0.5", added_mass=0.5),
+        Setting("added mass 1.5", added_mass=1.5),
+        Setting("E x 0.7", youngs_factor=0.7),
+        Setting("E x 1.3", youngs_factor=1.3),
+    ]
+
+
+@dataclass
+class DynamicRun:
+    """One target on the moving catheter: the loop's record and the true tip at 50 Hz."""
+
+    run: TargetRun
+    void: str  # why the moving catheter's motion was lost during this target ("": it was not)
+    times: np.ndarray  # s since the target was set
+    tips: np.ndarray  # (K, 3) m
+    equilibria: np.ndarray  # (K, 3) m: the as-built equilibrium tip for the currents delivered then
+
+    @property
+    def frames_to_1mm(self) -> int | None:
+        k = settle_frame(self.run.true_errors, WITHIN)
+        return None if k is None else k + 1
+
+    @property
+    def time_to_1mm(self) -> float | None:
+        """s from the target to the first 50 Hz sample from which all are within 1 mm; ``None``: never."""
+        errors = np.linalg.norm(self.tips - self.run.target.position, axis=1)
+        outside = np.flatnonzero(errors > WITHIN)
+        if len(outside) == 0:
+            return 0.0
+        last = int(outside[-1]) + 1
+        return None if last >= len(errors) else float(self.times[last])
+
+    @property
+    def swing(self) -> float | None:
+        """m: the largest distance of the true tip from the equilibrium after the time to 1 mm."""
+        start = self.time_to_1mm
+        if start is None:
+            return None
+        after = self.times >= start
+        return float(np.max(np.linalg.norm(self.tips[after] - self.equilibria[after], axis=1)))
+
+
+def run_dynamic(
+    setting: Setting, targets: Sequence[TargetStep], controller_name: str, seed: int, segments: int
+) -> list[DynamicRun]:
+    """The loop (the controller of :data:`CONTROLLERS` named) on the moving as-built catheter of ``setting``."""
+    catheter = setting.catheter(load_catheter(NOMINAL))
+    as_built = DeflectionModel(catheter, segments)
+    sim = ScannerSim(as_built, ScannerConfig(field=FIELD, frame_rate=setting.frame_rate, tracking_noise=setting.noise,
+                                             seed=seed, dynamics=True, true_tip_rate=1.0 / SAMPLE_PERIOD))  # fmt: skip
+    nominal = DeflectionModel(load_catheter(NOMINAL), MODEL_SEGMENTS)
+    settings = CONTROLLERS[controller_name]
+    config = FeedbackConfig(stale_after=2.5 / setting.frame_rate, **settings)
+    controller = FeedbackController(InverseSolver(nominal), config, CatheterDynamics(nominal) if settings else None)
+    samples: list[tuple[float, np.ndarray, np.ndarray]] = []
+    failures: list[float] = []  # s: when a step of the moving catheter failed
+
+    def observe(t: float) -> None:
+        samples.extend((ts, tip, sim.applied_currents(ts)) for ts, tip in sim.true_tips())
+        failures.extend([t] * (sim.moving.failed_steps - len(failures)))
+
+    steps = [dataclasses.replace(t, dwell=t.dwell * DEFAULT.frame_rate / setting.frame_rate) for t in targets]
+    runs = run_loop(sim, controller, steps, observe=observe)
+    times = np.array([s[0] for s in samples])
+    out = []
+    solution = None
+    for run in runs:
+        chosen = [k for k, t in enumerate(times) if run.start <= t < run.start + run.target.dwell]
+        tips = np.array([samples[k][1] for k in chosen]).reshape(-1, 3)
+        equilibria = []
+        for k in chosen:
+            solution = as_built.solve(samples[k][2], FIELD, initial=solution)
+            equilibria.append(solution.tip_position if solution.converged else np.full(3, np.nan))
+        lost = [t for t in failures if run.start <= t < run.start + run.target.dwell]
+        void = f"a step of the moving catheter failed at {lost[0]:.2f} s" if lost else ""
+        out.append(DynamicRun(run, void, times[chosen] - run.start, tips,
+                              np.array(equilibria).reshape(-1, 3)))  # fmt: skip
+    return out
+
+
+@dataclass
+class DynamicSummary:
+    frames: list[int | None]
+    seconds: list[float | None]
+    swings: list[float | None]  # m
+    steady: np.ndarray  # m
+    statuses: dict[str, int]
+    silent: int  # "settled" at the end while the true error is above 2 mm
+    diverged: int  # never within 1 mm and not said so (the final status "settled")
+    void: int  # targets during which the moving catheter's motion was lost (not judged)
+
+    @property
+    def met(self) -> float:
+        """Share of targets within 1 mm of the true tip (50 Hz) in at most 3 s."""
+        return float(np.mean([s is not None and s <= WITHIN_S for s in self.seconds]))
+
+    @property
+    def swing_met(self) -> float:
+        return float(np.mean([s is not None and s < SWING_LIMIT for s in self.swings]))
+
+
+def summarise_dynamic(every: Sequence[DynamicRun]) -> DynamicSummary:
+    """The figures over the runs that are not void (a void one is counted, not judged)."""
+    runs = [r for r in every if not r.void]
+    steady = np.array([r.run.steady_error() for r in runs])
+    statuses: dict[str, int] = {}
+    for r in runs:
+        statuses[r.run.final.status] = statuses.get(r.run.final.status, 0) + 1
+    return DynamicSummary(
+        frames=[r.frames_to_1mm for r in runs],
+        seconds=[r.time_to_1mm for r in runs],
+        swings=[r.swing for r in runs],
+        steady=steady,
+        statuses=statuses,
+        silent=sum(int(r.run.final.status == SETTLED and e > 2e-3) for r, e in zip(runs, steady, strict=True)),
+        diverged=sum(int(r.time_to_1mm is None and r.run.final.status == SETTLED) for r in runs),
+        void=len(every) - len(runs),
+    )
+
+
+def _median_max(values: Sequence[float | None], scale: float = 1.0, digits: int = 2) -> str:
+    known = [scale * v for v in values if v is not None]
+    never = len(values) - len(known)
+    if not known:
+        return f"never ({never})"
+    text = f"{np.median(known):.{digits}f} / {max(known):.{digits}f}"
+    return text + (f", {never} never" if never else "")
+
+
+HEADER = (
+    "| controller | within 1 mm in <= 3 s (50 Hz true tip) | time to 1 mm, s (median / max) "
+    "| frames to 1 mm (median / max) | residual swing after it, mm (median / max) | swing < 0.3 mm "
+    "| steady-state error, mm (median / max) | final status | silent failures |"
+)
+RULE = "|---|---:|---|---|---|---:|---|---|---:|"
+
+
+def row(name: str, s: DynamicSummary) -> str:
+    statuses = ", ".join(f"{k} {n}" for k, n in sorted(s.statuses.items(), key=lambda kv: -kv[1]))
+    if s.void:
+        statuses += f"; {s.void} void (a step of the moving catheter failed)"
+    return (
+        f"| {name} | {100 * s.met:.0f} % | {_median_max(s.seconds)} | {_median_max(s.frames, digits=0)} "
+        f"| {_median_max(s.swings, 1e3)} | {100 * s.swing_met:.0f} % "
+        f"| {1e3 * np.median(s.steady):.2f} / {1e3 * s.steady.max():.2f} | {statuses} | {s.silent + s.diverged} |"
+    )
+
+
+def per_target(targets: Sequence[TargetStep], before: Sequence[DynamicRun], after: Sequence[DynamicRun]) -> str:
+    lines = [
+        "| target | position (mm) | before: time to 1 mm (s) | before: swing (mm) | after, ZVD: time to 1 mm (s) "
+        "| after, ZVD: swing (mm) | after, ZVD: error in frames 1..15 (mm) |",
+        "|---:|---|---:|---:|---:|---:|---|",
+    ]
+
+    def cell(v: float | None, scale: float = 1.0) -> str:
+        return "never" if v is None else f"{scale * v:.2f}"
+
+    for k, target in enumerate(targets):
+        if before[k].void or after[k].void:
+            why = before[k].void or after[k].void
+            lines.append(f"| {k + 1} | {np.round(1e3 * target.position, 1).tolist()} | void: {why} | | | | |")
+            continue
+        errors = " ".join(f"{1e3 * e:.1f}" for e in after[k].run.true_errors[:15])
+        lines.append(
+            f"| {k + 1} | {np.round(1e3 * target.position, 1).tolist()} | {cell(before[k].time_to_1mm)} "
+            f"| {cell(before[k].swing, 1e3)} | {cell(after[k].time_to_1mm)} | {cell(after[k].swing, 1e3)} | {errors} |"
+        )
+    return "\n".join(lines)
+
+
+def _task(setting: Setting, targets: Sequence[TargetStep], name: str, seed: int, segments: int) -> list | str:
+    """One run in a worker process: its records, or why it is void."""
+    try:
+        return run_dynamic(setting, targets, name, seed, segments)
+    except RuntimeError as exc:
+        return f"void: {exc}"
+
+
+def _row(name: str, result: list | str) -> str:
+    return f"| {name} | {result} |" if isinstance(result, str) else row(name, summarise_dynamic(result))
+
+
+def main_dynamic(args) -> None:
+    """``bench/closed_loop.py --dynamics``: the sweep (and ``--robustness``) before and after, the runs
+    spread over ``--jobs`` processes (before and after interleaved)."""
+    clock = time.perf_counter()
+    as_built = DeflectionModel(load_catheter(AS_BUILT), SIM_SEGMENTS)
+    targets = workspace_targets(as_built, args.targets, args.frames, DEFAULT.frame_rate, args.target_seed)
+    segments = args.dynamic_segments
+    subset = targets[: args.robust_targets]
+    jobs = [(DEFAULT, targets, name) for name in CONTROLLERS]
+    if args.robustness:
+        jobs += [(setting, subset, name) for setting in dynamic_settings() for name in CONTROLLERS]
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        futures = [pool.submit(_task, setting, chosen, flag, args.seed, segments) for setting, chosen, flag in jobs]
+        results = []
+        for (setting, _, name), future in zip(jobs, futures, strict=True):
+            results.append(future.result())
+            print(f"{setting.name}, {name}: done ({time.perf_counter() - clock:.0f} s)", flush=True)
+    count = len(CONTROLLERS)
+    before, after = results[0], results[1]
+    load = os.getloadavg()
+    report = [
+        f"## A catheter that swings: {len(targets)} targets (target seed {args.target_seed}), {args.frames} frames "
+        f"each, 5 Hz, 0.5 mm noise, latency 1 frame (seed {args.seed}); the moving as-built catheter at "
+        f"N = {segments}, the controller at N = {MODEL_SEGMENTS}",
+        "",
+        f"Before: today's controller unchanged; after: {AFTER}, with ZVD or ZV shapers. One run on the same "
+        "targets and noise, the runs "
+        f"spread over {args.jobs} processes; the machine was shared (load average {load[0]:.1f} on "
+        f"{os.cpu_count()} cores at the end, wall time {time.perf_counter() - clock:.0f} s).",
+        "",
+        HEADER,
+        RULE,
+        *[_row(name, result) for name, result in zip(CONTROLLERS, results[:count], strict=True)],
+    ]
+    if not isinstance(before, str) and not isinstance(after, str):
+        report += ["", per_target(targets, before, after)]
+    raw: dict = {"targets": [t.position.tolist() for t in targets], "after": AFTER}
+    for name, runs in zip(CONTROLLERS, results[:count], strict=True):
+        raw[name] = runs if isinstance(runs, str) else [
+            {"times": np.round(r.times, 4).tolist(), "tips": np.round(r.tips, 7).tolist(),
+             "image_errors": np.round(r.run.true_errors, 7).tolist()} for r in runs]  # fmt: skip
+    if args.robustness:
+        report += ["", f"## Robustness on the moving catheter: the first {args.robust_targets} targets per setting",
+                   "", HEADER.replace("| controller |", "| setting | controller |"),
+                   RULE.replace("|---|", "|---|---|", 1)]  # fmt: skip
+        for (setting, _, name), result in zip(jobs[count:], results[count:], strict=True):
+            report.append(_row(name, result).replace("| ", f"| {setting.name} | ", 1))
+    print("\n".join(report), flush=True)
+    out: Path = args.out_dir
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "closed_loop_dynamic.md").write_text("\n".join(report) + "\n")
+    (out / "closed_loop_dynamic.json").write_text(json.dumps(raw))
+    print(f"\nwall time {time.perf_counter() - clock:.0f} s; wrote closed_loop_dynamic.{{md,json}} to {out}")
