@@ -123,11 +123,11 @@ def test_a_websocket_client_decodes_the_path_with_the_advertised_schema(
     assert spin_until(executor, lambda: any(bent(p) for _, p in decoded()), 30.0), viewer.data[-1:]
     log_time, path = next((t, p) for t, p in decoded() if bent(p))
     stamp = path.header.stamp.sec * 10**9 + path.header.stamp.nanosec
-    same = [p for p in paths if conversions.stamp_ns(p.header.stamp) == stamp]
-    assert same, "the decoded Path is one the model node published"
-    expected = conversions.pose_arrays(same[-1])[0]
+    # The inputs carry no stamps, so several published Paths share one: the decoded Path
+    # equals one of them (which one depends on which shape reached the viewer first).
+    same = [conversions.pose_arrays(p)[0] for p in paths if conversions.stamp_ns(p.header.stamp) == stamp]
     got = np.array([[p.pose.position.x, p.pose.position.y, p.pose.position.z] for p in path.poses])
-    np.testing.assert_array_equal(got, expected)
+    assert any(np.array_equal(got, expected) for expected in same), "the decoded Path is one the model node published"
     assert path.header.frame_id == "catheter_base"
     assert log_time > 0
 
