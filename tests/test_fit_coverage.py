@@ -134,7 +134,7 @@ def flagged(catheter: Catheter, truths: dict, model: Catheter, count: int = 3) -
 
 
 def test_alarm_when_the_modulus_differs_between_sessions(catheter: Catheter) -> None:
-    # Its power at 0.5 mm is about 4 in 5 (bench/results/fit_coverage_exact_matching_20.md),
+    # Its power at 0.5 mm is about 3 in 4 (bench/results/fit_coverage_exact_matching.md),
     # so 2 of 3 fits flagged, which sound fits (5 % each) give in under 1 % of runs.
     reasons = flagged(catheter, independent.truths(modulus_spread=0.10), catheter)
     assert reasons.count("quiet") <= 1, reasons
