@@ -42,7 +42,7 @@ from magcath_ros.commands.outputs import claim, fresh, numbered
 from magcath_ros.commands.solve import add_model_arguments, read_catheter
 from magcath_ros.control.acquisitions import Acquisition, Acquisitions
 from magcath_ros.exit_codes import EXIT_ERROR, EXIT_FAILED, EXIT_OK, EXIT_UNSOUND
-from magcath_ros.imaging.slices import CORONAL, Slice
+from magcath_ros.imaging.slices import CORONAL
 from magcath_ros.imaging.tracker import Tracker
 from magcath_ros.model import Catheter, DeflectionModel
 from magcath_ros.nodes import conversions, slice_parameters
@@ -161,10 +161,8 @@ class _SessionTracking:
 
     def __init__(self, model: DeflectionModel, base_frame: str, summary: TrackSummary) -> None:
         self.model, self.base_frame, self.summary = model, base_frame, summary
-        self.slices: dict[str, Slice] = {CORONAL.frame_id: CORONAL}
-        self.tracker = Tracker(model, tuple(self.slices.values()))
-        self.acquisitions = Acquisitions(len(model.coil_names), self.slices)
-        self.delivered = np.zeros(len(model.coil_names))
+        self.tracker = Tracker(model, (CORONAL,))
+        self.acquisitions = Acquisitions(len(model.coil_names), self.tracker.slices)
         self.field: np.ndarray | None = None
         self.writer: SessionWriter | None = None
 
@@ -178,13 +176,12 @@ class _SessionTracking:
             raise ValueError(f"{where}: cannot decode the {raw.type_name} message ({exc})") from exc
         try:
             if topic == PLAN_TOPIC:
-                self.slices.update({s.frame_id: s for s in slice_parameters.plan_from_text(msg.data)})
-                self.tracker = Tracker(self.model, tuple(self.slices.values()))
-                self.acquisitions.frame_ids = set(self.slices)
+                self.tracker.join_plan(slice_parameters.plan_from_text(msg.data))
+                self.acquisitions.frame_ids = set(self.tracker.slices)
             elif topic == CURRENTS_TOPIC:
-                for coil, current in conversions.currents_update(msg, self.model.coil_names).items():
-                    self.delivered[self.model.coil_names.index(coil)] = current
-                self.acquisitions.add_currents(conversions.stamp_ns(msg.header.stamp), self.delivered)
+                update = conversions.currents_update(msg, self.model.coil_names)
+                by_index = {self.model.coil_names.index(coil): current for coil, current in update.items()}
+                self.acquisitions.deliver(conversions.stamp_ns(msg.header.stamp), by_index)
             elif topic == FIELD_TOPIC:
                 self.field = conversions.field_vector(msg, self.base_frame)
             else:

@@ -12,7 +12,7 @@ Times are integer ns; currents in A, in the model's coil order. No ROS.
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,6 +43,14 @@ class Acquisitions:
     def add_currents(self, stamp_ns: int, currents: np.ndarray) -> None:
         """The currents (A, every coil) delivered from ``stamp_ns`` on."""
         self._currents.append((int(stamp_ns), np.asarray(currents, dtype=float).copy()))
+
+    def deliver(self, stamp_ns: int, update: Mapping[int, float]) -> None:
+        """Some coils' currents (A, by index in the model's coil order) delivered from
+        ``stamp_ns`` on; the other coils keep those of the last update (zero before any)."""
+        currents = (self._currents[-1][1] if self._currents else self._zero).copy()
+        for index, current in update.items():
+            currents[index] = current
+        self.add_currents(stamp_ns, currents)
 
     def currents_at(self, stamp_ns: int) -> np.ndarray:
         """The currents last delivered at or before ``stamp_ns`` (zero before any)."""

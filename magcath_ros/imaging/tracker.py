@@ -153,6 +153,12 @@ class Tracker:
         self._z = np.zeros(len(self._sigma))
         self._last = None
 
+    def join_plan(self, slices: Sequence[Slice]) -> None:
+        """Track in ``slices`` too (a slice of the same frame_id replaces the planned one),
+        starting afresh as a tracker of the new plan would."""
+        self.slices.update({s.frame_id: s for s in slices})
+        self.reset()
+
     # -- the whole ------------------------------------------------------------
 
     def track(self, images: Mapping[str, np.ndarray], currents, field) -> TrackResult:

@@ -118,12 +118,10 @@ class TrackerNode(Node):
         self._base_frame = str(value("base_frame"))
         self._warn_throttle = ReasonThrottle(float(value("warn_throttle_period")))
         self.model = load_model(self, int(value("max_iterations")))
-        self.slices: dict[str, Slice] = {s.frame_id: s for s in slice_parameters.declare_slices(self)}
-        self.tracker = Tracker(self.model, tuple(self.slices.values()))
+        self.tracker = Tracker(self.model, slice_parameters.declare_slices(self))
         self.stats = TrackerStats()
         self.last_result: TrackResult | None = None
-        self.acquisitions = Acquisitions(len(self.model.coil_names), self.slices)
-        self._delivered = np.zeros(len(self.model.coil_names))
+        self.acquisitions = Acquisitions(len(self.model.coil_names), self.tracker.slices)
         self._field: np.ndarray | None = None
         qos = input_qos(int(value("qos_depth")))
         self.tip_publisher = self.create_publisher(PoseStamped, value("measured_tip_topic"), qos)
@@ -137,7 +135,7 @@ class TrackerNode(Node):
                                                   slice_parameters.plan_qos())  # fmt: skip
         self.get_logger().info(
             f"tracking {len(self.model.coil_names)} coils, N={self.model.segments}, catheter "
-            f"{self.model.catheter.source}, in slices {sorted(self.slices)} on {self._image_sub.topic_name}"
+            f"{self.model.catheter.source}, in slices {sorted(self.tracker.slices)} on {self._image_sub.topic_name}"
         )
 
     def _value(self, name: str) -> Any:
@@ -145,16 +143,22 @@ class TrackerNode(Node):
 
     # -- inputs
 
+    @property
+    def slices(self) -> dict[str, Slice]:
+        """The slices tracked in (frame_id -> slice): the ``slices`` parameter's and those received."""
+        return self.tracker.slices
+
     def _on_plan(self, msg: String) -> None:
         try:
             received = slice_parameters.plan_from_text(msg.data)
         except ValueError as exc:
             self._warn("plan", reason_of(exc), f"rejected the slice plan on {self._plan_sub.topic_name}: {exc}")
             return
-        self.slices.update({s.frame_id: s for s in received})
-        self.tracker = Tracker(self.model, tuple(self.slices.values()))
-        self.acquisitions.frame_ids = set(self.slices)
-        self.get_logger().info(f"slice plan from {self._plan_sub.topic_name}: tracking in {sorted(self.slices)}")
+        self.tracker.join_plan(received)
+        self.acquisitions.frame_ids = set(self.tracker.slices)
+        self.get_logger().info(
+            f"slice plan from {self._plan_sub.topic_name}: tracking in {sorted(self.tracker.slices)}"
+        )
 
     def _on_currents(self, msg: JointState) -> None:
         try:
@@ -162,9 +166,8 @@ class TrackerNode(Node):
         except ValueError as exc:
             self._warn("currents", reason_of(exc), f"rejected currents on {self._currents_sub.topic_name}: {exc}")
             return
-        for name, current in update.items():
-            self._delivered[self.model.coil_names.index(name)] = current
-        self.acquisitions.add_currents(conversions.stamp_ns(msg.header.stamp), self._delivered)
+        by_index = {self.model.coil_names.index(name): current for name, current in update.items()}
+        self.acquisitions.deliver(conversions.stamp_ns(msg.header.stamp), by_index)
 
     def _on_field(self, msg: MagneticField) -> None:
         try:
