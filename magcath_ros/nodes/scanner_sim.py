@@ -32,7 +32,9 @@ Publishes (frame = base frame):
     the simulated catheter's noise-free tip, for evaluation only (a real scanner does not
     know it): with ``dynamics``, at ``true_tip_rate`` (stamped on the integration grid,
     which holds the image times when its step divides the frame period); without, the
-    tip in each image.
+    tip in each image. Its keep-last depth is at least one second of samples: a sim that
+    falls behind publishes the samples it owes in one burst, and a shallower history would
+    drop some of them before a slow subscriber (the recorder) has them.
 
 With ``dynamics`` (default) the catheter moves in water between images under the
 delivered currents (:mod:`magcath_ros.model.dynamics`, steps of ``dynamics_step``), and
@@ -59,6 +61,7 @@ parameters from ``--ros-args --params-file msg_config/scanner_sim.yaml``.
 from __future__ import annotations
 
 import argparse
+import math
 from typing import Any
 
 import numpy as np
@@ -212,7 +215,8 @@ class ScannerSimNode(Node):
             self.path_publisher = self.create_publisher(PathMsg, self._value("measured_path_topic"), qos)
         self.true_tip_publisher = None
         if self._value("true_tip_topic"):
-            self.true_tip_publisher = self.create_publisher(PoseStamped, self._value("true_tip_topic"), qos)
+            one_second = input_qos(max(int(self._value("qos_depth")), math.ceil(self.sim.config.true_tip_rate)))
+            self.true_tip_publisher = self.create_publisher(PoseStamped, self._value("true_tip_topic"), one_second)
         self.markers_publisher = self.create_publisher(MarkerArray, self._value("markers_topic"), state_qos())
         self._command_sub = self.create_subscription(JointState, self._value("command_topic"), self._on_command, qos)
         self._tick_timer = self.create_timer(_TICK_S, self._on_tick)
