@@ -119,9 +119,6 @@ def read_session(path: str | Path, coil_names: Sequence[str], base_frame: str = 
         where = f"{path}: /{topic} at log time {raw.log_time_ns} ns"
         try:
             msg = deserialize(raw)
-        except Exception as exc:  # rclpy raises a bare exception type for bad CDR
-            raise ValueError(f"{where}: cannot decode the {raw.type_name} message ({exc})") from exc
-        try:
             if topic == CURRENTS_TOPIC:
                 currents.update(conversions.currents_update(msg, coil_names))
                 seen_currents = True

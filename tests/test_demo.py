@@ -69,13 +69,14 @@ def test_demo_writes_and_verifies_its_outputs(tmp_path: Path, capsys) -> None:
 
 def test_demo_timeout_starts_after_the_kernels_are_loaded(tmp_path: Path, monkeypatch, capsys) -> None:
     """A first run compiles the kernels (40-60 s) while the model node starts; the replay's
-    timeout must not count it. Here loading takes 3 s against a 2.5 s timeout."""
+    timeout must not count it. Here loading takes 6 s against a 5 s timeout: the timeout
+    leaves the replay itself room on a loaded machine, the loading does not fit in it."""
     load = DeflectionModel.load_kernels
 
     def slow_load(self: DeflectionModel, sensitivities: bool = False) -> None:
-        time.sleep(3.0)  # stands for a first run's compilation
+        time.sleep(6.0)  # stands for a first run's compilation
         load(self, sensitivities)
 
     monkeypatch.setattr(DeflectionModel, "load_kernels", slow_load)
-    assert main(["demo", "--out-dir", str(tmp_path), "--rate", "4", "--timeout", "2.5"]) == 0
+    assert main(["demo", "--out-dir", str(tmp_path), "--rate", "4", "--timeout", "5"]) == 0
     assert "verified:" in capsys.readouterr().out

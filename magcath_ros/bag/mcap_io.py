@@ -609,10 +609,19 @@ def read_messages(paths: StrPath | Sequence[StrPath], topics: Iterable[str] | No
 
 
 def deserialize(message: BagMessage) -> Any:
-    """The rclpy message of a :class:`BagMessage` (needs rclpy and the message package)."""
+    """The rclpy message of a :class:`BagMessage` (needs rclpy and the message package).
+
+    Raises:
+        ValueError: the bytes are not a CDR message of its type (rclpy raises a bare
+            exception type for bad CDR; this names the type and keeps rclpy's words).
+    """
     from rclpy.serialization import deserialize_message
 
-    return deserialize_message(message.data, msgdefs.message_class(message.type_name))
+    msg_type = msgdefs.message_class(message.type_name)
+    try:
+        return deserialize_message(message.data, msg_type)
+    except Exception as exc:
+        raise ValueError(f"cannot decode the {message.type_name} message ({exc})") from exc
 
 
 def read_deserialized(

@@ -172,9 +172,6 @@ class _SessionTracking:
             return
         try:
             msg = deserialize(raw)
-        except Exception as exc:  # rclpy raises a bare exception type for bad CDR
-            raise ValueError(f"{where}: cannot decode the {raw.type_name} message ({exc})") from exc
-        try:
             if topic == PLAN_TOPIC:
                 self.tracker.join_plan(slice_parameters.plan_from_text(msg.data))
                 self.acquisitions.frame_ids = set(self.tracker.slices)
