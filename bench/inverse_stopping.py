@@ -255,14 +255,13 @@ def gains_table(traces: list[SolveTrace]) -> list[str]:
     return lines
 
 
-def report(traces: list[SolveTrace], args: argparse.Namespace, load: tuple[float, float], seconds: float) -> str:
+def report(
+    traces: list[SolveTrace], args: argparse.Namespace, commit: str, load: tuple[float, float], seconds: float
+) -> str:
     counts = {
         kind: (sum(t.kind == kind for t in traces), sum(t.kind == kind and t.status == "closest" for t in traces))
         for kind in ("walk", "hold")
     }
-    commit = subprocess.run(
-        ["git", "-C", str(ROOT), "describe", "--always", "--dirty"], capture_output=True, text=True
-    ).stdout.strip()
     lines = [
         f"`python bench/inverse_stopping.py --legs {args.legs} --seed {args.seed}` on {commit} "
         f"({seconds:.0f} s, load average "
@@ -293,10 +292,14 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--config", default="msg_config/prototype.yaml")
     args = parser.parse_args()
+    # The tree whose inverse is recorded (read before the run: the package is imported once).
+    commit = subprocess.run(
+        ["git", "-C", str(ROOT), "describe", "--always", "--dirty"], capture_output=True, text=True
+    ).stdout.strip()
     start_load = os.getloadavg()[0]
     clock = time.perf_counter()
     traces = record(range(args.legs), args.seed, args.config)
-    text = report(traces, args, (start_load, os.getloadavg()[0]), time.perf_counter() - clock)
+    text = report(traces, args, commit, (start_load, os.getloadavg()[0]), time.perf_counter() - clock)
     print(text)
     RESULTS.write_text(text + "\n")
 
