@@ -31,8 +31,14 @@ The rules (``s`` = 0.1 mm, the inverse's ``reach_slack``; ``tol`` = 0.01 mm, its
   the tolerance, at m iterations in a row.
 - ``d - G > 1 mm`` (x m): the same with a 1 mm margin.
 - ``d - bound <= s``: the iterate is within ``s`` of the lower bound the last full
-  searches' verdicts put on the distance (:class:`ReachBound`; the inverse applies it
-  after the own start only).
+  searches' verdicts put on the distance (:class:`ReachBound`), as the inverse computes
+  it after the own start's descent (corrected by its answer).
+- ``d - B <= s``: the same with the bound ``B`` before the own start's descent (the
+  verdicts corrected by the start's tip), where ``B > tol + s``: a rule that would stop
+  a held target's descent before its first step.
+- ``d - B settled <= s``: the same from the verdicts of settled searches only (every
+  descent ended by a stopping rule, not by its share of the iterations).
+- ``at once``: every descent stopped before its first step (what the iterations gain).
 
     PYTHONPATH=. python bench/inverse_stopping.py [--legs 20] [--seed 0]
 """
@@ -71,6 +77,8 @@ class SolveTrace:
     kind: str  # "walk" or "hold"
     status: str = ""
     bound: float = -np.inf  # m, the verdicts' lower bound used after the own start
+    before: float = -np.inf  # m, the same before the own start's descent (corrected by its tip)
+    settled: float = -np.inf  # m, the same from the verdicts of settled searches only
     answer: float = np.inf  # m
     forward_solves: int = 0
     descents: list[DescentTrace] = field(default_factory=list)
@@ -130,6 +138,12 @@ def record(legs: range, seed: int, config: str) -> list[SolveTrace]:
 
     def solve(kind: str, goal: np.ndarray):
         traces.append(SolveTrace(kind))
+        if inverse.last_solution is not None:
+            tip, b = inverse.last_solution.tip_position, np.array(FIELD)
+            corrected = [v.corrected(tip, b) for v in inverse.verdicts]
+            margins = [(v.margin(goal, b), v.radius) for v in corrected]
+            traces[-1].before = max((m for m, _ in margins), default=-np.inf)
+            traces[-1].settled = max((m for m, r in margins if r == np.inf), default=-np.inf)
         result = inverse.solve(goal, FIELD)
         trace = traces[-1]
         trace.status, trace.answer, trace.forward_solves = result.status, result.position_error, result.forward_solves
@@ -160,9 +174,10 @@ def record(legs: range, seed: int, config: str) -> list[SolveTrace]:
     return traces
 
 
-def fires(rule: str, steps: list[tuple[float, float, float]], bound: float, m: int) -> int | None:
+def fires(rule: str, steps: list[tuple[float, float, float]], t: SolveTrace, m: int) -> int | None:
     """The first iteration at which ``rule`` has held ``m`` iterations in a row (None: never)."""
     run = 0
+    guard = TOLERANCE + SLACK
     for k, (d, gain, _) in enumerate(steps):
         if rule == "G < s":
             hold = gain < SLACK and d - gain > TOLERANCE
@@ -171,7 +186,13 @@ def fires(rule: str, steps: list[tuple[float, float, float]], bound: float, m: i
         elif rule == "d - G > 1 mm":
             hold = d - gain > 1e-3
         elif rule == "d - bound <= s":
-            hold = bound > TOLERANCE and d - bound <= SLACK
+            hold = t.bound > TOLERANCE and d - t.bound <= SLACK
+        elif rule == "d - B <= s":
+            hold = t.before > guard and d - t.before <= SLACK
+        elif rule == "d - B settled <= s":
+            hold = t.settled > guard and d - t.settled <= SLACK
+        elif rule == "at once":
+            hold = True
         else:
             raise ValueError(rule)
         run = run + 1 if hold else 0
@@ -189,6 +210,9 @@ RULES = (
     ("d - G > 1 mm", 3),
     ("d - G > 1 mm", 5),
     ("d - bound <= s", 1),
+    ("d - B <= s", 1),
+    ("d - B settled <= s", 1),
+    ("at once", 1),
 )
 
 
@@ -205,7 +229,7 @@ def replay(traces: list[SolveTrace], kind: str) -> list[str]:
         for t in solves:
             truncated = []
             for d in t.descents:
-                k = fires(rule, d.steps, t.bound, m)
+                k = fires(rule, d.steps, t, m)
                 if d.reached:
                     reached_descents += 1
                     false_stops += k is not None
