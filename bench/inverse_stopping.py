@@ -40,6 +40,11 @@ The rules (``s`` = 0.1 mm, the inverse's ``reach_slack``; ``tol`` = 0.01 mm, its
   descent ended by a stopping rule, not by its share of the iterations).
 - ``at once``: every descent stopped before its first step (what the iterations gain).
 
+The replay is of one descent at a time: a truncated descent's answer is its iterate's
+distance (unverified), the starts after it are the recorded ones (a rule that ended the own
+start at the bound would also skip the seeds), and the walk's later steps start from the
+recorded answers. A false stop is a fact about the rule; the savings are an estimate.
+
     PYTHONPATH=. python bench/inverse_stopping.py [--legs 20] [--seed 0]
 """
 
