@@ -61,12 +61,33 @@ workspace, which within the current limits is mostly a fold of the equilibria
 (where the catheter snaps), not a bound of the currents. There the linearised
 model keeps predicting millimetres of gain that the trial steps, past the fold,
 do not realise; the trust region shrinks and the descent creeps along the fold
-until its share of the iterations or the stall test ends it. A stopping rule
-from the model's predicted decrease (or a projected gradient) would not fire
-there: where the descents stop, the model still predicts a gain
-(:attr:`Descent.predicted_gain`). Nor can the seeds be left out: on some
-out-of-reach steps they come far nearer than the own start, and nothing in the
-own start's descent tells those steps apart. Each :class:`InverseResult` lists
+until its share of the iterations or the stall test ends it.
+
+Why no cheaper stopping rule. A sound rule stops a descent only where it
+cannot reach the target any more; nothing the iteration knows bounds that.
+
+- The linearised model bounds nothing. With ``d`` the distance and ``G`` the
+  gain it predicts for the best step within the limits
+  (:meth:`DampedLeastSquares.predicted_gain`), neither "the model's nearest
+  tip is beyond the tolerance", ``d - G > tolerance``, nor "the model predicts
+  less than the slack", ``G < reach_slack``, rules a target out: both hold at
+  iterates of descents that go on to reach it. Nor is there a Lipschitz bound
+  on what the remaining steps can gain: the tip's Jacobian
+  ``-(dF/dq)^-1 dF/di`` (implicit differentiation) has none near a fold, where
+  ``dF/dq`` is singular, and that is where these descents are.
+- The verdicts bound nothing in a walk. A floor ``d - B <= reach_slack`` inside
+  the descents, with ``B = max_v (e_v - |g' - g_v|)``, never fires there: a step
+  ``s`` lowers ``B`` by ``s`` (the triangle inequality is tight only towards the
+  nearest tip) while a target leaving the workspace gets farther. Taken before
+  the own start's descent, it would fire at once for a held target, but a
+  verdict is what a search found, not a bound: re-solving a held target from
+  its answer comes nearer than that by more than ``reach_slack`` on some
+  targets, and can even reach it.
+
+bench/inverse_stopping.py replays each of these rules on the walk's descents.
+Nor can the seeds be left out: on some out-of-reach steps they come far nearer
+than the own start, and nothing in the own start's descent tells those steps
+apart. Each :class:`InverseResult` lists
 its descents (:class:`Descent`) with the rule that ended each;
 bench/inverse_bench.py tabulates them.
 """
