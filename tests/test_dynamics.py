@@ -126,6 +126,39 @@ def test_an_unconverged_step_is_reported_not_returned_as_good(prototype) -> None
         dynamics.step(state, kick, FIELD, 0.05)
 
 
+def test_a_step_that_fails_at_dt_is_taken_in_halves_and_lands_on_the_finer_trajectory(prototype) -> None:
+    # A current step with a Newton budget of 6 iterations: the first step of 40 ms fails, its halves converge.
+    model = DeflectionModel(prototype, 27)
+    currents, dt = np.array([0.0, 0.15, 0.0, 0.2, 0.0, 0.0]), 0.04
+    rest = CatheterDynamics(model).rest(np.zeros(6), FIELD)
+    whole = CatheterDynamics(model, max_iterations=6, max_halvings=0).simulate(rest, currents, FIELD, 1.0, dt)
+    assert not whole.converged and len(whole.states) == 2  # without halving it gives up at the first step
+    halved = CatheterDynamics(model, max_iterations=6).simulate(rest, currents, FIELD, 1.0, dt)
+    assert halved.converged, halved.message
+    assert halved.states[1].substeps > 1 and halved.states[-1].substeps == 1  # halved only where it failed
+    assert np.allclose(halved.times, np.arange(26) * dt, atol=1e-12)  # on the grid of dt
+    half = CatheterDynamics(model).simulate(rest, currents, FIELD, 1.0, dt / 2)
+    fine = CatheterDynamics(model).simulate(rest, currents, FIELD, 1.0, dt / 16)
+    assert half.converged and fine.converged
+
+    def distance(tips: np.ndarray) -> float:
+        return float(np.linalg.norm(tips - fine.tips[::16], axis=1).max())
+
+    # To the scheme's accuracy: at least as close to the fine run (dt / 16) as the run at dt / 2 is.
+    assert distance(halved.tips) <= distance(half.tips[::2])
+    assert distance(half.tips[::2]) < 0.1 * np.ptp(fine.tips, axis=0).max()  # the motion is large beside it
+
+
+def test_a_step_that_fails_in_every_halving_says_so(prototype) -> None:
+    dynamics = CatheterDynamics(DeflectionModel(prototype, 27), max_iterations=1, max_halvings=2)
+    rest = dynamics.rest(np.zeros(6), FIELD)
+    state = dynamics.step(rest, np.array([0.0, 0.0, 0.0, 0.2, 0.2, 0.0]), FIELD, 0.05)
+    assert not state.converged and state.t == pytest.approx(0.05)
+    assert "the step to t = 0.05 s failed, also halved 2 times" in state.message
+    with pytest.raises(ValueError, match="max_halvings"):
+        CatheterDynamics(DeflectionModel(prototype, 27), max_halvings=-1)
+
+
 def test_environment_keys_are_optional_and_validated(prototype) -> None:
     assert prototype.fluid == FluidEnvironment()  # prototype.yaml states the defaults
     data = catheter_to_dict(prototype)

@@ -39,8 +39,12 @@ compiled. ``q_dot`` and ``q_ddot`` are Newmark's rates of the angles themselves,
 which the residual does not use: the model's velocities are the points'.
 
 At rest (``rest``) the state is :meth:`DeflectionModel.solve`'s equilibrium with zero
-rates. A step that does not converge, or whose residual is not finite, is returned with
-``converged=False`` and a message, never as a good state. One instance keeps scratch
+rates. A step that does not converge, or whose residual is not finite, is taken again
+from the last good state in two steps of half its length, each of which is halved again
+on failure, at most ``max_halvings`` times (so down to dt / 2^max_halvings, under the
+loads at each sub-step's end); the state at the step's end carries ``substeps``. Only a
+step that fails at the shortest sub-step is returned with ``converged=False`` and a
+message, never as a good state. One instance keeps scratch
 arrays: use one per thread.
 """
 
@@ -48,7 +52,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.linalg
@@ -99,6 +103,7 @@ class DynamicState:
     rotations: np.ndarray | None = None  # (N+1, 3, 3) R_base_node
     iterations: int = 0  # the step's Newton iterations
     refreshes: int = 0  # the step's Jacobian refreshes (each costs 3N residuals)
+    substeps: int = 1  # the sub-steps the step took (1: it converged whole; more: a failed step halved)
     _motion: np.ndarray | None = field(default=None, compare=False, repr=False)  # kern.motion_view's
 
 
@@ -171,7 +176,8 @@ class CatheterDynamics:
     ``environment`` replaces the catheter's own fluid parameters
     (``model.catheter.fluid``); ``numerical_damping`` is Newmark's alpha (see the module
     docstring); ``rtol`` the step residual's tolerance relative to the load case's
-    moment scale plus EI/L; ``max_iterations`` bounds one step's Newton iterations.
+    moment scale plus EI/L; ``max_iterations`` bounds one step's Newton iterations;
+    ``max_halvings`` how many times a failed step is halved before it is reported failed.
     """
 
     def __init__(
@@ -182,14 +188,18 @@ class CatheterDynamics:
         numerical_damping: float = DEFAULT_NUMERICAL_DAMPING,
         rtol: float = 1e-6,
         max_iterations: int = 40,
+        max_halvings: int = 4,
         broyden: bool = False,
     ) -> None:
+        if isinstance(max_halvings, bool) or int(max_halvings) != max_halvings or max_halvings < 0:
+            raise ValueError(f"max_halvings must be an integer >= 0, got {max_halvings!r}")
         self.model = model
         self.environment = model.catheter.fluid if environment is None else environment
         self.gamma, self.beta = newmark_parameters(numerical_damping)
         self.numerical_damping = float(numerical_damping)
         self.rtol = float(rtol)
         self.max_iterations = int(max_iterations)
+        self.max_halvings = int(max_halvings)
         self.broyden = bool(broyden)
         self.inertia = inertia_of(model, self.environment)
         static = model.rod
@@ -245,8 +255,9 @@ class CatheterDynamics:
     def step(
         self, state: DynamicState, currents: CurrentsLike, field_base: Sequence[float] | np.ndarray, dt: float
     ) -> DynamicState:
-        """One implicit Newmark step of ``dt`` (s) from ``state`` under the loads at its end."""
-        return self._advance(state, [self.model.currents_vector(currents)], field_base, dt)[-1]
+        """One implicit Newmark step of ``dt`` (s) from ``state`` under the loads at its end
+        (halved on failure, module docstring)."""
+        return self.simulate(state, currents, field_base, state.t + dt, dt).states[-1]
 
     def simulate(
         self,
@@ -260,18 +271,22 @@ class CatheterDynamics:
         under ``currents_of_t`` at each step's end: a function of t (s) or constant currents."""
         if not (np.isfinite(dt) and dt > 0.0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        _check_start(state)
         span = float(t_end) - state.t
         whole = max(0, math.floor(span / dt * (1.0 + 1e-12)))
         rest = span - whole * dt
         steps = [(dt, whole)] + ([(rest, 1)] if rest > 1e-9 * dt else [])
         states = [state]
         for h, count in steps:
-            if count == 0:
-                continue
-            times = states[-1].t + h * np.arange(1, count + 1)
-            currents = [self.model.currents_vector(currents_of_t(t) if callable(currents_of_t) else currents_of_t)
-                        for t in times]  # fmt: skip
-            states += self._advance(states[-1], currents, field_base, h)
+            start, done = states[-1].t, 0
+            while done < count and states[-1].converged:
+                times = start + h * np.arange(done + 1, count + 1)
+                chunk = self._advance(states[-1], [self._currents(currents_of_t, t) for t in times], field_base, h)
+                done += len(chunk)
+                states += chunk
+                if not states[-1].converged and self.max_halvings > 0:  # take the failed step again in halves
+                    failed = states.pop()
+                    states.append(self._halved(states[-1], currents_of_t, field_base, failed.t, h, self.max_halvings))
             if not states[-1].converged:
                 break
         last = states[-1]
@@ -280,6 +295,37 @@ class CatheterDynamics:
             converged=last.converged, message=last.message,
         )  # fmt: skip
 
+    def _currents(self, currents_of_t: Callable[[float], CurrentsLike] | CurrentsLike, t: float) -> np.ndarray:
+        return self.model.currents_vector(currents_of_t(t) if callable(currents_of_t) else currents_of_t)
+
+    def _halved(
+        self,
+        state: DynamicState,
+        currents_of_t: Callable[[float], CurrentsLike] | CurrentsLike,
+        field_base: Sequence[float] | np.ndarray,
+        t_end: float,
+        h: float,
+        halvings: int,
+    ) -> DynamicState:
+        """The state at ``t_end`` = ``state.t + h`` after a step of ``h`` failed: two of ``h / 2``,
+        each halved again on failure, ``halvings`` times at most; failed (and why) if one still fails."""
+        if halvings == 0:
+            return self._advance(state, [self._currents(currents_of_t, t_end)], field_base, h)[-1]
+        middle = state.t + h / 2.0
+        parts, now = 0, state
+        for end in (middle, t_end):
+            new = self._advance(now, [self._currents(currents_of_t, end)], field_base, end - now.t)[-1]
+            if not new.converged:
+                new = self._halved(now, currents_of_t, field_base, end, end - now.t, halvings - 1)
+            if not new.converged:
+                if halvings == self.max_halvings:
+                    why = f"the step to t = {t_end:.6g} s failed, also halved {halvings} times: {new.message}"
+                    new = replace(new, t=float(t_end), message=why)
+                return new
+            parts += new.substeps
+            now = new
+        return replace(now, t=float(t_end), substeps=parts)
+
     def _advance(
         self, state: DynamicState, currents: list[np.ndarray], field_base: Sequence[float] | np.ndarray, dt: float
     ) -> list[DynamicState]:
@@ -287,10 +333,7 @@ class CatheterDynamics:
         ending at the first that fails (``converged=False``, the last good shape, and why)."""
         if not (np.isfinite(dt) and dt > 0.0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
-        if not state.converged:
-            raise ValueError(f"state at t = {state.t:.6g} s did not converge ({state.message}): start from rest()")
-        if state._motion is None:
-            raise ValueError(f"state at t = {state.t:.6g} s carries no kinematics: start from rest() or at_rest()")
+        _check_start(state)
         b = self.model.field_vector(field_base)
         count, n = len(currents), self.model.segments
         motions = np.empty((count + 1, kern.motion_size(n)))
@@ -447,6 +490,14 @@ class CatheterDynamics:
         segment_mu = np.einsum("kij,kjc,c->ki", frames.R_base_mid, rod.segment_moment_per_ampere, loads.currents)
         magnetic = -(node_mu.sum(axis=0) + segment_mu.sum(axis=0)) @ loads.field
         return float(kinetic + elastic + dead + magnetic)
+
+
+def _check_start(state: DynamicState) -> None:
+    """``ValueError`` unless ``state`` is a good state to step from."""
+    if not state.converged:
+        raise ValueError(f"state at t = {state.t:.6g} s did not converge ({state.message}): start from rest()")
+    if state._motion is None:
+        raise ValueError(f"state at t = {state.t:.6g} s carries no kinematics: start from rest() or at_rest()")
 
 
 def _failed(state: DynamicState, t: float, residual: float, message: str) -> DynamicState:
