@@ -13,12 +13,20 @@ void: counted, not judged. In the same run, on the same targets and noise:
   the nominal dynamic model (``shaping``) and the images compared with the model's moving
   tip (``observe_motion``): :data:`AFTER`, and the same with ZV shapers (:data:`CONTROLLERS`).
 
+* **after, no corrections** (the sweep only): the after controller open loop
+  (``feedback: False``): the same moves, no correction at all, to tell the swing the move
+  leaves from the swing the corrections add.
+
 Per target: frames to 1 mm (true tip at the images, as the quasi-static table), the time
 to 1 mm of the true tip sampled at 50 Hz (from then on every sample of the dwell within),
 and the **residual swing**: the largest distance, after that time, of the true tip (50 Hz)
 from the as-built catheter's equilibrium for the currents delivered at that instant (the
-part of the error that is motion, not the loop's aim). Targets: within 1 mm in at most
-3 s (15 frames), swing below 0.3 mm. The robustness sweep changes the simulated
+part of the error that is motion, not the loop's aim). It is neither the amplitude about
+the tip's mean (that would count the loop's own slow approach to the target as swing) nor
+a peak-to-peak; the same definition for every controller. **Swing late** is the same
+distance over the dwell's last 2 s, whether or not the tip came within 1 mm: what is
+left of the motion 4 s after the target was set. Targets: within 1 mm in at most 3 s (15
+frames), swing below 0.3 mm. The robustness sweep changes the simulated
 catheter's fluid (drag coefficients x 0.5 and x 1.5, added-mass coefficient 0.5 and 1.5)
 and a few of the quasi-static sweep's departures; the controller keeps its nominal fluid.
 
@@ -69,6 +77,11 @@ AFTER = {"shaping": "zvd", "shape_moves": False, "observe_motion": True}
 #: The controllers compared: today's, and the after with each shaper (ZV: half the delay, less robust).
 CONTROLLERS = {"before": {}, "after, ZVD": AFTER, "after, ZV": {**AFTER, "shaping": "zv"}}
 
+#: The sweep's controllers: also the after one without corrections (the swing that the moves leave).
+SWEEP_CONTROLLERS = {**CONTROLLERS, "after, no corrections": {**AFTER, "feedback": False}}
+
+LATE = 2.0  # s: the dwell's last seconds over which "swing late" is taken
+
 
 def dynamic_settings() -> list[Setting]:
     """The fluid's departures (the simulated catheter's only), then some of the quasi-static sweep's."""
@@ -116,6 +129,12 @@ class DynamicRun:
         after = self.times >= start
         return float(np.max(np.linalg.norm(self.tips[after] - self.equilibria[after], axis=1)))
 
+    @property
+    def late_swing(self) -> float:
+        """m: the largest distance of the true tip from the equilibrium over the dwell's last ``LATE`` s."""
+        late = self.times >= self.run.target.dwell - LATE
+        return float(np.max(np.linalg.norm(self.tips[late] - self.equilibria[late], axis=1)))
+
 
 def run_dynamic(
     setting: Setting, targets: Sequence[TargetStep], controller_name: str, seed: int, segments: int
@@ -126,7 +145,7 @@ def run_dynamic(
     sim = ScannerSim(as_built, ScannerConfig(field=FIELD, frame_rate=setting.frame_rate, tracking_noise=setting.noise,
                                              seed=seed, dynamics=True, true_tip_rate=1.0 / SAMPLE_PERIOD))  # fmt: skip
     nominal = DeflectionModel(load_catheter(NOMINAL), MODEL_SEGMENTS)
-    settings = CONTROLLERS[controller_name]
+    settings = SWEEP_CONTROLLERS[controller_name]
     config = FeedbackConfig(stale_after=2.5 / setting.frame_rate, **settings)
     controller = FeedbackController(InverseSolver(nominal), config, CatheterDynamics(nominal) if settings else None)
     samples: list[tuple[float, np.ndarray, np.ndarray]] = []
@@ -160,6 +179,7 @@ class DynamicSummary:
     frames: list[int | None]
     seconds: list[float | None]
     swings: list[float | None]  # m
+    late: list[float]  # m: the swing over the dwell's last LATE s
     steady: np.ndarray  # m
     statuses: dict[str, int]
     silent: int  # "settled" at the end while the true error is above 2 mm
@@ -187,6 +207,7 @@ def summarise_dynamic(every: Sequence[DynamicRun]) -> DynamicSummary:
         frames=[r.frames_to_1mm for r in runs],
         seconds=[r.time_to_1mm for r in runs],
         swings=[r.swing for r in runs],
+        late=[r.late_swing for r in runs],
         steady=steady,
         statuses=statuses,
         silent=sum(int(r.run.final.status == SETTLED and e > 2e-3) for r, e in zip(runs, steady, strict=True)),
@@ -207,9 +228,10 @@ def _median_max(values: Sequence[float | None], scale: float = 1.0, digits: int 
 HEADER = (
     "| controller | within 1 mm in <= 3 s (50 Hz true tip) | time to 1 mm, s (median / max) "
     "| frames to 1 mm (median / max) | residual swing after it, mm (median / max) | swing < 0.3 mm "
-    "| steady-state error, mm (median / max) | final status | silent failures |"
+    "| swing late (last 2 s), mm (median / max) | steady-state error, mm (median / max) | final status "
+    "| silent failures |"
 )
-RULE = "|---|---:|---|---|---|---:|---|---|---:|"
+RULE = "|---|---:|---|---|---|---:|---|---|---|---:|"
 
 
 def row(name: str, s: DynamicSummary) -> str:
@@ -218,16 +240,22 @@ def row(name: str, s: DynamicSummary) -> str:
         statuses += f"; {s.void} void (a step of the moving catheter failed)"
     return (
         f"| {name} | {100 * s.met:.0f} % | {_median_max(s.seconds)} | {_median_max(s.frames, digits=0)} "
-        f"| {_median_max(s.swings, 1e3)} | {100 * s.swing_met:.0f} % "
+        f"| {_median_max(s.swings, 1e3)} | {100 * s.swing_met:.0f} % | {_median_max(s.late, 1e3)} "
         f"| {1e3 * np.median(s.steady):.2f} / {1e3 * s.steady.max():.2f} | {statuses} | {s.silent + s.diverged} |"
     )
 
 
-def per_target(targets: Sequence[TargetStep], before: Sequence[DynamicRun], after: Sequence[DynamicRun]) -> str:
+def per_target(
+    targets: Sequence[TargetStep],
+    before: Sequence[DynamicRun],
+    after: Sequence[DynamicRun],
+    uncorrected: Sequence[DynamicRun],
+) -> str:
     lines = [
         "| target | position (mm) | before: time to 1 mm (s) | before: swing (mm) | after, ZVD: time to 1 mm (s) "
-        "| after, ZVD: swing (mm) | after, ZVD: error in frames 1..15 (mm) |",
-        "|---:|---|---:|---:|---:|---:|---|",
+        "| after, ZVD: swing (mm) | after, ZVD: swing late (mm) | after, no corrections: swing late (mm) "
+        "| after, ZVD: error in frames 1..15 (mm) |",
+        "|---:|---|---:|---:|---:|---:|---:|---:|---|",
     ]
 
     def cell(v: float | None, scale: float = 1.0) -> str:
@@ -236,12 +264,14 @@ def per_target(targets: Sequence[TargetStep], before: Sequence[DynamicRun], afte
     for k, target in enumerate(targets):
         if before[k].void or after[k].void:
             why = before[k].void or after[k].void
-            lines.append(f"| {k + 1} | {np.round(1e3 * target.position, 1).tolist()} | void: {why} | | | | |")
+            lines.append(f"| {k + 1} | {np.round(1e3 * target.position, 1).tolist()} | void: {why} | | | | | | |")
             continue
+        open_loop = "void" if uncorrected[k].void else cell(uncorrected[k].late_swing, 1e3)
         errors = " ".join(f"{1e3 * e:.1f}" for e in after[k].run.true_errors[:15])
         lines.append(
             f"| {k + 1} | {np.round(1e3 * target.position, 1).tolist()} | {cell(before[k].time_to_1mm)} "
-            f"| {cell(before[k].swing, 1e3)} | {cell(after[k].time_to_1mm)} | {cell(after[k].swing, 1e3)} | {errors} |"
+            f"| {cell(before[k].swing, 1e3)} | {cell(after[k].time_to_1mm)} | {cell(after[k].swing, 1e3)} "
+            f"| {cell(after[k].late_swing, 1e3)} | {open_loop} | {errors} |"
         )
     return "\n".join(lines)
 
@@ -266,7 +296,7 @@ def main_dynamic(args) -> None:
     targets = workspace_targets(as_built, args.targets, args.frames, DEFAULT.frame_rate, args.target_seed)
     segments = args.dynamic_segments
     subset = targets[: args.robust_targets]
-    jobs = [(DEFAULT, targets, name) for name in CONTROLLERS]
+    jobs = [(DEFAULT, targets, name) for name in SWEEP_CONTROLLERS]
     if args.robustness:
         jobs += [(setting, subset, name) for setting in dynamic_settings() for name in CONTROLLERS]
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
@@ -275,27 +305,29 @@ def main_dynamic(args) -> None:
         for (setting, _, name), future in zip(jobs, futures, strict=True):
             results.append(future.result())
             print(f"{setting.name}, {name}: done ({time.perf_counter() - clock:.0f} s)", flush=True)
-    count = len(CONTROLLERS)
-    before, after = results[0], results[1]
+    count = len(SWEEP_CONTROLLERS)
+    before, after, uncorrected = results[0], results[1], results[count - 1]
     load = os.getloadavg()
     report = [
         f"## A catheter that swings: {len(targets)} targets (target seed {args.target_seed}), {args.frames} frames "
         f"each, 5 Hz, 0.5 mm noise, latency 1 frame (seed {args.seed}); the moving as-built catheter at "
         f"N = {segments}, the controller at N = {MODEL_SEGMENTS}",
         "",
-        f"Before: today's controller unchanged; after: {AFTER}, with ZVD or ZV shapers. One run on the same "
+        f"Before: today's controller unchanged; after: {AFTER}, with ZVD or ZV shapers; after, no corrections: "
+        "the after controller open loop. The moving catheter's failed steps are taken again in halves (down to "
+        "1/16 of the step); a target during which one still failed is void. One run on the same "
         "targets and noise, the runs "
         f"spread over {args.jobs} processes; the machine was shared (load average {load[0]:.1f} on "
         f"{os.cpu_count()} cores at the end, wall time {time.perf_counter() - clock:.0f} s).",
         "",
         HEADER,
         RULE,
-        *[_row(name, result) for name, result in zip(CONTROLLERS, results[:count], strict=True)],
+        *[_row(name, result) for name, result in zip(SWEEP_CONTROLLERS, results[:count], strict=True)],
     ]
-    if not isinstance(before, str) and not isinstance(after, str):
-        report += ["", per_target(targets, before, after)]
+    if not any(isinstance(r, str) for r in (before, after, uncorrected)):
+        report += ["", per_target(targets, before, after, uncorrected)]
     raw: dict = {"targets": [t.position.tolist() for t in targets], "after": AFTER}
-    for name, runs in zip(CONTROLLERS, results[:count], strict=True):
+    for name, runs in zip(SWEEP_CONTROLLERS, results[:count], strict=True):
         raw[name] = runs if isinstance(runs, str) else [
             {"times": np.round(r.times, 4).tolist(), "tips": np.round(r.tips, 7).tolist(),
              "image_errors": np.round(r.run.true_errors, 7).tolist()} for r in runs]  # fmt: skip

@@ -5,9 +5,12 @@ amplifiers deliver, on a fixed grid of steps. No ROS.
 The state advances in steps of ``step`` (s) from the start, each under the amplifiers'
 output at its end, so that the Jacobian kept by the integrator serves every step; a
 time between two grid points sees the state of the last one at or before it. A step
-that fails (no convergence, or a residual that is not finite) is counted, reported, and
-the catheter restarts at rest in the quasi-static equilibrium of the currents at that
-instant: a shape it never reached is never returned as good.
+that does not converge is first taken again in halves by the integrator
+(:class:`~magcath_ros.model.dynamics.CatheterDynamics`, ``max_halvings``), landing on
+the same grid point. One that fails even so (no convergence, or a residual that is not
+finite) is counted, reported, and the catheter restarts at rest in the quasi-static
+equilibrium of the currents at that instant: a shape it never reached is never returned
+as good.
 """
 
 from __future__ import annotations
