@@ -42,26 +42,50 @@ from bench.closed_loop import (
 from magcath_ros.control import FeedbackConfig, FeedbackController, ScannerConfig, ScannerSim, TargetStep
 from magcath_ros.control.loop import TargetRun, run_loop
 from magcath_ros.control.scanner_images import ImagingConfig, ScannerImages, TrackedScanner
+from magcath_ros.control.slice_follower import SliceFollower
 from magcath_ros.imaging.slices import CORONAL, SAGITTAL, Slice
 from magcath_ros.imaging.tracker import Tracker
 from magcath_ros.model import DeflectionModel, InverseSolver, load_catheter
 
-PLANS: tuple[tuple[str, tuple[Slice, ...]], ...] = (("images, coronal slice", (CORONAL,)),
-                                                     ("images, coronal + sagittal", (CORONAL, SAGITTAL)))  # fmt: skip
+#: (name, plan, whether the slice follower moves the plan through each target).
+PLANS: tuple[tuple[str, tuple[Slice, ...], bool], ...] = (
+    ("images, coronal slice, fixed", (CORONAL,), False),
+    ("images, coronal + sagittal, fixed", (CORONAL, SAGITTAL), False),
+    ("images, coronal slice, following the target", (CORONAL,), True),
+    ("images, coronal + sagittal, following the target", (CORONAL, SAGITTAL), True),
+)
+
+
+class _AnnouncingController:
+    """The controller, telling the scanner of each new target as the follower node hears it
+    on the target topic (everything else is the controller's)."""
+
+    def __init__(self, controller: FeedbackController, scanner: TrackedScanner) -> None:
+        self._controller, self._scanner = controller, scanner
+
+    def set_target(self, position, direction, t):  # noqa: ANN001, ANN201 - the controller's signature
+        self._scanner.set_target(position, t)
+        return self._controller.set_target(position, direction, t)
+
+    def __getattr__(self, name: str):  # noqa: ANN204
+        return getattr(self._controller, name)
 
 
 def run_on_images(
-    targets: Sequence[TargetStep], seed: int, overrides: dict[str, float], plan: tuple[Slice, ...]
+    targets: Sequence[TargetStep], seed: int, overrides: dict[str, float], plan: tuple[Slice, ...], follow: bool
 ) -> tuple[list[TargetRun], TrackedScanner]:
-    """The closed loop through the renderer and the tracker, on the default setting's as-built catheter."""
+    """The closed loop through the renderer and the tracker, on the default setting's as-built
+    catheter; with ``follow``, the slice follower moves the plan through each target."""
     as_built = DeflectionModel(load_catheter(AS_BUILT), SIM_SEGMENTS)
     sim = ScannerSim(as_built, ScannerConfig(field=FIELD, frame_rate=DEFAULT.frame_rate, seed=seed))
     nominal = load_catheter(NOMINAL)
     scanner = TrackedScanner(sim, ScannerImages(as_built, ImagingConfig(slices=plan, seed=seed)),
-                             Tracker(DeflectionModel(nominal, MODEL_SEGMENTS), plan))  # fmt: skip
+                             Tracker(DeflectionModel(nominal, MODEL_SEGMENTS), plan),
+                             SliceFollower(plan) if follow else None)  # fmt: skip
     config = FeedbackConfig(feedback=True, stale_after=2.5 / sim.config.frame_rate, **overrides)
     controller = FeedbackController(InverseSolver(DeflectionModel(nominal, MODEL_SEGMENTS)), config)
-    return run_loop(scanner, controller, targets), scanner  # type: ignore[arg-type]
+    announcing = _AnnouncingController(controller, scanner)
+    return run_loop(scanner, announcing, targets), scanner  # type: ignore[arg-type]
 
 
 def _tracking_errors(scanner: TrackedScanner) -> tuple[np.ndarray, np.ndarray]:
@@ -75,8 +99,8 @@ def images_report(args: argparse.Namespace, targets: Sequence[TargetStep], overr
     clock = time.perf_counter()
     ideal = summarise(run_setting(DEFAULT, targets, True, args.seed, overrides), DEFAULT.noise)
     rows: list[tuple[str, object, TrackedScanner | None]] = [("ideal tip sensor (0.5 mm noise)", ideal, None)]
-    for name, plan in PLANS:
-        runs, scanner = run_on_images(targets, args.seed, overrides, plan)
+    for name, plan, follow in PLANS:
+        runs, scanner = run_on_images(targets, args.seed, overrides, plan, follow)
         rows.append((name, summarise(runs, DEFAULT.noise), scanner))
         print(f"{name}: done ({time.perf_counter() - clock:.0f} s)", flush=True)
     lines = [

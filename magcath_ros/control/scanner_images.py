@@ -5,19 +5,23 @@
   as-built shape in the image and the currents the amplifiers delivered at its
   acquisition instant, at echo time ``echo_time`` and signal-to-noise ratio ``snr``.
   The noise of slice j in image k comes from its own generator (``[seed, k, 2, j]``),
-  so a run repeats exactly.
+  so a run repeats exactly. The plan can change during a run (:meth:`ScannerImages.replan`,
+  e.g. by :class:`~.slice_follower.SliceFollower`): each image is of the plan in force at
+  its acquisition time.
 * :class:`TrackedScanner` is a :class:`~.scanner.ScannerSim` whose frames carry the
   tip that :class:`magcath_ros.imaging.tracker.Tracker` finds in those images instead
   of the ideal tip sensor's: the closed loop offline on images
   (:func:`magcath_ros.control.loop.run_loop`, ``bench/closed_loop.py --images``). A
   frame the tracker cannot track is not delivered (the node publishes nothing for it
-  either) and is counted.
+  either) and is counted. With a follower, a new target (:meth:`TrackedScanner.set_target`)
+  moves the plan from the next image on, and the tracker joins each image's plan.
 
 SI units, base frame. No ROS.
 """
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
 from collections import Counter
@@ -33,6 +37,7 @@ from magcath_ros.imaging.slices import CORONAL, DEFAULT_SHAPE, Slice
 from magcath_ros.model import DeflectionModel, Solution
 
 if TYPE_CHECKING:
+    from magcath_ros.control.slice_follower import SliceFollower
     from magcath_ros.imaging.tracker import Tracker, TrackResult
 
 
@@ -66,20 +71,39 @@ class ScannerImages:
     def __init__(self, model: DeflectionModel, config: ImagingConfig | None = None) -> None:
         self.model = model
         self.config = config or ImagingConfig()
+        self._plans: list[tuple[float, tuple[Slice, ...]]] = [(-math.inf, self.config.slices)]
+
+    def replan(self, slices: Sequence[Slice], from_time: float) -> tuple[Slice, ...]:
+        """Image ``slices`` from ``from_time`` (s, an acquisition time) on; the plan, validated
+        as the configuration's (``ValueError`` naming the bad field). A plan may not start
+        before the last one did."""
+        plan = dataclasses.replace(self.config, slices=tuple(slices)).slices
+        if not (math.isfinite(from_time) and from_time >= self._plans[-1][0]):
+            raise ValueError(f"from_time {from_time!r} s: not finite or before the last plan's start")
+        self._plans.append((float(from_time), plan))
+        return plan
+
+    def plan_at(self, t: float) -> tuple[Slice, ...]:
+        """The plan of an image acquired at ``t`` (s): the last one started at or before it."""
+        k = bisect.bisect_right([start for start, _ in self._plans], t + 1e-12) - 1
+        return self._plans[max(k, 0)][1]
 
     def images(self, frame: TrackingFrame) -> dict[str, np.ndarray]:
-        """frame_id -> the slice's image (float32, rows x columns) of ``frame``."""
+        """frame_id -> the slice's image (float32, rows x columns) of ``frame``, in the plan of its time."""
         if frame.solution is None:
             raise ValueError(f"frame {frame.index} carries no as-built solution to render")
-        return self.images_of(frame.solution, frame.index)
+        return self.images_of(frame.solution, frame.index, self.plan_at(frame.image_time))
 
-    def images_of(self, solution: Solution, index: int) -> dict[str, np.ndarray]:
-        """frame_id -> image of the as-built ``solution`` (its currents and field) as image ``index``."""
+    def images_of(
+        self, solution: Solution, index: int, slices: Sequence[Slice] | None = None
+    ) -> dict[str, np.ndarray]:
+        """frame_id -> image of the as-built ``solution`` (its currents and field) as image
+        ``index``, in ``slices`` (default: the configured plan)."""
         config = self.config
         scene = scene_from_solution(self.model, solution, config.echo_time, config.snr)
         return {
             s.frame_id: render(s, config.shape, scene, np.random.default_rng([config.seed, index, 2, j]))
-            for j, s in enumerate(config.slices)
+            for j, s in enumerate(config.slices if slices is None else slices)
         }
 
 
@@ -91,8 +115,10 @@ class TrackedScanner:
     nominal model, as the tracker node does.
     """
 
-    def __init__(self, sim: ScannerSim, images: ScannerImages, tracker: Tracker) -> None:
-        self.sim, self.imager, self.tracker = sim, images, tracker
+    def __init__(
+        self, sim: ScannerSim, images: ScannerImages, tracker: Tracker, follower: SliceFollower | None = None
+    ) -> None:
+        self.sim, self.imager, self.tracker, self.follower = sim, images, tracker, follower
         self.config, self.field = sim.config, sim.field
         self.untracked: Counter[str] = Counter()
         self.results: list[tuple[TrackingFrame, TrackResult]] = []  # every tracked frame, the truth beside it
@@ -104,6 +130,14 @@ class TrackedScanner:
     def command(self, currents: Sequence[float] | np.ndarray, t: float) -> np.ndarray:
         return self.sim.command(currents, t)
 
+    def set_target(self, position: Sequence[float] | np.ndarray, t: float) -> None:
+        """A new target at ``t`` (s): with a follower, the images acquired after ``t`` are of
+        its plan through ``position`` (m)."""
+        if self.follower is not None:
+            plan = self.follower.on_target(position)
+            if plan is not None:
+                self.imager.replan(plan, t)
+
     def advance(self, t: float) -> list[TrackingFrame]:
         """The frames delivered by ``t`` that the tracker could track, their tips the tracked ones."""
         delivered = []
@@ -111,6 +145,9 @@ class TrackedScanner:
             if not frame.converged:
                 self.untracked["the simulated catheter did not converge"] += 1
                 continue
+            plan = self.imager.plan_at(frame.image_time)
+            if any(self.tracker.slices.get(s.frame_id) != s for s in plan):
+                self.tracker.join_plan(plan)
             result = self.tracker.track(self.imager.images(frame), frame.currents, self.field)
             if not result.ok or not np.all(np.isfinite(result.tip)):
                 self.untracked[result.reason or "non-finite tip"] += 1

@@ -154,10 +154,11 @@ class Tracker:
         self._last = None
 
     def join_plan(self, slices: Sequence[Slice]) -> None:
-        """Track in ``slices`` too (a slice of the same frame_id replaces the planned one),
-        starting afresh as a tracker of the new plan would."""
+        """Track in ``slices`` too (a slice of the same frame_id replaces the planned one).
+        The fitted parameters and the last shape are kept: they describe the catheter, not
+        the slices, and a plan moved during a procedure (:mod:`magcath_ros.control.slice_follower`)
+        images the same catheter (:meth:`reset` forgets them)."""
         self.slices.update({s.frame_id: s for s in slices})
-        self.reset()
 
     # -- the whole ------------------------------------------------------------
 
