@@ -52,6 +52,7 @@ setup(
             "replay = magcath_ros.nodes.replay:main",
             "scanner_sim = magcath_ros.nodes.scanner_sim:main",
             "tracker = magcath_ros.nodes.tracker:main",
+            "slice_follower = magcath_ros.nodes.slice_follower:main",
             "supervisor = magcath_ros.nodes.supervisor:main",
             "igtl_bridge = magcath_ros.nodes.igtl_bridge:main",
             "foxglove_bridge = magcath_ros.nodes.foxglove_bridge:main",

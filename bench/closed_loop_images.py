@@ -63,11 +63,11 @@ class _AnnouncingController:
     def __init__(self, controller: FeedbackController, scanner: TrackedScanner) -> None:
         self._controller, self._scanner = controller, scanner
 
-    def set_target(self, position, direction, t):  # noqa: ANN001, ANN201 - the controller's signature
+    def set_target(self, position: np.ndarray, direction: np.ndarray | None, t: float) -> None:
         self._scanner.set_target(position, t)
         return self._controller.set_target(position, direction, t)
 
-    def __getattr__(self, name: str):  # noqa: ANN204
+    def __getattr__(self, name: str) -> object:
         return getattr(self._controller, name)
 
 

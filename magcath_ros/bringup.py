@@ -17,7 +17,8 @@ There is no ``ros2 launch`` on PyPI, so this starts the nodes as separate proces
   rendered yet) and the catheter tracker (``tracker_node.yaml``) measures the tip
   in them for the feedback node, in place of the simulator's ideal tip sensor (the feedback
   node then takes a tip up to ``IMAGES_STALE_AFTER`` = 1 s old: the tracker's work adds to
-  the latency);
+  the latency), and ``follower``: the slice follower (``slice_follower.yaml``), which moves
+  the simulator's slices through each new target;
 * ``igtl``, with ``--igtl``: the OpenIGTLink bridge (``igtl_bridge.yaml``), for 3D Slicer;
 * ``foxglove``, with ``--foxglove``: the Foxglove WebSocket server (``foxglove_bridge.yaml``);
 * ``record``, with ``--record FILE``: the recorder (every topic of the package), started
@@ -75,13 +76,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``magcath bringup``."""
     parser.add_argument("--sim", action="store_true", help="start the scanner simulator too (feedback on)")
     parser.add_argument("--images", action="store_true",
-                        help="with --sim: the simulator renders MR images and the tracker node measures the tip in "
-                             "them (tracker_node.yaml)")  # fmt: skip
+                        help="with --sim: the simulator renders MR images, the tracker node measures the tip in "
+                             "them (tracker_node.yaml) and the slice follower moves the slices through each target "
+                             "(slice_follower.yaml)")  # fmt: skip
     parser.add_argument("--record", type=Path, default=None, metavar="FILE", help="record every topic to FILE")
     parser.add_argument("--params-dir", type=Path, default=None, metavar="DIR",
                         help="where supervisor.yaml, model_node.yaml, inverse_node.yaml, feedback_node.yaml, "
-                             "scanner_sim.yaml, tracker_node.yaml, igtl_bridge.yaml, foxglove_bridge.yaml are "
-                             "(default: the installed msg_config)")  # fmt: skip
+                             "scanner_sim.yaml, tracker_node.yaml, slice_follower.yaml, igtl_bridge.yaml, "
+                             "foxglove_bridge.yaml are (default: the installed msg_config)")  # fmt: skip
     parser.add_argument("--feedback", action="store_true",
                         help="close the loop on a measured tip: the feedback node instead of the inverse node "
                              "(implied by --sim)")  # fmt: skip
@@ -128,6 +130,7 @@ def plan(args: argparse.Namespace, ros_args: list[str]) -> list[NodeProcess]:
         nodes.append(node("sim", "scanner-sim", "scanner_sim.yaml", *images))
     if args.images:
         nodes.append(node("tracker", "tracker", "tracker_node.yaml"))
+        nodes.append(node("follower", "slice-follower", "slice_follower.yaml"))
     nodes.append(node("supervisor", "supervisor", "supervisor.yaml"))
     nodes.append(node("model", "model-node", "model_node.yaml"))
     if args.sim or args.feedback:

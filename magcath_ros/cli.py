@@ -33,6 +33,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "fit": ("magcath_ros.commands.fit", "fit the modulus, rest forces or curvature, section stiffness to sessions"),
     "scanner-sim": ("magcath_ros.nodes.scanner_sim", "run the scanner simulator (the catheter as built, tracked)"),
     "tracker": ("magcath_ros.nodes.tracker", "run the catheter tracker (the tip and centreline found in MR images)"),
+    "slice-follower": (
+        "magcath_ros.nodes.slice_follower",
+        "run the slice follower (the scanner's slices moved through each new target)",
+    ),
     "track": ("magcath_ros.commands.track", "track every MR image of a session: its measured path and tip, for fit"),
     "bringup": ("magcath_ros.bringup", "start the model, inverse (and simulator, recorder) nodes as processes"),
     "target": ("magcath_ros.nodes.target", "publish one tip target to the inverse node"),

@@ -46,3 +46,4 @@ catheter_scanner_sim:
     ideal_tracking_with_images: false             # with images, still publish the ideal measured_tip and measured_path
     image_topic: mri/image                        # output sensor_msgs/Image 32FC1, frame_id = slice, stamp = image time
     slice_plan_topic: mri/slice_plan              # output std_msgs/String (latched): the slice plan as JSON
+    slice_plan_request_topic: mri/slice_plan_request  # input std_msgs/String: a new plan (JSON) for the next images

@@ -1,4 +1,4 @@
-"""``magcath bringup --sim --images``: the simulator with images, the tracker and the feedback node."""
+"""``magcath bringup --sim --images``: the simulator with images, the tracker, the slice follower, the feedback."""
 
 from __future__ import annotations
 
@@ -22,10 +22,12 @@ def test_images_start_the_tracker_and_switch_the_simulators_images_on(tmp_path: 
     directory = tmp_path / "params"
     shutil.copytree(ROOT / "msg_config", directory)
     nodes = {n.name: n for n in plan(_parse("--sim", "--images", "--params-dir", str(directory)), [])}
-    assert list(nodes) == ["sim", "tracker", "supervisor", "model", "feedback"]
+    assert list(nodes) == ["sim", "tracker", "follower", "supervisor", "model", "feedback"]
     assert nodes["sim"].argv[-4:] == ["-p", "images:=true", "-p", "dynamics:=false"]
     assert nodes["tracker"].argv[3:5] == ["magcath_ros.cli", "tracker"]
     assert str(directory / "tracker_node.yaml") in nodes["tracker"].argv
+    assert nodes["follower"].argv[3:5] == ["magcath_ros.cli", "slice-follower"]
+    assert str(directory / "slice_follower.yaml") in nodes["follower"].argv
     assert nodes["feedback"].argv[-2:] == ["-p", "stale_after:=1.0"]
     assert "images:=true" not in " ".join(plan(_parse("--sim", "--params-dir", str(directory)), [])[0].argv)
 

@@ -16,6 +16,7 @@ from std_msgs.msg import String
 
 from magcath_ros.control.scanner import ScannerConfig, ScannerSim
 from magcath_ros.control.scanner_images import ImagingConfig, ScannerImages
+from magcath_ros.control.slice_follower import slice_through
 from magcath_ros.imaging.slices import CORONAL, SAGITTAL
 from magcath_ros.model import DeflectionModel, load_catheter
 from magcath_ros.nodes import conversions, slice_parameters
@@ -115,3 +116,29 @@ def test_the_simulator_params_file_lists_the_declared_parameters() -> None:
 def test_images_of_the_moving_catheter_are_refused_with_the_reason(make_node) -> None:
     with pytest.raises(ValueError, match="images: true needs dynamics: false"):
         make_node(ScannerSimNode, parameter_overrides=_params(segments=30, images=True, dynamics=True))
+
+
+def test_a_plan_request_moves_the_slices_for_the_images_acquired_after_it(executor, make_node, spin_until) -> None:
+    sim = make_node(ScannerSimNode, parameter_overrides=_params(segments=30, frame_rate=10.0, images=True,
+                                                                dynamics=False))  # fmt: skip
+    probe = make_node("probe")
+    images: list[Image] = []
+    plans: list[String] = []
+    probe.create_subscription(Image, "mri/image", images.append, 100)
+    probe.create_subscription(String, "mri/slice_plan", plans.append, slice_parameters.plan_qos())
+    request = probe.create_publisher(String, "mri/slice_plan_request", 10)
+    assert spin_until(executor, lambda: plans and len(images) >= 2 and request.get_subscription_count() > 0, 20.0)
+    moved = slice_through(CORONAL, (0.0, 0.03, 0.0))  # 30 mm from the catheter, which hangs in y = 0
+    request.publish(slice_parameters.plan_message((moved,)))
+    assert spin_until(executor, lambda: len(plans) == 2, 10.0)
+    plan, from_ns = slice_parameters.plan_update_from_text(plans[1].data)
+    assert plan == (moved,) and from_ns is not None and sim.plan_changes == 1
+    assert spin_until(executor, lambda: sum(conversions.stamp_ns(m.header.stamp) >= from_ns for m in images) >= 2, 20)
+    darkest = {conversions.stamp_ns(m.header.stamp): float(image_array(m).min()) for m in images}
+    assert all(v < 0.5 for t, v in darkest.items() if t < from_ns)  # the tube displaces the slab's water
+    assert all(v > 0.5 for t, v in darkest.items() if t >= from_ns)  # the moved slab holds water only
+    # A bad request is refused and the plan holds; the same plan again changes nothing.
+    request.publish(String(data='{"slices": [{"frame_id": "coronal"}]}'))
+    request.publish(slice_parameters.plan_message((moved,)))
+    assert spin_until(executor, lambda: len(images) >= 2 + len(darkest), 20.0)
+    assert len(plans) == 2 and sim.plan_changes == 1 and sim.imager.plan == (moved,)

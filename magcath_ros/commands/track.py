@@ -162,7 +162,7 @@ class _SessionTracking:
     def __init__(self, model: DeflectionModel, base_frame: str, summary: TrackSummary) -> None:
         self.model, self.base_frame, self.summary = model, base_frame, summary
         self.tracker = Tracker(model, (CORONAL,))
-        self.acquisitions = Acquisitions(len(model.coil_names), self.tracker.slices)
+        self.acquisitions = Acquisitions(len(model.coil_names), self.tracker.slices.values())
         self.field: np.ndarray | None = None
         self.writer: SessionWriter | None = None
 
@@ -176,8 +176,7 @@ class _SessionTracking:
             raise ValueError(f"{where}: cannot decode the {raw.type_name} message ({exc})") from exc
         try:
             if topic == PLAN_TOPIC:
-                self.tracker.join_plan(slice_parameters.plan_from_text(msg.data))
-                self.acquisitions.frame_ids = set(self.tracker.slices)
+                self.acquisitions.add_plan(*slice_parameters.plan_update_from_text(msg.data))
             elif topic == CURRENTS_TOPIC:
                 update = conversions.currents_update(msg, self.model.coil_names)
                 by_index = {self.model.coil_names.index(coil): current for coil, current in update.items()}
@@ -210,6 +209,8 @@ class _SessionTracking:
 
     def _track(self, acquisition: Acquisition, log_time_ns: int) -> None:
         assert self.field is not None and self.writer is not None  # images are taken only once a field is known
+        if acquisition.slices != self.tracker.slices:
+            self.tracker.join_plan(acquisition.slices.values())  # the plan it was taken in
         result = self.tracker.track(acquisition.images, acquisition.currents, self.field)
         values = (result.tip, result.tip_covariance, result.path) if result.ok else ()
         if not result.ok or not all(np.all(np.isfinite(np.asarray(v))) for v in values):

@@ -83,6 +83,11 @@ class ScannerImages:
         self._plans.append((float(from_time), plan))
         return plan
 
+    @property
+    def plan(self) -> tuple[Slice, ...]:
+        """The latest plan (of the images from its start on)."""
+        return self._plans[-1][1]
+
     def plan_at(self, t: float) -> tuple[Slice, ...]:
         """The plan of an image acquired at ``t`` (s): the last one started at or before it."""
         k = bisect.bisect_right([start for start, _ in self._plans], t + 1e-12) - 1
@@ -94,9 +99,7 @@ class ScannerImages:
             raise ValueError(f"frame {frame.index} carries no as-built solution to render")
         return self.images_of(frame.solution, frame.index, self.plan_at(frame.image_time))
 
-    def images_of(
-        self, solution: Solution, index: int, slices: Sequence[Slice] | None = None
-    ) -> dict[str, np.ndarray]:
+    def images_of(self, solution: Solution, index: int, slices: Sequence[Slice] | None = None) -> dict[str, np.ndarray]:
         """frame_id -> image of the as-built ``solution`` (its currents and field) as image
         ``index``, in ``slices`` (default: the configured plan)."""
         config = self.config

@@ -47,9 +47,14 @@ With ``images`` (and ``dynamics: false``: the moving catheter is not rendered ye
 (``slices``, :mod:`.slice_parameters`) of each frame, rendered from the as-built shape
 and the currents delivered at the image time (:mod:`magcath_ros.control.scanner_images`),
 frame_id = the slice, stamped with the image time, delivered with the frame; and
-``mri/slice_plan`` (std_msgs/String, latched) at start. The ideal ``measured_tip`` and
-``measured_path`` are then off (the tracker node measures them from the images) unless
-``ideal_tracking_with_images``.
+``mri/slice_plan`` (std_msgs/String, latched) at start. The plan can be changed while it
+runs, as an interventionalist moves the slices: a plan on ``mri/slice_plan_request``
+(std_msgs/String, the same JSON; the slice follower's) replaces the slices of its
+frame_ids (others join the plan), for the images acquired from its arrival on; the
+simulator then publishes the whole new plan on ``mri/slice_plan`` with that time as its
+``from_ns``, before any image of it. A bad request is refused with a warning and the
+plan holds. The ideal ``measured_tip`` and ``measured_path`` are off with images (the
+tracker node measures them from the images) unless ``ideal_tracking_with_images``.
 
 Inputs are reliable, volatile, keep-last ``qos_depth``; so are the outputs. Seeded
 (``seed``): the same commands at the same times give the same frames.
@@ -140,6 +145,8 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     ("ideal_tracking_with_images", False, "with images, still publish the ideal measured tip and path", _BOOL),
     ("image_topic", "mri/image", "output sensor_msgs/Image (32FC1): frame_id = slice, stamp = image time", _STRING),
     ("slice_plan_topic", "mri/slice_plan", "output std_msgs/String (latched): the slice plan (JSON)", _STRING),
+    ("slice_plan_request_topic", "mri/slice_plan_request",
+     "input std_msgs/String: a new slice plan (JSON) for the images from its arrival on", _STRING),
 )  # fmt: skip
 
 
@@ -187,6 +194,7 @@ class ScannerSimNode(Node):
         self._last_currents_time = -np.inf
         self.frames_published = 0
         self.commands = 0
+        self.plan_changes = 0
         self._create_interfaces()
         self.get_logger().info(
             f"simulating {catheter_file} at N={model.segments}: {config.frame_rate:g} Hz, latency "
@@ -209,8 +217,12 @@ class ScannerSimNode(Node):
         self.image_publisher = None
         if self.imager is not None:
             self.image_publisher = self.create_publisher(Image, self._value("image_topic"), qos)
-            plan = self.create_publisher(String, self._value("slice_plan_topic"), slice_parameters.plan_qos())
-            plan.publish(slice_parameters.plan_message(self.imager.config.slices))
+            self.plan_publisher = self.create_publisher(String, self._value("slice_plan_topic"),
+                                                        slice_parameters.plan_qos())  # fmt: skip
+            self.plan_publisher.publish(slice_parameters.plan_message(self.imager.plan))
+            self._plan_request_sub = self.create_subscription(
+                String, self._value("slice_plan_request_topic"), self._on_plan_request, qos
+            )
         if self.sim.config.measured_path and self._ideal:
             self.path_publisher = self.create_publisher(PathMsg, self._value("measured_path_topic"), qos)
         self.true_tip_publisher = None
@@ -248,6 +260,31 @@ class ScannerSimNode(Node):
         if not np.array_equal(applied, self._command):
             beyond = [n for n, c, a in zip(self.sim.coil_names, self._command, applied, strict=True) if c != a]
             self._warn("clipped", f"command beyond the coils' limits clipped by the amplifiers: {beyond}")
+
+    def _on_plan_request(self, msg: String) -> None:
+        """A new plan for the images acquired from now on (module docstring)."""
+        assert self.imager is not None  # subscribed only with images
+        now = self._now()
+        try:
+            requested = {s.frame_id: s for s in slice_parameters.plan_from_text(msg.data)}
+            current = self.imager.plan
+            merged = [requested.pop(s.frame_id, s) for s in current] + list(requested.values())
+            if tuple(merged) == current:
+                return
+            plan = self.imager.replan(merged, now)
+        except ValueError as exc:
+            self._warn("plan", f"refused the slice plan on {self._plan_request_sub.topic_name}: {exc}; "
+                               "the plan holds")  # fmt: skip
+            return
+        from_ns = self._start_ns + round(now * 1e9)
+        self.plan_publisher.publish(slice_parameters.plan_message(plan, from_ns))
+        self.plan_changes += 1
+        self.get_logger().info(
+            f"slice plan changed for the images from {now:.3f} s on: "
+            + ", ".join(
+                f"{s.frame_id} {1e3 * float(np.dot(s.origin, s.normal)):.2f} mm along {s.normal.tolist()}" for s in plan
+            )
+        )
 
     def _too_many_commanders(self) -> bool:
         """With more than one publisher matched on the command topic, zero the currents (and warn)."""

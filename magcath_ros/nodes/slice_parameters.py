@@ -25,7 +25,10 @@ the bad field. In-process, :func:`slice_overrides` gives the same parameters as
 
 On the wire the plan is ``mri/slice_plan`` (std_msgs/String, reliable, transient-local,
 depth 1: :func:`plan_qos`), the JSON ``{"slices": [Slice.to_mapping(), ...]}``
-(:func:`plan_message`, :func:`plan_from_text`).
+(:func:`plan_message`, :func:`plan_from_text`). A plan changed during a run also
+carries ``"from_ns"``: the acquisition time (ns, the images' stamps) from which its images
+are of it (:func:`plan_update_from_text`); without it a plan holds at once. A request to
+change the plan (``mri/slice_plan_request``, the slice follower's) is the same JSON.
 """
 
 from __future__ import annotations
@@ -219,13 +222,26 @@ def plan_qos() -> QoSProfile:
     return latched_qos(1)
 
 
-def plan_message(slices: Sequence[Slice]) -> String:
-    """The plan as ``mri/slice_plan`` carries it."""
-    return String(data=json.dumps({"slices": [s.to_mapping() for s in slices]}))
+FROM_NS = "from_ns"
+
+
+def plan_message(slices: Sequence[Slice], from_ns: int | None = None) -> String:
+    """The plan as ``mri/slice_plan`` carries it; with ``from_ns``, for the images stamped
+    at or after it (ns)."""
+    data: dict[str, Any] = {"slices": [s.to_mapping() for s in slices]}
+    if from_ns is not None:
+        data[FROM_NS] = int(from_ns)
+    return String(data=json.dumps(data))
 
 
 def plan_from_text(text: str) -> tuple[Slice, ...]:
     """The slices of an ``mri/slice_plan`` message's data; ``ValueError`` naming what is wrong."""
+    return plan_update_from_text(text)[0]
+
+
+def plan_update_from_text(text: str) -> tuple[tuple[Slice, ...], int | None]:
+    """The slices of an ``mri/slice_plan`` message's data and its ``from_ns`` (``None``:
+    at once); ``ValueError`` naming what is wrong."""
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
@@ -234,4 +250,7 @@ def plan_from_text(text: str) -> tuple[Slice, ...]:
         raise ValueError('slice plan must be a JSON object {"slices": [slice, ...]}')
     for i, item in enumerate(data["slices"]):
         check_frame_id(item.get("frame_id") if isinstance(item, dict) else None, f"slice plan: slices[{i}]")
-    return slices_from_mappings(data["slices"], "slice plan")
+    from_ns = data.get(FROM_NS)
+    if from_ns is not None and (isinstance(from_ns, bool) or not isinstance(from_ns, int) or from_ns < 0):
+        raise ValueError(f"slice plan: {FROM_NS} must be an integer time >= 0 (ns), not {from_ns!r}")
+    return slices_from_mappings(data["slices"], "slice plan"), from_ns

@@ -15,7 +15,9 @@ topics):
     ``magnetic_field`` (sensor_msgs/MagneticField): the field (T) in the base frame.
     ``mri/slice_plan`` (std_msgs/String, reliable, transient-local, depth 1): the
     scanner's plan (:mod:`.slice_parameters`); a slice received there replaces the
-    ``slices`` parameter's slice of the same frame_id, or joins the plan.
+    ``slices`` parameter's slice of the same frame_id, or joins the plan: at once, or,
+    for a plan moved during the run (its ``from_ns``), for the acquisitions stamped from
+    then on (those taken before keep the plan they were taken in).
 
 Publishes, stamped with the image time, in the base frame, for each tracked acquisition:
     ``catheter/measured_tip`` (geometry_msgs/PoseStamped): the tip (m); orientation not
@@ -121,7 +123,7 @@ class TrackerNode(Node):
         self.tracker = Tracker(self.model, slice_parameters.declare_slices(self))
         self.stats = TrackerStats()
         self.last_result: TrackResult | None = None
-        self.acquisitions = Acquisitions(len(self.model.coil_names), self.tracker.slices)
+        self.acquisitions = Acquisitions(len(self.model.coil_names), self.tracker.slices.values())
         self._field: np.ndarray | None = None
         qos = input_qos(int(value("qos_depth")))
         self.tip_publisher = self.create_publisher(PoseStamped, value("measured_tip_topic"), qos)
@@ -145,20 +147,19 @@ class TrackerNode(Node):
 
     @property
     def slices(self) -> dict[str, Slice]:
-        """The slices tracked in (frame_id -> slice): the ``slices`` parameter's and those received."""
-        return self.tracker.slices
+        """The slices to track in (frame_id -> slice): the ``slices`` parameter's and those
+        received, the latest announced."""
+        return self.acquisitions.latest_plan
 
     def _on_plan(self, msg: String) -> None:
         try:
-            received = slice_parameters.plan_from_text(msg.data)
+            received, from_ns = slice_parameters.plan_update_from_text(msg.data)
+            self.acquisitions.add_plan(received, from_ns)
         except ValueError as exc:
             self._warn("plan", reason_of(exc), f"rejected the slice plan on {self._plan_sub.topic_name}: {exc}")
             return
-        self.tracker.join_plan(received)
-        self.acquisitions.frame_ids = set(self.tracker.slices)
-        self.get_logger().info(
-            f"slice plan from {self._plan_sub.topic_name}: tracking in {sorted(self.tracker.slices)}"
-        )
+        since = "" if from_ns is None else f" from the acquisition of {from_ns} ns on"
+        self.get_logger().info(f"slice plan from {self._plan_sub.topic_name}: tracking in {sorted(self.slices)}{since}")
 
     def _on_currents(self, msg: JointState) -> None:
         try:
@@ -197,6 +198,8 @@ class TrackerNode(Node):
         images = acquisition.images
         stamp = conversions.time_msg(acquisition.stamp_ns)
         assert self._field is not None  # images are taken only once a field has arrived
+        if acquisition.slices != self.tracker.slices:
+            self.tracker.join_plan(acquisition.slices.values())  # the plan it was taken in
         result = self.tracker.track(images, acquisition.currents, self._field)
         self.last_result = result
         finite = result.ok and all(

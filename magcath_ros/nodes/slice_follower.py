@@ -1,0 +1,158 @@
+"""Node ``slice_follower``: the scanner's slices moved through each new target.
+
+Adapts :class:`magcath_ros.control.slice_follower.SliceFollower` to ROS topics; the policy
+is stated there (on a new target every slice moves along its own normal through it, and
+holds until the next target). It stands beside the scanner as the interventionalist's
+hand on the slice plan; with any scanner that publishes its plan and takes requests.
+
+Subscribes:
+    ``catheter/target_tip`` (geometry_msgs/PoseStamped, base frame, m): the targets, as
+    the feedback node hears them (reliable, volatile, keep-last ``qos_depth``).
+    ``mri/slice_plan`` (std_msgs/String, reliable, transient-local, depth 1): the
+    scanner's plan, which the follower moves.
+
+Publishes:
+    ``mri/slice_plan_request`` (std_msgs/String, reliable, volatile, keep-last
+    ``qos_depth``): the plan through the target (:mod:`.slice_parameters` JSON), once per
+    target that needs one. A target that comes before any plan is held and followed
+    once the plan arrives. A target in another frame is refused with a warning.
+
+Run with ``magcath slice-follower``, ``slice_follower`` or
+``python -m magcath_ros.nodes.slice_follower``, parameters from
+``--ros-args --params-file msg_config/slice_follower.yaml``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from rcl_interfaces.msg import ParameterType
+from rclpy.node import Node
+from std_msgs.msg import String
+
+from magcath_ros.control.slice_follower import DEFAULT_TOLERANCE, SliceFollower
+from magcath_ros.names import SLICE_FOLLOWER_NODE
+from magcath_ros.nodes import conversions, slice_parameters
+from magcath_ros.nodes.common import (
+    ParameterSpec,
+    ReasonThrottle,
+    declare_read_only,
+    input_qos,
+    node_help,
+    reason_of,
+)
+from magcath_ros.nodes.process import console_main, run_node
+
+NODE_NAME = SLICE_FOLLOWER_NODE
+
+_STRING = ParameterType.PARAMETER_STRING
+
+#: The follower's parameters (read-only).
+PARAMETERS: tuple[ParameterSpec, ...] = (
+    ("base_frame", "catheter_base", "frame of the clamp: targets must be in it", _STRING),
+    ("tolerance", DEFAULT_TOLERANCE, "m: a target this close to every plane asks for no change",
+     ParameterType.PARAMETER_DOUBLE),
+    ("target_topic", "catheter/target_tip", "input geometry_msgs/PoseStamped: the target tip (m)", _STRING),
+    ("slice_plan_topic", "mri/slice_plan", "input std_msgs/String (latched): the scanner's slice plan (JSON)",
+     _STRING),
+    ("slice_plan_request_topic", "mri/slice_plan_request",
+     "output std_msgs/String: the plan through the target (JSON)", _STRING),
+    ("qos_depth", 10, "keep-last depth of the target input and the request output", ParameterType.PARAMETER_INTEGER),
+    ("warn_throttle_period", 1.0, "s between two warnings of one kind", ParameterType.PARAMETER_DOUBLE),
+)  # fmt: skip
+
+
+class SliceFollowerNode(Node):
+    """Adapts :class:`magcath_ros.control.slice_follower.SliceFollower` to ROS topics (module docstring)."""
+
+    def __init__(self, **node_kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **node_kwargs)
+        declare_read_only(self, PARAMETERS)
+        value = self._value
+        self._base_frame = str(value("base_frame"))
+        self._tolerance = float(value("tolerance"))
+        if not (np.isfinite(self._tolerance) and self._tolerance >= 0.0):
+            raise ValueError(f"tolerance must be >= 0 m, not {self._tolerance}")
+        self._warn_throttle = ReasonThrottle(float(value("warn_throttle_period")))
+        self.follower: SliceFollower | None = None  # once the scanner's plan is known
+        self._held: np.ndarray | None = None  # a target that came before the plan
+        self.requests = 0
+        qos = input_qos(int(value("qos_depth")))
+        self.request_publisher = self.create_publisher(String, value("slice_plan_request_topic"), qos)
+        self._plan_sub = self.create_subscription(String, value("slice_plan_topic"), self._on_plan,
+                                                  slice_parameters.plan_qos())  # fmt: skip
+        self._target_sub = self.create_subscription(PoseStamped, value("target_topic"), self._on_target, qos)
+        self.get_logger().info(
+            f"moving the slices of {self._plan_sub.topic_name} through each target of "
+            f"{self._target_sub.topic_name}, requests on {self.request_publisher.topic_name}"
+        )
+
+    def _value(self, name: str) -> Any:
+        return self.get_parameter(name).value
+
+    def _warn(self, kind: str, message: str) -> None:
+        if self._warn_throttle.due(kind, reason_of(message)):
+            self.get_logger().warning(message)
+
+    def _on_plan(self, msg: String) -> None:
+        try:
+            plan = slice_parameters.plan_from_text(msg.data)
+        except ValueError as exc:
+            self._warn("plan", f"rejected the slice plan on {self._plan_sub.topic_name}: {exc}")
+            return
+        self.follower = SliceFollower(plan, self._tolerance)
+        if self._held is not None:
+            held, self._held = self._held, None
+            self._follow(held)
+
+    def _on_target(self, msg: PoseStamped) -> None:
+        if msg.header.frame_id != self._base_frame:
+            self._warn("target", f"refused a target in frame {msg.header.frame_id!r} on "
+                                 f"{self._target_sub.topic_name}: expected {self._base_frame!r}")  # fmt: skip
+            return
+        position = conversions.pose_arrays(msg)[0][0]
+        if self.follower is None:
+            self._held = position
+            self._warn("no plan", f"a target before any slice plan on {self._plan_sub.topic_name}: held until one")
+            return
+        self._follow(position)
+
+    def _follow(self, position: np.ndarray) -> None:
+        assert self.follower is not None
+        try:
+            plan = self.follower.on_target(position)
+        except ValueError as exc:
+            self._warn("target", f"refused a target on {self._target_sub.topic_name}: {exc}")
+            return
+        if plan is None:
+            return
+        self.request_publisher.publish(slice_parameters.plan_message(plan))
+        self.requests += 1
+        self.get_logger().info(f"slices through the target {np.round(position * 1e3, 2).tolist()} mm: "
+                               f"{[s.frame_id for s in plan]} requested")  # fmt: skip
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """``magcath slice-follower`` takes only ROS arguments (``--ros-args --params-file F``)."""
+    parser.epilog = node_help(NODE_NAME, PARAMETERS, "msg_config/slice_follower.yaml")
+
+
+def run(args: argparse.Namespace, ros_args: list[str]) -> int:
+    """Spin the follower until Ctrl-C or shutdown."""
+    del args
+    return run_node("slice-follower", NODE_NAME, ros_args, lambda context: SliceFollowerNode(context=context))
+
+
+def main() -> None:
+    """Console script ``slice_follower``."""
+    console_main("slice_follower", __doc__, add_arguments, run)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,105 @@
+"""The slice follower: its policy (control/slice_follower.py), the plan it moves in the simulated
+scanner's images (control/scanner_images.py) and its node (nodes/slice_follower.py)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from geometry_msgs.msg import PoseStamped
+from rclpy.parameter import Parameter
+from std_msgs.msg import String
+
+from magcath_ros.control.scanner import ScannerConfig, ScannerSim
+from magcath_ros.control.scanner_images import ImagingConfig, ScannerImages, TrackedScanner
+from magcath_ros.control.slice_follower import SliceFollower, slice_through
+from magcath_ros.imaging.slices import CORONAL, SAGITTAL
+from magcath_ros.imaging.tracker import Tracker
+from magcath_ros.model import DeflectionModel, load_catheter
+from magcath_ros.nodes import conversions, slice_parameters
+from magcath_ros.nodes.slice_follower import PARAMETERS, SliceFollowerNode
+
+ROOT = Path(__file__).resolve().parents[1]
+FRAME = "catheter_base"
+
+
+def _distance(plane, point) -> float:
+    return float(np.dot(np.asarray(point) - np.asarray(plane.origin), plane.normal))
+
+
+def test_each_slice_moves_along_its_normal_through_the_target_and_keeps_the_rest():
+    target = np.array([0.05, -0.012, 0.11])
+    follower = SliceFollower((CORONAL, SAGITTAL))
+    coronal, sagittal = follower.on_target(target)
+    assert _distance(coronal, target) == pytest.approx(0.0, abs=1e-12)
+    assert _distance(sagittal, target) == pytest.approx(0.0, abs=1e-12)
+    assert coronal.origin[1] == pytest.approx(-0.012) and sagittal.origin[0] == pytest.approx(0.05)
+    for moved, planned in ((coronal, CORONAL), (sagittal, SAGITTAL)):
+        # Only along the normal: the in-plane field of view, the directions, pixels and thickness are kept.
+        shift = np.asarray(moved.origin) - np.asarray(planned.origin)
+        assert np.allclose(np.cross(shift, planned.normal), 0.0, atol=1e-15)
+        assert (moved.row_direction, moved.column_direction) == (planned.row_direction, planned.column_direction)
+        assert (moved.pixel_spacing, moved.thickness) == (planned.pixel_spacing, planned.thickness)
+    assert follower.plan == (coronal, sagittal)
+    assert follower.on_target(target + np.array([0.0, 0.0, 0.02])) is None  # along both planes: no change
+    assert follower.on_target(target + np.array([0.0, 0.5e-3, 0.0]))[0].origin[1] == pytest.approx(-0.0115)
+    assert slice_through(CORONAL, (0.0, 0.0, 0.0)) == CORONAL
+    with pytest.raises(ValueError, match="3 finite numbers"):
+        follower.on_target([0.0, np.nan, 0.0])
+
+
+def test_the_images_are_of_the_plan_in_force_when_they_were_acquired(as_built_30):
+    sim = ScannerSim(as_built_30, ScannerConfig(frame_rate=10.0, latency_frames=1))
+    imager = ScannerImages(as_built_30, ImagingConfig(seed=2))
+    scanner = TrackedScanner(sim, imager, Tracker(as_built_30, (CORONAL,)), SliceFollower((CORONAL,)))
+    far = np.array([0.0, 0.03, 0.15])  # the rest shape hangs at y = 0, 30 mm from a coronal slice through far
+    scanner.set_target(far, 0.25)  # between the images of 0.2 s and 0.3 s
+    assert imager.plan_at(0.2) == (CORONAL,) and imager.plan_at(0.3)[0].origin[1] == pytest.approx(0.03)
+    frames = [f for f in sim.advance(0.45)]
+    dark = {f.image_time: float(imager.images(f)["coronal"].min()) for f in frames}
+    assert all(dark[t] < 0.5 for t in dark if t < 0.25)  # the tube displaces the water in the slab
+    assert all(dark[t] > 0.5 for t in dark if t > 0.25)  # the moved slab holds water only
+    with pytest.raises(ValueError, match="before the last plan"):
+        imager.replan((CORONAL,), 0.1)
+
+
+def test_the_follower_node_requests_the_plan_through_each_target(executor, make_node, spin_until):
+    follower = make_node(SliceFollowerNode)
+    probe = make_node("probe")
+    plan = probe.create_publisher(String, "mri/slice_plan", slice_parameters.plan_qos())
+    targets = probe.create_publisher(PoseStamped, "catheter/target_tip", 10)
+    requests: list[String] = []
+    probe.create_subscription(String, "mri/slice_plan_request", requests.append, 10)
+    assert spin_until(executor, lambda: targets.get_subscription_count() > 0 and plan.get_subscription_count(), 5)
+    stamp = probe.get_clock().now().to_msg()
+    targets.publish(conversions.pose_stamped(np.array([0.02, 0.01, 0.1]), np.eye(3), FRAME, stamp))
+    assert spin_until(executor, lambda: follower._held is not None, 5.0)  # before any plan: held
+    assert not requests
+    plan.publish(slice_parameters.plan_message((CORONAL, SAGITTAL)))
+    assert spin_until(executor, lambda: len(requests) == 1, 5.0)
+    coronal, sagittal = slice_parameters.plan_from_text(requests[0].data)
+    assert coronal.origin[1] == pytest.approx(0.01) and sagittal.origin[0] == pytest.approx(0.02)
+    targets.publish(conversions.pose_stamped(np.array([0.02, 0.01, 0.1]), np.eye(3), "elsewhere", stamp))
+    targets.publish(conversions.pose_stamped(np.array([-0.03, 0.01, 0.1]), np.eye(3), FRAME, stamp))
+    assert spin_until(executor, lambda: len(requests) == 2, 5.0)
+    coronal, sagittal = slice_parameters.plan_from_text(requests[1].data)  # the frame 'elsewhere' refused
+    assert coronal.origin[1] == pytest.approx(0.01) and sagittal.origin[0] == pytest.approx(-0.03)
+    assert follower.requests == 2
+
+
+def test_the_follower_params_file_lists_the_declared_parameters_and_loads(make_node):
+    params = yaml.safe_load((ROOT / "msg_config" / "slice_follower.yaml").read_text())["slice_follower"][
+        "ros__parameters"
+    ]
+    assert params == {name: default for name, default, *_ in PARAMETERS}
+    node = make_node(SliceFollowerNode, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+    assert node.requests == 0
+    with pytest.raises(ValueError, match="tolerance must be >= 0 m"):
+        make_node(SliceFollowerNode, parameter_overrides=[Parameter("tolerance", value=-1.0)])
+
+
+@pytest.fixture(scope="module")
+def as_built_30() -> DeflectionModel:
+    return DeflectionModel(load_catheter(ROOT / "msg_config" / "prototype_as_built.yaml"), 30)
