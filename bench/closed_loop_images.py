@@ -8,13 +8,18 @@ catheter, 5 Hz, latency 1 frame, the quasi-static simulator), closed three ways:
   (:class:`magcath_ros.control.scanner_images.ScannerImages`: 2.19 mm pixels, 128 x 128,
   5 mm thick, TE 5 ms, SNR 20) and tracked by :class:`magcath_ros.imaging.tracker.Tracker`
   on the nominal model (N = 27), as the tracker node does;
-* on images, coronal and sagittal slices.
+* on images, coronal and sagittal slices;
 
-The controller is the same in all three (its defaults: it assumes 0.5 mm of noise).
+each plan on images twice: fixed through the clamp, and moved through each new target by
+the slice follower (:class:`magcath_ros.control.slice_follower.SliceFollower`, as the
+``slice_follower`` node does), the images from the next one on of the moved plan.
+
+The controller is the same in all (its defaults: it assumes 0.5 mm of noise).
 Errors are true tip errors; "within 1 mm in <= 10 frames" is the issue's target (at
 least 90 % of the targets). Also: the tracked tip's error against the truth over every
-frame of the loop, in the coronal plane (x-z) and out of it (y), and the frames the
-tracker could not track (not delivered to the controller). Writes
+frame of the loop, in the coronal plane (x-z) and out of it (y), how often the tracker's
+95 % region holds the truth there (the x-z covariance's ellipse; +-1.96 sigma of y), and
+the frames the tracker could not track (not delivered to the controller). Writes
 ``closed_loop_images.md`` and prints it.
 """
 
@@ -39,6 +44,7 @@ from bench.closed_loop import (
     run_setting,
     summarise,
 )
+from bench.tracking import CHI2_2_95, Z_95
 from magcath_ros.control import FeedbackConfig, FeedbackController, ScannerConfig, ScannerSim, TargetStep
 from magcath_ros.control.loop import TargetRun, run_loop
 from magcath_ros.control.scanner_images import ImagingConfig, ScannerImages, TrackedScanner
@@ -94,6 +100,21 @@ def _tracking_errors(scanner: TrackedScanner) -> tuple[np.ndarray, np.ndarray]:
     return np.hypot(errors[:, 0], errors[:, 2]), np.abs(errors[:, 1])
 
 
+def _coverage(scanner: TrackedScanner) -> tuple[float, float, float]:
+    """Over the tracked frames: the share whose 95 % region holds the true tip in the coronal
+    plane (the x-z covariance's ellipse, chi^2 with 2 degrees of freedom) and out of it
+    (+-1.96 sigma of y), and the median sigma of y (m)."""
+    inside, outside, sigma_y = [], [], []
+    for frame, result in scanner.results:
+        error = np.asarray(result.tip) - frame.true_tip
+        cov = np.asarray(result.tip_covariance)
+        in_plane, cov_in = error[[0, 2]], cov[np.ix_([0, 2], [0, 2])]
+        inside.append(float(in_plane @ np.linalg.solve(cov_in, in_plane)) <= CHI2_2_95)
+        outside.append(abs(error[1]) <= Z_95 * np.sqrt(cov[1, 1]))
+        sigma_y.append(float(np.sqrt(cov[1, 1])))
+    return float(np.mean(inside)), float(np.mean(outside)), float(np.median(sigma_y))
+
+
 def images_report(args: argparse.Namespace, targets: Sequence[TargetStep], overrides: dict[str, float]) -> str:
     """The loop on the ideal sensor and on images (module docstring); writes ``closed_loop_images.md``."""
     clock = time.perf_counter()
@@ -117,13 +138,16 @@ def images_report(args: argparse.Namespace, targets: Sequence[TargetStep], overr
                      f"| {1e3 * np.median(s.steady):.2f} / {1e3 * s.steady.max():.2f} | {_statuses(s.statuses)} "
                      f"| {s.silent} | {untracked} |")  # fmt: skip
     lines += ["", "The tracked tip against the truth, every tracked frame of the loop:", "",
-              "| tip from | frames | in plane median / p95 (mm) | out of plane (y) median / p95 (mm) |",
-              "|---|---:|---|---|"]  # fmt: skip
+              "| tip from | frames | in plane median / p95 (mm) | out of plane (y) median / p95 (mm) "
+              "| 95 % region holds the truth: in / out of plane (target 90-98 %) | median sigma of y (mm) |",
+              "|---|---:|---|---|---|---:|"]  # fmt: skip
     for name, _s, scanner in rows[1:]:
         in_plane, out_of_plane = _tracking_errors(scanner)
+        covered_in, covered_out, sigma_y = _coverage(scanner)
         lines.append(f"| {name} | {len(in_plane)} | {1e3 * np.median(in_plane):.2f} / "
                      f"{1e3 * np.percentile(in_plane, 95):.2f} | {1e3 * np.median(out_of_plane):.2f} / "
-                     f"{1e3 * np.percentile(out_of_plane, 95):.2f} |")  # fmt: skip
+                     f"{1e3 * np.percentile(out_of_plane, 95):.2f} | {100 * covered_in:.0f} % / "
+                     f"{100 * covered_out:.0f} % | {1e3 * sigma_y:.2f} |")  # fmt: skip
     lines += ["", "'settled' while > 2 mm off: the loop's final status is settled while the true steady-state "
               "error is above 2 mm (the measured tip, not the true one, is on the target)."]  # fmt: skip
     reasons = {name: dict(scanner.untracked) for name, _s, scanner in rows[1:] if scanner.untracked}

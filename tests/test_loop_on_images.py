@@ -1,4 +1,5 @@
-"""The closed loop on MR images, in-process: simulator with images -> tracker -> feedback -> supervisor.
+"""The closed loop on MR images, in-process: simulator with images -> tracker -> feedback -> supervisor
+(and the slice follower, which moves the simulator's slices through each target).
 
 coil_currents_request (catheter_feedback) -> coil_supervisor -> coil_currents_cmd ->
 catheter_scanner_sim (images: true) -> mri/image -> catheter_tracker ->
@@ -16,21 +17,25 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import pytest
 from geometry_msgs.msg import PoseStamped
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
 from magcath_ros.control import feedback as loop
+from magcath_ros.imaging.slices import CORONAL, SAGITTAL
 from magcath_ros.nodes import conversions, slice_parameters
 from magcath_ros.nodes.feedback import FeedbackNode
 from magcath_ros.nodes.scanner_sim import ScannerSimNode
+from magcath_ros.nodes.slice_follower import SliceFollowerNode
 from magcath_ros.nodes.supervisor import SupervisorNode
 from magcath_ros.nodes.tracker import TrackerNode
 
 FRAME = "catheter_base"
 FIELD = (-3.0, 0.0, 0.0)
 SETTLED_WITHIN = 1.5e-3  # m: the tracker's own error on top of the loop's 1 mm
+FOLLOWED_WITHIN = 1.0e-3  # m: the issue's 1 mm, with two slices through the target
 
 
 def _params(**values: Any) -> list[Parameter]:
@@ -87,3 +92,49 @@ def test_the_loop_settles_on_images_for_two_targets(executor, make_node, spin_un
             tracker.stats,
         )
     assert tracker.stats.tracked > 0 and feedback.stats.measurements >= tracker.stats.tracked - 1
+
+
+def test_the_loop_settles_out_of_the_planned_slices_with_the_slices_following_the_targets(
+    executor, make_node, spin_until
+) -> None:
+    # Coronal and sagittal slices through the clamp; the targets are 5-8 mm out of the coronal plane
+    # (outside its 5 mm slab) and 30-50 mm from the sagittal one: the follower moves both through them.
+    plan = slice_parameters.slice_overrides((CORONAL, SAGITTAL))
+    sim = make_node(ScannerSimNode, parameter_overrides=[
+        *_params(segments=40, frame_rate=1.0, seed=5, images=True, dynamics=False), *plan])  # fmt: skip
+    tracker = make_node(TrackerNode, parameter_overrides=plan)
+    follower = make_node(SliceFollowerNode)
+    make_node(SupervisorNode)
+    feedback = make_node(FeedbackNode, parameter_overrides=_params(max_current_rate=0.5, stale_after=2.5))
+    probe = make_node("probe")
+    targets = probe.create_publisher(PoseStamped, "catheter/target_tip", 10)
+    true_tips: list[PoseStamped] = []
+    probe.create_subscription(PoseStamped, "catheter/true_tip", true_tips.append, 100)
+
+    def ready() -> bool:  # the feedback and the follower hear the targets; the follower has the plan
+        return targets.get_subscription_count() >= 2 and feedback.has_field and follower.follower is not None
+
+    assert spin_until(executor, ready, 10.0)
+    as_built = sim.sim.model
+    goals = [as_built.solve(c, FIELD).tip_position for c in ([0.05, 0.0, 0.12, 0.08, 0.0, 0.10],
+                                                               [0.03, 0.0, -0.15, 0.05, 0.0, -0.12])]  # fmt: skip
+    for k, target in enumerate(goals, start=1):
+        feedback.controller.planner.inverse.reset()
+        targets.publish(conversions.pose_stamped(target, np.eye(3), FRAME, probe.get_clock().now().to_msg()))
+        assert spin_until(executor, lambda k=k: sim.plan_changes == k, 10.0)
+        coronal, sagittal = (sim.imager.plan[0], sim.imager.plan[1])
+        assert coronal.origin[1] == pytest.approx(target[1]) and sagittal.origin[0] == pytest.approx(target[0])
+        since = len(true_tips)
+
+        def settled(target: np.ndarray = target, since: int = since) -> bool:
+            recent = true_tips[since:][-3:]
+            return (feedback.state.status == loop.SETTLED and len(recent) == 3
+                    and all(np.linalg.norm(_tip(m) - target) < FOLLOWED_WITHIN for m in recent))  # fmt: skip
+
+        assert spin_until(executor, settled, 120.0), (
+            feedback.state.counts,
+            feedback.state.reason,
+            [np.round(1e3 * (_tip(m) - target), 2).tolist() for m in true_tips[since:]],
+            tracker.stats,
+        )
+    assert sorted(tracker.slices) == ["coronal", "sagittal"] and tracker.slices["coronal"] == sim.imager.plan[0]
