@@ -7,9 +7,10 @@ catheter/measured_tip -> catheter_feedback. No ideal tip sensor anywhere: the si
 publishes images only, and the true tip for the test.
 
 The loop puts the *tracked* tip on the target, so the true tip ends where the tracker errs:
-up to about a millimetre here (bench/results/closed_loop_images.md: the issue's 1 mm in 10
-frames holds for about half the sweep's targets). This test asks the loop to settle and the
-true tip to hold within SETTLED_WITHIN = 1.5 mm of each target.
+up to about a millimetre here for targets in the one coronal slice, which the first test asks
+to settle within SETTLED_WITHIN = 1.5 mm. The second sends the tip out of both slices of a
+coronal + sagittal plan, with the slice follower moving them through each target, and asks
+for the issue's 1 mm (bench/results/closed_loop_images.md has the sweep).
 """
 
 from __future__ import annotations
