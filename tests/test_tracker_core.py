@@ -11,7 +11,7 @@ import pytest
 
 from magcath_ros.imaging.render import render, scene_from_solution
 from magcath_ros.imaging.slices import CORONAL, DEFAULT_SHAPE, SAGITTAL
-from magcath_ros.imaging.tracker import Tracker
+from magcath_ros.imaging.tracker import Tracker, TrackerSettings
 from magcath_ros.model import DeflectionModel, Solution, load_catheter
 
 CONFIG = Path(__file__).resolve().parent.parent / "msg_config"
@@ -119,8 +119,24 @@ def test_a_second_slice_narrows_the_out_of_plane_uncertainty(
     one = Tracker(nominal, [CORONAL]).track({"coronal": images["coronal"]}, truth.currents, FIELD)
     two = Tracker(nominal, [CORONAL, SAGITTAL]).track(images, truth.currents, FIELD)
     assert one.ok and two.ok, (one.reason, two.reason)
-    assert math.sqrt(two.tip_covariance[1, 1]) < 0.25 * math.sqrt(one.tip_covariance[1, 1])
+    assert math.sqrt(two.tip_covariance[1, 1]) < 0.5 * math.sqrt(one.tip_covariance[1, 1])
     assert abs(two.tip[1] - truth.tip_position[1]) < 1e-3
+
+
+def test_the_slab_bounds_the_out_of_plane_uncertainty(as_built: DeflectionModel, nominal: DeflectionModel) -> None:
+    """One coronal slice that shows the tube to the tip: the tip is within half the slab
+    and the tube's radius of the plane, the uniform bound's sigma h / sqrt(3); a tracker
+    that took no notice of the slab would give the prior's several mm."""
+    rng = np.random.default_rng(8)
+    truth = as_built.solve(np.zeros(6), FIELD)
+    image = {"coronal": render(CORONAL, DEFAULT_SHAPE, scene_from_solution(as_built, truth), rng)}
+    bounded = Tracker(nominal, [CORONAL]).track(image, truth.currents, FIELD)
+    unbounded = Tracker(nominal, [CORONAL], TrackerSettings(slab_pixels=10**6)).track(image, truth.currents, FIELD)
+    assert bounded.ok and unbounded.ok
+    half = CORONAL.thickness / 2.0 + nominal.catheter.tube.outer_diameter / 2.0
+    assert math.sqrt(bounded.tip_covariance[1, 1]) <= half / math.sqrt(3.0)
+    assert math.sqrt(unbounded.tip_covariance[1, 1]) > 2.0 * half / math.sqrt(3.0)
+    assert np.allclose(bounded.tip, unbounded.tip)  # the bound narrows the covariance, not the estimate
 
 
 def test_a_rest_force_out_of_the_plane_is_seen_by_the_sagittal_slice(

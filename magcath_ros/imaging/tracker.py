@@ -26,8 +26,14 @@ The method (issue 20, section 2), for each set of images taken together:
    parameters' covariance from the fit, through the tip's sensitivity to them, plus the
    model's own error ``model_sigma`` in every direction), the features, the residual and
    a confidence. Out of the plane the data say little with one slice, and the
-   covariance says so: it is the prior's, narrowed only by what the in-plane shape
-   implies.
+   covariance says so: it is the prior's, narrowed by what the in-plane shape implies
+   and by the slab. The image shows the tube where the centreline is inside the slab:
+   the most distal point of the model's centreline with tube pixels found near it (within
+   ``tube_reach`` in the plane, at least ``slab_pixels``) is within half the thickness
+   plus the tube's radius, h, of the plane, which counts as a measurement of that
+   point's offset along the normal with the bound's uniform variance h^2 / 3, through
+   the point's sensitivity to the parameters. The estimate is not pulled into the slab:
+   the bound narrows the covariance only.
 
 SI units and the base frame throughout; pixels only inside the feature finding.
 """
@@ -74,6 +80,8 @@ class TrackerSettings:
     void_gate: float = 30e-3
     max_residual: float = 3e-3
     min_tube_pixels: int = 8
+    slab_pixels: int = 3  # used tube pixels near a centreline point that show it inside the slab
+    tube_reach: float = 3e-3  # m: how near (in the plane) to the point's projection they must be
     model_sigma: float = 0.1e-3
     max_iterations: int = 5
     warm_start_current: float = (
@@ -224,7 +232,7 @@ class Tracker:
             if round_ > 0:
                 for d in data:
                     self._correct_void_targets(d, base, z, void_radii)
-            z, base, jac, tips, residuals = self._levenberg_marquardt(data, z, base, c, b, gate)
+            z, base, jac, shapes, residuals = self._levenberg_marquardt(data, z, base, c, b, gate)
         used_tube = sum(int(np.count_nonzero(r["tube_used"])) for r in residuals)
         used_voids = sum(len(d.void_targets) for d in data)
         for d, r in zip(data, residuals, strict=True):
@@ -260,7 +268,8 @@ class Tracker:
         data_jac = jac[:-p]
         dof = max(1, len(data_residuals) - p)
         scale = max(1.0, float(data_residuals @ data_residuals) / dof)
-        cov_z = np.linalg.inv(data_jac.T @ data_jac / scale + np.eye(p))
+        cov_z = np.linalg.inv(data_jac.T @ data_jac / scale + np.eye(p) + self._slab_information(data, base, shapes))
+        tips = shapes[-1]
         tip_cov = tips @ cov_z @ tips.T + settings.model_sigma**2 * np.eye(3)
         expected_voids = sum(
             1 for d in data for j in range(len(void_radii)) if self._void_expected(d, base, z, j, void_radii)
@@ -284,6 +293,23 @@ class Tracker:
             solution=base,
         )
 
+    def _slab_information(self, data: list[_SliceData], sol: Solution, shapes: np.ndarray) -> np.ndarray:
+        """(p, p): what each slice's slab says of the parameters (module docstring, step 4):
+        the most distal centreline node with tube pixels near it is inside the slab."""
+        settings = self.settings
+        info = np.zeros((shapes.shape[2], shapes.shape[2]))
+        for d in data:
+            half = d.plane.thickness / 2.0 + self._tube_radius
+            uv_nodes, offsets = _project(d.plane, sol.positions)
+            inside = np.flatnonzero(np.abs(offsets) < half)
+            seen = [k for k in inside
+                    if np.count_nonzero(np.linalg.norm(d.tube_uv - uv_nodes[k], axis=1) < settings.tube_reach)
+                    >= settings.slab_pixels]  # fmt: skip
+            if seen:
+                g = d.plane.normal @ shapes[max(seen)]  # d offset / d z of that node
+                info += np.outer(g, g) * 3.0 / half**2
+        return info
+
     def _solve(self, z: np.ndarray, c: np.ndarray, b: np.ndarray, initial: Solution | None) -> Solution | None:
         sol = self.shape.solve(z[:3] * self._sigma[:3], c, b, initial)
         return sol if sol.converged and sol.stable else None
@@ -292,10 +318,11 @@ class Tracker:
         """Minimise the residuals over z (Levenberg-Marquardt with the forward-difference
         Jacobian of the round's start, kept while the steps are accepted: each further
         step costs one solve); returns (z, solution, Jacobian of the residuals at the
-        solution, d tip / d z there, the per-slice residual details at the solution)."""
+        solution, d positions / d z there (N+1, 3, p), the per-slice residual details at
+        the solution)."""
         r0, details = self._residuals(data, base, z, gate)
         cost = float(r0 @ r0)
-        jac, tips = self._jacobian(data, z, base, c, b, gate, r0, details)
+        jac, shapes = self._jacobian(data, z, base, c, b, gate, r0, details)
         damping = 1e-3
         fresh = True
         for _ in range(self.settings.max_iterations):
@@ -319,17 +346,18 @@ class Tracker:
                 if fresh:
                     damping *= 10.0
                 else:
-                    jac, tips = self._jacobian(data, z, base, c, b, gate, r0, details)
+                    jac, shapes = self._jacobian(data, z, base, c, b, gate, r0, details)
                     fresh = True
         if not fresh:
-            jac, tips = self._jacobian(data, z, base, c, b, gate, r0, details)
-        return z, base, jac, tips, details
+            jac, shapes = self._jacobian(data, z, base, c, b, gate, r0, details)
+        return z, base, jac, shapes, details
 
     def _jacobian(self, data, z, base, c, b, gate, r0, details):
-        """Forward differences of the residuals and the tip over z, the tube pixels held."""
+        """Forward differences of the residuals and the centreline (N+1, 3, p) over z, the
+        tube pixels held."""
         step = 1e-3
         jac = np.empty((len(r0), len(z)))
-        tips = np.zeros((3, len(z)))
+        shapes = np.zeros((*base.positions.shape, len(z)))
         for k in range(len(z)):
             zk = z.copy()
             zk[k] += step
@@ -337,12 +365,12 @@ class Tracker:
                 sol_k = self._solve(zk, c, b, base)
                 if sol_k is None:
                     raise _Refusal("the model does not solve near the fitted shape")
-                tips[:, k] = (sol_k.tip_position - base.tip_position) / step
+                shapes[:, :, k] = (sol_k.positions - base.positions) / step
             else:  # a set's offset moves its void only
                 sol_k = base
             rk, _ = self._residuals(data, sol_k, zk, gate, details)
             jac[:, k] = (rk - r0) / step
-        return jac, tips
+        return jac, shapes
 
     def _residuals(self, data, sol, z, gate, keep=None):
         """The normalised residuals (tube pixels, voids, prior) of ``sol``. With ``keep``
