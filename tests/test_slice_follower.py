@@ -65,6 +65,18 @@ def test_the_images_are_of_the_plan_in_force_when_they_were_acquired(as_built_30
         imager.replan((CORONAL,), 0.1)
 
 
+def test_the_tracked_scanner_tracks_each_image_in_its_plan(as_built_30):
+    sim = ScannerSim(as_built_30, ScannerConfig(frame_rate=10.0, latency_frames=1))
+    tracker = Tracker(as_built_30, (CORONAL,))
+    scanner = TrackedScanner(sim, ScannerImages(as_built_30, ImagingConfig(seed=2)), tracker, SliceFollower((CORONAL,)))
+    assert len(scanner.advance(0.2)) == 2  # the rest shape, tracked in the planned slice
+    scanner.set_target(np.array([0.0, 0.03, 0.15]), 0.25)
+    delivered = scanner.advance(0.55)
+    assert [f.image_time for f in delivered] == pytest.approx([0.2])  # taken before the target: tracked
+    assert tracker.slices["coronal"].origin[1] == pytest.approx(0.03)  # joined for the images after it
+    assert sum(n for reason, n in scanner.untracked.items() if reason.startswith("nothing found")) == 2  # 0.3, 0.4 s
+
+
 def test_the_follower_node_requests_the_plan_through_each_target(executor, make_node, spin_until):
     follower = make_node(SliceFollowerNode)
     probe = make_node("probe")
