@@ -302,11 +302,12 @@ class Tracker:
             half = d.plane.thickness / 2.0 + self._tube_radius
             uv_nodes, offsets = _project(d.plane, sol.positions)
             inside = np.flatnonzero(np.abs(offsets) < half)
-            seen = [k for k in inside
-                    if np.count_nonzero(np.linalg.norm(d.tube_uv - uv_nodes[k], axis=1) < settings.tube_reach)
-                    >= settings.slab_pixels]  # fmt: skip
-            if seen:
-                g = d.plane.normal @ shapes[max(seen)]  # d offset / d z of that node
+            if len(inside) == 0 or len(d.tube_uv) == 0:
+                continue
+            gaps = np.linalg.norm(d.tube_uv[None, :, :] - uv_nodes[inside, None, :], axis=2)  # nodes x pixels
+            seen = inside[np.count_nonzero(gaps < settings.tube_reach, axis=1) >= settings.slab_pixels]
+            if len(seen):
+                g = d.plane.normal @ shapes[seen[-1]]  # d offset / d z of the most distal one
                 info += np.outer(g, g) * 3.0 / half**2
         return info
 
