@@ -7,28 +7,50 @@ and a target player (:class:`~magcath_ros.nodes.targets.TargetPlayer`), all reco
 recorder to ``OUT/closed_loop.mcap``. The targets of ``msg_config/closed_loop_targets.yaml``
 are played twice: first open loop (the inverse node: the model's currents), then closed
 loop (the feedback node, :mod:`magcath_ros.nodes.feedback`), each phase with a fresh
-simulator (the catheter at rest). Every phase starts once discovery has matched what it needs; no fixed
-sleeps.
+simulator (the catheter at rest). Everything waits on conditions, never on a fixed time:
+a phase starts once discovery has matched what it needs, and a target is held until the
+simulator has delivered the images of its dwell (``ceil(dwell x frame_rate)`` images taken
+after it), so that a loaded machine, which delays the images, lengthens the run instead of
+cutting a target's images short.
 
-Afterwards the demo reads the recording back, prints per target the true tip error (the
-simulator's ``catheter/true_tip``) at the end of its dwell, open and closed loop, and the
-frames the closed loop took to settle within 1 mm, and draws ``OUT/closed_loop.png``: the
-tip error against time, both phases, the targets marked; and ``OUT/step_response.png``: the
-tip's response to a current step, the dynamic model against PyElastica (:data:`STEP_TRACES`).
-Exit status 0 when the outputs were written, every target was recorded in both phases and the closed loop ended every
-dwell within 1 mm; 1 otherwise, saying which.
+The simulator is the dynamic one (:data:`DYNAMIC_SIM`: the catheter moves in water between
+images and its true tip ``catheter/true_tip`` is published at 50 Hz), at
+:data:`DYNAMIC_SEGMENTS` segments instead of the node's 100: the simulator integrates the
+catheter in real time on the demo's one executor, beside the model, feedback and supervisor
+nodes, and at N = 100 its steps alone take a good part of a 2-core machine (see
+``bench/results/dynamics_cost.md``), so that it would fall behind the images it owes. The
+feedback node runs with its own defaults (``msg_config/feedback_node.yaml``): the demo shows
+what the default loop does with a catheter that swings, and says so when a target is not
+settled.
 
-With ``--images`` the simulator renders MR images instead of measuring the tip, the
-tracker node (:mod:`magcath_ros.nodes.tracker`) measures it in them, in both phases (at
-``IMAGES_FRAME_RATE``, with the feedback's ``stale_after`` at ``IMAGES_STALE_AFTER``: on
-one executor a frame's rendering, tracking and inverse run one after another), and
-the demo also draws ``OUT/closed_loop_image.png``: the last image of the closed loop
-with the tracked and the true tip over it (:mod:`magcath_ros.commands.image_overlay`).
+Afterwards the demo reads the recording back, prints per target the true tip error at the
+end of its dwell (the last 50 Hz sample), open and closed loop, the frames the closed loop
+took to settle within 1 mm (the true tip at the image times) and the time it took (the
+50 Hz true tip: every later sample of the dwell within 1 mm), and draws
+``OUT/closed_loop.png``: per phase the tip's x and z against time, the true tip's 50 Hz
+trace as a line, the measured tips at the image times as points and the target, and the tip
+error of both phases; and ``OUT/step_response.png``: the tip's response to a current step,
+the dynamic model against PyElastica (:data:`STEP_TRACES`, whose provenance the picture
+states). Exit status 0 when the outputs were written, every target was recorded in both
+phases and the closed loop ended every dwell within 1 mm; 1 otherwise, saying which (on the
+swinging catheter the default loop may not settle a target within its dwell: the demo then
+says so and exits 1).
+
+With ``--images`` the simulator is the quasi-static one (``dynamics: false``: the simulator
+refuses images of the moving catheter, which it does not render yet); it renders MR images
+instead of measuring the tip, the tracker node (:mod:`magcath_ros.nodes.tracker`) measures
+it in them, in both phases (at ``IMAGES_FRAME_RATE``, with the feedback's ``stale_after`` at
+``IMAGES_STALE_AFTER``, the one feedback parameter the demo sets: on one executor a frame's
+rendering, tracking and inverse run one after another, so a tip arrives later than the
+node's default allows), and the demo also draws ``OUT/closed_loop_image.png``: the last
+image of the closed loop with the tracked and the true tip over it
+(:mod:`magcath_ros.commands.image_overlay`).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from collections.abc import Sequence
@@ -49,9 +71,16 @@ TARGETS = "msg_config/closed_loop_targets.yaml"
 STEP_TRACES = "msg_config/dynamics_step.json"
 DISCOVERY_TIMEOUT_S = 30.0
 SETTLED_WITHIN = 1e-3  # m
+#: The simulated catheter's segments on the dynamic simulator: few enough for its dynamics to
+#: keep up with real time on the demo's one executor (the module's docstring says why).
+DYNAMIC_SEGMENTS = 40
+#: The simulator's parameters without images: the catheter moves in water, its true tip at 50 Hz.
+DYNAMIC_SIM = {"dynamics": True, "true_tip_rate": 50.0, "segments": DYNAMIC_SEGMENTS}
 #: With images, on one executor: the simulator's frame rate (Hz) and the feedback's stale_after (s), since
 #: rendering, tracking and the inverse of a frame run one after another.
 IMAGES_FRAME_RATE, IMAGES_STALE_AFTER = 2.0, 2.5
+#: Within this (s) of an image time, a true tip sample is the true tip of that image.
+SAME_INSTANT_S = 1e-3
 RECORDED = ("catheter/target_tip", "catheter/true_tip", "catheter/measured_tip", "coil_currents_cmd",
             "coil_currents_request", "coil_currents", "magnetic_field", "catheter/tip", "catheter/path", "diagnostics",
             "catheter/target_tip_reached", "catheter/measured_path", "mri/image", "mri/slice_plan")  # fmt: skip
@@ -59,12 +88,14 @@ RECORDED = ("catheter/target_tip", "catheter/true_tip", "catheter/measured_tip",
 
 @dataclass
 class Phase:
-    """One pass through the targets: open or closed loop, and when each target was set (ns)."""
+    """One pass through the targets: open or closed loop, when each target was set (ns), and the
+    steps of the simulator's moving catheter that failed (it restarted at rest: no physical motion)."""
 
     name: str
     feedback: bool
     target_ns: list[int] = field(default_factory=list)
     end_ns: int = 0
+    failed_steps: int = 0
 
 
 def _matched(player: Any, sim: Any, supervisor: Any, commander: Any, recorder: Any, feedback: bool,
@@ -88,8 +119,9 @@ def _matched(player: Any, sim: Any, supervisor: Any, commander: Any, recorder: A
 
 
 def run_phases(
-    targets: TargetList, output: Path, ros_args: Sequence[str], timeout: float, sim_parameters: dict[str, Any]
-) -> list[Phase]:
+    targets: TargetList, output: Path, ros_args: Sequence[str], timeout: float, sim_parameters: dict[str, Any],
+    feedback_parameters: dict[str, Any] | None = None,
+) -> list[Phase]:  # fmt: skip
     """Play ``targets`` open loop, then closed loop, recording to ``output``."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -110,7 +142,7 @@ def run_phases(
         for node in lasting:
             executor.add_node(node)
         for phase in phases:
-            _play_phase(phase, targets, executor, recorder, sim_parameters, timeout)
+            _play_phase(phase, targets, executor, recorder, sim_parameters, feedback_parameters or {}, timeout)
         recorder.close()
         return phases
     finally:
@@ -123,12 +155,15 @@ def run_phases(
 
 
 def _play_phase(
-    phase: Phase, targets: TargetList, executor: Any, recorder: Any, sim_parameters: dict[str, Any], timeout: float
-) -> None:
+    phase: Phase, targets: TargetList, executor: Any, recorder: Any, sim_parameters: dict[str, Any],
+    feedback_parameters: dict[str, Any], timeout: float,
+) -> None:  # fmt: skip
     """One pass through the targets with a fresh simulator and commanding node (the inverse node
-    open loop, the feedback node closed loop), given ``timeout`` s
-    from its first target (the nodes' start-up, a first run's compilation included, comes
-    before); the nodes are removed afterwards."""
+    open loop, the feedback node closed loop), each target held for the images of its dwell and
+    given ``timeout`` s for them (the nodes' start-up, a first run's compilation included, comes
+    before); the nodes are removed afterwards, once the recorder has acknowledged the
+    simulator's tips."""
+    from rclpy.duration import Duration
     from rclpy.parameter import Parameter
 
     from magcath_ros.nodes.feedback import FeedbackNode
@@ -143,9 +178,9 @@ def _play_phase(
     overrides = [Parameter(name, value=value) for name, value in sim_parameters.items()]
     sim = ScannerSimNode(context=context, parameter_overrides=overrides)
     supervisor = SupervisorNode(context=context)
-    late = [Parameter("stale_after", value=IMAGES_STALE_AFTER)] if sim_parameters.get("images") else []
+    own = [Parameter(name, value=value) for name, value in feedback_parameters.items()]
     commander = (
-        FeedbackNode(context=context, parameter_overrides=late) if phase.feedback else InverseNode(context=context)
+        FeedbackNode(context=context, parameter_overrides=own) if phase.feedback else InverseNode(context=context)
     )
     player = TargetPlayer(targets, context=context)
     player.on_publish = lambda _k, msg: phase.target_ns.append(_stamp(msg))
@@ -163,10 +198,19 @@ def _play_phase(
             raise RuntimeError(f"{phase.name}: discovery did not match the nodes within {DISCOVERY_TIMEOUT_S} s")
         if not phase.feedback:  # (the feedback node builds its seeds when the field arrives)
             commander.inverse.prepare(sim.sim.field)  # both phases' inverses start with their seeds built
-        player.start()
-        if not spin_until(executor, lambda: player.finished, timeout):
-            raise RuntimeError(f"{phase.name}: the targets were not played in time")
+        config = sim.sim.config
+        for k, step in enumerate(targets.steps):
+            images = max(1, math.ceil(step.dwell * config.frame_rate - 1e-9))
+            # The images delivered from now on include latency_frames taken before the target.
+            due = sim.frames_published + images + config.latency_frames
+            player.publish_next()
+            if not spin_until(executor, lambda due=due: sim.frames_published >= due, timeout):
+                raise RuntimeError(f"{phase.name}: the simulator did not deliver the {images} images of target "
+                                   f"{k + 1} within {timeout:g} s")  # fmt: skip
         phase.end_ns = player.get_clock().now().nanoseconds
+        phase.failed_steps = sim.sim.moving.failed_steps if sim.sim.moving is not None else 0
+        for publisher in (sim.true_tip_publisher, (tracker or sim).tip_publisher):
+            publisher.wait_for_all_acked(Duration(seconds=DISCOVERY_TIMEOUT_S))  # the recorder has them
     finally:
         for node in nodes:
             executor.remove_node(node)
@@ -184,18 +228,33 @@ def _stamp(msg: Any) -> int:
 
 @dataclass
 class PhaseTrace:
-    """One phase as recorded: per image, its time (s since the phase began), target index and errors (m)."""
+    """One phase as recorded, times in s since the phase's first target, positions and errors in m.
+
+    The true tip as sampled (``time``: at 50 Hz on the dynamic simulator, once per image on the
+    quasi-static one), with the index of the target in force and its error; the images
+    (``image_time``): the measured tip, its error and the true tip's error at that instant."""
 
     name: str
     time: np.ndarray
     target: np.ndarray
+    true_tip: np.ndarray
     true_error: np.ndarray
+    image_time: np.ndarray
+    image_target: np.ndarray
+    measured_tip: np.ndarray
     measured_error: np.ndarray
+    image_true_error: np.ndarray
     target_times: list[float]
+
+    @property
+    def true_tip_rate(self) -> float:
+        """Hz: the true tip's recorded samples per second (the median spacing's inverse)."""
+        spacing = np.diff(self.time)
+        return float(1.0 / np.median(spacing)) if len(spacing) else 0.0
 
 
 def read_phases(path: Path, phases: Sequence[Phase], targets: TargetList) -> list[PhaseTrace]:
-    """The recorded true and measured tips of each phase, against the target in force at each image."""
+    """The recorded true and measured tips of each phase, against the target in force at each."""
     from magcath_ros.bag.mcap_io import SessionReader, deserialize
     from magcath_ros.nodes.conversions import pose_arrays
 
@@ -204,75 +263,114 @@ def read_phases(path: Path, phases: Sequence[Phase], targets: TargetList) -> lis
     for raw in reader.messages(list(tips)):
         msg = deserialize(raw)
         tips[raw.topic].append((_stamp(msg), pose_arrays(msg)[0][0]))
+    goals = np.array([step.position for step in targets.steps]).reshape(-1, 3)
     traces = []
     for phase in phases:
         start = phase.target_ns[0]
 
-        def in_phase(items: list[tuple[int, np.ndarray]], phase: Phase = phase) -> list[tuple[int, np.ndarray]]:
-            return [(t, p) for t, p in items if phase.target_ns[0] <= t <= phase.end_ns]
+        def series(items: list[tuple[int, np.ndarray]], phase: Phase = phase) -> tuple[np.ndarray, ...]:
+            kept = sorted((t, p) for t, p in items if phase.target_ns[0] <= t <= phase.end_ns)
+            stamps = np.array([t for t, _ in kept], dtype=np.int64)
+            index = np.searchsorted(phase.target_ns, stamps, side="right") - 1
+            positions = np.array([p for _, p in kept]).reshape(-1, 3)
+            errors = np.linalg.norm(positions - goals[index], axis=1)
+            return (stamps - phase.target_ns[0]) / 1e9, index, positions, errors
 
-        true, measured = in_phase(tips["/catheter/true_tip"]), dict(in_phase(tips["/catheter/measured_tip"]))
-        index = np.array([np.searchsorted(phase.target_ns, t, side="right") - 1 for t, _ in true], dtype=int)
-        goal = np.array([targets.steps[k].position for k in index]).reshape(-1, 3)
-        true_tips = np.array([p for _, p in true]).reshape(-1, 3)
-        measured_tips = np.array([measured.get(t, np.full(3, np.nan)) for t, _ in true]).reshape(-1, 3)
+        time, target, true_tips, true_error = series(tips["/catheter/true_tip"])
+        image_time, image_target, measured, measured_error = series(tips["/catheter/measured_tip"])
         traces.append(PhaseTrace(
-            name=phase.name,
-            time=np.array([(t - start) / 1e9 for t, _ in true]),
-            target=index,
-            true_error=np.linalg.norm(true_tips - goal, axis=1),
-            measured_error=np.linalg.norm(measured_tips - goal, axis=1),
+            name=phase.name, time=time, target=target, true_tip=true_tips, true_error=true_error,
+            image_time=image_time, image_target=image_target, measured_tip=measured, measured_error=measured_error,
+            image_true_error=_at_instants(time, true_error, image_time),
             target_times=[(t - start) / 1e9 for t in phase.target_ns],
         ))  # fmt: skip
     return traces
 
 
+def _at_instants(time: np.ndarray, values: np.ndarray, instants: np.ndarray) -> np.ndarray:
+    """``values`` of the sample within :data:`SAME_INSTANT_S` of each instant (NaN where none is)."""
+    if len(time) == 0:
+        return np.full(len(instants), np.nan)
+    nearest = np.clip(np.searchsorted(time, instants), 1, max(len(time) - 1, 1))
+    nearest = np.where(np.abs(time[nearest - 1] - instants) <= np.abs(time[nearest] - instants), nearest - 1, nearest)
+    return np.where(np.abs(time[nearest] - instants) <= SAME_INSTANT_S, values[nearest], np.nan)
+
+
+def _time_to(trace: PhaseTrace, k: int, threshold: float) -> float | None:
+    """s from target ``k`` until every later true tip sample of its dwell is within ``threshold``."""
+    inside = trace.target == k
+    times, errors = trace.time[inside], trace.true_error[inside]
+    frame = settle_frame(errors, threshold)
+    return None if frame is None else float(times[frame] - trace.target_times[k])
+
+
 def summary(traces: Sequence[PhaseTrace], targets: TargetList) -> tuple[str, list[str]]:
     """The table the demo prints, and the problems found (an empty list: verified)."""
     lines = ["| target | position (mm) | open loop: error at the end (mm) | closed loop: error at the end (mm) "
-             "| closed loop: frames to 1 mm |", "|---:|---|---:|---:|---:|"]  # fmt: skip
+             "| closed loop: frames to 1 mm | closed loop: time to 1 mm (s) |",
+             "|---:|---|---:|---:|---:|---:|"]  # fmt: skip
     problems = []
     for k, step in enumerate(targets.steps):
         ends = []
         for trace in traces:
             errors = trace.true_error[trace.target == k]
             if len(errors) == 0:
-                problems.append(f"{trace.name}: no image recorded for target {k + 1}")
+                problems.append(f"{trace.name}: no true tip recorded for target {k + 1}")
             ends.append(errors)
         if any(len(e) == 0 for e in ends):
             continue
-        frames = settle_frame(ends[1], SETTLED_WITHIN)
+        closed = traces[1]
+        at_images = closed.image_true_error[closed.image_target == k]
+        frames = settle_frame(at_images[np.isfinite(at_images)], SETTLED_WITHIN)
+        seconds = _time_to(closed, k, SETTLED_WITHIN)
         lines.append(f"| {k + 1} | {np.round(1e3 * step.position, 1).tolist()} | {1e3 * ends[0][-1]:.2f} "
-                     f"| {1e3 * ends[1][-1]:.2f} | {'never' if frames is None else frames + 1} |")  # fmt: skip
+                     f"| {1e3 * ends[1][-1]:.2f} | {'never' if frames is None else frames + 1} "
+                     f"| {'never' if seconds is None else f'{seconds:.2f}'} |")  # fmt: skip
         if ends[1][-1] > SETTLED_WITHIN:
             problems.append(f"closed loop: target {k + 1} ended {1e3 * ends[1][-1]:.2f} mm away (not within 1 mm)")
     return "\n".join(lines), problems
 
 
-def plot(traces: Sequence[PhaseTrace], targets: TargetList, path: Path) -> None:
-    """Tip error against time, open and closed loop, targets marked."""
+def plot(traces: Sequence[PhaseTrace], targets: TargetList, path: Path, moving: bool) -> None:
+    """Per phase the tip's x and z against time (the true tip as a line, the measured tips at the
+    image times as points, the target dashed), and the tip error of both phases."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7.5, 4.2), dpi=120)
+    fig, axes = plt.subplots(len(traces) + 1, 1, figsize=(8.0, 8.6), dpi=120)
+    sampled = f"true tip ({traces[-1].true_tip_rate:.0f} Hz)" if moving else "true tip (at the images)"
+    goals = np.array([step.position for step in targets.steps]).reshape(-1, 3)
+    for ax, trace in zip(axes, traces, strict=False):
+        ends = [*trace.target_times[1:], max(trace.time[-1] if len(trace.time) else 0.0, trace.target_times[-1])]
+        for axis, name, colour in ((0, "x", "tab:blue"), (2, "z", "tab:green")):
+            ax.plot(trace.time, 1e3 * trace.true_tip[:, axis], "-", color=colour, lw=1.2, label=f"{name}: {sampled}")
+            ax.plot(trace.image_time, 1e3 * trace.measured_tip[:, axis], "o", color=colour, ms=2.5, mfc="none",
+                    label=f"{name}: measured (images)")  # fmt: skip
+            ax.hlines(1e3 * goals[: len(ends), axis], trace.target_times, ends, colors="k", lw=0.9, ls="--",
+                      label="target" if axis == 0 else None)  # fmt: skip
+        ax.set_ylabel(f"{trace.name}: tip (mm)")
+        ax.grid(True, lw=0.3)
+        ax.legend(fontsize=6, loc="center right", ncol=1)
+    ax = axes[-1]
     for trace, colour in zip(traces, ("tab:red", "tab:blue"), strict=True):
-        ax.plot(trace.time, 1e3 * trace.true_error, "-", color=colour, lw=1.6, label=f"{trace.name}: true tip")
-        ax.plot(trace.time, 1e3 * trace.measured_error, ".", color=colour, ms=3, alpha=0.6,
-                label=f"{trace.name}: tracked tip")  # fmt: skip
-    for k, t in enumerate(traces[1].target_times):
+        ax.plot(trace.time, 1e3 * trace.true_error, "-", color=colour, lw=1.2, label=f"{trace.name}: {sampled}")
+        ax.plot(trace.image_time, 1e3 * trace.measured_error, ".", color=colour, ms=3, alpha=0.6,
+                label=f"{trace.name}: measured (images)")  # fmt: skip
+    for k, t in enumerate(traces[-1].target_times):
         ax.axvline(t, color="grey", lw=0.8, ls="--")
         where = ", ".join(f"{1e3 * v:.0f}" for v in targets.steps[k].position)
-        ax.text(t, 1.02, f" target {k + 1}: ({where}) mm", transform=ax.get_xaxis_transform(), fontsize=7)
+        axes[0].text(t, 1.02, f" target {k + 1}: ({where}) mm", transform=axes[0].get_xaxis_transform(), fontsize=7)
     ax.axhline(1.0, color="k", lw=0.8, ls=":", label="1 mm")
     ax.set_yscale("log")
     ax.set_ylim(0.05, 200)
-    ax.set_xlabel("time since the first target (s)")
+    ax.set_xlabel("time since the phase's first target (s)")
     ax.set_ylabel("tip error (mm)")
-    ax.set_title("as-built catheter (simulated scanner): open loop against closed loop", fontsize=9, pad=16)
     ax.grid(True, which="both", lw=0.3)
-    ax.legend(fontsize=7, loc="upper right")
+    ax.legend(fontsize=6, loc="upper right", ncol=2)
+    plant = "moving in water (dynamic simulator)" if moving else "quasi-static simulator"
+    fig.suptitle(f"as-built catheter, {plant}: open loop against closed loop", fontsize=9)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
@@ -280,7 +378,8 @@ def plot(traces: Sequence[PhaseTrace], targets: TargetList, path: Path) -> None:
 
 
 def plot_step_response(traces_path: Path, path: Path) -> None:
-    """The tip's displacement after the current step of ``traces_path`` (:data:`STEP_TRACES`), each code's trace."""
+    """The tip's displacement after the current step of ``traces_path`` (:data:`STEP_TRACES`), each
+    code's trace, with where the traces come from."""
     import json
 
     import matplotlib
@@ -289,7 +388,7 @@ def plot_step_response(traces_path: Path, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     data = json.loads(traces_path.read_text())
-    fig, ax = plt.subplots(figsize=(7.0, 3.8), dpi=120)
+    fig, ax = plt.subplots(figsize=(7.0, 4.0), dpi=120)
     for trace, style in zip(data["traces"], ("-", "--", ":", "-."), strict=False):
         tips = np.asarray(trace["tips"], dtype=float)
         moved = 1e3 * np.linalg.norm(tips - tips[0], axis=1)
@@ -300,7 +399,9 @@ def plot_step_response(traces_path: Path, path: Path) -> None:
     ax.set_title(f"step response in water ({step}): ours against PyElastica", fontsize=9)
     ax.grid(True, lw=0.3)
     ax.legend(fontsize=7)
-    fig.tight_layout()
+    source = data["provenance"].split(" (")[0]
+    fig.text(0.01, 0.01, f"from {source} (msg_config/dynamics_step.json)", fontsize=6, color="grey")
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
     plt.close(fig)
@@ -311,30 +412,45 @@ def plot_step_response(traces_path: Path, path: Path) -> None:
 
 def run(args: argparse.Namespace, ros_args: list[str], sim_parameters: dict[str, Any] | None = None,
         targets: TargetList | None = None) -> int:  # fmt: skip
-    """``magcath demo --closed-loop``: 0 when the outputs were written and the closed loop settled."""
+    """``magcath demo --closed-loop``: 0 when the outputs were written and the closed loop settled.
+    ``sim_parameters`` override the simulator's (over :data:`DYNAMIC_SIM`, or with ``--images``
+    the quasi-static simulator's)."""
     out_dir: Path = args.out_dir
     output, picture = out_dir / "closed_loop.mcap", out_dir / "closed_loop.png"
     earlier = [str(p) for p in (output, picture) if p.exists()]
     if earlier:
         print(f"magcath demo --closed-loop: replacing {' and '.join(earlier)} of an earlier run")
     out_dir.mkdir(parents=True, exist_ok=True)
+    feedback_parameters: dict[str, Any] = {}
     if getattr(args, "images", False):
         sim_parameters = {"frame_rate": IMAGES_FRAME_RATE, **(sim_parameters or {}), "images": True, "dynamics": False}
-    sim_parameters = dict(sim_parameters or {})
+        feedback_parameters = {"stale_after": IMAGES_STALE_AFTER}
+        plant = ("the quasi-static simulator (images are refused on the dynamic simulator: the moving "
+                 "catheter is not rendered yet)")  # fmt: skip
+    else:
+        sim_parameters = {**DYNAMIC_SIM, **(sim_parameters or {})}
+        plant = (f"the dynamic simulator (the catheter moves in water, N = {sim_parameters['segments']}; "
+                 "the feedback node's default settings)")  # fmt: skip
+    moving = bool(sim_parameters.get("dynamics", True))
     try:
         targets = targets or load_targets(share_path(TARGETS))
-        timeout = max(args.timeout or 0.0, 4.0 * targets.duration)
-        # The quasi-static simulator until the loop settles the swinging catheter (issue 19, section 4).
-        sim = {"dynamics": False, **sim_parameters}
-        phases = run_phases(targets, output, ros_args, timeout, sim)
+        timeout = max(args.timeout or 0.0, 4.0 * max(step.dwell for step in targets.steps))
+        phases = run_phases(targets, output, ros_args, timeout, sim_parameters, feedback_parameters)
     except (RuntimeError, ValueError, OSError) as exc:
         print(f"magcath demo --closed-loop: error: {exc}", file=sys.stderr)
         return 1
     traces = read_phases(output, phases, targets)
     table, problems = summary(traces, targets)
-    print(f"played {len(targets.steps)} targets open loop, then closed loop, on the simulated as-built catheter\n")
+    problems += [f"{phase.name}: {phase.failed_steps} step(s) of the simulator's moving catheter failed (it "
+                 "restarted at rest in its equilibrium: that motion is not physical)"
+                 for phase in phases if phase.failed_steps]  # fmt: skip
+    print(f"played {len(targets.steps)} targets open loop, then closed loop, on the simulated as-built catheter: "
+          f"{plant}\n")  # fmt: skip
     print(table)
-    plot(traces, targets, picture)
+    if moving:
+        rates = ", ".join(f"{trace.name} {trace.true_tip_rate:.0f} Hz" for trace in traces)
+        print(f"\nthe true tip as recorded: {rates} (the simulator's true_tip_rate)")
+    plot(traces, targets, picture, moving)
     step_picture = out_dir / "step_response.png"
     plot_step_response(share_path(STEP_TRACES), step_picture)
     print(f"\nrecorded {output}; wrote {picture} and {step_picture}")

@@ -148,12 +148,17 @@ class TargetPlayer(Node):
             return
         elapsed = self.get_clock().now().nanoseconds - self._start_ns
         while self.published < len(self.targets.steps) and elapsed >= self._ends_ns[self.published]:
-            step = self.targets.steps[self.published]
-            stamp = self.get_clock().now().to_msg()
-            msg = conversions.pose_stamped(step.position, rotation_with_axis(step.direction), self.targets.frame, stamp)
-            self.publisher.publish(msg)
-            self.on_publish(self.published, msg)
-            self.published += 1
+            self.publish_next()
+
+    def publish_next(self) -> None:
+        """Publish the next target now, stamped now. :meth:`start` schedules them by their dwell
+        times; a caller that holds each target on a condition of its own calls this instead."""
+        step = self.targets.steps[self.published]
+        stamp = self.get_clock().now().to_msg()
+        msg = conversions.pose_stamped(step.position, rotation_with_axis(step.direction), self.targets.frame, stamp)
+        self.publisher.publish(msg)
+        self.on_publish(self.published, msg)
+        self.published += 1
 
     def play(self, executor: Executor, timeout: float) -> None:
         """Wait for a subscriber, play every target, wait for a recorder and the
