@@ -431,7 +431,9 @@ def run(args: argparse.Namespace, ros_args: list[str], sim_parameters: dict[str,
         sim_parameters = {**DYNAMIC_SIM, **(sim_parameters or {})}
         plant = (f"the dynamic simulator (the catheter moves in water, N = {sim_parameters['segments']}; "
                  "the feedback node's default settings)")  # fmt: skip
-    moving = bool(sim_parameters.get("dynamics", True))
+    moving = bool(sim_parameters["dynamics"])
+    if not moving and not sim_parameters.get("images"):
+        plant = "the quasi-static simulator (dynamics: false)"
     try:
         targets = targets or load_targets(share_path(TARGETS))
         timeout = max(args.timeout or 0.0, 4.0 * max(step.dwell for step in targets.steps))
