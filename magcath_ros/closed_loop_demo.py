@@ -436,7 +436,7 @@ def run(args: argparse.Namespace, ros_args: list[str], sim_parameters: dict[str,
         plant = "the quasi-static simulator (dynamics: false)"
     try:
         targets = targets or load_targets(share_path(TARGETS))
-        timeout = max(args.timeout or 0.0, 4.0 * max(step.dwell for step in targets.steps))
+        timeout = max(args.timeout or 0.0, 4.0 * targets.duration)  # for each target's images
         phases = run_phases(targets, output, ros_args, timeout, sim_parameters, feedback_parameters)
     except (RuntimeError, ValueError, OSError) as exc:
         print(f"magcath demo --closed-loop: error: {exc}", file=sys.stderr)
