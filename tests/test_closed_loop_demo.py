@@ -140,3 +140,19 @@ def test_the_step_response_picture_from_the_shipped_traces(tmp_path: Path) -> No
     assert {t["code"] for t in data["traces"]} == {"ours", "pyelastica"}
     closed_loop_demo.plot_step_response(ROOT / closed_loop_demo.STEP_TRACES, tmp_path / "step.png")
     assert (tmp_path / "step.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_shipped_step_traces_are_the_benchmarks() -> None:
+    """The picture's traces are bench/dynamics.py's, as its results file holds them (to within 1 um, the
+    reruns since the provenance's commit), ours against PyElastica at the same current step."""
+    import json
+
+    shipped = json.loads((ROOT / closed_loop_demo.STEP_TRACES).read_text())
+    bench = json.loads((ROOT / "bench" / "results" / "dynamics_step.json").read_text())
+    assert shipped["step_currents"] == bench["step_currents"] and shipped["field"] == bench["field"]
+    runs = {run["label"]: run for run in bench["ours"] + bench["pyelastica"]}
+    for trace in shipped["traces"]:
+        run = runs[trace["label"]]
+        assert run["code"] == trace["code"] and run["ok"]
+        assert np.allclose(trace["times"], run["times"], rtol=0.0, atol=1e-6)  # (rounded to 1 us)
+        assert np.max(np.abs(np.asarray(trace["tips"]) - np.asarray(run["tips"]))) < 1e-6
