@@ -209,8 +209,10 @@ def _play_phase(
                                    f"{k + 1} within {timeout:g} s")  # fmt: skip
         phase.end_ns = player.get_clock().now().nanoseconds
         phase.failed_steps = sim.sim.moving.failed_steps if sim.sim.moving is not None else 0
-        for publisher in (sim.true_tip_publisher, (tracker or sim).tip_publisher):
-            publisher.wait_for_all_acked(Duration(seconds=DISCOVERY_TIMEOUT_S))  # the recorder has them
+        for publisher in (sim.true_tip_publisher, (tracker or sim).tip_publisher):  # the recorder has them
+            if not publisher.wait_for_all_acked(Duration(seconds=DISCOVERY_TIMEOUT_S)):
+                raise RuntimeError(f"{phase.name}: {publisher.topic_name} was not acknowledged by its subscribers "
+                                   f"within {DISCOVERY_TIMEOUT_S} s")  # fmt: skip
     finally:
         for node in nodes:
             executor.remove_node(node)
