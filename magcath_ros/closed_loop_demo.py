@@ -7,11 +7,11 @@ and a target player (:class:`~magcath_ros.nodes.targets.TargetPlayer`), all reco
 recorder to ``OUT/closed_loop.mcap``. The targets of ``msg_config/closed_loop_targets.yaml``
 are played twice: first open loop (the inverse node: the model's currents), then closed
 loop (the feedback node, :mod:`magcath_ros.nodes.feedback`), each phase with a fresh
-simulator (the catheter at rest). Everything waits on conditions, never on a fixed time:
-a phase starts once discovery has matched what it needs, and a target is held until the
-simulator has delivered the images of its dwell (``ceil(dwell x frame_rate)`` images taken
-after it), so that a loaded machine, which delays the images, lengthens the run instead of
-cutting a target's images short.
+simulator (the catheter at rest). No fixed sleeps: a phase starts once discovery has matched
+what it needs, and a target is held for its dwell and until the simulator has delivered as
+many images since it as the dwell holds (``ceil(dwell x frame_rate)``), so that a loaded
+machine, which delays the images, lengthens the run instead of cutting a target's images
+short.
 
 The simulator is the dynamic one (:data:`DYNAMIC_SIM`: the catheter moves in water between
 images and its true tip ``catheter/true_tip`` is published at 50 Hz), at
@@ -159,8 +159,8 @@ def _play_phase(
     feedback_parameters: dict[str, Any], timeout: float,
 ) -> None:  # fmt: skip
     """One pass through the targets with a fresh simulator and commanding node (the inverse node
-    open loop, the feedback node closed loop), each target held for the images of its dwell and
-    given ``timeout`` s for them (the nodes' start-up, a first run's compilation included, comes
+    open loop, the feedback node closed loop), each target held for its dwell and its images
+    (:func:`_held`) and given ``timeout`` s for them (the nodes' start-up, a first run's compilation included, comes
     before); the nodes are removed afterwards, once the recorder has acknowledged the
     simulator's tips."""
     from rclpy.duration import Duration
@@ -198,13 +198,14 @@ def _play_phase(
             raise RuntimeError(f"{phase.name}: discovery did not match the nodes within {DISCOVERY_TIMEOUT_S} s")
         if not phase.feedback:  # (the feedback node builds its seeds when the field arrives)
             commander.inverse.prepare(sim.sim.field)  # both phases' inverses start with their seeds built
-        config = sim.sim.config
+        config, clock = sim.sim.config, player.get_clock()
         for k, step in enumerate(targets.steps):
             images = max(1, math.ceil(step.dwell * config.frame_rate - 1e-9))
-            # The images delivered from now on include latency_frames taken before the target.
-            due = sim.frames_published + images + config.latency_frames
+            due, until_ns = sim.frames_published + images, clock.now().nanoseconds + int(step.dwell * 1e9)
             player.publish_next()
-            if not spin_until(executor, lambda due=due: sim.frames_published >= due, timeout):
+            if not spin_until(
+                executor, lambda due=due, until_ns=until_ns: _held(sim.frames_published, due, clock, until_ns), timeout
+            ):
                 raise RuntimeError(f"{phase.name}: the simulator did not deliver the {images} images of target "
                                    f"{k + 1} within {timeout:g} s")  # fmt: skip
         phase.end_ns = player.get_clock().now().nanoseconds
@@ -217,6 +218,12 @@ def _play_phase(
         for node in nodes:
             executor.remove_node(node)
             node.destroy_node()
+
+
+def _held(delivered: int, due: int, clock: Any, until_ns: int) -> bool:
+    """Whether a target's hold is over: its dwell has passed on ``clock`` (ns) and the simulator has
+    delivered the images it owes for it (``due``; a loaded machine delays them)."""
+    return delivered >= due and clock.now().nanoseconds >= until_ns
 
 
 def _stamp(msg: Any) -> int:

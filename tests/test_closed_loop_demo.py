@@ -1,8 +1,8 @@
 """``magcath demo --closed-loop`` end to end (shortened: two targets, a faster simulator), and its outputs.
 
-Each target is held for the images of its dwell (the demo waits for the simulator to deliver
-them), not for a wall-clock time, so that a loaded machine lengthens the run instead of
-cutting a target's images short; the counts below follow from that.
+Each target is held for its dwell and until the simulator has delivered as many images since
+it as the dwell holds, so that a loaded machine lengthens the run instead of cutting a
+target's images short; the counts below follow from that.
 """
 
 from __future__ import annotations
