@@ -367,8 +367,9 @@ def plot(traces: Sequence[PhaseTrace], targets: TargetList, path: Path, moving: 
         ax.plot(trace.time, 1e3 * trace.true_error, "-", color=colour, lw=1.2, label=f"{trace.name}: {sampled}")
         ax.plot(trace.image_time, 1e3 * trace.measured_error, ".", color=colour, ms=3, alpha=0.6,
                 label=f"{trace.name}: measured (images)")  # fmt: skip
-    for k, t in enumerate(traces[-1].target_times):
+    for t in traces[-1].target_times:
         ax.axvline(t, color="grey", lw=0.8, ls="--")
+    for k, t in enumerate(traces[0].target_times):
         where = ", ".join(f"{1e3 * v:.0f}" for v in targets.steps[k].position)
         axes[0].text(t, 1.02, f" target {k + 1}: ({where}) mm", transform=axes[0].get_xaxis_transform(), fontsize=7)
     ax.axhline(1.0, color="k", lw=0.8, ls=":", label="1 mm")
