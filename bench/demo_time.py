@@ -45,7 +45,7 @@ def run_demo(tree: Path, cache_dir: Path, out_dir: Path) -> dict:
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     lines = [line for line in (done.stdout + done.stderr).splitlines() if not line.startswith("[")]
-    verdict = next((line.strip() for line in lines if line.startswith(("verified:", "NOT verified"))), "")
+    verdict = next((line.strip().rstrip(":") for line in lines if line.startswith(("verified:", "NOT verified"))), "")
     unsettled = [line.strip() for line in lines if "not within 1 mm" in line or "failed (it restarted" in line]
     return {"wall": wall, "cpu": cpu, "code": done.returncode, "verdict": verdict, "problems": unsettled,
             "load": os.getloadavg()[0]}  # fmt: skip
