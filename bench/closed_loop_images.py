@@ -12,9 +12,12 @@ catheter, 5 Hz, latency 1 frame, the quasi-static simulator), closed three ways:
 
 each plan on images twice: fixed through the clamp, and moved through each new target by
 the slice follower (:class:`magcath_ros.control.slice_follower.SliceFollower`, as the
-``slice_follower`` node does), the images from the next one on of the moved plan.
+``slice_follower`` node does), the images from the next one on of the moved plan; and one
+coronal slice following the target once more with the controller's ``use_covariance``: each
+model-error update and the settle test weighed by the tracker's covariance per direction.
 
-The controller is the same in all (its defaults: it assumes 0.5 mm of noise).
+The controller is the same in all (its defaults: it assumes 0.5 mm of noise; ``use_covariance``
+only in the row that says so).
 Errors are true tip errors; "within 1 mm in <= 10 frames" is the issue's target (at
 least 90 % of the targets). Also: the tracked tip's error against the truth over every
 frame of the loop, in the coronal plane (x-z) and out of it (y), how often the tracker's
@@ -53,12 +56,14 @@ from magcath_ros.imaging.slices import CORONAL, SAGITTAL, Slice
 from magcath_ros.imaging.tracker import Tracker
 from magcath_ros.model import DeflectionModel, InverseSolver, load_catheter
 
-#: (name, plan, whether the slice follower moves the plan through each target).
-PLANS: tuple[tuple[str, tuple[Slice, ...], bool], ...] = (
-    ("images, coronal slice, fixed", (CORONAL,), False),
-    ("images, coronal + sagittal, fixed", (CORONAL, SAGITTAL), False),
-    ("images, coronal slice, following the target", (CORONAL,), True),
-    ("images, coronal + sagittal, following the target", (CORONAL, SAGITTAL), True),
+#: (name, plan, whether the slice follower moves the plan through each target, whether the
+#: controller weighs each measurement by the tracker's covariance).
+PLANS: tuple[tuple[str, tuple[Slice, ...], bool, bool], ...] = (
+    ("images, coronal slice, fixed", (CORONAL,), False, False),
+    ("images, coronal + sagittal, fixed", (CORONAL, SAGITTAL), False, False),
+    ("images, coronal slice, following the target", (CORONAL,), True, False),
+    ("images, coronal slice, following the target, weighed by the covariance", (CORONAL,), True, True),
+    ("images, coronal + sagittal, following the target", (CORONAL, SAGITTAL), True, False),
 )
 
 
@@ -78,17 +83,25 @@ class _AnnouncingController:
 
 
 def run_on_images(
-    targets: Sequence[TargetStep], seed: int, overrides: dict[str, float], plan: tuple[Slice, ...], follow: bool
+    targets: Sequence[TargetStep],
+    seed: int,
+    overrides: dict[str, float],
+    plan: tuple[Slice, ...],
+    follow: bool,
+    use_covariance: bool = False,
 ) -> tuple[list[TargetRun], TrackedScanner]:
     """The closed loop through the renderer and the tracker, on the default setting's as-built
-    catheter; with ``follow``, the slice follower moves the plan through each target."""
+    catheter; with ``follow``, the slice follower moves the plan through each target; with
+    ``use_covariance``, the controller weighs each measurement by the tracker's covariance."""
     as_built = DeflectionModel(load_catheter(AS_BUILT), SIM_SEGMENTS)
     sim = ScannerSim(as_built, ScannerConfig(field=FIELD, frame_rate=DEFAULT.frame_rate, seed=seed))
     nominal = load_catheter(NOMINAL)
     scanner = TrackedScanner(sim, ScannerImages(as_built, ImagingConfig(slices=plan, seed=seed)),
                              Tracker(DeflectionModel(nominal, MODEL_SEGMENTS), plan),
                              SliceFollower(plan) if follow else None)  # fmt: skip
-    config = FeedbackConfig(feedback=True, stale_after=2.5 / sim.config.frame_rate, **overrides)
+    config = FeedbackConfig(
+        feedback=True, stale_after=2.5 / sim.config.frame_rate, use_covariance=use_covariance, **overrides
+    )
     controller = FeedbackController(InverseSolver(DeflectionModel(nominal, MODEL_SEGMENTS)), config)
     announcing = _AnnouncingController(controller, scanner)
     return run_loop(scanner, announcing, targets), scanner  # type: ignore[arg-type]
@@ -120,8 +133,8 @@ def images_report(args: argparse.Namespace, targets: Sequence[TargetStep], overr
     clock = time.perf_counter()
     ideal = summarise(run_setting(DEFAULT, targets, True, args.seed, overrides), DEFAULT.noise)
     rows: list[tuple[str, object, TrackedScanner | None]] = [("ideal tip sensor (0.5 mm noise)", ideal, None)]
-    for name, plan, follow in PLANS:
-        runs, scanner = run_on_images(targets, args.seed, overrides, plan, follow)
+    for name, plan, follow, use_covariance in PLANS:
+        runs, scanner = run_on_images(targets, args.seed, overrides, plan, follow, use_covariance)
         rows.append((name, summarise(runs, DEFAULT.noise), scanner))
         print(f"{name}: done ({time.perf_counter() - clock:.0f} s)", flush=True)
     lines = [

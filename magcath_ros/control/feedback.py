@@ -12,7 +12,12 @@ thin; each job is a part of its own:
   accounted for exactly);
 * :mod:`.model_error`: a Kalman filter estimates ``d`` at the command's destination, the
   model error treated as a smooth field over the workspace; the gain is capped at
-  ``max_gain``; a tip held still gets a low gain: the noise is averaged away;
+  ``max_gain``; a tip held still gets a low gain: the noise is averaged away; with
+  ``use_covariance`` (off by default) each measurement's covariance (the tracker's
+  ``catheter/measured_tip_cov``) weighs the update per direction, a matrix Kalman gain
+  ``K = P (P + C)^-1`` (:meth:`.ModelErrorFilter.update_weighted`): a direction the images
+  do not measure keeps its estimate, and :mod:`.settling` judges only the measured
+  directions (the status says "settled ... in the measured directions");
 * :mod:`.planner` and :mod:`.corrector`: for a new target the full inverse (from the
   last command, so it stays on the catheter's branch); for each new estimate a few
   bounded damped least-squares steps on the model's Jacobian from the last command
@@ -143,6 +148,7 @@ class FeedbackConfig:
     settle_wait: float = 0.0  # s: an image within this after the commands moved the tip corrects nothing (0: off)
     settle_motion: float = 1e-3  # m: the model's tip motion over settle_wait that counts as moving
     observe_motion: bool = False  # compare each image with the dynamic model's moving tip (needs the dynamics)
+    use_covariance: bool = False  # weigh each measurement by its covariance, per direction (filter and settling)
     base_frame: str = "catheter_base"
 
     def __post_init__(self) -> None:
@@ -171,11 +177,13 @@ class FeedbackConfig:
 
 @dataclass(frozen=True)
 class TipMeasurement:
-    """A tracked tip: ``position`` (m, 3) in ``frame_id``, of the image taken at ``stamp`` (s)."""
+    """A tracked tip: ``position`` (m, 3) in ``frame_id``, of the image taken at ``stamp`` (s);
+    ``covariance`` (m^2, 3x3) its uncertainty, if the tracker gives one (read with ``use_covariance``)."""
 
     position: Sequence[float] | np.ndarray
     stamp: float
     frame_id: str
+    covariance: Sequence[Sequence[float]] | np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -228,6 +236,17 @@ class _Work(IntEnum):
     NONE = 0
     CORRECTION = 1  # a new model error estimate: a small correction
     INVERSE = 2  # a new target or field: the full inverse
+
+
+def _is_covariance(matrix: np.ndarray) -> bool:
+    """Whether ``matrix`` is a finite, symmetric, positive semidefinite 3x3 matrix (to rounding)."""
+    if matrix.shape != (3, 3) or not np.all(np.isfinite(matrix)):
+        return False
+    size = max(float(np.max(np.abs(matrix))), 1e-30)
+    return (
+        bool(np.allclose(matrix, matrix.T, rtol=1e-6, atol=1e-9 * size))
+        and float(np.min(np.linalg.eigvalsh(matrix))) >= -1e-9 * size
+    )
 
 
 class FeedbackController:
@@ -317,6 +336,12 @@ class FeedbackController:
         stamp = float(measurement.stamp)
         if p.shape != (3,) or not np.all(np.isfinite(p)) or not math.isfinite(stamp):
             return self._verdict("not finite", f"measured tip {p.tolist()} at {stamp} s is not a finite position")
+        covariance = None
+        if config.use_covariance and measurement.covariance is not None:
+            covariance = np.asarray(measurement.covariance, dtype=float)
+            if not _is_covariance(covariance):
+                return self._verdict("not finite", f"measured tip covariance {covariance.tolist()} at {stamp} s "
+                                     "is not a finite symmetric positive semidefinite 3x3 matrix")  # fmt: skip
         self.settling.count(stamp)
         age = now - stamp
         if age > config.stale_after:
@@ -334,7 +359,7 @@ class FeedbackController:
             # The catheter swings after such a move: the image shows the way, not the equilibrium.
             self._measured, self._measured_stamp, self._accepted_at = p, stamp, float(now)
             if self._target is not None:
-                self.settling.add(self._target - p, stamp)
+                self.settling.add(self._target - p, stamp, covariance)
             return self._verdict(
                 "moving", f"taken while the commands moved the model's tip by {motion * 1e3:.2f} mm within "
                 f"settle_wait = {config.settle_wait:g} s: for the status only, no correction"
@@ -359,15 +384,26 @@ class FeedbackController:
             # (An image taken on the way to rest shows the other equilibrium: nothing to learn from it.)
             solution = self.planner.solution
             destination = predicted.tip_position if solution is None else solution.tip_position
-            if self.filter.update(innovation, predicted.tip_position, destination):
+            if self._update_filter(innovation, predicted.tip_position, destination, covariance):
                 # No model error is that large: the catheter sits on another equilibrium.
                 self._start_recovery(f"the model error estimate reached max_offset = {config.max_offset * 1e3:g} mm")
             elif self._target is not None:
                 self._work = max(self._work, _Work.CORRECTION)
         self._measured, self._measured_stamp, self._accepted_at = p, stamp, float(now)
         if self._target is not None:
-            self.settling.add(self._target - p, stamp)
+            self.settling.add(self._target - p, stamp, covariance)
         return self._verdict("accepted", "used")
+
+    def _update_filter(
+        self, innovation: np.ndarray, predicted: np.ndarray, destination: np.ndarray, covariance: np.ndarray | None
+    ) -> bool:
+        """The filter's update: weighted per direction by ``covariance`` with ``use_covariance``
+        (``tracking_noise^2 I`` for a measurement without one), isotropic otherwise."""
+        if not self.config.use_covariance:
+            return self.filter.update(innovation, predicted, destination)
+        if covariance is None:
+            covariance = self.config.tracking_noise**2 * np.eye(3)
+        return self.filter.update_weighted(innovation, predicted, destination, covariance)
 
     def _motion(self, stamp: float, command: Command, predicted: Solution) -> float:
         """m: how far the model's tip moved between the commands in force ``settle_wait`` before
@@ -470,6 +506,7 @@ class FeedbackController:
             stale_after=config.stale_after,
             settle_tolerance=config.settle_tolerance,
             settle_timeout_frames=config.settle_timeout_frames,
+            unmeasured_sigma=self.settling.unmeasured_sigma,
         )
 
     def state(self, t: float) -> LoopState:

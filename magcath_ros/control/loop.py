@@ -97,7 +97,8 @@ def run_loop(
         end = t + target.dwell
         while t < end - 1e-9:
             for frame in sim.advance(t):
-                verdict = controller.add_measurement(TipMeasurement(frame.measured_tip, frame.image_time, frame_id), t)
+                measurement = TipMeasurement(frame.measured_tip, frame.image_time, frame_id, frame.measured_covariance)
+                verdict = controller.add_measurement(measurement, t)
                 records.append(FrameRecord(frame, verdict.kind, controller.state(t).status))
             command = controller.step(t)
             if command is not None:

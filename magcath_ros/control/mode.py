@@ -11,7 +11,8 @@ this order of precedence (the first that holds):
 ``recovering``          on the way to rest and back (:mod:`.recovery`)
 ``no measurement``      none accepted for ``stale_after`` s: the command is the model's with the
                         last estimate
-``settled``             :mod:`.settling`
+``settled``             :mod:`.settling` (with the measurement's covariance: in the directions the
+                        images measure, and the reason says so)
 ``out of reach``        the aim is beyond the model's reach: the currents of the closest tip found
                         are commanded, with the corrections' pull
 ``not settling``        not settled ``settle_timeout_frames`` frames after the target was set
@@ -57,6 +58,7 @@ class Facts:
     stale_after: float
     settle_tolerance: float
     settle_timeout_frames: int
+    unmeasured_sigma: float = 0.0  # m: the largest sigma along a direction the settle test did not judge
 
 
 def decide(facts: Facts) -> tuple[Mode, str]:
@@ -78,6 +80,11 @@ def decide(facts: Facts) -> tuple[Mode, str]:
         reason = f"no measured tip accepted ({age}); the command is the model's and the last estimate"
         return Mode.NO_MEASUREMENT, reason
     if facts.settled:
+        if facts.unmeasured_sigma > 0.0:
+            return Mode.SETTLED, (
+                f"within {facts.settle_tolerance * 1e3:g} mm in the measured directions (the image plane){measured}; "
+                f"not judged out of them, where the tracker's sigma is {facts.unmeasured_sigma * 1e3:.1f} mm"
+            )
         return Mode.SETTLED, f"within {facts.settle_tolerance * 1e3:g} mm{measured}"
     if facts.out_of_reach:
         return Mode.OUT_OF_REACH, (

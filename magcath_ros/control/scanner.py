@@ -137,7 +137,9 @@ class TrackingFrame:
     ``image_time`` (s) is when the image was taken (its stamp), ``delivery_time`` when
     the tracking delivers it. ``true_tip`` is the as-built catheter's tip in the image
     (for evaluation only: a real scanner does not know it), ``measured_tip`` the tracked
-    one, ``measured_path`` the picked centreline (K, 3) or ``None``. ``currents`` (A)
+    one, ``measured_path`` the picked centreline (K, 3) or ``None``,
+    ``measured_covariance`` the tracked tip's covariance (m^2, 3x3) or ``None`` (the ideal
+    sensor gives none). ``currents`` (A)
     are what the amplifiers delivered at the image time. ``converged`` is False when the
     as-built catheter's solve failed: such a frame carries the last good shape and
     should not be published as a measurement. ``solution`` is the as-built equilibrium
@@ -156,6 +158,7 @@ class TrackingFrame:
     converged: bool
     message: str = ""
     solution: Solution | None = None
+    measured_covariance: np.ndarray | None = None
 
 
 class ScannerSim:

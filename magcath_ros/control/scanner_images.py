@@ -157,5 +157,7 @@ class TrackedScanner:
                 continue
             self.results.append((frame, result))
             path = np.asarray(result.path, dtype=float).reshape(-1, 3)
-            delivered.append(dataclasses.replace(frame, measured_tip=np.asarray(result.tip, float), measured_path=path))
+            covariance = np.asarray(result.tip_covariance, dtype=float)
+            delivered.append(dataclasses.replace(frame, measured_tip=np.asarray(result.tip, float), measured_path=path,
+                                                 measured_covariance=covariance))  # fmt: skip
         return delivered

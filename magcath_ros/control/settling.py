@@ -6,8 +6,16 @@ of the last ``settle_frames`` error vectors within ``settle_tolerance`` (the mea
 the tracking noise out), and each of those frames within it plus the noise's 99th
 percentile. The mean alone cancels for a tip that passes through the target (6 mm short,
 then 2 mm beyond twice, is a mean of 0.7 mm); each frame's bound is what the noise allows
-a tip within the tolerance. Once settled, both bounds use twice the tolerance. No ROS; SI
-units.
+a tip within the tolerance. Once settled, both bounds use twice the tolerance.
+
+With the measurement's covariance ``C`` (the feedback's ``use_covariance``), the test is
+made only where the images measure: each error vector is projected onto the eigenvectors
+of ``C`` whose standard deviation is at most the tolerance, ``e_m = V_m V_m^T e``. Along a
+direction measured worse (one coronal slice: the out-of-plane y, inferred by the tracker's
+model fit) the images cannot say whether the tip is within the tolerance, so the test does
+not pretend to: ``unmeasured_sigma`` keeps the largest such standard deviation of the last
+``settle_frames`` frames, and the status says "settled in the measured directions". No
+ROS; SI units.
 """
 
 from __future__ import annotations
@@ -31,12 +39,14 @@ class Settling:
         self.settled = False
         self._counted_stamp = -math.inf
         self._errors: list[np.ndarray] = []
+        self._unmeasured: list[float] = []  # m: per accepted frame, the largest sigma not judged (0: none)
 
     def new_target(self, t: float) -> None:
         """A target from ``t`` (s): nothing measured against it yet."""
         self.target_time = float(t)
         self.frames_since_target = 0
         self._errors = []
+        self._unmeasured = []
         self.settled = False
 
     def count(self, stamp: float) -> None:
@@ -45,17 +55,31 @@ class Settling:
             self.frames_since_target += 1
             self._counted_stamp = stamp
 
-    def add(self, error: np.ndarray, stamp: float) -> None:
-        """The measured error (m, target minus measured tip) of an accepted image taken at ``stamp``."""
+    def add(self, error: np.ndarray, stamp: float, covariance: np.ndarray | None = None) -> None:
+        """The measured error (m, target minus measured tip) of an accepted image taken at ``stamp``;
+        with its ``covariance`` (m^2, 3x3), judged only along the directions it measures."""
         if stamp < self.target_time:
             return
+        unmeasured = 0.0
+        if covariance is not None:
+            variances, vectors = np.linalg.eigh(0.5 * (covariance + covariance.T))
+            measured = variances <= self.tolerance**2
+            error = vectors[:, measured] @ (vectors[:, measured].T @ error)
+            unmeasured = float(np.sqrt(np.max(variances[~measured]))) if not np.all(measured) else 0.0
         self._errors.append(error)
+        self._unmeasured.append(unmeasured)
         mean = self.mean_error
         if mean is not None:
             tolerance = (2.0 if self.settled else 1.0) * self.tolerance
             farthest = float(np.max(np.linalg.norm(self._errors[-self.frames :], axis=1)))
             noise = math.sqrt(CHI2_3DOF_99) * self.tracking_noise
             self.settled = mean <= tolerance and farthest <= tolerance + noise
+
+    @property
+    def unmeasured_sigma(self) -> float:
+        """m: the largest standard deviation of the last ``frames`` measurements along a direction
+        the test did not judge (0: every direction measured)."""
+        return max(self._unmeasured[-self.frames :], default=0.0)
 
     @property
     def mean_error(self) -> float | None:
