@@ -11,6 +11,7 @@ catheter_feedback:
     target_topic: catheter/target_tip           # geometry_msgs/PoseStamped, m
     field_topic: magnetic_field                 # sensor_msgs/MagneticField, T
     measured_tip_topic: catheter/measured_tip   # geometry_msgs/PoseStamped, m, stamped with the image time
+    measured_tip_cov_topic: catheter/measured_tip_cov  # geometry_msgs/PoseWithCovarianceStamped (the tracker's), read in place of measured_tip with use_covariance
     command_topic: coil_currents_request        # sensor_msgs/JointState, name = coil, effort = A (latched), to the supervisor
     command_refresh_period: 0.1                 # s between two re-sends of the held command, stamped now (0: never)
     reached_topic: catheter/target_tip_reached  # geometry_msgs/PoseStamped: each measured tip used (latched)
@@ -46,3 +47,5 @@ catheter_feedback:
     settle_wait: 0.0                            # s: an image this soon after a command moved the tip corrects nothing (0: off)
     settle_motion: 1.0e-3                       # m: the model's tip motion within settle_wait that counts as moving
     observe_motion: false                       # compare each image with the dynamic model's moving tip
+    # The tracker's covariance (docs/imaging_loop.md): off by default, the isotropic filter on tracking_noise.
+    use_covariance: false                       # read measured_tip_cov_topic and weigh each update and the settle test per direction by its covariance

@@ -12,6 +12,10 @@ Subscribes (reliable, volatile, keep-last ``qos_depth``):
     ``magnetic_field`` (sensor_msgs/MagneticField): the field (T) in the base frame.
     ``catheter/measured_tip`` (geometry_msgs/PoseStamped): the tracked tip (m) in the
     base frame, stamped with the image time.
+    ``catheter/measured_tip_cov`` (geometry_msgs/PoseWithCovarianceStamped) in its place
+    when ``use_covariance`` is true: the tracker's tip with its covariance (the position
+    block, m^2), which weighs the model-error update and the settle test per direction
+    (:mod:`magcath_ros.control.model_error`, :mod:`magcath_ros.control.settling`).
 
 Publishes:
     ``coil_currents_request`` (sensor_msgs/JointState, ``effort`` = A; reliable,
@@ -53,7 +57,7 @@ from typing import Any
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from rcl_interfaces.msg import ParameterType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, MagneticField
@@ -116,6 +120,8 @@ LOOP_PARAMETERS: tuple[ParameterSpec, ...] = (
     ("settle_motion", _DEFAULTS.settle_motion, "m: the model's tip motion within settle_wait that counts as moving",
      _DOUBLE),
     ("observe_motion", _DEFAULTS.observe_motion, "compare each image with the dynamic model's moving tip", _BOOL),
+    ("use_covariance", _DEFAULTS.use_covariance, "read measured_tip_cov_topic in place of measured_tip_topic and "
+     "weigh each update and the settle test per direction by the tracker's covariance", _BOOL),
 )  # fmt: skip
 
 #: The feedback node's parameters (read-only): the shared model parameters, its topics and solver, the loop's.
@@ -124,6 +130,8 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     *COMMANDER_PARAMETERS,
     ("target_topic", "catheter/target_tip", "input geometry_msgs/PoseStamped (m)", _STRING),
     ("measured_tip_topic", "catheter/measured_tip", "input geometry_msgs/PoseStamped: the tracked tip (m)", _STRING),
+    ("measured_tip_cov_topic", "catheter/measured_tip_cov", "input geometry_msgs/PoseWithCovarianceStamped: the "
+     "tracked tip (m) and its covariance (m^2), read in place of measured_tip_topic with use_covariance", _STRING),
     ("command_topic", "coil_currents_request", "output sensor_msgs/JointState (effort = A): to the supervisor",
      _STRING),
     ("command_refresh_period", 0.1, "s between two re-sends of the held command, stamped now, for the "
@@ -205,13 +213,21 @@ class FeedbackNode(Node):
                                                     input_qos(depth))  # fmt: skip
         self._field_sub = self.create_subscription(MagneticField, value("field_topic"), self._on_field,
                                                    input_qos(depth))  # fmt: skip
-        self._measured_sub = self.create_subscription(PoseStamped, value("measured_tip_topic"), self._on_measured,
-                                                      input_qos(depth))  # fmt: skip
+        if config.use_covariance:
+            self._measured_sub = self.create_subscription(
+                PoseWithCovarianceStamped, value("measured_tip_cov_topic"), self._on_measured_cov, input_qos(depth)
+            )
+        else:
+            self._measured_sub = self.create_subscription(
+                PoseStamped, value("measured_tip_topic"), self._on_measured, input_qos(depth)
+            )
         self._timer = self.create_timer(period, self._tick)
         self.get_logger().info(
             f"{len(self.model.coil_names)} coils, N={self.model.segments} ({self.model.scheme}), "
             f"catheter {self.model.catheter.source}, base frame {self._base_frame!r}, "
-            f"closing the loop on {self._measured_sub.topic_name}, max current rate {config.max_current_rate:g} A/s"
+            f"closing the loop on {self._measured_sub.topic_name}"
+            f"{' (weighed by its covariance)' if config.use_covariance else ''}, "
+            f"max current rate {config.max_current_rate:g} A/s"
         )
 
     def _value(self, name: str) -> Any:
@@ -249,12 +265,18 @@ class FeedbackNode(Node):
             return
         self._has_field = True
 
-    def _on_measured(self, msg: PoseStamped) -> None:
+    def _on_measured_cov(self, msg: PoseWithCovarianceStamped) -> None:
+        """The tracker's tip with its covariance: the position block of the 6x6 (row-major) matrix."""
+        pose = PoseStamped(header=msg.header, pose=msg.pose.pose)
+        self._on_measured(pose, np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6)[:3, :3])
+
+    def _on_measured(self, msg: PoseStamped, covariance: np.ndarray | None = None) -> None:
         self.stats.measurements += 1
         positions, _ = conversions.pose_arrays(msg)
         stamp = conversions.stamp_ns(msg.header.stamp) / 1e9
         now = self._now()
-        verdict = self.controller.add_measurement(TipMeasurement(positions[0], stamp, msg.header.frame_id), now)
+        measurement = TipMeasurement(positions[0], stamp, msg.header.frame_id, covariance)
+        verdict = self.controller.add_measurement(measurement, now)
         if verdict.accepted:
             self.reached_publisher.publish(msg)
         elif verdict.warn:
