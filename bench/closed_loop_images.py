@@ -29,8 +29,10 @@ the frames the tracker could not track (not delivered to the controller). Writes
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import time
+from collections import Counter
 from collections.abc import Sequence
 
 import numpy as np
@@ -49,6 +51,7 @@ from bench.closed_loop import (
 )
 from bench.tracking import CHI2_2_95, Z_95
 from magcath_ros.control import FeedbackConfig, FeedbackController, ScannerConfig, ScannerSim, TargetStep
+from magcath_ros.control.feedback import SETTLED
 from magcath_ros.control.loop import TargetRun, run_loop
 from magcath_ros.control.scanner_images import ImagingConfig, ScannerImages, TrackedScanner
 from magcath_ros.control.slice_follower import SliceFollower
@@ -128,6 +131,21 @@ def _coverage(scanner: TrackedScanner) -> tuple[float, float, float]:
     return float(np.mean(inside)), float(np.mean(outside)), float(np.median(sigma_y))
 
 
+#: The final status of a loop settled only along the directions the tracker measures (``use_covariance``).
+SETTLED_IN_PLANE = "settled in the image plane"
+
+
+def _final_statuses(runs: Sequence[TargetRun]) -> Counter[str]:
+    """The final statuses, a settled loop whose settle test left a direction unjudged (the
+    covariance's: its reason says "in the measured directions") counted as ``SETTLED_IN_PLANE``."""
+    return Counter(
+        SETTLED_IN_PLANE if r.final.status == SETTLED and "in the measured directions" in r.final.reason
+        else r.final.status
+        for r in runs
+        if r.final is not None
+    )  # fmt: skip
+
+
 def images_report(args: argparse.Namespace, targets: Sequence[TargetStep], overrides: dict[str, float]) -> str:
     """The loop on the ideal sensor and on images (module docstring); writes ``closed_loop_images.md``."""
     clock = time.perf_counter()
@@ -135,7 +153,8 @@ def images_report(args: argparse.Namespace, targets: Sequence[TargetStep], overr
     rows: list[tuple[str, object, TrackedScanner | None]] = [("ideal tip sensor (0.5 mm noise)", ideal, None)]
     for name, plan, follow, use_covariance in PLANS:
         runs, scanner = run_on_images(targets, args.seed, overrides, plan, follow, use_covariance)
-        rows.append((name, summarise(runs, DEFAULT.noise), scanner))
+        summary = summarise(runs, DEFAULT.noise)
+        rows.append((name, dataclasses.replace(summary, statuses=_final_statuses(runs)), scanner))
         print(f"{name}: done ({time.perf_counter() - clock:.0f} s)", flush=True)
     lines = [
         f"## The loop on images: {len(targets)} targets (target seed {args.target_seed}), {args.frames} frames each, "
@@ -162,7 +181,10 @@ def images_report(args: argparse.Namespace, targets: Sequence[TargetStep], overr
                      f"{1e3 * np.percentile(out_of_plane, 95):.2f} | {100 * covered_in:.0f} % / "
                      f"{100 * covered_out:.0f} % | {1e3 * sigma_y:.2f} |")  # fmt: skip
     lines += ["", "'settled' while > 2 mm off: the loop's final status is settled while the true steady-state "
-              "error is above 2 mm (the measured tip, not the true one, is on the target)."]  # fmt: skip
+              "error is above 2 mm (the measured tip, not the true one, is on the target); "
+              f"'{SETTLED_IN_PLANE}' (counted there too): settled along the directions the tracker measures "
+              "(use_covariance), its status saying that the direction out of the image plane is not "
+              "judged."]  # fmt: skip
     reasons = {name: dict(scanner.untracked) for name, _s, scanner in rows[1:] if scanner.untracked}
     if reasons:
         lines += ["", f"Frames not tracked, by reason: {reasons}"]
