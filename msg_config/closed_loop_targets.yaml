@@ -1,8 +1,9 @@
 # Targets for `magcath targets msg_config/closed_loop_targets.yaml` and `magcath demo --closed-loop`.
 # Positions in m in the base frame (the clamp: z along the unloaded catheter), dwell in s.
-# Each lies in the as-built catheter's workspace (msg_config/prototype_as_built.yaml): in
-# `magcath demo --closed-loop` the closed loop ends 0.2-0.5 mm from each, while the nominal
-# model's currents for them (open loop) miss by 5.0, 1.1 and 3.3 mm.
+# Each lies in the as-built catheter's workspace (msg_config/prototype_as_built.yaml), where
+# the nominal model's currents (open loop) miss it by millimetres; a dwell of 3 s is the
+# 15 frames at 5 Hz in which issue 19 asks the loop to settle a swinging catheter. What the
+# demo's loop does with them, it prints (docs/closed_loop.md).
 frame: catheter_base
 targets:
   - {position: [-0.0594, -0.0015, 0.1415], dwell: 3.0}
