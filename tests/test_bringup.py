@@ -170,7 +170,8 @@ def test_bringup_closes_the_loop_records_and_stops_cleanly(tmp_path: Path) -> No
     stamps = {stamp_ns(m.header.stamp) for m in recorded["/catheter/true_tip"]}
     since = [stamp_ns(m.header.stamp) for m in received if stamp_ns(m.header.stamp) >= min(stamps)]
     missing = sorted(set(since) - stamps)  # from the recorder's first true tip on (both discover the sim)
-    assert not missing, f"{len(missing)} of the {len(since)} true tips the probe received were not recorded"
+    where = [since.index(stamp) for stamp in missing]  # a loss at the end is the recorder's stop, else the middleware
+    assert not missing, f"{len(missing)} of the {len(since)} true tips the probe received were not recorded: at {where}"
 
 
 def test_the_plan_starts_the_feedback_node_in_place_of_the_inverse_node(tmp_path: Path) -> None:

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -54,9 +55,10 @@ from magcath_ros.nodes.process import console_main, run_node
 
 NODE_NAME = RECORDER_NODE
 
-# Closing drains the queues until this many executor turns in a row take nothing (a turn
-# may run the discovery timer instead), and at most this many turns.
-_IDLE_TURNS = 3
+# Closing drains the queues until nothing has arrived for this long (s): a loaded machine
+# can hand the middleware's last samples to the subscriptions after several empty executor
+# turns, so a count of empty turns ended the drain before them. At most this many turns.
+_DRAIN_QUIET_S = 0.25
 _MAX_DRAIN_TURNS = 100_000
 
 #: Every topic of this package, relative (resolved in the recorder's namespace).
@@ -238,8 +240,8 @@ class Recorder(Node):
 
         A stop, or a recorder whose callbacks fell behind, would otherwise lose them: up to
         ``queue_depth`` per topic. A private executor takes them through the callbacks,
-        which hold them, until a few turns in a row take nothing; they are then written
-        in the order they were received. Nothing is left to take once the context is shut
+        which hold them, until nothing has arrived for ``_DRAIN_QUIET_S``; they are then
+        written in the order they were received. Nothing is left to take once the context is shut
         down (the middleware's queues go with it).
         """
         if not self.context.ok():
@@ -248,11 +250,12 @@ class Recorder(Node):
         executor.add_node(self)  # leaves the executor it was spun by, if any
         self._held = []
         try:
-            idle = turns = 0
-            while idle < _IDLE_TURNS and turns < _MAX_DRAIN_TURNS:
+            quiet_since, turns = time.monotonic(), 0
+            while time.monotonic() - quiet_since < _DRAIN_QUIET_S and turns < _MAX_DRAIN_TURNS:
                 before = len(self._held)
-                executor.spin_once(timeout_sec=0.0)
-                idle = idle + 1 if len(self._held) == before else 0
+                executor.spin_once(timeout_sec=_DRAIN_QUIET_S / 5)
+                if len(self._held) != before:
+                    quiet_since = time.monotonic()
                 turns += 1
             for log_time, publish_time, topic, data in sorted(self._held, key=lambda item: item[0]):
                 self.writer.write(topic, data, log_time, publish_time)
