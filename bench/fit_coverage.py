@@ -73,13 +73,26 @@ def one_fit(catheter, sessions):
     return result, check, exit_code(result, check)
 
 
+CAUSES = ("scatter", "sessions", "residual", "std limit", "other")
+
+
 def reason(result, check) -> str:
-    """What raised exit 3, briefly."""
-    if any("steps disagree about" in w for w in result.warnings):
-        return "scatter"
+    """What raised exit 3, briefly (the first of :data:`CAUSES` that did): the steps'
+    scatter, the sessions' disagreement (both the scatter test's family), the residual
+    check, a parameter's std over its limit, anything else (a bound, a rank)."""
+    for cause, text in (("scatter", "steps disagree about"), ("sessions", "sessions disagree")):
+        if any(text in w for w in result.warnings):
+            return cause
     if not check.consistent:
         return "residual"
+    if any("hardly determine" in w for w in result.warnings):
+        return "std limit"
     return "other"
+
+
+def causes_text(causes: list[str]) -> str:
+    why = ", ".join(f"{c} {causes.count(c)}" for c in CAUSES if causes.count(c))
+    return f" ({why})" if why else ""
 
 
 def coverage_rows(catheter, truths, trials: int, seed: int) -> tuple[list[str], list[float]]:
@@ -88,13 +101,13 @@ def coverage_rows(catheter, truths, trials: int, seed: int) -> tuple[list[str], 
     lines = [
         "| picks | clamp | noise (mm) | E covered | tip_force_x covered (3 sessions pooled) "
         "| tip_force_z covered (pooled) | worst single force | sd of E / mean std | naive E covered "
-        "| exit 3 (causes) |",
-        "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| largest tip-force std, median (mN) | exit 3 (causes) | scatter test's family (scatter or sessions) |",
+        "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     times = []
     for s, (picks, noisy, noise) in enumerate(itertools.product(PICKS, CLAMP, NOISE_MM)):
         hits: dict[str, list[bool]] = {n: [] for n in truth if not n.startswith("tip_force_y")}
-        naive, e_values, e_std, codes, causes = [], [], [], [], []
+        naive, e_values, e_std, codes, causes, force_std = [], [], [], [], [], []
         for t in range(trials):
             sessions = independent.measure(truths, catheter.coil_names, picks=picks, noise=noise * 1e-3,
                                            noisy_clamp=noisy, seed=[seed, s, t])  # fmt: skip
@@ -104,6 +117,7 @@ def coverage_rows(catheter, truths, trials: int, seed: int) -> tuple[list[str], 
             for p in result.parameters:
                 if p.name in hits:
                     hits[p.name].append(p.low <= truth[p.name] <= p.high)
+            force_std.append(max(p.std for p in result.parameters if p.name.startswith("tip_force")))
             e = result.youngs_modulus
             naive.append(abs(e.value - truth["youngs_modulus"]) <= Z95 * e.std_plain)
             e_values.append(e.value)
@@ -114,12 +128,13 @@ def coverage_rows(catheter, truths, trials: int, seed: int) -> tuple[list[str], 
         pooled = {a: sum(sum(hits[n]) for n in names) for a, names in forces.items()}
         worst = min(sum(hits[n]) for names in forces.values() for n in names)
         flagged = sum(c == 3 for c in codes)
-        why = ", ".join(f"{c} {causes.count(c)}" for c in ("scatter", "residual", "other") if causes.count(c))
+        family = sum(c in ("scatter", "sessions") for c in causes)
         lines.append(
             f"| {picks} | {'noisy' if noisy else 'exact'} | {noise:g} | {share(sum(hits['youngs_modulus']), trials)} "
             f"| {share(pooled['x'], 3 * trials)} | {share(pooled['z'], 3 * trials)} | {worst}/{trials} "
             f"| {np.std(e_values, ddof=1) / np.mean(e_std):.2f} | {sum(naive)}/{trials} "
-            f"| {share(flagged, trials)}{f' ({why})' if why else ''} |"
+            f"| {np.median(force_std) * 1e3:.3f} | {share(flagged, trials)}{causes_text(causes)} "
+            f"| {share(family, trials)} |"
         )
         print(lines[-1], flush=True)
     return lines, times
@@ -149,9 +164,7 @@ def alarm_rows(catheter, trials: int, seed: int) -> list[str]:
                 codes.append(code)
                 if code == 3:
                     causes.append(reason(result, check))
-            why = ", ".join(f"{k} {causes.count(k)}" for k in ("scatter", "residual", "other") if causes.count(k))
-            lines.append(f"| {label} | {picks} | {share(sum(x == 3 for x in codes), trials)}"
-                         f"{f' ({why})' if why else ''} |")  # fmt: skip
+            lines.append(f"| {label} | {picks} | {share(sum(x == 3 for x in codes), trials)}{causes_text(causes)} |")
             print(lines[-1], flush=True)
     return lines
 

@@ -113,24 +113,7 @@ def covariances(problem: FitProblem, x: np.ndarray, J: np.ndarray, r: np.ndarray
     """All estimates at the optimum ``x`` (module docstring); appends rank warnings."""
     names = problem.parameters.names
     m, n = J.shape
-    # The spectrum of J^T J with its columns scaled to unit norm (an n x n eigenproblem: a
-    # tall SVD costs milliseconds in a threaded BLAS); sqrt of its eigenvalues are the
-    # singular values of the scaled J.
-    norms = np.linalg.norm(J, axis=0)
-    norms = np.where(norms > 0.0, norms, 1.0)
-    eig, vec = np.linalg.eigh((J.T @ J) / np.outer(norms, norms))
-    sv = np.sqrt(np.maximum(eig, 0.0))
-    tiny = sv <= max(sv.max(), 1e-300) * _RANK_TOLERANCE
-    for i in np.flatnonzero(tiny):
-        involved = [names[j] for j in np.flatnonzero(np.abs(vec[:, i]) > 0.3)]
-        warnings.append(
-            f"the data cannot determine {' and '.join(involved)}: the Jacobian is rank-deficient "
-            f"(scaled singular value {sv[i]:.2e} of {sv.max():.2e}); the value is the starting guess, "
-            "its interval is meaningless"
-        )
-    undetermined = np.any(tiny[None, :] & (np.abs(vec) > 0.3), axis=1)
-    inv = np.where(tiny, 0.0, 1.0 / np.where(tiny, 1.0, eig))
-    G = ((vec * inv) @ vec.T) / np.outer(norms, norms)  # (J^T J)^-1 on the determined subspace
+    G, undetermined = normal_inverse(J, names, warnings)
     plain = float(r @ r) / max(m - n, 1) * G
     rows = problem.step_rows()
     meat = np.zeros((n, n))
@@ -161,18 +144,14 @@ def covariances(problem: FitProblem, x: np.ndarray, J: np.ndarray, r: np.ndarray
     # alone would make them (family-wise), the scatter between steps sets its interval.
     ratio = np.sqrt(np.maximum(np.diag(robust), 0.0) / np.maximum(np.diag(noise), 1e-300))
     tested = ~undetermined
-    # The null's residuals, each draw scaled to the data's |r| (its own sigma estimate, as
-    # the data's), in units of the data's sigma.
-    residuals = _project_off(J, G, R + systematic[:, None])
-    residuals *= np.sqrt(rss / np.maximum(np.sum(residuals**2, axis=0), 1e-300)) / sigma
-    null = _ratios(J, G, rows, residuals, np.diag(noise) / sigma2)
     sessions = SessionAgreement(problem, J, R / sigma, tested)
-    if sessions.tested:
-        # One family: the scatter of each parameter and the sessions' agreement on the shared ones.
-        limits = family_thresholds(np.column_stack([null, sessions.statistic(residuals)]), np.append(tested, True))
-        threshold, session_limit = limits[:n], float(limits[n])
-    else:
-        threshold, session_limit = family_thresholds(null, tested), float("inf")
+    null = scatter_statistics(
+        J, G, rows, null_units(J, G, R, systematic, rss, sigma), np.diag(noise) / sigma2, sessions
+    )
+    # One family: the scatter of each parameter and the sessions' agreement on the shared ones.
+    limits = family_thresholds(null, np.append(tested, True) if sessions.tested else tested)
+    threshold = limits[:n]
+    session_limit = float(limits[n]) if sessions.tested else float("inf")
     discrepant = tested & (ratio > threshold)
     unit = max(sigma, 1e-300)
     if sessions.tested and float(sessions.statistic(r[:, None] / unit)[0]) > session_limit:
@@ -182,6 +161,30 @@ def covariances(problem: FitProblem, x: np.ndarray, J: np.ndarray, r: np.ndarray
     return Covariances(
         interval, noise, bias, plain, robust, float(np.sqrt(sigma2)), undetermined, dof, threshold, discrepant
     )
+
+
+def normal_inverse(J: np.ndarray, names: list[str], warnings: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """(J^T J)^-1 on the subspace the data determine, and the (n,) bool of parameters in J's
+    null space; appends a warning for each such direction."""
+    # The spectrum of J^T J with its columns scaled to unit norm (an n x n eigenproblem: a
+    # tall SVD costs milliseconds in a threaded BLAS); sqrt of its eigenvalues are the
+    # singular values of the scaled J.
+    norms = np.linalg.norm(J, axis=0)
+    norms = np.where(norms > 0.0, norms, 1.0)
+    eig, vec = np.linalg.eigh((J.T @ J) / np.outer(norms, norms))
+    sv = np.sqrt(np.maximum(eig, 0.0))
+    tiny = sv <= max(sv.max(), 1e-300) * _RANK_TOLERANCE
+    for i in np.flatnonzero(tiny):
+        involved = [names[j] for j in np.flatnonzero(np.abs(vec[:, i]) > 0.3)]
+        warnings.append(
+            f"the data cannot determine {' and '.join(involved)}: the Jacobian is rank-deficient "
+            f"(scaled singular value {sv[i]:.2e} of {sv.max():.2e}); the value is the starting guess, "
+            "its interval is meaningless"
+        )
+    undetermined = np.any(tiny[None, :] & (np.abs(vec) > 0.3), axis=1)
+    inv = np.where(tiny, 0.0, 1.0 / np.where(tiny, 1.0, eig))
+    G = ((vec * inv) @ vec.T) / np.outer(norms, norms)  # (J^T J)^-1 on the determined subspace
+    return G, undetermined
 
 
 def family_thresholds(null: np.ndarray, tested: np.ndarray, alarm: float = FAMILY_FALSE_ALARM) -> np.ndarray:
@@ -214,6 +217,27 @@ def _linear_sigma(problem: FitProblem, J: np.ndarray, G: np.ndarray, rows: list[
 def _project_off(J: np.ndarray, G: np.ndarray, R: np.ndarray) -> np.ndarray:
     """Residuals ``R`` (m, draws) without their part along J's columns, as a fit leaves them."""
     return R - J @ (G @ (J.T @ R))
+
+
+def null_units(
+    J: np.ndarray, G: np.ndarray, R: np.ndarray, systematic: np.ndarray, rss: float, sigma: float
+) -> np.ndarray:
+    """The scatter test's null residuals (m, draws): picking noise ``R`` (mm) plus the
+    systematic residuals, projected off J as the fit's residuals are, each draw scaled to the
+    data's |r|^2 = ``rss`` (its own noise estimate, as the data's), in units of the data's
+    ``sigma`` (mm)."""
+    residuals = _project_off(J, G, R + systematic[:, None])
+    return residuals * (np.sqrt(rss / np.maximum(np.sum(residuals**2, axis=0), 1e-300)) / sigma)
+
+
+def scatter_statistics(
+    J: np.ndarray, G: np.ndarray, rows: list[slice], R: np.ndarray, unit_noise: np.ndarray, sessions: SessionAgreement
+) -> np.ndarray:
+    """(draws, n [+ 1]): the scatter test's statistics for residuals ``R`` (m, draws) in units
+    of the picking noise: each parameter's ratio (:func:`_ratios`), then the sessions'
+    agreement if it is tested."""
+    ratios = _ratios(J, G, rows, R, unit_noise)
+    return np.column_stack([ratios, sessions.statistic(R)]) if sessions.tested else ratios
 
 
 def _ratios(J: np.ndarray, G: np.ndarray, rows: list[slice], R: np.ndarray, unit_noise: np.ndarray) -> np.ndarray:
