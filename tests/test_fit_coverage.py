@@ -20,7 +20,8 @@ from magcath_ros.model import fit_uncertainty, load_catheter
 from magcath_ros.model.calibration import fit
 from magcath_ros.model.catheter import Catheter
 from magcath_ros.model.evaluation import resample_polyline
-from magcath_ros.model.fit_problem import matching_map
+from magcath_ros.model.fit_parameters import Parameterisation
+from magcath_ros.model.fit_problem import FitProblem, matching_map
 from magcath_ros.model.fit_uncertainty import family_thresholds
 
 NOISE = 0.5e-3  # m, on x and z of every pick
@@ -78,14 +79,35 @@ def test_matching_map_is_the_derivative_of_the_matching() -> None:
 
 
 def test_family_thresholds_hold_the_family_wise_rate() -> None:
-    null = np.random.default_rng(5).standard_normal((4000, 6))
-    tested = np.array([True] * 5 + [False])
-    threshold = family_thresholds(null, tested, 0.05)
-    assert np.isinf(threshold[5])
-    fresh = np.random.default_rng(6).standard_normal((4000, 6))
-    rate = np.mean(np.any(fresh[:, :5] > threshold[:5], axis=1))
-    assert 0.04 <= rate <= 0.06
-    assert np.all(threshold[:5] > 2.0)  # each parameter alone near 1 % (2.33), far from 5 % (1.64)
+    # Data that are one more draw of the null, 4000 times, each with its own 199 draws of 8
+    # statistics: the exact Monte Carlo rule flags at most 5 % of them. Quantiles of the
+    # draws alone (the rule before) flag about 8 % here.
+    rng = np.random.default_rng(5)
+    tested = np.array([True] * 7 + [False])
+    trials = rng.chisquare(3, size=(4000, 200, 8))
+    fired, limits = [], []
+    for x in trials:
+        threshold = family_thresholds(x[1:], x[0], tested)
+        limits.append(threshold)
+        fired.append(bool(np.any(x[0, :7] > threshold[:7])))
+    assert np.all(np.isinf(np.array(limits)[:, 7]))
+    # Binomial 99 % band of 4000 fits at 5 %: 4.1 %-5.9 %; the rule's own ties make it a little lower.
+    assert 0.035 <= np.mean(fired) <= 0.059, np.mean(fired)
+    # Each statistic alone near 1 % (chi-square 3: 11.3), far from 5 % (7.8).
+    assert np.median(np.array(limits)[:, :7]) > 9.5
+
+
+def test_each_data_set_draws_its_own_null(catheter: Catheter, truths: dict) -> None:
+    one, other = (independent.measure(truths, catheter.coil_names, picks=19, noise=NOISE, noisy_clamp=True,
+                                      seed=[2205, t]) for t in (0, 1))  # fmt: skip
+
+    def seed(sessions) -> int:
+        parameters = Parameterisation(catheter, [s.name for s in sessions])
+        used = {s.name: tuple(o.index for o in s.steps) for s in sessions}
+        return fit_uncertainty.data_seed(FitProblem(parameters, sessions, used, 4, "midpoint", 1.0, (0, 2)))
+
+    assert seed(one) == seed(one)
+    assert seed(one) != seed(other)
 
 
 def test_noise_estimate_through_the_exact_matching(catheter: Catheter, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -53,6 +53,7 @@ No ROS imports; covariance in SI units.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,7 +66,7 @@ _NULL_DRAWS = 1000  # draws of picking noise through the exact matching: its cov
 _SIGMA_DRAWS = 250  # the first of them, for the noise estimate
 #: The share of fits on data the model describes in which the scatter test flags some parameter.
 FAMILY_FALSE_ALARM = 0.05
-_NULL_SEED = 13  # fixed: the same data always give the same intervals
+_NULL_SEED = 13  # with the data's own seed (data_seed): the same data always give the same intervals
 _SIGMA_ITERATIONS = 3  # fixed-point steps of the noise estimate through the exact matching
 
 
@@ -127,7 +128,7 @@ def covariances(problem: FitProblem, x: np.ndarray, J: np.ndarray, r: np.ndarray
     systematic = problem.systematic_residuals(x, clean)
     rss = float(r @ r)
     sigma = _linear_sigma(problem, J, G, rows, rss)
-    rng = np.random.default_rng(_NULL_SEED)
+    rng = np.random.default_rng([_NULL_SEED, data_seed(problem)])
     unit_draws = [rng.standard_normal((_NULL_DRAWS, *c.shape)) for c in clean]
     for _ in range(_SIGMA_ITERATIONS):
         R = problem.picking_draws(clean, [sigma * e[:_SIGMA_DRAWS] for e in unit_draws])
@@ -142,25 +143,32 @@ def covariances(problem: FitProblem, x: np.ndarray, J: np.ndarray, r: np.ndarray
     dof = max(problem.observation_count() - n, 1)
     # Model discrepancy: where the steps scatter about a parameter more than picking noise
     # alone would make them (family-wise), the scatter between steps sets its interval.
-    ratio = np.sqrt(np.maximum(np.diag(robust), 0.0) / np.maximum(np.diag(noise), 1e-300))
     tested = ~undetermined
     sessions = SessionAgreement(problem, J, R / sigma, tested)
-    null = scatter_statistics(
-        J, G, rows, null_units(J, G, R, systematic, rss, sigma), np.diag(noise) / sigma2, sessions
-    )
+    unit_noise = np.diag(noise) / sigma2
+    null = scatter_statistics(J, G, rows, null_units(J, G, R, systematic, rss, sigma), unit_noise, sessions)
+    data = scatter_statistics(J, G, rows, r[:, None] / max(sigma, 1e-300), unit_noise, sessions)[0]
     # One family: the scatter of each parameter and the sessions' agreement on the shared ones.
-    limits = family_thresholds(null, np.append(tested, True) if sessions.tested else tested)
-    threshold = limits[:n]
-    session_limit = float(limits[n]) if sessions.tested else float("inf")
+    limits = family_thresholds(null, data, np.append(tested, True) if sessions.tested else tested)
+    ratio, threshold = data[:n], limits[:n]
     discrepant = tested & (ratio > threshold)
-    unit = max(sigma, 1e-300)
-    if sessions.tested and float(sessions.statistic(r[:, None] / unit)[0]) > session_limit:
-        warnings.append(sessions.warning(x, r / unit))
+    if sessions.tested and data[n] > limits[n]:
+        warnings.append(sessions.warning(x, r / max(sigma, 1e-300)))
     stretch = np.where(discrepant, ratio, 1.0)
     interval = noise * np.outer(stretch, stretch) + np.outer(bias, bias)
     return Covariances(
         interval, noise, bias, plain, robust, float(np.sqrt(sigma2)), undetermined, dof, threshold, discrepant
     )
+
+
+def data_seed(problem: FitProblem) -> int:
+    """A seed for the null's draws from the measured points themselves: the same data always
+    get the same draws, and different data independent ones, so that over many data sets
+    the false-alarm rate is the test's, not that of one set of draws shared by all."""
+    digest = hashlib.sha256()
+    for o in problem.observations():
+        digest.update(np.ascontiguousarray(o.measured, dtype=np.float64).tobytes())
+    return int.from_bytes(digest.digest()[:8], "little")
 
 
 def normal_inverse(J: np.ndarray, names: list[str], warnings: list[str]) -> tuple[np.ndarray, np.ndarray]:
@@ -187,19 +195,36 @@ def normal_inverse(J: np.ndarray, names: list[str], warnings: list[str]) -> tupl
     return G, undetermined
 
 
-def family_thresholds(null: np.ndarray, tested: np.ndarray, alarm: float = FAMILY_FALSE_ALARM) -> np.ndarray:
-    """(n,) thresholds on the ratios of the ``tested`` parameters, from their ``null`` draws
-    (draws, n): the same quantile q of each parameter's null distribution, with q such that
-    a share ``alarm`` of the draws has some tested ratio above its threshold (untested: inf)."""
+def family_thresholds(
+    null: np.ndarray, data: np.ndarray, tested: np.ndarray, alarm: float = FAMILY_FALSE_ALARM
+) -> np.ndarray:
+    """(n,) thresholds on the statistics of the ``tested`` parameters, from their ``null``
+    draws (draws, n) and the ``data``'s statistics (n,): the data exceed some tested
+    threshold with probability at most ``alarm`` when they are one more draw of the null,
+    however many draws there are (untested: inf).
+
+    The exact Monte Carlo test: the data are ranked with the draws, not against quantiles
+    estimated from the draws. Among the D + 1 together, each one's count of the others at
+    least as large in a statistic, e_j, and its smallest over the tested ones, m; the
+    largest c with at most floor(alarm (D + 1)) of them having m < c. The data exceed
+    statistic j's threshold, the c-th largest of its draws, when their e_j < c. Since c
+    treats the data and the draws alike, a data set that is one more draw is among the
+    at most floor(alarm (D + 1)) with probability at most ``alarm``. Quantiles of the draws
+    alone, at the level at which a share ``alarm`` of the draws exceeds one, fire more often
+    than ``alarm`` on fresh data, the more so the fewer the draws
+    (``tests/test_fit_coverage.py::test_family_thresholds_hold_the_family_wise_rate``).
+    """
     out = np.full(null.shape[1], np.inf)
     if not np.any(tested):
         return out
-    draws = null[:, tested]
-    # Each draw's rank in each parameter's own null distribution, as a fraction; a draw
-    # raises an alarm at level q when its largest rank exceeds q.
-    ranks = (np.argsort(np.argsort(draws, axis=0), axis=0) + 1) / len(draws)
-    q = float(np.quantile(ranks.max(axis=1), 1.0 - alarm))
-    out[tested] = np.quantile(draws, q, axis=0)
+    pool = np.vstack([np.asarray(data, dtype=float)[None, tested], null[:, tested]])
+    exceeding = np.argsort(np.argsort(-pool, axis=0, kind="stable"), axis=0)  # others at least as large
+    smallest = exceeding.min(axis=1)
+    allowed = int(np.floor(alarm * len(pool)))
+    below = np.cumsum(np.bincount(smallest, minlength=len(pool) + 1))  # below[c - 1]: how many have m < c
+    c = int(np.searchsorted(below, allowed, side="right"))
+    if c >= 1:
+        out[tested] = -np.sort(-null[:, tested], axis=0)[c - 1]
     return out
 
 
