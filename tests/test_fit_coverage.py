@@ -38,21 +38,24 @@ def truths() -> dict:
 
 
 def trials(catheter: Catheter, truths: dict, count: int, picks: int, seed: int) -> dict:
-    """``count`` fits of fresh picks: per parameter the list of covered, and the exit codes."""
+    """``count`` fits of fresh picks: per parameter the share covered, the exit codes and the
+    causes of exit 3 (:func:`bench.fit_coverage.reason`)."""
     truth = independent.true_values()
     covered: dict[str, list[bool]] = {"youngs_modulus": [], "tip_force_x": [], "tip_force_z": []}
-    codes = []
+    codes, causes = [], []
     for t in range(count):
         sessions = independent.measure(truths, catheter.coil_names, picks=picks, noise=NOISE, noisy_clamp=True,
                                        seed=[seed, t])  # fmt: skip
-        result, _, code = one_fit(catheter, sessions)
+        result, check, code = one_fit(catheter, sessions)
         assert result.success, result.message
         codes.append(code)
+        if code == 3:
+            causes.append(reason(result, check))
         for p in result.parameters:
             key = p.name.split("[")[0]
             if key in covered:
                 covered[key].append(p.low <= truth[p.name] <= p.high)
-    return {"covered": {k: float(np.mean(v)) for k, v in covered.items()}, "codes": codes}
+    return {"covered": {k: float(np.mean(v)) for k, v in covered.items()}, "codes": codes, "causes": causes}
 
 
 @pytest.fixture(scope="module")
@@ -186,4 +189,6 @@ def test_coverage_at_19_picks_over_100_trials(catheter: Catheter, truths: dict) 
     out = trials(catheter, truths, 100, 19, 2203)
     for name, share in out["covered"].items():
         assert 0.90 <= share <= 0.98, (name, share)
-    assert sum(c == 3 for c in out["codes"]) <= 8, out["codes"]
+    assert all(c in (0, 3) for c in out["codes"]), out["codes"]
+    # The scatter test's family at 5 %: more than 10 of 100 happens in 1.1 % of such populations.
+    assert sum(c in ("scatter", "sessions") for c in out["causes"]) <= 10, out["causes"]
