@@ -34,11 +34,13 @@ has three terms:
   deviation to the picking noise's is compared, for every determined parameter at once,
   with its distribution without a discrepancy (the same draws of picking noise, plus
   the systematic residuals r_sys, projected off J's columns as the fit's residuals are,
-  each scaled by its own sigma estimate as the data's): each parameter's threshold is
-  the same quantile of its own null distribution, chosen so that noise and r_sys alone
-  push some parameter over its threshold in :data:`FAMILY_FALSE_ALARM` of fits (family-wise, not
-  per parameter). A parameter over it is flagged: the model misses something the data
-  show; its noise term is stretched to the scatter, and a warning says so.
+  each scaled by its own sigma estimate as the data's, seeded from the data:
+  :func:`data_seed`): each parameter's threshold is the same order statistic of its own
+  null draws, by the exact Monte Carlo rule (:func:`family_thresholds`), so that data
+  that noise and r_sys alone make push some parameter over its threshold in at most
+  :data:`FAMILY_FALSE_ALARM` of fits (family-wise, not per parameter). A parameter over it
+  is flagged: the model misses something the data show; its noise term is stretched to
+  the scatter, and a warning says so.
 
 The reported standard deviation is the square root of the diagonal of the sum; the 95 %
 interval is u +- t std in the optimiser's variable u (the logarithm of the modulus and
