@@ -20,7 +20,8 @@ from magcath_ros.model import fit_uncertainty, load_catheter
 from magcath_ros.model.calibration import fit
 from magcath_ros.model.catheter import Catheter
 from magcath_ros.model.evaluation import resample_polyline
-from magcath_ros.model.fit_problem import matching_map
+from magcath_ros.model.fit_parameters import Parameterisation
+from magcath_ros.model.fit_problem import FitProblem, matching_map
 from magcath_ros.model.fit_uncertainty import family_thresholds
 
 NOISE = 0.5e-3  # m, on x and z of every pick
@@ -37,21 +38,24 @@ def truths() -> dict:
 
 
 def trials(catheter: Catheter, truths: dict, count: int, picks: int, seed: int) -> dict:
-    """``count`` fits of fresh picks: per parameter the list of covered, and the exit codes."""
+    """``count`` fits of fresh picks: per parameter the share covered, the exit codes and the
+    causes of exit 3 (:func:`bench.fit_coverage.reason`)."""
     truth = independent.true_values()
     covered: dict[str, list[bool]] = {"youngs_modulus": [], "tip_force_x": [], "tip_force_z": []}
-    codes = []
+    codes, causes = [], []
     for t in range(count):
         sessions = independent.measure(truths, catheter.coil_names, picks=picks, noise=NOISE, noisy_clamp=True,
                                        seed=[seed, t])  # fmt: skip
-        result, _, code = one_fit(catheter, sessions)
+        result, check, code = one_fit(catheter, sessions)
         assert result.success, result.message
         codes.append(code)
+        if code == 3:
+            causes.append(reason(result, check))
         for p in result.parameters:
             key = p.name.split("[")[0]
             if key in covered:
                 covered[key].append(p.low <= truth[p.name] <= p.high)
-    return {"covered": {k: float(np.mean(v)) for k, v in covered.items()}, "codes": codes}
+    return {"covered": {k: float(np.mean(v)) for k, v in covered.items()}, "codes": codes, "causes": causes}
 
 
 @pytest.fixture(scope="module")
@@ -78,14 +82,35 @@ def test_matching_map_is_the_derivative_of_the_matching() -> None:
 
 
 def test_family_thresholds_hold_the_family_wise_rate() -> None:
-    null = np.random.default_rng(5).standard_normal((4000, 6))
-    tested = np.array([True] * 5 + [False])
-    threshold = family_thresholds(null, tested, 0.05)
-    assert np.isinf(threshold[5])
-    fresh = np.random.default_rng(6).standard_normal((4000, 6))
-    rate = np.mean(np.any(fresh[:, :5] > threshold[:5], axis=1))
-    assert 0.04 <= rate <= 0.06
-    assert np.all(threshold[:5] > 2.0)  # each parameter alone near 1 % (2.33), far from 5 % (1.64)
+    # Data that are one more draw of the null, 4000 times, each with its own 199 draws of 8
+    # statistics: the exact Monte Carlo rule flags at most 5 % of them. Quantiles of the
+    # draws alone (the rule before) flag about 8 % here.
+    rng = np.random.default_rng(5)
+    tested = np.array([True] * 7 + [False])
+    trials = rng.chisquare(3, size=(4000, 200, 8))
+    fired, limits = [], []
+    for x in trials:
+        threshold = family_thresholds(x[1:], x[0], tested)
+        limits.append(threshold)
+        fired.append(bool(np.any(x[0, :7] > threshold[:7])))
+    assert np.all(np.isinf(np.array(limits)[:, 7]))
+    # Binomial 99 % band of 4000 fits at 5 %: 4.1 %-5.9 %; the rule's own ties make it a little lower.
+    assert 0.035 <= np.mean(fired) <= 0.059, np.mean(fired)
+    # Each statistic alone near 1 % (chi-square 3: 11.3), far from 5 % (7.8).
+    assert np.median(np.array(limits)[:, :7]) > 9.5
+
+
+def test_each_data_set_draws_its_own_null(catheter: Catheter, truths: dict) -> None:
+    one, other = (independent.measure(truths, catheter.coil_names, picks=19, noise=NOISE, noisy_clamp=True,
+                                      seed=[2205, t]) for t in (0, 1))  # fmt: skip
+
+    def seed(sessions) -> int:
+        parameters = Parameterisation(catheter, [s.name for s in sessions])
+        used = {s.name: tuple(o.index for o in s.steps) for s in sessions}
+        return fit_uncertainty.data_seed(FitProblem(parameters, sessions, used, 4, "midpoint", 1.0, (0, 2)))
+
+    assert seed(one) == seed(one)
+    assert seed(one) != seed(other)
 
 
 def test_noise_estimate_through_the_exact_matching(catheter: Catheter, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -164,4 +189,6 @@ def test_coverage_at_19_picks_over_100_trials(catheter: Catheter, truths: dict) 
     out = trials(catheter, truths, 100, 19, 2203)
     for name, share in out["covered"].items():
         assert 0.90 <= share <= 0.98, (name, share)
-    assert sum(c == 3 for c in out["codes"]) <= 8, out["codes"]
+    assert all(c in (0, 3) for c in out["codes"]), out["codes"]
+    # The scatter test's family at 5 %: more than 10 of 100 happens in 1.1 % of such populations.
+    assert sum(c in ("scatter", "sessions") for c in out["causes"]) <= 10, out["causes"]

@@ -34,11 +34,13 @@ has three terms:
   deviation to the picking noise's is compared, for every determined parameter at once,
   with its distribution without a discrepancy (the same draws of picking noise, plus
   the systematic residuals r_sys, projected off J's columns as the fit's residuals are,
-  each scaled by its own sigma estimate as the data's): each parameter's threshold is
-  the same quantile of its own null distribution, chosen so that noise and r_sys alone
-  push some parameter over its threshold in :data:`FAMILY_FALSE_ALARM` of fits (family-wise, not
-  per parameter). A parameter over it is flagged: the model misses something the data
-  show; its noise term is stretched to the scatter, and a warning says so.
+  each scaled by its own sigma estimate as the data's, seeded from the data:
+  :func:`data_seed`): each parameter's threshold is the same order statistic of its own
+  null draws, by the exact Monte Carlo rule (:func:`family_thresholds`), so that data
+  that noise and r_sys alone make push some parameter over its threshold in at most
+  :data:`FAMILY_FALSE_ALARM` of fits (family-wise, not per parameter). A parameter over it
+  is flagged: the model misses something the data show; its noise term is stretched to
+  the scatter, and a warning says so.
 
 The reported standard deviation is the square root of the diagonal of the sum; the 95 %
 interval is u +- t std in the optimiser's variable u (the logarithm of the modulus and
@@ -53,6 +55,7 @@ No ROS imports; covariance in SI units.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,7 +68,7 @@ _NULL_DRAWS = 1000  # draws of picking noise through the exact matching: its cov
 _SIGMA_DRAWS = 250  # the first of them, for the noise estimate
 #: The share of fits on data the model describes in which the scatter test flags some parameter.
 FAMILY_FALSE_ALARM = 0.05
-_NULL_SEED = 13  # fixed: the same data always give the same intervals
+_NULL_SEED = 13  # with the data's own seed (data_seed): the same data always give the same intervals
 _SIGMA_ITERATIONS = 3  # fixed-point steps of the noise estimate through the exact matching
 
 
@@ -113,6 +116,66 @@ def covariances(problem: FitProblem, x: np.ndarray, J: np.ndarray, r: np.ndarray
     """All estimates at the optimum ``x`` (module docstring); appends rank warnings."""
     names = problem.parameters.names
     m, n = J.shape
+    G, undetermined = normal_inverse(J, names, warnings)
+    plain = float(r @ r) / max(m - n, 1) * G
+    rows = problem.step_rows()
+    meat = np.zeros((n, n))
+    for sl in rows:
+        g = J[sl].T @ r[sl]
+        meat += np.outer(g, g)
+    robust = G @ meat @ G * (len(rows) / max(len(rows) - n, 1))
+    # Picking noise through the exact matching, at the noise-free picks of the fitted shapes;
+    # sigma from the residuals: E|r|^2 (noise and r_sys, projected off J) = |r|^2.
+    clean = problem.noise_free_picks(x)
+    systematic = problem.systematic_residuals(x, clean)
+    rss = float(r @ r)
+    sigma = _linear_sigma(problem, J, G, rows, rss)
+    rng = np.random.default_rng([_NULL_SEED, data_seed(problem)])
+    unit_draws = [rng.standard_normal((_NULL_DRAWS, *c.shape)) for c in clean]
+    for _ in range(_SIGMA_ITERATIONS):
+        R = problem.picking_draws(clean, [sigma * e[:_SIGMA_DRAWS] for e in unit_draws])
+        expected = float(np.mean(np.sum(_project_off(J, G, R + systematic[:, None]) ** 2, axis=0)))
+        sigma *= np.sqrt(rss / max(expected, 1e-300))
+    R = problem.picking_draws(clean, [sigma * e for e in unit_draws])
+    moves = G @ (J.T @ R)  # the estimate moves by -moves
+    noise = moves @ moves.T / R.shape[1]
+    sigma2 = sigma**2
+    # r = d - f(x): data d = f(x) + r_sys move the estimate by -(J^T J)^-1 J^T r_sys.
+    bias = -G @ J.T @ systematic
+    dof = max(problem.observation_count() - n, 1)
+    # Model discrepancy: where the steps scatter about a parameter more than picking noise
+    # alone would make them (family-wise), the scatter between steps sets its interval.
+    tested = ~undetermined
+    sessions = SessionAgreement(problem, J, R / sigma, tested)
+    unit_noise = np.diag(noise) / sigma2
+    null = scatter_statistics(J, G, rows, null_units(J, G, R, systematic, rss, sigma), unit_noise, sessions)
+    data = scatter_statistics(J, G, rows, r[:, None] / max(sigma, 1e-300), unit_noise, sessions)[0]
+    # One family: the scatter of each parameter and the sessions' agreement on the shared ones.
+    limits = family_thresholds(null, data, np.append(tested, True) if sessions.tested else tested)
+    ratio, threshold = data[:n], limits[:n]
+    discrepant = tested & (ratio > threshold)
+    if sessions.tested and data[n] > limits[n]:
+        warnings.append(sessions.warning(x, r / max(sigma, 1e-300)))
+    stretch = np.where(discrepant, ratio, 1.0)
+    interval = noise * np.outer(stretch, stretch) + np.outer(bias, bias)
+    return Covariances(
+        interval, noise, bias, plain, robust, float(np.sqrt(sigma2)), undetermined, dof, threshold, discrepant
+    )
+
+
+def data_seed(problem: FitProblem) -> int:
+    """A seed for the null's draws from the measured points themselves: the same data always
+    get the same draws, and different data independent ones, so that over many data sets
+    the false-alarm rate is the test's, not that of one set of draws shared by all."""
+    digest = hashlib.sha256()
+    for o in problem.observations():
+        digest.update(np.ascontiguousarray(o.measured, dtype=np.float64).tobytes())
+    return int.from_bytes(digest.digest()[:8], "little")
+
+
+def normal_inverse(J: np.ndarray, names: list[str], warnings: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """(J^T J)^-1 on the subspace the data determine, and the (n,) bool of parameters in J's
+    null space; appends a warning for each such direction."""
     # The spectrum of J^T J with its columns scaled to unit norm (an n x n eigenproblem: a
     # tall SVD costs milliseconds in a threaded BLAS); sqrt of its eigenvalues are the
     # singular values of the scaled J.
@@ -131,72 +194,39 @@ def covariances(problem: FitProblem, x: np.ndarray, J: np.ndarray, r: np.ndarray
     undetermined = np.any(tiny[None, :] & (np.abs(vec) > 0.3), axis=1)
     inv = np.where(tiny, 0.0, 1.0 / np.where(tiny, 1.0, eig))
     G = ((vec * inv) @ vec.T) / np.outer(norms, norms)  # (J^T J)^-1 on the determined subspace
-    plain = float(r @ r) / max(m - n, 1) * G
-    rows = problem.step_rows()
-    meat = np.zeros((n, n))
-    for sl in rows:
-        g = J[sl].T @ r[sl]
-        meat += np.outer(g, g)
-    robust = G @ meat @ G * (len(rows) / max(len(rows) - n, 1))
-    # Picking noise through the exact matching, at the noise-free picks of the fitted shapes;
-    # sigma from the residuals: E|r|^2 (noise and r_sys, projected off J) = |r|^2.
-    clean = problem.noise_free_picks(x)
-    systematic = problem.systematic_residuals(x, clean)
-    rss = float(r @ r)
-    sigma = _linear_sigma(problem, J, G, rows, rss)
-    rng = np.random.default_rng(_NULL_SEED)
-    unit_draws = [rng.standard_normal((_NULL_DRAWS, *c.shape)) for c in clean]
-    for _ in range(_SIGMA_ITERATIONS):
-        R = problem.picking_draws(clean, [sigma * e[:_SIGMA_DRAWS] for e in unit_draws])
-        expected = float(np.mean(np.sum(_project_off(J, G, R + systematic[:, None]) ** 2, axis=0)))
-        sigma *= np.sqrt(rss / max(expected, 1e-300))
-    R = problem.picking_draws(clean, [sigma * e for e in unit_draws])
-    moves = G @ (J.T @ R)  # the estimate moves by -moves
-    noise = moves @ moves.T / R.shape[1]
-    sigma2 = sigma**2
-    # r = d - f(x): data d = f(x) + r_sys move the estimate by -(J^T J)^-1 J^T r_sys.
-    bias = -G @ J.T @ systematic
-    dof = max(problem.observation_count() - n, 1)
-    # Model discrepancy: where the steps scatter about a parameter more than picking noise
-    # alone would make them (family-wise), the scatter between steps sets its interval.
-    ratio = np.sqrt(np.maximum(np.diag(robust), 0.0) / np.maximum(np.diag(noise), 1e-300))
-    tested = ~undetermined
-    # The null's residuals, each draw scaled to the data's |r| (its own sigma estimate, as
-    # the data's), in units of the data's sigma.
-    residuals = _project_off(J, G, R + systematic[:, None])
-    residuals *= np.sqrt(rss / np.maximum(np.sum(residuals**2, axis=0), 1e-300)) / sigma
-    null = _ratios(J, G, rows, residuals, np.diag(noise) / sigma2)
-    sessions = SessionAgreement(problem, J, R / sigma, tested)
-    if sessions.tested:
-        # One family: the scatter of each parameter and the sessions' agreement on the shared ones.
-        limits = family_thresholds(np.column_stack([null, sessions.statistic(residuals)]), np.append(tested, True))
-        threshold, session_limit = limits[:n], float(limits[n])
-    else:
-        threshold, session_limit = family_thresholds(null, tested), float("inf")
-    discrepant = tested & (ratio > threshold)
-    unit = max(sigma, 1e-300)
-    if sessions.tested and float(sessions.statistic(r[:, None] / unit)[0]) > session_limit:
-        warnings.append(sessions.warning(x, r / unit))
-    stretch = np.where(discrepant, ratio, 1.0)
-    interval = noise * np.outer(stretch, stretch) + np.outer(bias, bias)
-    return Covariances(
-        interval, noise, bias, plain, robust, float(np.sqrt(sigma2)), undetermined, dof, threshold, discrepant
-    )
+    return G, undetermined
 
 
-def family_thresholds(null: np.ndarray, tested: np.ndarray, alarm: float = FAMILY_FALSE_ALARM) -> np.ndarray:
-    """(n,) thresholds on the ratios of the ``tested`` parameters, from their ``null`` draws
-    (draws, n): the same quantile q of each parameter's null distribution, with q such that
-    a share ``alarm`` of the draws has some tested ratio above its threshold (untested: inf)."""
+def family_thresholds(
+    null: np.ndarray, data: np.ndarray, tested: np.ndarray, alarm: float = FAMILY_FALSE_ALARM
+) -> np.ndarray:
+    """(n,) thresholds on the statistics of the ``tested`` parameters, from their ``null``
+    draws (draws, n) and the ``data``'s statistics (n,): the data exceed some tested
+    threshold with probability at most ``alarm`` when they are one more draw of the null,
+    however many draws there are (untested: inf).
+
+    The exact Monte Carlo test: the data are ranked with the draws, not against quantiles
+    estimated from the draws. Among the D + 1 together, each one's count of the others at
+    least as large in a statistic, e_j, and its smallest over the tested ones, m; the
+    largest c with at most floor(alarm (D + 1)) of them having m < c. The data exceed
+    statistic j's threshold, the c-th largest of its draws, when their e_j < c. Since c
+    treats the data and the draws alike, a data set that is one more draw is among the
+    at most floor(alarm (D + 1)) with probability at most ``alarm``. Quantiles of the draws
+    alone, at the level at which a share ``alarm`` of the draws exceeds one, fire more often
+    than ``alarm`` on fresh data, the more so the fewer the draws
+    (``tests/test_fit_coverage.py::test_family_thresholds_hold_the_family_wise_rate``).
+    """
     out = np.full(null.shape[1], np.inf)
     if not np.any(tested):
         return out
-    draws = null[:, tested]
-    # Each draw's rank in each parameter's own null distribution, as a fraction; a draw
-    # raises an alarm at level q when its largest rank exceeds q.
-    ranks = (np.argsort(np.argsort(draws, axis=0), axis=0) + 1) / len(draws)
-    q = float(np.quantile(ranks.max(axis=1), 1.0 - alarm))
-    out[tested] = np.quantile(draws, q, axis=0)
+    pool = np.vstack([np.asarray(data, dtype=float)[None, tested], null[:, tested]])
+    exceeding = np.argsort(np.argsort(-pool, axis=0, kind="stable"), axis=0)  # others at least as large
+    smallest = exceeding.min(axis=1)
+    allowed = int(np.floor(alarm * len(pool)))
+    below = np.cumsum(np.bincount(smallest, minlength=len(pool) + 1))  # below[c - 1]: how many have m < c
+    c = int(np.searchsorted(below, allowed, side="right"))
+    if c >= 1:
+        out[tested] = -np.sort(-null[:, tested], axis=0)[c - 1]
     return out
 
 
@@ -214,6 +244,27 @@ def _linear_sigma(problem: FitProblem, J: np.ndarray, G: np.ndarray, rows: list[
 def _project_off(J: np.ndarray, G: np.ndarray, R: np.ndarray) -> np.ndarray:
     """Residuals ``R`` (m, draws) without their part along J's columns, as a fit leaves them."""
     return R - J @ (G @ (J.T @ R))
+
+
+def null_units(
+    J: np.ndarray, G: np.ndarray, R: np.ndarray, systematic: np.ndarray, rss: float, sigma: float
+) -> np.ndarray:
+    """The scatter test's null residuals (m, draws): picking noise ``R`` (mm) plus the
+    systematic residuals, projected off J as the fit's residuals are, each draw scaled to the
+    data's |r|^2 = ``rss`` (its own noise estimate, as the data's), in units of the data's
+    ``sigma`` (mm)."""
+    residuals = _project_off(J, G, R + systematic[:, None])
+    return residuals * (np.sqrt(rss / np.maximum(np.sum(residuals**2, axis=0), 1e-300)) / sigma)
+
+
+def scatter_statistics(
+    J: np.ndarray, G: np.ndarray, rows: list[slice], R: np.ndarray, unit_noise: np.ndarray, sessions: SessionAgreement
+) -> np.ndarray:
+    """(draws, n [+ 1]): the scatter test's statistics for residuals ``R`` (m, draws) in units
+    of the picking noise: each parameter's ratio (:func:`_ratios`), then the sessions'
+    agreement if it is tested."""
+    ratios = _ratios(J, G, rows, R, unit_noise)
+    return np.column_stack([ratios, sessions.statistic(R)]) if sessions.tested else ratios
 
 
 def _ratios(J: np.ndarray, G: np.ndarray, rows: list[slice], R: np.ndarray, unit_noise: np.ndarray) -> np.ndarray:
