@@ -333,10 +333,14 @@ def main() -> None:
         "",
         f"Times are the tracker's own wall clock per image (features, fit, covariance; the rendering not "
         f"counted) and the process's CPU time over the same call (and, apart, over rendering one image of the "
-        f"truth: the simulator's cost per slice and frame), on a shared 2-core machine that was loaded "
-        f"by other work: load average {load_before[0]:.1f} at the start, {load_after[0]:.1f} at the end; "
-        f"the whole run took {elapsed:.0f} s. Under such load the wall clock overstates what the tracker "
-        "costs on a machine of its own; the CPU time is closer to it.",
+        f"truth: the simulator's cost per slice and frame), on a 2-core machine: load average "
+        f"{load_before[0]:.1f} at the start, {load_after[0]:.1f} at the end; the whole run took {elapsed:.0f} s. "
+        + (
+            "Under such load the wall clock overstates what the tracker costs on a machine of its own; the CPU "
+            "time is closer to it."
+            if max(load_before[0], load_after[0]) > 1.5
+            else "The machine was quiet."
+        ),
         "",
     ]
     picture(truth, nominal, solutions, args.output.with_suffix(".png"), args.seed)
