@@ -28,11 +28,14 @@ from magcath_ros.model.dynamics import CatheterDynamics, DynamicState
 @dataclass(frozen=True)
 class Shape:
     """The catheter as an image shows it: segment ends (N+1, 3) m, base frame; ``converged``
-    False (with ``message``) when a step in the image's window failed."""
+    False (with ``message``) when a step in the image's window failed. ``rotations``
+    (N+1, 3, 3) R_base_node are the frames of a shape at one instant (the state's), ``None``
+    for a mean over a window (a mean of frames is no frame)."""
 
     positions: np.ndarray
     converged: bool
     message: str = ""
+    rotations: np.ndarray | None = None
 
     @property
     def tip(self) -> np.ndarray:
@@ -120,9 +123,11 @@ class MovingCatheter:
         states = [s for j, s in self._history if first <= j <= last] or [self.state]
         failures = [why for j, why in self._failures if first <= j <= last]
         positions = np.mean([s.positions for s in states], axis=0)
+        rotations = states[0].rotations if len(states) == 1 else None
         if failures:
-            return Shape(positions, False, f"the catheter's dynamics failed in the image's window: {failures[-1]}")
-        return Shape(positions, True)
+            why = f"the catheter's dynamics failed in the image's window: {failures[-1]}"
+            return Shape(positions, False, why, rotations)
+        return Shape(positions, True, rotations=rotations)
 
     def take_samples(self) -> list[tuple[float, np.ndarray]]:
         """The tips (t in s, m) on the sample grid since the last call, oldest first."""

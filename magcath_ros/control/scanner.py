@@ -20,8 +20,10 @@ runs in simulated time: the caller says what time it is.
 * **The motion** (``dynamics``, off by default here; the node's parameter is on): the
   catheter moves in water between images (:class:`.moving_catheter.MovingCatheter`,
   steps of ``dynamics_step``, s) under the delivered currents, and image k shows it at
-  its instant, or averaged over the ``acquisition_time`` (s) before it. Off, image k is
-  the quasi-static equilibrium described above.
+  its instant (its shape and frames, :attr:`TrackingFrame.true_rotations`, what an MR
+  image of it is rendered from), or averaged over the ``acquisition_time`` (s) before it
+  (a mean shape, which is not rendered). Off, image k is the quasi-static equilibrium
+  described above.
 
 Deterministic given ``seed``: the noise of image k comes from its own generator
 (``[seed, k]``), so a run repeats exactly whatever else the caller does. No ROS.
@@ -144,7 +146,10 @@ class TrackingFrame:
     as-built catheter's solve failed: such a frame carries the last good shape and
     should not be published as a measurement. ``solution`` is the as-built equilibrium
     in the image (what an image of it is rendered from: :mod:`.scanner_images`); ``None``
-    with ``dynamics`` (the moving catheter has no equilibrium to render).
+    with ``dynamics`` (the moving catheter has no equilibrium). ``true_rotations`` (N+1, 3, 3)
+    R_base_node are the frames of ``true_positions`` (with ``dynamics``, the moving catheter's
+    at the image instant, what its image is rendered from), ``None`` when the shape is a mean
+    over an ``acquisition_time`` window.
     """
 
     index: int
@@ -159,6 +164,7 @@ class TrackingFrame:
     message: str = ""
     solution: Solution | None = None
     measured_covariance: np.ndarray | None = None
+    true_rotations: np.ndarray | None = None
 
 
 class ScannerSim:
@@ -249,6 +255,7 @@ class ScannerSim:
         if self.moving is not None:
             moving = self.moving.shape(t_image, config.acquisition_time)
             positions, converged, message = moving.positions, moving.converged, moving.message
+            rotations = moving.rotations
         else:
             solution = self.model.solve(currents, self.field, initial=self._solution)
             converged, message = solution.converged, solution.message
@@ -256,7 +263,7 @@ class ScannerSim:
                 self._solution = solution
             else:
                 self.failed_solves += 1
-            positions = self._solution.positions
+            positions, rotations = self._solution.positions, self._solution.rotations
         rng = np.random.default_rng([config.seed, index])
         path = None
         if config.measured_path:
@@ -275,4 +282,5 @@ class ScannerSim:
             converged=converged,
             message=message,
             solution=None if self.moving is not None else self._solution,
+            true_rotations=None if rotations is None else np.array(rotations, dtype=float),
         )

@@ -4,6 +4,12 @@
   magnitude image per planned slice (:func:`magcath_ros.imaging.render.render`): the
   as-built shape in the image and the currents the amplifiers delivered at its
   acquisition instant, at echo time ``echo_time`` and signal-to-noise ratio ``snr``.
+  The quasi-static simulator's shape is its equilibrium (``frame.solution``); the moving
+  catheter's (``dynamics``) is its state at the acquisition instant, the coils placed
+  and turned with that state's frames (``frame.true_rotations``). An image averaged over
+  an acquisition window (``acquisition_time`` > 0) is not rendered: the signal of a
+  moving catheter is the k-space average over the window, which a mean shape does not
+  give (``ValueError``).
   The noise of slice j in image k comes from its own generator (``[seed, k, 2, j]``),
   so a run repeats exactly. The plan can change during a run (:meth:`ScannerImages.replan`,
   e.g. by :class:`~.slice_follower.SliceFollower`): each image is of the plan in force at
@@ -32,7 +38,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from magcath_ros.control.scanner import ScannerSim, TrackingFrame
-from magcath_ros.imaging.render import ECHO_TIME, SNR, render, scene_from_solution
+from magcath_ros.imaging.render import ECHO_TIME, SNR, Scene, render, scene_from_pose, scene_from_solution
 from magcath_ros.imaging.slices import CORONAL, DEFAULT_SHAPE, Slice
 from magcath_ros.model import DeflectionModel, Solution
 
@@ -93,17 +99,33 @@ class ScannerImages:
         k = bisect.bisect_right([start for start, _ in self._plans], t + 1e-12) - 1
         return self._plans[max(k, 0)][1]
 
-    def images(self, frame: TrackingFrame) -> dict[str, np.ndarray]:
-        """frame_id -> the slice's image (float32, rows x columns) of ``frame``, in the plan of its time."""
-        if frame.solution is None:
-            raise ValueError(f"frame {frame.index} carries no as-built solution to render")
-        return self.images_of(frame.solution, frame.index, self.plan_at(frame.image_time))
+    def images(self, frame: TrackingFrame, field: Sequence[float] | np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """frame_id -> the slice's image (float32, rows x columns) of ``frame``, in the plan of
+        its time. ``field`` (T, base frame) is needed for a frame of the moving catheter,
+        which carries no equilibrium (whose own field the quasi-static frames use)."""
+        plan = self.plan_at(frame.image_time)
+        if frame.solution is not None:
+            return self.images_of(frame.solution, frame.index, plan)
+        if frame.true_rotations is None:
+            raise ValueError(
+                f"frame {frame.index} is a mean shape over an acquisition window: not rendered"
+                " (the moving catheter is rendered at an instant: acquisition_time 0)"
+            )
+        if field is None:
+            raise ValueError(f"frame {frame.index} of the moving catheter: images() needs the field")
+        config = self.config
+        scene = scene_from_pose(self.model, frame.true_positions, frame.true_rotations, frame.currents, field,
+                                config.echo_time, config.snr)  # fmt: skip
+        return self._render(scene, frame.index, plan)
 
     def images_of(self, solution: Solution, index: int, slices: Sequence[Slice] | None = None) -> dict[str, np.ndarray]:
         """frame_id -> image of the as-built ``solution`` (its currents and field) as image
         ``index``, in ``slices`` (default: the configured plan)."""
         config = self.config
-        scene = scene_from_solution(self.model, solution, config.echo_time, config.snr)
+        return self._render(scene_from_solution(self.model, solution, config.echo_time, config.snr), index, slices)
+
+    def _render(self, scene: Scene, index: int, slices: Sequence[Slice] | None) -> dict[str, np.ndarray]:
+        config = self.config
         return {
             s.frame_id: render(s, config.shape, scene, np.random.default_rng([config.seed, index, 2, j]))
             for j, s in enumerate(config.slices if slices is None else slices)
@@ -151,7 +173,7 @@ class TrackedScanner:
             plan = self.imager.plan_at(frame.image_time)
             if any(self.tracker.slices.get(s.frame_id) != s for s in plan):
                 self.tracker.join_plan(plan)
-            result = self.tracker.track(self.imager.images(frame), frame.currents, self.field)
+            result = self.tracker.track(self.imager.images(frame, self.field), frame.currents, self.field)
             if not result.ok or not np.all(np.isfinite(result.tip)):
                 self.untracked[result.reason or "non-finite tip"] += 1
                 continue

@@ -106,17 +106,42 @@ def scene_from_solution(
     solution was solved with (the currents delivered at the acquisition instant).
     ``set_offsets`` (m, one per coil set) moves each set's winding along the centreline
     in the image only (the tracker's guess of where a hand-placed set sits)."""
+    return scene_from_pose(
+        model, solution.positions, solution.rotations, solution.currents, solution.field, echo_time, snr,
+        dipoles_per_set, set_offsets,
+    )  # fmt: skip
+
+
+def scene_from_pose(
+    model: DeflectionModel,
+    positions: np.ndarray,
+    rotations: np.ndarray,
+    currents: Sequence[float] | np.ndarray,
+    field: Sequence[float] | np.ndarray,
+    echo_time: float = ECHO_TIME,
+    snr: float = SNR,
+    dipoles_per_set: int = DIPOLES_PER_SET,
+    set_offsets: Sequence[float] | None = None,
+) -> Scene:
+    """The scene of ``model``'s catheter in any shape, e.g. the moving catheter's at an
+    instant (:class:`~magcath_ros.model.dynamics.DynamicState`): segment ends
+    ``positions`` (N+1, 3) m and frames ``rotations`` (N+1, 3, 3) R_base_node, under
+    ``currents`` (A, coil order) in ``field`` (T, base frame); the rest as
+    :func:`scene_from_solution`."""
     if dipoles_per_set < 1:
         raise ValueError(f"dipoles_per_set must be >= 1, got {dipoles_per_set!r}")
     catheter = model.catheter
     arcs = np.asarray(model.arc_lengths, dtype=float)
-    positions = np.asarray(solution.positions, dtype=float)
-    rotations = np.asarray(solution.rotations, dtype=float)
+    positions = np.asarray(positions, dtype=float)
+    rotations = np.asarray(rotations, dtype=float)
+    if positions.shape != (len(arcs), 3) or rotations.shape != (len(arcs), 3, 3):
+        n = len(arcs)
+        raise ValueError(f"positions {positions.shape}, rotations {rotations.shape}: expected ({n}, 3), ({n}, 3, 3)")
     tube_radius = catheter.tube.outer_diameter / 2.0
     mids = 0.5 * (arcs[:-1] + arcs[1:])
     radii = np.full(len(mids), tube_radius)
     dipole_positions, dipole_moments = [], []
-    currents = np.asarray(solution.currents, dtype=float)
+    currents = np.asarray(currents, dtype=float)
     index = 0
     offsets = np.zeros(len(catheter.coil_sets)) if set_offsets is None else np.asarray(set_offsets, dtype=float)
     for coil_set, offset in zip(catheter.coil_sets, offsets, strict=True):
@@ -137,7 +162,7 @@ def scene_from_solution(
         radii=radii,
         dipole_positions=np.concatenate(dipole_positions).reshape(-1, 3),
         dipole_moments=np.concatenate(dipole_moments).reshape(-1, 3),
-        field=np.asarray(solution.field, dtype=float).copy(),
+        field=np.asarray(field, dtype=float).copy(),
         echo_time=float(echo_time),
         snr=float(snr),
     )

@@ -42,10 +42,12 @@ each image shows it at its instant, or averaged over the ``acquisition_time`` be
 ``dynamics: false`` is the quasi-static simulator, each image the equilibrium of the
 currents at its instant.
 
-With ``images`` (and ``dynamics: false``: the moving catheter is not rendered yet):
+With ``images``:
 ``mri/image`` (sensor_msgs/Image ``32FC1``), one magnitude image per planned slice
 (``slices``, :mod:`.slice_parameters`) of each frame, rendered from the as-built shape
-and the currents delivered at the image time (:mod:`magcath_ros.control.scanner_images`),
+and the currents delivered at the image time (:mod:`magcath_ros.control.scanner_images`;
+with ``dynamics`` the moving catheter at that instant, which needs ``acquisition_time``
+0: an image averaged over a window is refused at start),
 frame_id = the slice, stamped with the image time, delivered with the frame; and
 ``mri/slice_plan`` (std_msgs/String, latched) at start. The plan can be changed while it
 runs, as an interventionalist moves the slices: a plan on ``mri/slice_plan_request``
@@ -326,7 +328,7 @@ class ScannerSimNode(Node):
             return
         stamp, identity = self._stamp(frame.image_time), np.eye(3)
         if self.imager is not None and self.image_publisher is not None:
-            for frame_id, pixels in self.imager.images(frame).items():
+            for frame_id, pixels in self.imager.images(frame, self.sim.field).items():
                 self.image_publisher.publish(image_msg(pixels, frame_id, stamp))
         if self.tip_publisher is not None:
             self.tip_publisher.publish(conversions.pose_stamped(frame.measured_tip, identity, self._base_frame, stamp))
@@ -365,9 +367,10 @@ def _imager(node: Node, model: DeflectionModel, seed: int) -> ScannerImages | No
     plan = slice_parameters.declare_slices(node)
     if not node.get_parameter("images").value:
         return None
-    if node.get_parameter("dynamics").value:
+    if node.get_parameter("dynamics").value and float(node.get_parameter("acquisition_time").value) > 0.0:
         raise ValueError(
-            "images: true needs dynamics: false: the moving catheter is not rendered yet (-p dynamics:=false)"
+            "images: true with dynamics needs acquisition_time: 0: the moving catheter is rendered at the"
+            " acquisition instant, not averaged over a window (-p acquisition_time:=0.0)"
         )
     shape = tuple(int(n) for n in node.get_parameter("image_shape").value)
     config = ImagingConfig(
