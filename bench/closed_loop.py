@@ -413,7 +413,9 @@ def main() -> None:
     parser.add_argument("--dynamics", action="store_true",
                         help="the moving catheter, before and after (bench/closed_loop_dynamic.py)")  # fmt: skip
     parser.add_argument("--dynamic-segments", type=int, default=SIM_SEGMENTS, help="N of the moving catheter")
-    parser.add_argument("--jobs", type=int, default=1, help="--dynamics: processes to spread the runs over")
+    parser.add_argument("--jobs", type=int, default=1, help="--dynamics, --images: processes to spread the runs over")
+    parser.add_argument("--dynamic-targets", type=int, default=0,
+                        help="--images: the first this many targets on the moving catheter (0: all)")  # fmt: skip
     args = parser.parse_args()
     if args.dynamics:
         from bench.closed_loop_dynamic import main_dynamic

@@ -156,7 +156,17 @@ def run_dynamic(
         failures.extend([t] * (sim.moving.failed_steps - len(failures)))
 
     steps = [dataclasses.replace(t, dwell=t.dwell * DEFAULT.frame_rate / setting.frame_rate) for t in targets]
-    runs = run_loop(sim, controller, steps, observe=observe)
+    return dynamic_runs(as_built, run_loop(sim, controller, steps, observe=observe), samples, failures)
+
+
+def dynamic_runs(
+    as_built: DeflectionModel,
+    runs: Sequence[TargetRun],
+    samples: Sequence[tuple[float, np.ndarray, np.ndarray]],
+    failures: Sequence[float],
+) -> list[DynamicRun]:
+    """Each target's record on the moving ``as_built`` catheter: the loop's ``runs``, the true tip
+    ``samples`` (s, tip m, delivered currents A) and the times (s) a step of the motion failed."""
     times = np.array([s[0] for s in samples])
     out = []
     solution = None

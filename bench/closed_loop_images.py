@@ -34,6 +34,8 @@ import os
 import time
 from collections import Counter
 from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -43,11 +45,21 @@ from bench.closed_loop import (
     FIELD,
     MODEL_SEGMENTS,
     NOMINAL,
+    SETTLE_WITHIN,
     SIM_SEGMENTS,
+    Summary,
     _frames,
     _statuses,
     run_setting,
     summarise,
+)
+from bench.closed_loop_dynamic import (
+    SAMPLE_PERIOD,
+    DynamicRun,
+    DynamicSummary,
+    _median_max,
+    dynamic_runs,
+    summarise_dynamic,
 )
 from bench.tracking import CHI2_2_95, Z_95
 from magcath_ros.control import FeedbackConfig, FeedbackController, ScannerConfig, ScannerSim, TargetStep
@@ -68,6 +80,13 @@ PLANS: tuple[tuple[str, tuple[Slice, ...], bool, bool], ...] = (
     ("images, coronal slice, following the target, weighed by the covariance", (CORONAL,), True, True),
     ("images, coronal + sagittal, following the target", (CORONAL, SAGITTAL), True, False),
 )
+
+
+#: The rows on the moving catheter (its motion integrated in water, each image at its acquisition instant).
+MOVING_IDEAL = "moving catheter: ideal tip sensor (0.5 mm noise)"
+MOVING_IMAGES = "moving catheter: images, coronal + sagittal, following the target"
+DYNAMIC_SEGMENTS = 27  # N of the moving catheter, as bench/closed_loop_dynamic.md's
+WITHIN_S_IMAGES = SETTLE_WITHIN / DEFAULT.frame_rate  # s: the 10 frames of the issue's target
 
 
 class _AnnouncingController:
@@ -98,32 +117,103 @@ def run_on_images(
     ``use_covariance``, the controller weighs each measurement by the tracker's covariance."""
     as_built = DeflectionModel(load_catheter(AS_BUILT), SIM_SEGMENTS)
     sim = ScannerSim(as_built, ScannerConfig(field=FIELD, frame_rate=DEFAULT.frame_rate, seed=seed))
-    nominal = load_catheter(NOMINAL)
-    scanner = TrackedScanner(sim, ScannerImages(as_built, ImagingConfig(slices=plan, seed=seed)),
-                             Tracker(DeflectionModel(nominal, MODEL_SEGMENTS), plan),
-                             SliceFollower(plan) if follow else None)  # fmt: skip
+    scanner = _tracked(sim, as_built, plan, seed, follow)
+    controller = _controller(overrides, use_covariance)
+    return run_loop(scanner, _AnnouncingController(controller, scanner), targets), scanner  # type: ignore[arg-type]
+
+
+def _tracked(sim: ScannerSim, as_built: DeflectionModel, plan: tuple[Slice, ...], seed: int, follow: bool):
+    nominal = DeflectionModel(load_catheter(NOMINAL), MODEL_SEGMENTS)
+    return TrackedScanner(sim, ScannerImages(as_built, ImagingConfig(slices=plan, seed=seed)), Tracker(nominal, plan),
+                          SliceFollower(plan) if follow else None)  # fmt: skip
+
+
+def _controller(overrides: dict[str, float], use_covariance: bool = False) -> FeedbackController:
+    """Today's controller (its defaults, as the quasi-static sweep's) on the nominal model."""
     config = FeedbackConfig(
-        feedback=True, stale_after=2.5 / sim.config.frame_rate, use_covariance=use_covariance, **overrides
+        feedback=True, stale_after=2.5 / DEFAULT.frame_rate, use_covariance=use_covariance, **overrides
     )
-    controller = FeedbackController(InverseSolver(DeflectionModel(nominal, MODEL_SEGMENTS)), config)
-    announcing = _AnnouncingController(controller, scanner)
-    return run_loop(scanner, announcing, targets), scanner  # type: ignore[arg-type]
+    return FeedbackController(InverseSolver(DeflectionModel(load_catheter(NOMINAL), MODEL_SEGMENTS)), config)
 
 
-def _tracking_errors(scanner: TrackedScanner) -> tuple[np.ndarray, np.ndarray]:
+def run_dynamic_on_images(
+    targets: Sequence[TargetStep], seed: int, overrides: dict[str, float], plan: tuple[Slice, ...] | None
+) -> tuple[list[DynamicRun], TrackedScanner | None]:
+    """The closed loop on the moving as-built catheter (``DYNAMIC_SEGMENTS``, the true tip at 50 Hz):
+    on the ideal tip sensor (``plan`` None) or on the images of ``plan``, the slice follower moving
+    it through each target; today's controller."""
+    as_built = DeflectionModel(load_catheter(AS_BUILT), DYNAMIC_SEGMENTS)
+    sim = ScannerSim(as_built, ScannerConfig(field=FIELD, frame_rate=DEFAULT.frame_rate, seed=seed, dynamics=True,
+                                             true_tip_rate=1.0 / SAMPLE_PERIOD))  # fmt: skip
+    controller = _controller(overrides)
+    samples: list[tuple[float, np.ndarray, np.ndarray]] = []
+    failures: list[float] = []  # s: when a step of the moving catheter failed
+
+    def observe(t: float) -> None:
+        samples.extend((ts, tip, sim.applied_currents(ts)) for ts, tip in sim.true_tips())
+        failures.extend([t] * (sim.moving.failed_steps - len(failures)))
+
+    if plan is None:
+        return dynamic_runs(as_built, run_loop(sim, controller, targets, observe=observe), samples, failures), None
+    scanner = _tracked(sim, as_built, plan, seed, follow=True)
+    runs = run_loop(scanner, _AnnouncingController(controller, scanner), targets, observe=observe)  # type: ignore[arg-type]
+    return dynamic_runs(as_built, runs, samples, failures), scanner
+
+
+@dataclass
+class Row:
+    """One row's figures, as a worker process hands them back."""
+
+    name: str
+    summary: Summary  # over the judged targets (on the moving catheter: not the void ones)
+    untracked: dict[str, int] | None  # frames not tracked, by reason; None: the ideal sensor
+    errors: np.ndarray  # (K, 3) m: tracked tip - true tip, every tracked frame
+    covariances: np.ndarray  # (K, 3, 3) m^2: the tracker's
+    dynamic: DynamicSummary | None = None  # on the moving catheter
+    within_2s: float = 0.0  # on the moving catheter: share within 1 mm of the 50 Hz true tip in <= 2 s
+
+
+def _row(name: str, runs: Sequence[TargetRun], scanner: TrackedScanner | None, dynamic=None) -> Row:
+    judged = [r.run for r in dynamic if not r.void] if dynamic is not None else runs
+    summary = summarise(judged, DEFAULT.noise)
+    if scanner is not None:
+        summary = dataclasses.replace(summary, statuses=_final_statuses(judged))
+    results = scanner.results if scanner is not None else []
+    errors = np.array([np.asarray(r.tip) - f.true_tip for f, r in results]).reshape(-1, 3)
+    covariances = np.array([np.asarray(r.tip_covariance, dtype=float) for _f, r in results]).reshape(-1, 3, 3)
+    untracked = None if scanner is None else dict(scanner.untracked)
+    if dynamic is None:
+        return Row(name, summary, untracked, errors, covariances)
+    moving = summarise_dynamic(dynamic)
+    within = float(np.mean([s is not None and s <= WITHIN_S_IMAGES for s in moving.seconds]))
+    return Row(name, summary, untracked, errors, covariances, moving, within)
+
+
+def _task(job: tuple) -> Row:
+    """One row in a worker process (:data:`PLANS`' rows, the ideal sensor, the moving catheter's)."""
+    kind, name, targets, seed, overrides, *rest = job
+    if kind == "ideal":
+        return _row(name, run_setting(DEFAULT, targets, True, seed, overrides), None)
+    if kind == "images":
+        plan, follow, use_covariance = rest
+        runs, scanner = run_on_images(targets, seed, overrides, plan, follow, use_covariance)
+        return _row(name, runs, scanner)
+    (plan,) = rest
+    dynamic, scanner = run_dynamic_on_images(targets, seed, overrides, plan)
+    return _row(name, [d.run for d in dynamic], scanner, dynamic)
+
+
+def _tracking_errors(row: Row) -> tuple[np.ndarray, np.ndarray]:
     """m: the tracked tip's error in the coronal plane (x-z) and out of it (y), per tracked frame."""
-    errors = np.array([np.asarray(r.tip) - f.true_tip for f, r in scanner.results]).reshape(-1, 3)
-    return np.hypot(errors[:, 0], errors[:, 2]), np.abs(errors[:, 1])
+    return np.hypot(row.errors[:, 0], row.errors[:, 2]), np.abs(row.errors[:, 1])
 
 
-def _coverage(scanner: TrackedScanner) -> tuple[float, float, float]:
+def _coverage(row: Row) -> tuple[float, float, float]:
     """Over the tracked frames: the share whose 95 % region holds the true tip in the coronal
     plane (the x-z covariance's ellipse, chi^2 with 2 degrees of freedom) and out of it
     (+-1.96 sigma of y), and the median sigma of y (m)."""
     inside, outside, sigma_y = [], [], []
-    for frame, result in scanner.results:
-        error = np.asarray(result.tip) - frame.true_tip
-        cov = np.asarray(result.tip_covariance)
+    for error, cov in zip(row.errors, row.covariances, strict=True):
         in_plane, cov_in = error[[0, 2]], cov[np.ix_([0, 2], [0, 2])]
         inside.append(float(in_plane @ np.linalg.solve(cov_in, in_plane)) <= CHI2_2_95)
         outside.append(abs(error[1]) <= Z_95 * np.sqrt(cov[1, 1]))
@@ -147,15 +237,24 @@ def _final_statuses(runs: Sequence[TargetRun]) -> Counter[str]:
 
 
 def images_report(args: argparse.Namespace, targets: Sequence[TargetStep], overrides: dict[str, float]) -> str:
-    """The loop on the ideal sensor and on images (module docstring); writes ``closed_loop_images.md``."""
+    """The loop on the ideal sensor and on images, quasi-static and moving (module docstring), the rows
+    spread over ``args.jobs`` processes; writes ``closed_loop_images.md``."""
     clock = time.perf_counter()
-    ideal = summarise(run_setting(DEFAULT, targets, True, args.seed, overrides), DEFAULT.noise)
-    rows: list[tuple[str, object, TrackedScanner | None]] = [("ideal tip sensor (0.5 mm noise)", ideal, None)]
-    for name, plan, follow, use_covariance in PLANS:
-        runs, scanner = run_on_images(targets, args.seed, overrides, plan, follow, use_covariance)
-        summary = summarise(runs, DEFAULT.noise)
-        rows.append((name, dataclasses.replace(summary, statuses=_final_statuses(runs)), scanner))
-        print(f"{name}: done ({time.perf_counter() - clock:.0f} s)", flush=True)
+    moving_targets = list(targets[: args.dynamic_targets] if args.dynamic_targets > 0 else targets)
+    common = (args.seed, overrides)
+    jobs = [  # the longest first
+        ("dynamic", MOVING_IMAGES, moving_targets, *common, (CORONAL, SAGITTAL)),
+        ("dynamic", MOVING_IDEAL, moving_targets, *common, None),
+        ("ideal", "ideal tip sensor (0.5 mm noise)", targets, *common),
+        *(("images", name, targets, *common, plan, follow, weigh) for name, plan, follow, weigh in PLANS),
+    ]
+    with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        done = {}
+        for row in pool.map(_task, jobs):
+            done[row.name] = row
+            print(f"{row.name}: done ({time.perf_counter() - clock:.0f} s)", flush=True)
+    rows = [done["ideal tip sensor (0.5 mm noise)"], *(done[name] for name, *_ in PLANS)]
+    moving = [done[MOVING_IDEAL], done[MOVING_IMAGES]]
     lines = [
         f"## The loop on images: {len(targets)} targets (target seed {args.target_seed}), {args.frames} frames each, "
         f"5 Hz, latency 1 frame, quasi-static simulator (seed {args.seed})",
@@ -164,18 +263,19 @@ def images_report(args: argparse.Namespace, targets: Sequence[TargetStep], overr
         "| steady-state error median / max (mm) | final status | 'settled' while > 2 mm off | frames not tracked |",
         "|---|---:|---|---|---|---:|---:|",
     ]
-    for name, s, scanner in rows:
-        untracked = "-" if scanner is None else str(sum(scanner.untracked.values()))
-        lines.append(f"| {name} | {100 * s.met:.0f} % | {_frames(s.settle_1mm)} "
+    for row in rows:
+        s = row.summary
+        lines.append(f"| {row.name} | {100 * s.met:.0f} % | {_frames(s.settle_1mm)} "
                      f"| {1e3 * np.median(s.steady):.2f} / {1e3 * s.steady.max():.2f} | {_statuses(s.statuses)} "
-                     f"| {s.silent} | {untracked} |")  # fmt: skip
+                     f"| {s.silent} | {_untracked(row)} |")  # fmt: skip
     lines += ["", "The tracked tip against the truth, every tracked frame of the loop:", "",
               "| tip from | frames | in plane median / p95 (mm) | out of plane (y) median / p95 (mm) "
               "| 95 % region holds the truth: in / out of plane (target 90-98 %) | median sigma of y (mm) |",
               "|---|---:|---|---|---|---:|"]  # fmt: skip
-    for name, _s, scanner in rows[1:]:
-        in_plane, out_of_plane = _tracking_errors(scanner)
-        covered_in, covered_out, sigma_y = _coverage(scanner)
+    for row in [*rows[1:], moving[1]]:
+        in_plane, out_of_plane = _tracking_errors(row)
+        covered_in, covered_out, sigma_y = _coverage(row)
+        name = f"{row.name} (next section)" if row.dynamic is not None else row.name
         lines.append(f"| {name} | {len(in_plane)} | {1e3 * np.median(in_plane):.2f} / "
                      f"{1e3 * np.percentile(in_plane, 95):.2f} | {1e3 * np.median(out_of_plane):.2f} / "
                      f"{1e3 * np.percentile(out_of_plane, 95):.2f} | {100 * covered_in:.0f} % / "
@@ -185,14 +285,49 @@ def images_report(args: argparse.Namespace, targets: Sequence[TargetStep], overr
               f"'{SETTLED_IN_PLANE}' (counted there too): settled along the directions the tracker measures "
               "(use_covariance), its status saying that the direction out of the image plane is not "
               "judged."]  # fmt: skip
-    reasons = {name: dict(scanner.untracked) for name, _s, scanner in rows[1:] if scanner.untracked}
+    lines += ["", *_moving_section(args, moving_targets, moving)]
+    reasons = {row.name: row.untracked for row in [*rows, *moving] if row.untracked}
     if reasons:
         lines += ["", f"Frames not tracked, by reason: {reasons}"]
     load = os.getloadavg()
-    lines += ["", f"Wall time {time.perf_counter() - clock:.0f} s; load average {load[0]:.1f} "
+    lines += ["", f"Both sections in one run, the rows spread over {max(1, args.jobs)} processes; wall time "
+              f"{time.perf_counter() - clock:.0f} s; load average {load[0]:.1f} "
               f"on {os.cpu_count()} cores (a shared machine)."]  # fmt: skip
     text = "\n".join(lines) + "\n"
     args.out_dir.mkdir(parents=True, exist_ok=True)
     (args.out_dir / "closed_loop_images.md").write_text(text)
     print("\n" + text, flush=True)
     return text
+
+
+def _untracked(row: Row) -> str:
+    return "-" if row.untracked is None else str(sum(row.untracked.values()))
+
+
+def _moving_section(args: argparse.Namespace, targets: Sequence[TargetStep], rows: Sequence[Row]) -> list[str]:
+    """The table of the loop on the moving catheter."""
+    lines = [
+        f"## On the moving catheter: the first {len(targets)} targets, {args.frames} frames each, 5 Hz, "
+        f"latency 1 frame (seed {args.seed}); the moving as-built catheter at N = {DYNAMIC_SEGMENTS}, "
+        "each image rendered at its acquisition instant; today's controller",
+        "",
+        "| tip from | within 1 mm in <= 10 frames (true tip at the images) | within 1 mm in <= 2 s (50 Hz true tip) "
+        "| frames to 1 mm (median / max) | time to 1 mm, s (median / max) | swing late (last 2 s), mm (median / max) "
+        "| steady-state error median / max (mm) | final status | 'settled' while > 2 mm off | frames not tracked |",
+        "|---|---:|---:|---|---|---|---|---|---:|---:|",
+    ]
+    for row in rows:
+        s, d = row.summary, row.dynamic
+        assert d is not None
+        statuses = _statuses(s.statuses) + (f"; {d.void} void (a step of the moving catheter failed)" if d.void else "")
+        lines.append(f"| {row.name} | {100 * s.met:.0f} % | {100 * row.within_2s:.0f} % | {_frames(s.settle_1mm)} "
+                     f"| {_median_max(d.seconds)} | {_median_max(d.late, 1e3)} "
+                     f"| {1e3 * np.median(s.steady):.2f} / {1e3 * s.steady.max():.2f} | {statuses} "
+                     f"| {s.silent} | {_untracked(row)} |")  # fmt: skip
+    lines += ["", "Within 1 mm: of the true tip at the image times (from that frame on every image of the dwell "
+              "within, as in the quasi-static table), and of the true tip sampled at 50 Hz (from that time on "
+              "every sample of the dwell within: the swing between images counts). Swing late: the true tip's "
+              "largest distance from the as-built equilibrium of the delivered currents over the dwell's last "
+              "2 s (bench/closed_loop_dynamic.py). A void target (a step of the moving catheter failed) is "
+              "counted, not judged."]  # fmt: skip
+    return lines
