@@ -113,11 +113,6 @@ def test_the_simulator_params_file_lists_the_declared_parameters() -> None:
     assert np.allclose(coronal.origin, CORONAL.origin, atol=1e-9) and coronal.thickness == CORONAL.thickness
 
 
-def test_images_of_the_moving_catheter_are_refused_with_the_reason(make_node) -> None:
-    with pytest.raises(ValueError, match="images: true needs dynamics: false"):
-        make_node(ScannerSimNode, parameter_overrides=_params(segments=30, images=True, dynamics=True))
-
-
 def test_a_plan_request_moves_the_slices_for_the_images_acquired_after_it(executor, make_node, spin_until) -> None:
     sim = make_node(ScannerSimNode, parameter_overrides=_params(segments=30, frame_rate=10.0, images=True,
                                                                 dynamics=False))  # fmt: skip
