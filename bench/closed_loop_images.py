@@ -22,8 +22,18 @@ Errors are true tip errors; "within 1 mm in <= 10 frames" is the issue's target 
 least 90 % of the targets). Also: the tracked tip's error against the truth over every
 frame of the loop, in the coronal plane (x-z) and out of it (y), how often the tracker's
 95 % region holds the truth there (the x-z covariance's ellipse; +-1.96 sigma of y), and
-the frames the tracker could not track (not delivered to the controller). Writes
-``closed_loop_images.md`` and prints it.
+the frames the tracker could not track (not delivered to the controller).
+
+**On the moving catheter**, in the same run (a section of its own): the as-built catheter
+integrated in water between images (``ScannerConfig(dynamics=True)``, N = 27 as in
+``closed_loop_dynamic.md``, steps of 10 ms), each image rendered from its state at the
+acquisition instant (``acquisition_time`` 0), closed with today's controller on the ideal
+tip sensor and on images of coronal + sagittal slices following the target, on the first
+``--dynamic-targets`` targets (0: all). Within 1 mm is judged on the true tip twice: at the
+image times (as the quasi-static rows) and sampled at 50 Hz (the swing between images
+counts); a target during which a step of the motion failed is void (counted, not judged).
+
+Writes ``closed_loop_images.md`` and prints it.
 """
 
 from __future__ import annotations
@@ -171,6 +181,8 @@ class Row:
     covariances: np.ndarray  # (K, 3, 3) m^2: the tracker's
     dynamic: DynamicSummary | None = None  # on the moving catheter
     within_2s: float = 0.0  # on the moving catheter: share within 1 mm of the 50 Hz true tip in <= 2 s
+    #: on the moving catheter, per judged target: its position (m), frames to 1 mm, images tracked, final status
+    per_target: list[tuple[np.ndarray, int | None, int, str]] = dataclasses.field(default_factory=list)
 
 
 def _row(name: str, runs: Sequence[TargetRun], scanner: TrackedScanner | None, dynamic=None) -> Row:
@@ -186,7 +198,9 @@ def _row(name: str, runs: Sequence[TargetRun], scanner: TrackedScanner | None, d
         return Row(name, summary, untracked, errors, covariances)
     moving = summarise_dynamic(dynamic)
     within = float(np.mean([s is not None and s <= WITHIN_S_IMAGES for s in moving.seconds]))
-    return Row(name, summary, untracked, errors, covariances, moving, within)
+    per_target = [(run.target.position, frames, len(run.frames), run.final.status if run.final else "")
+                  for run, frames in zip(judged, summary.settle_1mm, strict=True)]  # fmt: skip
+    return Row(name, summary, untracked, errors, covariances, moving, within, per_target)
 
 
 def _task(job: tuple) -> Row:
@@ -321,13 +335,29 @@ def _moving_section(args: argparse.Namespace, targets: Sequence[TargetStep], row
         assert d is not None
         statuses = _statuses(s.statuses) + (f"; {d.void} void (a step of the moving catheter failed)" if d.void else "")
         lines.append(f"| {row.name} | {100 * s.met:.0f} % | {100 * row.within_2s:.0f} % | {_frames(s.settle_1mm)} "
-                     f"| {_median_max(d.seconds)} | {_median_max(d.late, 1e3)} "
-                     f"| {1e3 * np.median(s.steady):.2f} / {1e3 * s.steady.max():.2f} | {statuses} "
+                     f"| {_median_max(d.seconds)} | {_median_max(d.late, 1e3)} | {_steady(s.steady)} | {statuses} "
                      f"| {s.silent} | {_untracked(row)} |")  # fmt: skip
     lines += ["", "Within 1 mm: of the true tip at the image times (from that frame on every image of the dwell "
               "within, as in the quasi-static table), and of the true tip sampled at 50 Hz (from that time on "
               "every sample of the dwell within: the swing between images counts). Swing late: the true tip's "
               "largest distance from the as-built equilibrium of the delivered currents over the dwell's last "
               "2 s (bench/closed_loop_dynamic.py). A void target (a step of the moving catheter failed) is "
-              "counted, not judged."]  # fmt: skip
+              "counted, not judged. A target with no tracked image has no steady-state error (the mean of "
+              "its last 5 tracked images): counted beside the figure."]  # fmt: skip
+    lines += ["", "Targets not within 1 mm of the true tip at the images in <= 10 frames:", "",
+              "| tip from | target | position (mm) | frames to 1 mm | images tracked | final status |",
+              "|---|---:|---|---|---:|---|"]  # fmt: skip
+    for row in rows:
+        for k, (target, frames, tracked, status) in enumerate(row.per_target):
+            if frames is None or frames > SETTLE_WITHIN:
+                position = np.round(1e3 * target, 1).tolist()
+                lines.append(f"| {row.name} | {k + 1} | {position} | {frames or 'never'} | {tracked} | {status} |")
     return lines
+
+
+def _steady(steady: np.ndarray) -> str:
+    """m -> 'median / max' mm over the targets that have one, and how many have none."""
+    known = steady[np.isfinite(steady)]
+    text = f"{1e3 * np.median(known):.2f} / {1e3 * known.max():.2f}" if len(known) else "none"
+    missing = len(steady) - len(known)
+    return text + (f", {missing} without a tracked image" if missing else "")
