@@ -13,12 +13,14 @@ There is no ``ros2 launch`` on PyPI, so this starts the nodes as separate proces
 * ``sim``, with ``--sim``: the scanner simulator (``scanner_sim.yaml``), which also
   publishes the field and the delivered currents;
 * ``tracker``, with ``--sim --images``: the simulator renders MR images
-  (``-p images:=true``, quasi-static: ``-p dynamics:=false``, the moving catheter is not
-  rendered yet) and the catheter tracker (``tracker_node.yaml``) measures the tip
-  in them for the feedback node, in place of the simulator's ideal tip sensor (the feedback
-  node then takes a tip up to ``IMAGES_STALE_AFTER`` = 1 s old: the tracker's work adds to
-  the latency), and ``follower``: the slice follower (``slice_follower.yaml``), which moves
-  the simulator's slices through each new target;
+  (``-p images:=true``, quasi-static: ``-p dynamics:=false``; the simulator renders the
+  moving catheter too, but today's feedback on its images misses the 1 mm target and can
+  lose the catheter out of the followed slices: docs/imaging_loop.md) and the catheter
+  tracker (``tracker_node.yaml``) measures the tip in them for the feedback node, in place
+  of the simulator's ideal tip sensor (the feedback node then takes a tip up to
+  ``IMAGES_STALE_AFTER`` = 1 s old: the tracker's work adds to the latency), and
+  ``follower``: the slice follower (``slice_follower.yaml``), which moves the simulator's
+  slices through each new target;
 * ``igtl``, with ``--igtl``: the OpenIGTLink bridge (``igtl_bridge.yaml``), for 3D Slicer;
 * ``foxglove``, with ``--foxglove``: the Foxglove WebSocket server (``foxglove_bridge.yaml``);
 * ``record``, with ``--record FILE``: the recorder (every topic of the package), started
@@ -126,7 +128,8 @@ def plan(args: argparse.Namespace, ros_args: list[str]) -> list[NodeProcess]:
     if args.images and not args.sim:
         raise ValueError("--images needs --sim: the simulated scanner renders the images")
     if args.sim:
-        images = ["-p", "images:=true", "-p", "dynamics:=false"] if args.images else []  # images: quasi-static
+        # images: quasi-static by choice (docs/imaging_loop.md, "On the moving catheter")
+        images = ["-p", "images:=true", "-p", "dynamics:=false"] if args.images else []
         nodes.append(node("sim", "scanner-sim", "scanner_sim.yaml", *images))
     if args.images:
         nodes.append(node("tracker", "tracker", "tracker_node.yaml"))
