@@ -181,7 +181,7 @@ class Row:
     covariances: np.ndarray  # (K, 3, 3) m^2: the tracker's
     dynamic: DynamicSummary | None = None  # on the moving catheter
     within_2s: float = 0.0  # on the moving catheter: share within 1 mm of the 50 Hz true tip in <= 2 s
-    #: on the moving catheter, per judged target: its position (m), frames to 1 mm, images tracked, final status
+    #: on the moving catheter, per target: its position (m), frames to 1 mm, images tracked, final status ("void")
     per_target: list[tuple[np.ndarray, int | None, int, str]] = dataclasses.field(default_factory=list)
 
 
@@ -198,8 +198,11 @@ def _row(name: str, runs: Sequence[TargetRun], scanner: TrackedScanner | None, d
         return Row(name, summary, untracked, errors, covariances)
     moving = summarise_dynamic(dynamic)
     within = float(np.mean([s is not None and s <= WITHIN_S_IMAGES for s in moving.seconds]))
-    per_target = [(run.target.position, frames, len(run.frames), run.final.status if run.final else "")
-                  for run, frames in zip(judged, summary.settle_1mm, strict=True)]  # fmt: skip
+    frames_to_1mm = iter(summary.settle_1mm)  # of the judged targets, in order
+    per_target = [(d.run.target.position, None, len(d.run.frames), "void") if d.void else
+                  (d.run.target.position, next(frames_to_1mm), len(d.run.frames),
+                   d.run.final.status if d.run.final else "")
+                  for d in dynamic]  # fmt: skip
     return Row(name, summary, untracked, errors, covariances, moving, within, per_target)
 
 
@@ -349,7 +352,7 @@ def _moving_section(args: argparse.Namespace, targets: Sequence[TargetStep], row
               "|---|---:|---|---|---:|---|"]  # fmt: skip
     for row in rows:
         for k, (target, frames, tracked, status) in enumerate(row.per_target):
-            if frames is None or frames > SETTLE_WITHIN:
+            if status != "void" and (frames is None or frames > SETTLE_WITHIN):
                 position = np.round(1e3 * target, 1).tolist()
                 lines.append(f"| {row.name} | {k + 1} | {position} | {frames or 'never'} | {tracked} | {status} |")
     return lines
