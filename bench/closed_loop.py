@@ -193,7 +193,8 @@ class Summary:
 
 def summarise(runs: Sequence[TargetRun], noise: float) -> Summary:
     def settle(errors: np.ndarray, threshold: float) -> int | None:
-        k = settle_frame(errors, threshold)
+        """The frame (1-based) from which every image is within; ``None``: never, or no image at all."""
+        k = settle_frame(errors, threshold) if len(errors) else None
         return None if k is None else k + 1
 
     steady = np.array([r.steady_error() for r in runs])

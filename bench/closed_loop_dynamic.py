@@ -107,7 +107,8 @@ class DynamicRun:
 
     @property
     def frames_to_1mm(self) -> int | None:
-        k = settle_frame(self.run.true_errors, WITHIN)
+        errors = self.run.true_errors
+        k = settle_frame(errors, WITHIN) if len(errors) else None  # no image delivered: never
         return None if k is None else k + 1
 
     @property
