@@ -37,10 +37,12 @@ Writes ``closed_loop.md`` (the tables), ``closed_loop.json`` (every error) and
 before and after; writes ``closed_loop_dynamic.md``).
 
 * **On MR images** (``--images``): the sweep closed on the tracker's tip in rendered
-  images beside the ideal sensor; writes ``closed_loop_images.md`` only
-  (:mod:`bench.closed_loop_images`).
+  images beside the ideal sensor, on the quasi-static simulator and (the first
+  ``--dynamic-targets``) on the moving catheter, the rows over ``--jobs`` processes; writes
+  ``closed_loop_images.md`` only (:mod:`bench.closed_loop_images`).
 
-    PYTHONPATH=. python bench/closed_loop.py [--targets 20] [--frames 30] [--seeds 10] [--robustness] [--images]
+    PYTHONPATH=. python bench/closed_loop.py [--targets 20] [--frames 30] [--seeds 10] [--robustness]
+        [--images [--dynamic-targets 0] [--jobs 2]]
         [--reference-weights 0,0.005,0.0075,0.01,0.0125,0.015,0.02] [--target-seeds 12,13,14,15]
 """
 
