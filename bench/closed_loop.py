@@ -37,10 +37,12 @@ Writes ``closed_loop.md`` (the tables), ``closed_loop.json`` (every error) and
 before and after; writes ``closed_loop_dynamic.md``).
 
 * **On MR images** (``--images``): the sweep closed on the tracker's tip in rendered
-  images beside the ideal sensor; writes ``closed_loop_images.md`` only
-  (:mod:`bench.closed_loop_images`).
+  images beside the ideal sensor, on the quasi-static simulator and (the first
+  ``--dynamic-targets``) on the moving catheter, the rows over ``--jobs`` processes; writes
+  ``closed_loop_images.md`` only (:mod:`bench.closed_loop_images`).
 
-    PYTHONPATH=. python bench/closed_loop.py [--targets 20] [--frames 30] [--seeds 10] [--robustness] [--images]
+    PYTHONPATH=. python bench/closed_loop.py [--targets 20] [--frames 30] [--seeds 10] [--robustness]
+        [--images [--dynamic-targets 0] [--jobs 2]]
         [--reference-weights 0,0.005,0.0075,0.01,0.0125,0.015,0.02] [--target-seeds 12,13,14,15]
 """
 
@@ -193,7 +195,8 @@ class Summary:
 
 def summarise(runs: Sequence[TargetRun], noise: float) -> Summary:
     def settle(errors: np.ndarray, threshold: float) -> int | None:
-        k = settle_frame(errors, threshold)
+        """The frame (1-based) from which every image is within; ``None``: never, or no image at all."""
+        k = settle_frame(errors, threshold) if len(errors) else None
         return None if k is None else k + 1
 
     steady = np.array([r.steady_error() for r in runs])
@@ -413,7 +416,9 @@ def main() -> None:
     parser.add_argument("--dynamics", action="store_true",
                         help="the moving catheter, before and after (bench/closed_loop_dynamic.py)")  # fmt: skip
     parser.add_argument("--dynamic-segments", type=int, default=SIM_SEGMENTS, help="N of the moving catheter")
-    parser.add_argument("--jobs", type=int, default=1, help="--dynamics: processes to spread the runs over")
+    parser.add_argument("--jobs", type=int, default=1, help="--dynamics, --images: processes to spread the runs over")
+    parser.add_argument("--dynamic-targets", type=int, default=0,
+                        help="--images: the first this many targets on the moving catheter (0: all)")  # fmt: skip
     args = parser.parse_args()
     if args.dynamics:
         from bench.closed_loop_dynamic import main_dynamic
