@@ -53,7 +53,7 @@ def test_the_loop_settles_a_swinging_catheter_on_two_targets(nominal: Deflection
 
 def test_the_observer_follows_the_models_motion(nominal: DeflectionModel) -> None:
     dynamics = CatheterDynamics(nominal)
-    observer = MotionObserver(CatheterDynamics(nominal), keep_for=1.0, max_step=0.01)
+    observer = MotionObserver(CatheterDynamics(nominal), keep_for=1.0, step=0.01)
     zero, step = np.zeros(6), np.array([0.1, 0.0, 0.0, 0.1, 0.0, 0.0])
     observer.set_field(np.array(FIELD), zero)
     observer.advance(0.0, step)  # the step from t = 0

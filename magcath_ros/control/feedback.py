@@ -36,7 +36,8 @@ thin; each job is a part of its own:
   (verdict ``moving``: it counts for the status);
 * :mod:`.observer` (``observe_motion``, off by default): the dynamic model moved by the
   commands sent, so that each image is compared with the model's moving tip at its time,
-  not with the equilibrium: the swing the model predicts is no model error;
+  not with the equilibrium: the swing the model predicts is no model error (integrated on a
+  fixed grid of ``observe_step`` s, so that a late controller step catches up cheaply);
 * :mod:`.recovery`: back to rest when the catheter sits on another equilibrium than the model's;
 * :mod:`.settling`: frames since the target and whether the measured tip is settled;
 * :mod:`.mode`: the status, an enum, decided in one place from what the parts know.
@@ -148,13 +149,14 @@ class FeedbackConfig:
     settle_wait: float = 0.0  # s: an image within this after the commands moved the tip corrects nothing (0: off)
     settle_motion: float = 1e-3  # m: the model's tip motion over settle_wait that counts as moving
     observe_motion: bool = False  # compare each image with the dynamic model's moving tip (needs the dynamics)
+    observe_step: float = 0.01  # s: the moving tip's integration step, a fixed grid (the node's control period)
     use_covariance: bool = False  # weigh each measurement by its covariance, per direction (filter and settling)
     base_frame: str = "catheter_base"
 
     def __post_init__(self) -> None:
         positive = ("max_offset", "max_current_rate", "stale_after", "max_jump", "settle_tolerance",
                     "max_step_interval", "model_error", "model_error_length", "correction_damping",
-                    "correction_tolerance", "settle_motion")  # fmt: skip
+                    "correction_tolerance", "settle_motion", "observe_step")  # fmt: skip
         for name in positive:
             value = getattr(self, name)
             if isinstance(value, bool) or not (math.isfinite(value) and value > 0.0):
@@ -282,7 +284,7 @@ class FeedbackController:
             self.shaping = ModalShaper(kind, dynamics, len(self.max_currents), config.shaping_modes)
         self.observer: MotionObserver | None = None
         if config.observe_motion:
-            self.observer = MotionObserver(dynamics, config.stale_after + 1.0, config.max_step_interval)
+            self.observer = MotionObserver(dynamics, config.stale_after + 1.0, config.observe_step)
         self._sent = np.zeros(len(self.max_currents))  # the last command returned (shaped, if shaping)
         self._on_move = False  # ramping to a new target's inverse (not a correction)
         self.commands = 0
@@ -301,8 +303,8 @@ class FeedbackController:
     def set_field(self, field_base: Sequence[float] | np.ndarray) -> None:
         """The scanner field (T, base frame); a new one re-solves the target.
 
-        A new field also builds the inverse's cold-start seeds, so that the first target
-        does not wait for them.
+        A new field also builds the inverse's cold-start seeds and loads the dynamic model's
+        kernels (shaping, observe_motion), so that the first target does not wait for them.
         """
         b = self.model.field_vector(field_base)
         if self._field is not None and np.array_equal(b, self._field):
@@ -310,6 +312,8 @@ class FeedbackController:
         self._field = b
         if self.observer is not None:
             self.observer.set_field(b, self._sent)
+        if self.shaping is not None:
+            self.shaping.prepare(b)
         self.planner.inverse.prepare(b)
         if self._target is not None and not self.recovery.active:
             self._work = _Work.INVERSE

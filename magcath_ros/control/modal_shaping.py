@@ -11,11 +11,13 @@ under 2 % of a mode 7 % off its design (:mod:`.shaping`), and one shaper is half
 of two convolved. Corrections (small moves about the same destination) keep the design.
 
 When the modes cannot be had (the linearisation failed) the last design stays, and
-``message`` says why. No ROS; SI units.
+``message`` says why. :meth:`prepare` loads the linearisation's kernels for a new field
+before the first destination needs them. No ROS; SI units.
 """
 
 from __future__ import annotations
 
+import contextlib
 from typing import Protocol
 
 import numpy as np
@@ -60,6 +62,7 @@ class ModalShaper:
         self.kind = kind
         self.source = source
         self.count = int(count)
+        self.size = int(size)  # coils
         self.command = ShapedCommand(size)
         self.frequencies = np.zeros(0)  # Hz: the modes shaped
         self.dampings = np.zeros(0)
@@ -68,6 +71,12 @@ class ModalShaper:
     @property
     def shaper(self) -> Shaper:
         return self.command.shaper
+
+    def prepare(self, field: np.ndarray) -> None:
+        """Load the linearisation's compiled kernels now, with the modes at rest in ``field`` (T),
+        so that the first destination does not wait for them; the design does not change."""
+        with contextlib.suppress(ValueError, RuntimeError, np.linalg.LinAlgError):  # a destination says why
+            self.source.modes(np.zeros(self.size), field, self.count)
 
     def design_at(self, currents: np.ndarray, field: np.ndarray) -> None:
         """Design the shaper at the modes of the equilibrium of ``currents`` (A) in ``field`` (T)."""

@@ -4,24 +4,39 @@ The quasi-static Smith predictor (:mod:`.history`) compares an image with the mo
 *equilibrium* for the currents in force when it was taken. A catheter in water is not at
 that equilibrium while it swings, and the difference would read as model error. The
 observer runs the dynamic model (:class:`magcath_ros.model.dynamics.CatheterDynamics`,
-the controller's catheter) in step with the controller: at every controller step it
-integrates from the last one under the currents sent then (held between steps, as the
-amplifiers follow them but for their lag of a few ms), and keeps the tip's trajectory for
-``keep_for`` s. An image taken at ``stamp`` is then compared with the model's *moving*
-tip at ``stamp`` (linear between the steps), so the swing the model predicts is no model
-error; what remains is the error of the static shape plus the error of the predicted swing.
+the controller's catheter) in step with the controller, on a fixed grid of steps of
+``step`` s from the first call: at every controller step it integrates the grid steps that
+have ended by then, each under the currents sent before it ended (held between the
+controller's steps, as the amplifiers follow them but for their lag of a few ms), and keeps
+the tip's trajectory for ``keep_for`` s. An image taken at ``stamp`` is then compared with
+the model's *moving* tip at ``stamp`` (linear between the grid points), so the swing the
+model predicts is no model error; what remains is the error of the static shape plus the
+error of the predicted swing.
+
+Why a fixed grid. The implicit integrator keeps its Jacobian from step to step only for one
+step length (:meth:`~magcath_ros.model.dynamics.CatheterDynamics.step`). A node's timer
+does not fire at exact intervals, and a late one would ask for a longer step: each step a
+new length, each a fresh Jacobian (several times the cost of a step with the kept one), and
+a long one converges worse. On the grid every step has the same length, so a controller
+that falls behind catches up with cheap steps. A command then takes effect at the grid
+point after it, not at its own instant: at most one ``step`` late (with the controller's
+period as ``step``, as in :class:`~magcath_ros.control.feedback.FeedbackController`, not
+late at all when its steps fall on the grid).
+
+:meth:`set_field` also loads the integrator's compiled kernels (one step, thrown away),
+so that the first real step does not wait for them.
 
 A step that does not converge resets the observer to the model's equilibrium for the
-currents in force (the swing is then unknown until it has decayed) and is counted in
-``failures``; until a trajectory covers an image, :meth:`tip_at` returns ``None`` and the
-static prediction is used. No ROS; SI units.
+currents in force (the swing is then unknown until it has decayed), its grid restarting
+there, and is counted in ``failures``; until a trajectory covers an image, :meth:`tip_at`
+returns ``None`` and the static prediction is used. No ROS; SI units.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -42,60 +57,79 @@ class Dynamics(Protocol):
 
     def step(self, state: State, currents: np.ndarray, field: np.ndarray, dt: float) -> State: ...
 
+    def simulate(self, state: State, currents: np.ndarray, field: np.ndarray, t_end: float, dt: float) -> Any: ...
+
+    def load_kernels(self, state: State, currents: np.ndarray, field: np.ndarray, dt: float) -> None: ...
+
 
 class MotionObserver:
     """The model's moving tip under the commands sent (module docstring)."""
 
-    def __init__(self, dynamics: Dynamics, keep_for: float, max_step: float) -> None:
+    def __init__(self, dynamics: Dynamics, keep_for: float, step: float) -> None:
+        if not (math.isfinite(step) and step > 0.0):
+            raise ValueError(f"the observer's step must be > 0 s, got {step!r}")
         self.dynamics = dynamics
         self.keep_for = float(keep_for)
-        self.max_step = float(max_step)  # s: the longest integration step
+        self.step = float(step)  # s: the grid's step (module docstring)
         self.failures = 0
         self.message = ""
         self._field: np.ndarray | None = None
         self._state: State | None = None
-        self._time = -math.inf  # s: the observer's clock (the last step's end)
-        self._currents: np.ndarray | None = None  # A: in force from self._time on
+        self._start = -math.inf  # s: the grid's origin (the first call after a restart)
+        self._index = 0  # the grid point of self._state
+        self._currents: np.ndarray | None = None  # A: in force from the last call on
         self._trace: deque[tuple[float, np.ndarray]] = deque()
 
     def set_field(self, field: np.ndarray, currents: np.ndarray) -> None:
-        """A new field (T): the model restarts at rest under ``currents`` (A); the trajectory is forgotten."""
+        """A new field (T): the model restarts at rest under ``currents`` (A); the trajectory is
+        forgotten; the integrator's kernels are loaded now."""
         self._field = np.array(field, dtype=float)
         self._restart(currents)
+        if self._state is not None:
+            self.dynamics.load_kernels(self._state, self._currents, self._field, self.step)
 
     def _restart(self, currents: np.ndarray) -> None:
         self._currents = np.array(currents, dtype=float)
         state = self.dynamics.rest(self._currents, self._field)
         self._state = state if state.converged else None
+        self._start, self._index = -math.inf, 0
         self._trace.clear()
         if self._state is None:
             self.message = f"the model's equilibrium does not solve: {state.message}"
 
+    def _time_of(self, index: int) -> float:
+        return self._start + index * self.step
+
     def advance(self, t: float, currents: np.ndarray) -> None:
-        """Integrate to ``t`` (s) under the currents in force, then hold ``currents`` (A) from ``t``."""
+        """Integrate the grid steps ended by ``t`` (s) under the currents in force, then hold
+        ``currents`` (A) from ``t``."""
         if self._field is None:
             return
         if self._state is None:
             self._restart(currents)
-            self._time = float(t)
-            if self._state is not None:
-                self._trace.append((self._time, self._state.tip.copy()))
+        if self._state is None:
             return
-        if not math.isfinite(self._time):
-            self._time = float(t)
-            self._trace.append((self._time, self._state.tip.copy()))
-        while t - self._time > 1e-9:
-            h = min(self.max_step, t - self._time)
-            state = self.dynamics.step(self._state, self._currents, self._field, h)
-            if not state.converged:
-                self.failures += 1
-                self.message = f"a step of the model's motion failed ({state.message}): restarted at rest"
-                self._restart(self._currents)
-                self._time = float(t)
-                break
-            self._state = state
-            self._time += h
-            self._trace.append((self._time, state.tip.copy()))
+        if not math.isfinite(self._start):
+            self._start = float(t)
+            self._trace.append((self._start, self._state.tip.copy()))
+        last = math.floor((t - self._start) / self.step + 1e-9)
+        if last > self._index:
+            state = self._state
+            trajectory = self.dynamics.simulate(
+                state, self._currents, self._field, state.t + (last - self._index) * self.step, self.step
+            )
+            for new in trajectory.states[1:]:
+                if not new.converged:
+                    self.failures += 1
+                    self.message = f"a step of the model's motion failed ({new.message}): restarted at rest"
+                    self._restart(self._currents)
+                    if self._state is not None:  # the grid starts again from now
+                        self._start = float(t)
+                        self._trace.append((self._start, self._state.tip.copy()))
+                    break
+                self._state = new
+                self._index += 1
+                self._trace.append((self._time_of(self._index), new.tip.copy()))
         self._currents = np.array(currents, dtype=float)
         horizon = t - self.keep_for
         while len(self._trace) > 2 and self._trace[1][0] < horizon:
