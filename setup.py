@@ -31,9 +31,20 @@ setup(
     python_requires=">=3.10",
     install_requires=["numpy", "scipy", "numba", "pyyaml", "mcap", "matplotlib"],
     extras_require={
-        "ros": ROS_WHEELS,
+        # threadpoolctl: the feedback node holds BLAS to one thread (magcath_ros/nodes/feedback.py says why).
+        "ros": [*ROS_WHEELS, "threadpoolctl"],
         "bridges": BRIDGES,
-        "test": [*ROS_WHEELS, *BRIDGES, "websockets", "pytest", "hypothesis", "rosbags", "mcap-ros2-support", "ruff"],
+        "test": [
+            *ROS_WHEELS,
+            "threadpoolctl",
+            *BRIDGES,
+            "websockets",
+            "pytest",
+            "hypothesis",
+            "rosbags",
+            "mcap-ros2-support",
+            "ruff",
+        ],
         # The peer solvers of bench/peers.py, installed into an environment of their own.
         "bench": ["pyelastica", "openseespy"],
     },

@@ -74,6 +74,19 @@ def test_free_vibration_at_n27_matches_the_euler_bernoulli_cantilever(prototype)
     assert 1.0 / period == pytest.approx(expected[0], rel=0.02)
 
 
+def test_the_modes_without_shapes_are_the_modes_with_them(prototype) -> None:
+    """The shaper's path (eigenvalues of the standard form) gives the generalized problem's spectrum."""
+    dynamics = CatheterDynamics(DeflectionModel(prototype, 27))
+    currents = np.array([0.05, 0.03, -0.04, 0.05, 0.03, -0.05])  # a deflected, asymmetric shape
+    full = dynamics.modes(currents, FIELD, count=3)
+    fast = dynamics.modes(currents, FIELD, count=3, shapes=False)
+    assert fast.shapes.shape == (0, 27, 3) and full.shapes.shape == (3, 27, 3)
+    assert fast.frequencies == pytest.approx(full.frequencies, rel=1e-8)
+    assert fast.damping_ratios == pytest.approx(full.damping_ratios, rel=1e-8)
+    assert fast.damped_frequencies == pytest.approx(full.damped_frequencies, rel=1e-8)
+    assert np.all(np.diff(fast.frequencies) > 0.0)
+
+
 def test_the_hanging_catheter_in_water_is_stiffened_by_its_weight_as_the_modal_analysis_says(prototype) -> None:
     dynamics = CatheterDynamics(DeflectionModel(prototype, 27))
     hanging = dynamics.modes(np.zeros(6), FIELD, count=1).frequencies[0]

@@ -155,7 +155,7 @@ class _Source:
     def __init__(self) -> None:
         self.calls: list[np.ndarray] = []
 
-    def modes(self, currents: np.ndarray, field: np.ndarray, count: int = 2) -> _Modes:
+    def modes(self, currents: np.ndarray, field: np.ndarray, count: int = 2, shapes: bool = True) -> _Modes:
         self.calls.append(currents.copy())
         if not np.all(np.isfinite(currents)):
             raise ValueError("the equilibrium does not solve")

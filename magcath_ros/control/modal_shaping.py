@@ -38,7 +38,7 @@ class Modes(Protocol):
 class ModeSource(Protocol):
     """The dynamic model's linearisation (:class:`magcath_ros.model.dynamics.CatheterDynamics`)."""
 
-    def modes(self, currents: np.ndarray, field: np.ndarray, count: int = 2) -> Modes: ...
+    def modes(self, currents: np.ndarray, field: np.ndarray, count: int = 2, shapes: bool = True) -> Modes: ...
 
 
 def merged(frequencies: np.ndarray, dampings: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -76,12 +76,12 @@ class ModalShaper:
         """Load the linearisation's compiled kernels now, with the modes at rest in ``field`` (T),
         so that the first destination does not wait for them; the design does not change."""
         with contextlib.suppress(ValueError, RuntimeError, np.linalg.LinAlgError):  # a destination says why
-            self.source.modes(np.zeros(self.size), field, self.count)
+            self.source.modes(np.zeros(self.size), field, self.count, shapes=False)
 
     def design_at(self, currents: np.ndarray, field: np.ndarray) -> None:
         """Design the shaper at the modes of the equilibrium of ``currents`` (A) in ``field`` (T)."""
         try:
-            modes = self.source.modes(currents, field, self.count)
+            modes = self.source.modes(currents, field, self.count, shapes=False)  # the shaper needs no shapes
             frequencies = np.asarray(modes.frequencies, dtype=float)
             dampings = np.asarray(modes.damping_ratios, dtype=float)
             if len(frequencies) == 0 or not (np.all(np.isfinite(frequencies)) and np.all(frequencies > 0.0)):

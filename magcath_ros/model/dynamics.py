@@ -435,15 +435,32 @@ class CatheterDynamics:
         spin = np.stack([W[:, 2, 1] - W[:, 1, 2], W[:, 0, 2] - W[:, 2, 0], W[:, 1, 0] - W[:, 0, 1]], axis=1) / 2.0
         return mid, node, spin
 
-    def modes(self, currents: CurrentsLike, field_base: Sequence[float] | np.ndarray, count: int = 2) -> Modes:
+    def modes(
+        self, currents: CurrentsLike, field_base: Sequence[float] | np.ndarray, count: int = 2, shapes: bool = True
+    ) -> Modes:
         """The ``count`` lowest modes of small motions about ``DeflectionModel.solve``'s
-        equilibrium under these loads: eig of (K, C, M) of :meth:`matrices` in first-order form."""
+        equilibrium under these loads: eig of (K, C, M) of :meth:`matrices` in first-order form.
+
+        ``shapes`` False gives the frequencies and damping ratios only (``shapes`` empty), from the
+        eigenvalues of the same first-order form with ``M`` solved for, ``[[0, I], [-M^-1 K, -M^-1 C]]``:
+        the same spectrum (to rounding, as ``M`` is well conditioned), at about half the cost."""
         solution = self.model.solve(currents, field_base)
         if not solution.converged:
             raise ValueError(f"no equilibrium to linearise about: {solution.message}")
         K, C, M = self.matrices(solution.angles, self.loads(currents, field_base))
         size = len(K)
         identity, zero = np.eye(size), np.zeros((size, size))
+        if not shapes:
+            stiffness_damping = scipy.linalg.solve(M, np.hstack([K, C]))
+            A = np.block([[zero, identity], [-stiffness_damping[:, :size], -stiffness_damping[:, size:]]])
+            values = scipy.linalg.eigvals(A)
+            values = values[np.isfinite(values) & (values.imag > 0.0)]
+            values = values[np.argsort(np.abs(values))[:count]]
+            natural = np.abs(values)
+            return Modes(
+                frequencies=natural / (2.0 * np.pi), damping_ratios=-values.real / natural,
+                shapes=np.zeros((0, self.model.segments, 3)), damped_frequencies=values.imag / (2.0 * np.pi),
+            )  # fmt: skip
         A = np.block([[zero, identity], [-K, -C]])
         B = np.block([[identity, zero], [zero, M]])
         values, vectors = scipy.linalg.eig(A, B)
@@ -451,15 +468,15 @@ class CatheterDynamics:
         values, vectors = values[finite], vectors[:, finite]
         order = np.argsort(np.abs(values))[:count]
         values, vectors = values[order], vectors[:size, order]
-        shapes = []
+        mode_shapes = []
         for column in vectors.T:
             column = column * np.exp(-1j * np.angle(column[np.argmax(np.abs(column))]))
             real = column.real
-            shapes.append((real / np.max(np.abs(real))).reshape(-1, 3))
+            mode_shapes.append((real / np.max(np.abs(real))).reshape(-1, 3))
         natural = np.abs(values)
         return Modes(
             frequencies=natural / (2.0 * np.pi), damping_ratios=-values.real / natural,
-            shapes=np.array(shapes), damped_frequencies=values.imag / (2.0 * np.pi),
+            shapes=np.array(mode_shapes), damped_frequencies=values.imag / (2.0 * np.pi),
         )  # fmt: skip
 
     # -- energy -----------------------------------------------------------------

@@ -61,6 +61,7 @@ from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from rcl_interfaces.msg import ParameterType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, MagneticField
+from threadpoolctl import threadpool_limits
 
 from magcath_ros.control import FeedbackConfig, FeedbackController, LoopState, TipMeasurement, Verdict
 from magcath_ros.control.mode import Mode
@@ -198,6 +199,10 @@ class FeedbackNode(Node):
         dynamics = None
         if config.shaping != "none" or config.observe_motion:
             dynamics = CatheterDynamics(self.model)  # the catheter YAML's fluid
+            # BLAS to one thread, in this process: the modes' eigenproblem at each destination is small
+            # (6N), and on a shared 2-core machine a second BLAS thread only waits for a busy core (ten
+            # times the single-threaded time, measured: docs/dynamics.md), holding up the executor.
+            threadpool_limits(limits=1, user_api="blas")
         self.controller = FeedbackController(inverse, config, dynamics)
         self.stats = FeedbackStats()
         self._has_field = False
