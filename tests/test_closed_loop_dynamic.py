@@ -68,6 +68,29 @@ def test_the_observer_follows_the_models_motion(nominal: DeflectionModel) -> Non
     assert np.linalg.norm(observer.tip_at(0.1) - nominal.solve(step, FIELD).tip_position) > 5e-3
 
 
+def test_late_controller_steps_give_the_observer_the_same_trajectory(nominal: DeflectionModel) -> None:
+    """The observer's fixed grid: steps called late and irregularly (a loaded node's timer) integrate
+    the same steps as on-time ones, under the same held currents; a command takes effect at the grid
+    point after it."""
+    zero, step = np.zeros(6), np.array([0.1, 0.0, 0.0, 0.1, 0.0, 0.0])
+    on_time = MotionObserver(CatheterDynamics(nominal), keep_for=1.0, step=0.01)
+    late = MotionObserver(CatheterDynamics(nominal), keep_for=1.0, step=0.01)
+    for observer in (on_time, late):
+        observer.set_field(np.array(FIELD), zero)
+        observer.advance(0.0, step)  # the step from t = 0
+    for k in range(1, 31):
+        on_time.advance(0.01 * k, step)
+    for t in (0.013, 0.047, 0.048, 0.139, 0.2, 0.2999999999):  # late, irregular, off the grid
+        late.advance(t, step)
+    assert late.tip_at(0.30) is None  # the grid point at 0.30 s is not due before 0.30 s
+    late.advance(0.305, step)
+    for t in np.arange(0.0, 0.301, 0.01):
+        assert np.array_equal(late.tip_at(t), on_time.tip_at(t)), t
+    assert late.tip_at(0.303) is None  # beyond the last grid point reached
+    with pytest.raises(ValueError, match="step"):
+        MotionObserver(CatheterDynamics(nominal), keep_for=1.0, step=0.0)
+
+
 def test_shaping_needs_the_dynamics(nominal: DeflectionModel) -> None:
     with pytest.raises(ValueError, match="dynamic model"):
         FeedbackController(InverseSolver(nominal), FeedbackConfig(shaping="zvd"))
