@@ -284,7 +284,8 @@ class FeedbackController:
             self.shaping = ModalShaper(kind, dynamics, len(self.max_currents), config.shaping_modes)
         self.observer: MotionObserver | None = None
         if config.observe_motion:
-            self.observer = MotionObserver(dynamics, config.stale_after + 1.0, config.observe_step)
+            keep_for = config.stale_after + 1.0
+            self.observer = MotionObserver(dynamics, keep_for, config.observe_step, config.max_current_rate)
         self._sent = np.zeros(len(self.max_currents))  # the last command returned (shaped, if shaping)
         self._on_move = False  # ramping to a new target's inverse (not a correction)
         self.commands = 0

@@ -64,9 +64,12 @@ class Dynamics(Protocol):
 class MotionObserver:
     """The model's moving tip under the commands sent (module docstring)."""
 
-    def __init__(self, dynamics: Dynamics, keep_for: float, step: float) -> None:
+    def __init__(self, dynamics: Dynamics, keep_for: float, step: float, max_rate: float = math.inf) -> None:
         if not (math.isfinite(step) and step > 0.0):
             raise ValueError(f"the observer's step must be > 0 s, got {step!r}")
+        if not max_rate > 0.0:
+            raise ValueError(f"the observer's max_rate must be > 0 A/s, got {max_rate!r}")
+        self.max_rate = float(max_rate)  # A/s: the fastest change of the model's currents (module docstring)
         self.dynamics = dynamics
         self.keep_for = float(keep_for)
         self.step = float(step)  # s: the grid's step (module docstring)
@@ -77,6 +80,7 @@ class MotionObserver:
         self._start = -math.inf  # s: the grid's origin (the first call after a restart)
         self._index = 0  # the grid point of self._state
         self._currents: np.ndarray | None = None  # A: in force from the last call on
+        self._applied: np.ndarray | None = None  # A: the model's catheter's, at the last grid point
         self._trace: deque[tuple[float, np.ndarray]] = deque()
 
     def set_field(self, field: np.ndarray, currents: np.ndarray) -> None:
@@ -89,6 +93,7 @@ class MotionObserver:
 
     def _restart(self, currents: np.ndarray) -> None:
         self._currents = np.array(currents, dtype=float)
+        self._applied = self._currents.copy()
         state = self.dynamics.rest(self._currents, self._field)
         self._state = state if state.converged else None
         self._start, self._index = -math.inf, 0
@@ -113,10 +118,22 @@ class MotionObserver:
             self._trace.append((self._start, self._state.tip.copy()))
         last = math.floor((t - self._start) / self.step + 1e-9)
         if last > self._index:
+            self._integrate(last - self._index, t)
+        self._currents = np.array(currents, dtype=float)
+        horizon = t - self.keep_for
+        while len(self._trace) > 2 and self._trace[1][0] < horizon:
+            self._trace.popleft()
+
+    def _integrate(self, count: int, t: float) -> None:
+        """``count`` grid steps under the currents in force, reached at ``max_rate`` from those
+        the model's catheter was under (module docstring); a failed step restarts at rest from ``t``."""
+        done = 0
+        while done < count:
+            applied, ramping = self._towards(self._currents)
+            runs = 1 if ramping else count - done
             state = self._state
-            trajectory = self.dynamics.simulate(
-                state, self._currents, self._field, state.t + (last - self._index) * self.step, self.step
-            )
+            trajectory = self.dynamics.simulate(state, applied, self._field, state.t + runs * self.step, self.step)
+            self._applied = applied
             for new in trajectory.states[1:]:
                 if not new.converged:
                     self.failures += 1
@@ -125,14 +142,22 @@ class MotionObserver:
                     if self._state is not None:  # the grid starts again from now
                         self._start = float(t)
                         self._trace.append((self._start, self._state.tip.copy()))
-                    break
+                    return
                 self._state = new
                 self._index += 1
                 self._trace.append((self._time_of(self._index), new.tip.copy()))
-        self._currents = np.array(currents, dtype=float)
-        horizon = t - self.keep_for
-        while len(self._trace) > 2 and self._trace[1][0] < horizon:
-            self._trace.popleft()
+            done += runs
+
+    def _towards(self, currents: np.ndarray) -> tuple[np.ndarray, bool]:
+        """The currents (A) of the next grid step on the way to ``currents``, and whether they fall
+        short of them: the whole change scaled down to at most ``max_rate`` per step, as the
+        controller's rate limit moves them (a change within it, to rounding, is taken whole)."""
+        change = currents - self._applied
+        limit = self.max_rate * self.step
+        largest = float(np.max(np.abs(change))) if len(change) else 0.0
+        if largest <= limit * (1.0 + 1e-9):
+            return currents.copy(), False
+        return self._applied + change * (limit / largest), True
 
     def tip_at(self, stamp: float) -> np.ndarray | None:
         """The model's moving tip (m) at ``stamp`` (s), linear between steps; ``None`` if not covered."""
