@@ -91,6 +91,29 @@ def test_late_controller_steps_give_the_observer_the_same_trajectory(nominal: De
         MotionObserver(CatheterDynamics(nominal), keep_for=1.0, step=0.0)
 
 
+def test_a_late_commands_jump_is_integrated_as_the_rate_limits_ramp(nominal: DeflectionModel) -> None:
+    """With max_rate, a change sent at once moves the model's currents as on-time commands ramping
+    at that rate would; without, it is a jump (another trajectory)."""
+    zero, step = np.zeros(6), np.array([0.1, 0.0, 0.0, 0.1, 0.0, -0.05])
+    rate, period = 0.5, 0.01  # A/s, s: 5 mA per step, the jump reached in 20 steps
+    limited = MotionObserver(CatheterDynamics(nominal), keep_for=1.0, step=period, max_rate=rate)
+    ramped = MotionObserver(CatheterDynamics(nominal), keep_for=1.0, step=period)
+    jumped = MotionObserver(CatheterDynamics(nominal), keep_for=1.0, step=period)
+    for observer in (limited, ramped, jumped):
+        observer.set_field(np.array(FIELD), zero)
+    limited.advance(0.0, step)  # the whole change at once, then late
+    jumped.advance(0.0, step)
+    for k in range(31):
+        ramped.advance(period * k, step * min(1.0, (k + 1) * rate * period / 0.1))
+    limited.advance(0.3, step)
+    jumped.advance(0.3, step)
+    for t in (0.05, 0.15, 0.3):
+        assert np.allclose(limited.tip_at(t), ramped.tip_at(t), rtol=0.0, atol=1e-9), t
+    assert np.linalg.norm(jumped.tip_at(0.15) - ramped.tip_at(0.15)) > 1e-4
+    with pytest.raises(ValueError, match="max_rate"):
+        MotionObserver(CatheterDynamics(nominal), keep_for=1.0, step=period, max_rate=0.0)
+
+
 def test_shaping_needs_the_dynamics(nominal: DeflectionModel) -> None:
     with pytest.raises(ValueError, match="dynamic model"):
         FeedbackController(InverseSolver(nominal), FeedbackConfig(shaping="zvd"))

@@ -23,6 +23,13 @@ point after it, not at its own instant: at most one ``step`` late (with the cont
 period as ``step``, as in :class:`~magcath_ros.control.feedback.FeedbackController`, not
 late at all when its steps fall on the grid).
 
+The model's currents follow the commands at most at ``max_rate`` (A/s, the controller's
+``max_current_rate``; the whole change scaled, as its rate limit does). On time, the commands
+already change within it, and the model takes them whole. A late controller step makes a
+larger change at once (its rate limit credits the whole interval); the model then ramps to
+it, as the commands would have, had the step been on time, instead of jumping, whose steps
+need many Jacobian refreshes each and so delay the next controller step further.
+
 :meth:`set_field` also loads the integrator's compiled kernels (one step, thrown away),
 so that the first real step does not wait for them.
 
