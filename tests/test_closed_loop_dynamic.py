@@ -53,7 +53,7 @@ def test_the_loop_settles_a_swinging_catheter_on_two_targets(nominal: Deflection
 
 def test_the_observer_follows_the_models_motion(nominal: DeflectionModel) -> None:
     dynamics = CatheterDynamics(nominal)
-    observer = MotionObserver(CatheterDynamics(nominal), keep_for=1.0, max_step=0.01)
+    observer = MotionObserver(CatheterDynamics(nominal), keep_for=1.0, step=0.01)
     zero, step = np.zeros(6), np.array([0.1, 0.0, 0.0, 0.1, 0.0, 0.0])
     observer.set_field(np.array(FIELD), zero)
     observer.advance(0.0, step)  # the step from t = 0
@@ -66,6 +66,52 @@ def test_the_observer_follows_the_models_motion(nominal: DeflectionModel) -> Non
     assert observer.tip_at(0.4) is None  # not integrated that far
     # on its way, far from the equilibrium of the currents in force
     assert np.linalg.norm(observer.tip_at(0.1) - nominal.solve(step, FIELD).tip_position) > 5e-3
+
+
+def test_late_controller_steps_give_the_observer_the_same_trajectory(nominal: DeflectionModel) -> None:
+    """The observer's fixed grid: steps called late and irregularly (a loaded node's timer) integrate
+    the same steps as on-time ones, under the same held currents; a command takes effect at the grid
+    point after it."""
+    zero, step = np.zeros(6), np.array([0.1, 0.0, 0.0, 0.1, 0.0, 0.0])
+    on_time = MotionObserver(CatheterDynamics(nominal), keep_for=1.0, step=0.01)
+    late = MotionObserver(CatheterDynamics(nominal), keep_for=1.0, step=0.01)
+    for observer in (on_time, late):
+        observer.set_field(np.array(FIELD), zero)
+        observer.advance(0.0, step)  # the step from t = 0
+    for k in range(1, 31):
+        on_time.advance(0.01 * k, step)
+    for t in (0.013, 0.047, 0.048, 0.139, 0.2, 0.2999999999):  # late, irregular, off the grid
+        late.advance(t, step)
+    assert late.tip_at(0.30) is None  # the grid point at 0.30 s is not due before 0.30 s
+    late.advance(0.305, step)
+    for t in np.arange(0.0, 0.301, 0.01):
+        assert np.array_equal(late.tip_at(t), on_time.tip_at(t)), t
+    assert late.tip_at(0.303) is None  # beyond the last grid point reached
+    with pytest.raises(ValueError, match="step"):
+        MotionObserver(CatheterDynamics(nominal), keep_for=1.0, step=0.0)
+
+
+def test_a_late_commands_jump_is_integrated_as_the_rate_limits_ramp(nominal: DeflectionModel) -> None:
+    """With max_rate, a change sent at once moves the model's currents as on-time commands ramping
+    at that rate would; without, it is a jump (another trajectory)."""
+    zero, step = np.zeros(6), np.array([0.1, 0.0, 0.0, 0.1, 0.0, -0.05])
+    rate, period = 0.5, 0.01  # A/s, s: 5 mA per step, the jump reached in 20 steps
+    limited = MotionObserver(CatheterDynamics(nominal), keep_for=1.0, step=period, max_rate=rate)
+    ramped = MotionObserver(CatheterDynamics(nominal), keep_for=1.0, step=period)
+    jumped = MotionObserver(CatheterDynamics(nominal), keep_for=1.0, step=period)
+    for observer in (limited, ramped, jumped):
+        observer.set_field(np.array(FIELD), zero)
+    limited.advance(0.0, step)  # the whole change at once, then late
+    jumped.advance(0.0, step)
+    for k in range(31):
+        ramped.advance(period * k, step * min(1.0, (k + 1) * rate * period / 0.1))
+    limited.advance(0.3, step)
+    jumped.advance(0.3, step)
+    for t in (0.05, 0.15, 0.3):
+        assert np.allclose(limited.tip_at(t), ramped.tip_at(t), rtol=0.0, atol=1e-9), t
+    assert np.linalg.norm(jumped.tip_at(0.15) - ramped.tip_at(0.15)) > 1e-4
+    with pytest.raises(ValueError, match="max_rate"):
+        MotionObserver(CatheterDynamics(nominal), keep_for=1.0, step=period, max_rate=0.0)
 
 
 def test_shaping_needs_the_dynamics(nominal: DeflectionModel) -> None:

@@ -11,11 +11,13 @@ under 2 % of a mode 7 % off its design (:mod:`.shaping`), and one shaper is half
 of two convolved. Corrections (small moves about the same destination) keep the design.
 
 When the modes cannot be had (the linearisation failed) the last design stays, and
-``message`` says why. No ROS; SI units.
+``message`` says why. :meth:`prepare` loads the linearisation's kernels for a new field
+before the first destination needs them. No ROS; SI units.
 """
 
 from __future__ import annotations
 
+import contextlib
 from typing import Protocol
 
 import numpy as np
@@ -36,7 +38,7 @@ class Modes(Protocol):
 class ModeSource(Protocol):
     """The dynamic model's linearisation (:class:`magcath_ros.model.dynamics.CatheterDynamics`)."""
 
-    def modes(self, currents: np.ndarray, field: np.ndarray, count: int = 2) -> Modes: ...
+    def modes(self, currents: np.ndarray, field: np.ndarray, count: int = 2, shapes: bool = True) -> Modes: ...
 
 
 def merged(frequencies: np.ndarray, dampings: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -60,6 +62,7 @@ class ModalShaper:
         self.kind = kind
         self.source = source
         self.count = int(count)
+        self.size = int(size)  # coils
         self.command = ShapedCommand(size)
         self.frequencies = np.zeros(0)  # Hz: the modes shaped
         self.dampings = np.zeros(0)
@@ -69,10 +72,16 @@ class ModalShaper:
     def shaper(self) -> Shaper:
         return self.command.shaper
 
+    def prepare(self, field: np.ndarray) -> None:
+        """Load the linearisation's compiled kernels now, with the modes at rest in ``field`` (T),
+        so that the first destination does not wait for them; the design does not change."""
+        with contextlib.suppress(ValueError, RuntimeError, np.linalg.LinAlgError):  # a destination says why
+            self.source.modes(np.zeros(self.size), field, self.count, shapes=False)
+
     def design_at(self, currents: np.ndarray, field: np.ndarray) -> None:
         """Design the shaper at the modes of the equilibrium of ``currents`` (A) in ``field`` (T)."""
         try:
-            modes = self.source.modes(currents, field, self.count)
+            modes = self.source.modes(currents, field, self.count, shapes=False)  # the shaper needs no shapes
             frequencies = np.asarray(modes.frequencies, dtype=float)
             dampings = np.asarray(modes.damping_ratios, dtype=float)
             if len(frequencies) == 0 or not (np.all(np.isfinite(frequencies)) and np.all(frequencies > 0.0)):

@@ -61,6 +61,7 @@ from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from rcl_interfaces.msg import ParameterType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, MagneticField
+from threadpoolctl import threadpool_limits
 
 from magcath_ros.control import FeedbackConfig, FeedbackController, LoopState, TipMeasurement, Verdict
 from magcath_ros.control.mode import Mode
@@ -120,6 +121,8 @@ LOOP_PARAMETERS: tuple[ParameterSpec, ...] = (
     ("settle_motion", _DEFAULTS.settle_motion, "m: the model's tip motion within settle_wait that counts as moving",
      _DOUBLE),
     ("observe_motion", _DEFAULTS.observe_motion, "compare each image with the dynamic model's moving tip", _BOOL),
+    ("observe_step", _DEFAULTS.observe_step, "s: the moving tip's integration step, a fixed grid (the control "
+     "period)", _DOUBLE),
     ("use_covariance", _DEFAULTS.use_covariance, "read measured_tip_cov_topic in place of measured_tip_topic and "
      "weigh each update and the settle test per direction by the tracker's covariance", _BOOL),
 )  # fmt: skip
@@ -196,6 +199,10 @@ class FeedbackNode(Node):
         dynamics = None
         if config.shaping != "none" or config.observe_motion:
             dynamics = CatheterDynamics(self.model)  # the catheter YAML's fluid
+            # BLAS to one thread, in this process: the modes' eigenproblem at each destination is small
+            # (6N), and on a shared 2-core machine a second BLAS thread only waits for a busy core (ten
+            # times the single-threaded time, measured: docs/dynamics.md), holding up the executor.
+            threadpool_limits(limits=1, user_api="blas")
         self.controller = FeedbackController(inverse, config, dynamics)
         self.stats = FeedbackStats()
         self._has_field = False
