@@ -31,7 +31,10 @@
        Ubuntu 24.04: there, `pip install numba` beside it.
        The bridges (magcath igtl, magcath foxglove) use `pyigtl` and
        `foxglove-sdk` (PyPI, the `bridges` extra of setup.py), which have no
-       rosdep keys: `pip install pyigtl foxglove-sdk` beside a Jazzy install. -->
+       rosdep keys: `pip install pyigtl foxglove-sdk` beside a Jazzy install.
+       The feedback node holds BLAS to one thread with `threadpoolctl` (PyPI;
+       Ubuntu has python3-threadpoolctl, but no rosdep key for it was verified
+       here): `pip install threadpoolctl` (or apt) beside a Jazzy install. -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
