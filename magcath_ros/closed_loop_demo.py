@@ -36,8 +36,9 @@ phases and the closed loop ended every dwell within 1 mm; 1 otherwise, saying wh
 swinging catheter the default loop may not settle a target within its dwell: the demo then
 says so and exits 1).
 
-With ``--images`` the simulator is the quasi-static one (``dynamics: false``: the simulator
-refuses images of the moving catheter, which it does not render yet); it renders MR images
+With ``--images`` the simulator is the quasi-static one (``dynamics: false``: it renders the
+moving catheter too, but on it the loop on images does not settle, see
+``bench/results/closed_loop_images.md``, and the demo shows the tracking); it renders MR images
 instead of measuring the tip, the tracker node (:mod:`magcath_ros.nodes.tracker`) measures
 it in them, in both phases (at ``IMAGES_FRAME_RATE``, with the feedback's ``stale_after`` at
 ``IMAGES_STALE_AFTER``, the one feedback parameter the demo sets: on one executor a frame's
@@ -435,8 +436,8 @@ def run(args: argparse.Namespace, ros_args: list[str], sim_parameters: dict[str,
     if getattr(args, "images", False):
         sim_parameters = {"frame_rate": IMAGES_FRAME_RATE, **(sim_parameters or {}), "images": True, "dynamics": False}
         feedback_parameters = {"stale_after": IMAGES_STALE_AFTER}
-        plant = ("the quasi-static simulator (images are refused on the dynamic simulator: the moving "
-                 "catheter is not rendered yet)")  # fmt: skip
+        plant = ("the quasi-static simulator (on the moving catheter the loop on images does not settle: "
+                 "docs/imaging_loop.md)")  # fmt: skip
     else:
         sim_parameters = {**DYNAMIC_SIM, **(sim_parameters or {})}
         plant = (f"the dynamic simulator (the catheter moves in water, N = {sim_parameters['segments']}; "
