@@ -47,6 +47,7 @@ def test_the_demo_targets_are_valid() -> None:
     assert len(targets.steps) == 3 and targets.duration == 9.0
 
 
+@pytest.mark.slow  # wall-clock heavy: .ci/run must stay under 8 min (python -m pytest -m slow)
 def test_closed_loop_demo_settles_on_the_quasi_static_simulator(tmp_path: Path, capsys, two_targets) -> None:
     """The closed loop puts the tip on each target where the catheter cannot swing (``dynamics: false``)."""
     args = argparse.Namespace(out_dir=tmp_path, timeout=60.0)

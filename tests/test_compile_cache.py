@@ -105,6 +105,7 @@ def test_another_packages_compilation_is_not_announced(tmp_path: Path) -> None:
     assert out == "42" and notices == []
 
 
+@pytest.mark.slow  # wall-clock heavy: .ci/run must stay under 8 min (python -m pytest -m slow)
 def test_a_change_to_a_kernel_a_cached_kernel_calls_compiles_it_again(tmp_path: Path) -> None:
     """Numba keys a cache on the defining file only; a kernel that inlines another file's
     kernel (equilibrium.segment_frames calls so3.segment_map) must not keep the old code

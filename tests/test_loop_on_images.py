@@ -95,6 +95,7 @@ def test_the_loop_settles_on_images_for_two_targets(executor, make_node, spin_un
     assert tracker.stats.tracked > 0 and feedback.stats.measurements >= tracker.stats.tracked - 1
 
 
+@pytest.mark.slow  # wall-clock heavy: .ci/run must stay under 8 min (python -m pytest -m slow)
 def test_the_loop_settles_out_of_the_planned_slices_with_the_slices_following_the_targets(
     executor, make_node, spin_until
 ) -> None:

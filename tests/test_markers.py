@@ -283,6 +283,7 @@ def test_measured_marker_builder() -> None:
             markers.measured_markers(np.asarray(bad_tip, dtype=float), bad_path, "scanner", stamp)
 
 
+@pytest.mark.slow  # wall-clock heavy: .ci/run must stay under 8 min (python -m pytest -m slow)
 def test_recorded_demo_session_holds_decodable_markers(tmp_path: Path) -> None:
     """``magcath record`` (every topic of the package) running while ``magcath demo`` runs."""
     env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_DOMAIN_ID": str(random.randint(30, 99)),

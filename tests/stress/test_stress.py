@@ -668,6 +668,7 @@ def assert_no_unreported_jump(model: DeflectionModel, previous: Solution, sol: S
     assert gap <= 1e-6, f"step {step}: an unreported jump, {gap * 1e3:.3g} mm from the continuous path"
 
 
+@pytest.mark.slow  # wall-clock heavy: .ci/run must stay under 8 min (python -m pytest -m slow)
 def test_random_walk_of_10000_warm_solves_has_no_drift_and_no_memory_growth() -> None:
     """10,000 warm-started solves along a random walk of the currents (steps of
     2% of the limit, reflected at the limits) in 3 T.
