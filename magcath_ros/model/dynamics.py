@@ -309,7 +309,8 @@ class CatheterDynamics:
     ) -> DynamicState:
         """The state at ``t_end`` = ``state.t + h`` after a step of ``h`` failed: two of ``h / 2``,
         each halved again on failure, ``halvings`` times at most; failed (and why) if one still fails."""
-        if halvings == 0:
+        if halvings == 0:  # the same sub-step once more: not a repeat, it starts from the step Jacobian
+            # that the failed attempt left, and it can converge (the observer's late-jump test needs it)
             return self._advance(state, [self._currents(currents_of_t, t_end)], field_base, h)[-1]
         middle = state.t + h / 2.0
         parts, now = 0, state
