@@ -40,6 +40,7 @@ setup(
             *BRIDGES,
             "websockets",
             "pytest",
+            "pytest-xdist",  # the README's test command runs the suite on every core (-n auto)
             "hypothesis",
             "rosbags",
             "mcap-ros2-support",

@@ -143,3 +143,27 @@ def test_magcath_compile_loads_the_kernels_the_nodes_use(capsys: pytest.CaptureF
     assert all(str(k.stats.cache_path) in line for k in used), line
     modules = {k.py_func.__module__.split(".")[1] for k in used}
     assert modules == {"model", "imaging"}, modules  # the dynamics are in model
+
+
+def test_magcath_compile_compiles_in_its_own_process_when_the_second_one_fails(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """A second process that fails costs time, not kernels: ``_finish`` says so and returns
+    no kernel names, so the first process compiles (here: loads) them all itself."""
+    from concurrent.futures import Future
+
+    from magcath_ros.commands.compile import _finish
+
+    class Pool:
+        shut = False
+
+        def shutdown(self) -> None:
+            Pool.shut = True
+
+    failed: Future = Future()
+    failed.set_exception(RuntimeError("no second process"))
+    assert _finish((Pool(), failed)) == set()
+    assert Pool.shut
+    assert "the second process failed (RuntimeError('no second process')); compiling its kernels here" in (
+        capsys.readouterr().err
+    )

@@ -20,10 +20,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import multiprocessing
 import os
 import pkgutil
 import sys
 import time
+from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -49,22 +51,26 @@ def run(args: argparse.Namespace, ros_args: list[str]) -> int:
 
             config.reload_config()
     start = time.perf_counter()
-    from magcath_ros.model import DeflectionModel, InverseSolver, load_catheter
+    from magcath_ros.model import load_catheter
     from magcath_ros.resources import default_catheter_path
 
+    catheter_path = args.catheter or default_catheter_path()
     try:
-        catheter = load_catheter(args.catheter or default_catheter_path())
+        catheter = load_catheter(catheter_path)
     except (OSError, ValueError) as exc:
         print(f"magcath compile: error: {exc}", file=sys.stderr)
         return EXIT_ERROR
-    # What the nodes load at start-up: the model node's and the simulator's solves, and the
-    # inverse node's iteration (tip Jacobian, bounded quadratic step), for both schemes.
-    for scheme in ("midpoint", "paper"):
-        InverseSolver(DeflectionModel(catheter, segments=7, scheme=scheme))
-    _warm_dynamics_and_imaging(DeflectionModel(catheter, segments=7))
+    # The moving catheter's kernels compile in a second process on another core while this
+    # one compiles the static model's; then this one loads them (or compiles what that
+    # process could not). One process where there is one core.
+    helper = _start_dynamics_process(catheter_path) if (os.cpu_count() or 1) > 1 else None
+    _warm_statics(catheter)
+    compiled_elsewhere = _finish(helper)
+    _warm_dynamics(catheter)
     kernels = _kernels()
-    compiled = sum(sum(k.stats.cache_misses.values()) for k in kernels)
-    loaded = sum(sum(k.stats.cache_hits.values()) for k in kernels)
+    compiled_here = {_name(k) for k in kernels if k.stats.cache_misses}
+    compiled = len(compiled_here | compiled_elsewhere)
+    loaded = len({_name(k) for k in kernels if k.stats.cache_hits} - compiled_elsewhere)
     where = sorted({k.stats.cache_path for k in kernels if k.stats.cache_path})
     used = [k for k in kernels if k.stats.cache_misses or k.stats.cache_hits]
     # A kernel that another one calls is compiled into its caller: a warm cache loads the callers only.
@@ -82,23 +88,87 @@ def run(args: argparse.Namespace, ros_args: list[str]) -> int:
     return EXIT_OK
 
 
-def _warm_dynamics_and_imaging(model) -> None:  # type: ignore[no-untyped-def]
-    """The simulator's moving catheter (a few steps of the dynamics) and the images: one
-    rendered and tracked, as the simulator and the tracker node do at their first frame."""
+def _warm_statics(catheter) -> None:  # type: ignore[no-untyped-def]
+    """What the nodes load at start-up for the static model: the model node's and the
+    simulator's solves and the inverse node's iteration (tip Jacobian, bounded quadratic
+    step), for both schemes; and an image rendered from a solve and tracked, as the
+    simulator and the tracker node do at their first frame."""
     from magcath_ros.imaging.render import render, scene_from_solution
     from magcath_ros.imaging.slices import CORONAL
     from magcath_ros.imaging.tracker import Tracker
+    from magcath_ros.model import DeflectionModel, InverseSolver
+
+    for scheme in ("midpoint", "paper"):
+        InverseSolver(DeflectionModel(catheter, segments=7, scheme=scheme))
+    model = DeflectionModel(catheter, segments=7)
+    currents = _some_currents(model)
+    solution = model.solve(currents=currents, field=_FIELD)
+    image = render(CORONAL, scene=scene_from_solution(model, solution), rng=np.random.default_rng(0))
+    Tracker(model, [CORONAL]).track({CORONAL.frame_id: image}, currents, _FIELD)
+
+
+def _warm_dynamics(catheter) -> None:  # type: ignore[no-untyped-def]
+    """The simulator's moving catheter: a few steps of the dynamics from the straight
+    catheter (no static solve, so that this compiles beside :func:`_warm_statics`), and
+    an image of the moving catheter rendered."""
+    from magcath_ros.imaging.render import render, scene_from_pose
+    from magcath_ros.imaging.slices import CORONAL
+    from magcath_ros.model import DeflectionModel
     from magcath_ros.model.dynamics import CatheterDynamics
 
-    field = (-3.0, 0.0, 0.0)
+    model = DeflectionModel(catheter, segments=7)
+    currents = _some_currents(model)
+    dynamics = CatheterDynamics(model)
+    state = dynamics.simulate(dynamics.at_rest(model.rod.rest_angles), currents, _FIELD, 0.03, 0.01).states[-1]
+    scene = scene_from_pose(model, state.positions, state.rotations, currents, _FIELD)
+    render(CORONAL, scene=scene, rng=np.random.default_rng(0))
+
+
+_FIELD = (-3.0, 0.0, 0.0)
+
+
+def _some_currents(model) -> np.ndarray:  # type: ignore[no-untyped-def]
     currents = np.zeros(len(model.coil_names))
     currents[0] = 0.05
-    dynamics = CatheterDynamics(model)
-    state = dynamics.rest(np.zeros_like(currents), field)
-    dynamics.simulate(state, lambda _t: currents, field, 0.03, 0.01)
-    solution = model.solve(currents=currents, field=field)
-    image = render(CORONAL, scene=scene_from_solution(model, solution), rng=np.random.default_rng(0))
-    Tracker(model, [CORONAL]).track({CORONAL.frame_id: image}, currents, field)
+    return currents
+
+
+def _start_dynamics_process(catheter_path: Path) -> tuple[ProcessPoolExecutor, Future] | None:
+    """:func:`_dynamics_in_a_process` started in a fresh process (None if it cannot start)."""
+    try:
+        pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+        return pool, pool.submit(_dynamics_in_a_process, str(catheter_path))
+    except OSError:
+        return None
+
+
+def _dynamics_in_a_process(catheter_path: str) -> set[str]:
+    """In the second process: :func:`_warm_dynamics`; the names of the kernels it compiled."""
+    from magcath_ros.model import load_catheter
+    from magcath_ros.model.compile_notice import NOTICE
+
+    NOTICE.told = True  # the first process has said it compiles
+    _warm_dynamics(load_catheter(Path(catheter_path)))
+    return {_name(k) for k in _kernels() if k.stats.cache_misses}
+
+
+def _finish(helper: tuple[ProcessPoolExecutor, Future] | None) -> set[str]:
+    """Wait for the second process: the kernels it compiled (none if it failed: this
+    process then compiles them itself)."""
+    if helper is None:
+        return set()
+    pool, future = helper
+    try:
+        return future.result()
+    except Exception as exc:  # whatever failed there, this process compiles it
+        print(f"magcath compile: the second process failed ({exc!r}); compiling its kernels here", file=sys.stderr)
+        return set()
+    finally:
+        pool.shutdown()
+
+
+def _name(kernel) -> str:  # type: ignore[no-untyped-def]
+    return f"{kernel.py_func.__module__}.{kernel.py_func.__qualname__}"
 
 
 def _kernels() -> list:

@@ -42,4 +42,7 @@ class _CompileNotice(event.Listener):
         pass
 
 
-event.register("numba:compile", _CompileNotice())
+NOTICE = _CompileNotice()
+"""The listener; a process that compiles for another one (``magcath compile``'s second
+process) sets ``NOTICE.told`` so that the user sees the notice once."""
+event.register("numba:compile", NOTICE)

@@ -124,7 +124,11 @@ def first_step(rod: Rod, loads: LoadCase) -> tuple[float, Factored]:
     return FIRST_TURN / turn, at_rest
 
 
-@njit(cache=True)
+# follow and from_rest are inlined into the entry points of tuples below, their only callers:
+# numba optimises every compiled function again with all it calls linked in, so each
+# function of its own costs `magcath compile` another optimisation of the whole Newton
+# iteration.
+@njit(cache=True, inline="always")
 def follow(
     theta0: np.ndarray, rod: Rod, ends: Ends, budget: Budget, given: Factored, use_given: bool, first: float
 ) -> tuple[newton.Run, int, int, float, int, bool]:
@@ -182,7 +186,7 @@ def follow(
     return final, used, steps, lam, BUDGET_EXHAUSTED if used >= budget.iterations else FOLD, stable
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def from_rest(rod: Rod, loads: LoadCase, budget: Budget) -> tuple[newton.Run, int, int, float, int, bool]:
     """Continuation from the unloaded catheter to ``loads`` (currents, A, in a field, T, at
     dead-load scale 1): the currents and the dead loads ramp up together from zero, the
