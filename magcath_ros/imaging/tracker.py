@@ -232,7 +232,8 @@ class Tracker:
             if round_ > 0:
                 for d in data:
                     self._correct_void_targets(d, base, z, void_radii)
-            z, base, jac, shapes, residuals = self._levenberg_marquardt(data, z, base, c, b, gate)
+            last_round = round_ == len(settings.gates) - 1
+            z, base, jac, shapes, residuals = self._levenberg_marquardt(data, z, base, c, b, gate, last_round)
         used_tube = sum(int(np.count_nonzero(r["tube_used"])) for r in residuals)
         used_voids = sum(len(d.void_targets) for d in data)
         for d, r in zip(data, residuals, strict=True):
@@ -315,12 +316,14 @@ class Tracker:
         sol = self.shape.solve(z[:3] * self._sigma[:3], c, b, initial)
         return sol if sol.converged and sol.stable else None
 
-    def _levenberg_marquardt(self, data, z, base, c, b, gate):
+    def _levenberg_marquardt(self, data, z, base, c, b, gate, final):
         """Minimise the residuals over z (Levenberg-Marquardt with the forward-difference
         Jacobian of the round's start, kept while the steps are accepted: each further
         step costs one solve); returns (z, solution, Jacobian of the residuals at the
         solution, d positions / d z there (N+1, 3, p), the per-slice residual details at
-        the solution)."""
+        the solution). The Jacobian returned is the solution's only in the ``final`` round
+        (the covariance's); an earlier round's is the last one it used, since the next
+        round starts with its own."""
         r0, details = self._residuals(data, base, z, gate)
         cost = float(r0 @ r0)
         jac, shapes = self._jacobian(data, z, base, c, b, gate, r0, details)
@@ -349,7 +352,7 @@ class Tracker:
                 else:
                     jac, shapes = self._jacobian(data, z, base, c, b, gate, r0, details)
                     fresh = True
-        if not fresh:
+        if final and not fresh:
             jac, shapes = self._jacobian(data, z, base, c, b, gate, r0, details)
         return z, base, jac, shapes, details
 
@@ -367,34 +370,39 @@ class Tracker:
                 if sol_k is None:
                     raise _Refusal("the model does not solve near the fitted shape")
                 shapes[:, :, k] = (sol_k.positions - base.positions) / step
-            else:  # a set's offset moves its void only
-                sol_k = base
-            rk, _ = self._residuals(data, sol_k, zk, gate, details)
+                rk, _ = self._residuals(data, sol_k, zk, gate, details)
+            else:  # a set's offset moves its void only: the tube's residuals are the base's
+                rk, _ = self._residuals(data, base, zk, gate, details, same_shape=True)
             jac[:, k] = (rk - r0) / step
         return jac, shapes
 
-    def _residuals(self, data, sol, z, gate, keep=None):
+    def _residuals(self, data, sol, z, gate, keep=None, same_shape=False):
         """The normalised residuals (tube pixels, voids, prior) of ``sol``. With ``keep``
-        (the details of a base point), the same tube pixels are used (for the Jacobian)."""
+        (the details of a base point), the same tube pixels are used (for the Jacobian);
+        with ``same_shape`` too, ``sol`` is that base point's, and its tube distances are
+        taken from ``keep`` rather than computed again."""
         settings = self.settings
         parts = []
         details = []
         middles = self._middles(sol, z)
         for i, d in enumerate(data):
-            uv_nodes, offsets = _project(d.plane, sol.positions)
-            visible = np.abs(offsets) < d.plane.thickness / 2.0 + self._tube_radius + 1e-3
-            segments = visible[:-1] & visible[1:]
-            dist = _distance_to_segments(d.tube_uv, uv_nodes, segments)
+            if same_shape:
+                dist = keep[i]["tube_distance"]
+            else:
+                uv_nodes, offsets = _project(d.plane, sol.positions)
+                visible = np.abs(offsets) < d.plane.thickness / 2.0 + self._tube_radius + 1e-3
+                segments = visible[:-1] & visible[1:]
+                dist = _distance_to_segments(d.tube_uv, uv_nodes, segments)
             used = dist < gate if keep is None else keep[i]["tube_used"]
             # Cut at the gate, not dropped: a pixel the shape leaves (or leaves out of the
             # slab) costs the gate, so moving away from the data never pays.
             clipped = np.minimum(dist, gate)
             parts.append(np.sqrt(d.tube_weight) * clipped / settings.tube_sigma)
-            void_res = []
-            for j, target in d.void_targets.items():
-                uv, _ = _project(d.plane, middles[j : j + 1])
-                void_res.append(uv[0] - target)
-            void_res = np.concatenate(void_res) if void_res else np.zeros(0)
+            if d.void_targets:
+                uv_middles, _ = _project(d.plane, middles)
+                void_res = np.concatenate([uv_middles[j] - target for j, target in d.void_targets.items()])
+            else:
+                void_res = np.zeros(0)
             parts.append(void_res / settings.void_sigma)
             details.append(
                 {"tube_distance": dist, "tube_used": used, "tube_weight": d.tube_weight, "void_distance": void_res}
