@@ -15,11 +15,21 @@ Fixtures:
     ``make_node(name)`` -> a plain ``rclpy.node.Node`` in the context, already added
     to ``executor`` and destroyed after the test (a probe publisher/subscriber).
     ``make_node(cls, *args, **kwargs)`` builds ``cls(..., context=ros_context)`` instead.
+``localhost_domain``
+    A ROS domain id for a test whose nodes run in other processes (localhost discovery):
+    random in 30-99, from this pytest-xdist worker's own share of that range, so that two
+    tests running at once on two workers never share a domain.
 ``spin_until``
     The helper :func:`spin_until` below: ``spin_until(executor, predicate, timeout=5.0)``
     spins ``executor`` until ``predicate()`` is true and returns ``True``, or returns
     ``False`` after ``timeout`` seconds. Use it for every wait (discovery, delivery):
     ``assert spin_until(executor, lambda: len(received) == 3), received``.
+
+Under pytest-xdist (the README's test command, ``-n auto --dist loadgroup``), every test
+of a module that uses rclpy or starts nodes (its globals come from ``rclpy``,
+``magcath_ros.nodes``, the demos or ``bringup``) is in the group
+``ros``, which one worker runs in turn: the node tests, timed on the wall clock, never share
+the machine with each other, only with the pure computations that the other workers run.
 
 Example::
 
@@ -33,10 +43,12 @@ Example::
 from __future__ import annotations
 
 import os
+import random
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "OFF"
 
 from collections.abc import Callable, Iterator
+from types import ModuleType
 from typing import Any
 
 import pytest
@@ -46,6 +58,26 @@ from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.node import Node
 
 from magcath_ros.nodes.process import spin_until
+
+#: Where a test module's globals come from when it runs nodes (a prefix of their module).
+_NODE_CODE = ("rclpy", "magcath_ros.nodes", "magcath_ros.demo", "magcath_ros.closed_loop_demo", "magcath_ros.bringup")
+
+
+def _runs_nodes(module: ModuleType) -> bool:
+    for value in vars(module).values():
+        name = value.__name__ if isinstance(value, ModuleType) else getattr(value, "__module__", None)
+        if isinstance(name, str) and name.startswith(_NODE_CODE):
+            return True
+    return False
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    if "PYTEST_XDIST_WORKER" not in os.environ:
+        return  # one process: no groups
+    for item in items:
+        module = getattr(item, "module", None)
+        if module is not None and _runs_nodes(module):
+            item.add_marker(pytest.mark.xdist_group("ros"))
 
 
 @pytest.fixture
@@ -88,6 +120,13 @@ def make_node(ros_context: Context, executor: SingleThreadedExecutor) -> Iterato
     for node in reversed(nodes):
         executor.remove_node(node)
         node.destroy_node()
+
+
+@pytest.fixture
+def localhost_domain() -> int:
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")  # gw0, gw1, ...: set by pytest-xdist
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    return random.SystemRandom().choice(range(30 + int(worker.removeprefix("gw")), 100, workers))
 
 
 @pytest.fixture(name="spin_until")

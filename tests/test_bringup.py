@@ -11,7 +11,6 @@ import argparse
 import contextlib
 import io
 import os
-import random
 import re
 import shutil
 import signal
@@ -78,8 +77,7 @@ class Bringup:
         return code
 
 
-def _env() -> dict[str, str]:
-    domain = random.SystemRandom().randint(30, 99)
+def _env(domain: int) -> dict[str, str]:
     return {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_DOMAIN_ID": str(domain)}
 
 
@@ -122,10 +120,10 @@ def _position(msg: PoseStamped) -> np.ndarray:
     return np.array([msg.pose.position.x, msg.pose.position.y, msg.pose.position.z])
 
 
-def test_bringup_closes_the_loop_records_and_stops_cleanly(tmp_path: Path) -> None:
+def test_bringup_closes_the_loop_records_and_stops_cleanly(tmp_path: Path, localhost_domain: int) -> None:
     """The true tip, as a probe of our own receives it, holds on the target once the feedback
     node says settled; the recording holds every true tip the probe received, and the target."""
-    env, recording = _env(), tmp_path / "session.mcap"
+    env, recording = _env(localhost_domain), tmp_path / "session.mcap"
     stack = Bringup(["--sim", "--record", str(recording), "--params-dir", str(_params_dir(tmp_path))], env)
     with _joined(env) as (probe, executor):
         received: list[PoseStamped] = []
@@ -254,8 +252,8 @@ def test_a_node_process_stops_between_callbacks_and_a_second_signal_ends_it() ->
     assert done.returncode == 128 + signal.SIGTERM
 
 
-def test_a_node_that_dies_stops_the_others_and_bringup_fails(tmp_path: Path) -> None:
-    stack = Bringup(["--params-dir", str(_params_dir(tmp_path))], _env())
+def test_a_node_that_dies_stops_the_others_and_bringup_fails(tmp_path: Path, localhost_domain: int) -> None:
+    stack = Bringup(["--params-dir", str(_params_dir(tmp_path))], _env(localhost_domain))
     try:
         started = stack.wait_for(lambda line: line.startswith("[bringup] started inverse"), 30.0)
         pids = {m[0]: int(m[1]) for m in re.findall(r"started (\w+) \(pid (\d+)\)", "\n".join(stack.lines))}

@@ -8,7 +8,6 @@ read back with the independent ``rosbags`` reader.
 from __future__ import annotations
 
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -284,9 +283,9 @@ def test_measured_marker_builder() -> None:
 
 
 @pytest.mark.slow  # wall-clock heavy: .ci/run must stay under 8 min (python -m pytest -m slow)
-def test_recorded_demo_session_holds_decodable_markers(tmp_path: Path) -> None:
+def test_recorded_demo_session_holds_decodable_markers(tmp_path: Path, localhost_domain: int) -> None:
     """``magcath record`` (every topic of the package) running while ``magcath demo`` runs."""
-    env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_DOMAIN_ID": str(random.randint(30, 99)),
+    env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_DOMAIN_ID": str(localhost_domain),
            "PYTHONPATH": str(ROOT)}  # fmt: skip
     out = tmp_path / "watched.mcap"
     cli = [sys.executable, "-m", "magcath_ros.cli"]

@@ -120,10 +120,10 @@ def test_an_out_of_reach_target_is_logged(executor, make_node, spin_until) -> No
 # --------------------------------------------------------------------------- item 3
 
 
-def test_the_readme_record_and_replay_example_records_every_message(tmp_path) -> None:
+def test_the_readme_record_and_replay_example_records_every_message(tmp_path, localhost_domain: int) -> None:
     """`magcath record -o s.mcap`, then `magcath replay bags/demo_case_1a.mcap`, as two processes
     (bench/record_replay_loss.py repeats it 20 times)."""
-    assert record_replay_once(tmp_path, private_ros_env(), rate=10.0) == 54
+    assert record_replay_once(tmp_path, private_ros_env(localhost_domain), rate=10.0) == 54
 
 
 # --------------------------------------------------------------------------- item 11

@@ -11,7 +11,6 @@ import contextlib
 import itertools
 import math
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -353,10 +352,9 @@ _COMMANDER = textwrap.dedent("""
 
 
 @contextlib.contextmanager
-def _localhost_domain() -> Iterator[tuple[Context, SingleThreadedExecutor, dict[str, str]]]:
-    """A context on a random domain with localhost discovery (the conftest turns it off;
+def _localhost_domain(domain: int) -> Iterator[tuple[Context, SingleThreadedExecutor, dict[str, str]]]:
+    """A context on ``domain`` (the ``localhost_domain`` fixture) with localhost discovery (the conftest turns it off;
     rcl reads the range when a context is initialised), and the environment for a child."""
-    domain = random.SystemRandom().randint(30, 99)
     env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_DOMAIN_ID": str(domain)}
     saved = os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"]
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -373,8 +371,10 @@ def _localhost_domain() -> Iterator[tuple[Context, SingleThreadedExecutor, dict[
         rclpy.shutdown(context=context)
 
 
-def test_a_commander_killed_mid_ramp_leaves_the_currents_at_zero_within_the_timeout_and_ramp() -> None:
-    with _localhost_domain() as (context, executor, env):
+def test_a_commander_killed_mid_ramp_leaves_the_currents_at_zero_within_the_timeout_and_ramp(
+    localhost_domain: int,
+) -> None:
+    with _localhost_domain(localhost_domain) as (context, executor, env):
         node = SupervisorNode(context=context)
         probe = Node("probe", context=context)
         commands: list[JointState] = []
