@@ -14,6 +14,10 @@ numba's per-user cache directory. For a read-only install (a ROS install under /
 compile into a directory the nodes can read and start them with the same
 ``NUMBA_CACHE_DIR``. Prints how many kernels were compiled or loaded, where the cache is,
 and how long it took; exit 0 on success, 1 when a kernel could not be cached.
+
+With more than one core, the moving catheter's kernels compile in a second process while
+this one compiles the static model's; this one then loads them as a node would, and
+compiles itself whatever that process did not leave in the cache.
 """
 
 from __future__ import annotations
