@@ -2,7 +2,7 @@
 read-only install (a ROS install under /opt) caches in the user's cache directory (issue 9).
 
 Each check runs a fresh Python process that compiles one small kernel, so that it
-costs seconds, not the whole model's compilation (about a minute, measured in the README).
+costs seconds, not the whole model's compilation (minutes: bench/results/compile_time.md).
 """
 
 from __future__ import annotations

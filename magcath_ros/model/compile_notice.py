@@ -32,7 +32,7 @@ class _CompileNotice(event.Listener):
         cache = getattr(getattr(dispatcher, "_cache", None), "_cache_path", None)
         where = f" in {cache}" if cache else ""
         print(
-            "magcath_ros: compiling the model's kernels, once (about a minute); "
+            "magcath_ros: compiling the model's kernels, once (minutes; magcath compile does it ahead of time); "
             f"later runs load them from the cache{where}",
             file=sys.stderr,
             flush=True,
