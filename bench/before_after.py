@@ -10,7 +10,7 @@ tree's prototype models the coil sets as sections, which the old code cannot). E
 figure is the median over the rounds of each round's median. Prints a markdown table
 and writes it to ``--out`` (default ``bench/results/before_after.md``); ``--parts``
 times only some of the programs (``compile``, not by default: the first compilation
-with an empty kernel cache, about a minute per tree and round).
+with an empty kernel cache, minutes per tree and round).
 
     PYTHONPATH=. .venv/bin/python bench/before_after.py --before /tmp/before [/tmp/before2 ...] [--rounds 3]
         [--quick] [--parts solver first fit node compile] [--note TEXT] [--out bench/results/before_after.md]
