@@ -24,6 +24,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "bench" / "results"
@@ -74,11 +75,12 @@ def main() -> int:
     return rows[-1].returncode
 
 
-class Row:
+class Row(NamedTuple):
     """One timed ``.ci/run``: its table line, exit code and (on failure) the output's end."""
 
-    def __init__(self, line: str, returncode: int, output_tail: str) -> None:
-        self.line, self.returncode, self.output_tail = line, returncode, output_tail
+    line: str
+    returncode: int
+    output_tail: str
 
 
 def time_ci(commit: str, keep: bool) -> Row:

@@ -29,17 +29,14 @@ from __future__ import annotations
 import os
 import platform
 import time
-from pathlib import Path
 
 import numpy as np
 
+from bench.closed_loop import AS_BUILT, FIELD, ROOT
 from magcath_ros.model import DeflectionModel, load_catheter
 from magcath_ros.model.dynamics import CatheterDynamics
 
-ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "bench" / "results"
-AS_BUILT = ROOT / "msg_config" / "prototype_as_built.yaml"
-FIELD = (-3.0, 0.0, 0.0)
 SEGMENTS = 27
 DT = 0.01  # s: the loop's step of the moving catheter
 #: A (coil order of the as-built YAML): delivered at 42.31 s and at 42.51 s of the sweep's

@@ -43,6 +43,24 @@ def _params(**values: Any) -> list[Parameter]:
     return [Parameter(name, value=value) for name, value in values.items()]
 
 
+def _assert_settles(executor, spin_until, feedback, tracker, true_tips, target: np.ndarray, within: float) -> None:
+    """Spin until the feedback says settled and the last three true tips since now are within
+    ``within`` (m) of ``target``; else fail with the counts, the reason and the true errors."""
+    since = len(true_tips)
+
+    def settled() -> bool:
+        recent = true_tips[since:][-3:]
+        return (feedback.state.status == loop.SETTLED and len(recent) == 3
+                and all(np.linalg.norm(_tip(m) - target) < within for m in recent))  # fmt: skip
+
+    assert spin_until(executor, settled, 120.0), (
+        feedback.state.counts,
+        feedback.state.reason,
+        [np.round(1e3 * (_tip(m) - target), 2).tolist() for m in true_tips[since:]],
+        tracker.stats,
+    )
+
+
 def _tip(msg: PoseStamped) -> np.ndarray:
     return conversions.pose_arrays(msg)[0][0]
 
@@ -79,19 +97,7 @@ def test_the_loop_settles_on_images_for_two_targets(executor, make_node, spin_un
     for target in goals:
         feedback.controller.planner.inverse.reset()
         targets.publish(conversions.pose_stamped(target, np.eye(3), FRAME, probe.get_clock().now().to_msg()))
-        since = len(true_tips)
-
-        def settled(target: np.ndarray = target, since: int = since) -> bool:
-            recent = true_tips[since:][-3:]
-            return (feedback.state.status == loop.SETTLED and len(recent) == 3
-                    and all(np.linalg.norm(_tip(m) - target) < SETTLED_WITHIN for m in recent))  # fmt: skip
-
-        assert spin_until(executor, settled, 120.0), (
-            feedback.state.counts,
-            feedback.state.reason,
-            [np.round(1e3 * (_tip(m) - target), 2).tolist() for m in true_tips[since:]],
-            tracker.stats,
-        )
+        _assert_settles(executor, spin_until, feedback, tracker, true_tips, target, SETTLED_WITHIN)
     assert tracker.stats.tracked > 0 and feedback.stats.measurements >= tracker.stats.tracked - 1
 
 
@@ -126,17 +132,5 @@ def test_the_loop_settles_out_of_the_planned_slices_with_the_slices_following_th
         assert spin_until(executor, lambda k=k: sim.plan_changes == k, 10.0)
         coronal, sagittal = (sim.imager.plan[0], sim.imager.plan[1])
         assert coronal.origin[1] == pytest.approx(target[1]) and sagittal.origin[0] == pytest.approx(target[0])
-        since = len(true_tips)
-
-        def settled(target: np.ndarray = target, since: int = since) -> bool:
-            recent = true_tips[since:][-3:]
-            return (feedback.state.status == loop.SETTLED and len(recent) == 3
-                    and all(np.linalg.norm(_tip(m) - target) < FOLLOWED_WITHIN for m in recent))  # fmt: skip
-
-        assert spin_until(executor, settled, 120.0), (
-            feedback.state.counts,
-            feedback.state.reason,
-            [np.round(1e3 * (_tip(m) - target), 2).tolist() for m in true_tips[since:]],
-            tracker.stats,
-        )
+        _assert_settles(executor, spin_until, feedback, tracker, true_tips, target, FOLLOWED_WITHIN)
     assert sorted(tracker.slices) == ["coronal", "sagittal"] and tracker.slices["coronal"] == sim.imager.plan[0]

@@ -451,33 +451,24 @@ class CatheterDynamics:
         K, C, M = self.matrices(solution.angles, self.loads(currents, field_base))
         size = len(K)
         identity, zero = np.eye(size), np.zeros((size, size))
-        if not shapes:
+        if shapes:
+            A = np.block([[zero, identity], [-K, -C]])
+            B = np.block([[identity, zero], [zero, M]])
+            values, vectors = scipy.linalg.eig(A, B)
+        else:
             stiffness_damping = scipy.linalg.solve(M, np.hstack([K, C]))
             A = np.block([[zero, identity], [-stiffness_damping[:, :size], -stiffness_damping[:, size:]]])
-            values = scipy.linalg.eigvals(A)
-            values = values[np.isfinite(values) & (values.imag > 0.0)]
-            values = values[np.argsort(np.abs(values))[:count]]
-            natural = np.abs(values)
-            return Modes(
-                frequencies=natural / (2.0 * np.pi), damping_ratios=-values.real / natural,
-                shapes=np.zeros((0, self.model.segments, 3)), damped_frequencies=values.imag / (2.0 * np.pi),
-            )  # fmt: skip
-        A = np.block([[zero, identity], [-K, -C]])
-        B = np.block([[identity, zero], [zero, M]])
-        values, vectors = scipy.linalg.eig(A, B)
-        finite = np.isfinite(values) & (values.imag > 0.0)
-        values, vectors = values[finite], vectors[:, finite]
-        order = np.argsort(np.abs(values))[:count]
-        values, vectors = values[order], vectors[:size, order]
-        mode_shapes = []
-        for column in vectors.T:
-            column = column * np.exp(-1j * np.angle(column[np.argmax(np.abs(column))]))
-            real = column.real
-            mode_shapes.append((real / np.max(np.abs(real))).reshape(-1, 3))
+            values, vectors = scipy.linalg.eigvals(A), None
+        finite = np.flatnonzero(np.isfinite(values) & (values.imag > 0.0))
+        order = finite[np.argsort(np.abs(values[finite]))[:count]]
+        values = values[order]
+        mode_shapes = np.zeros((0, self.model.segments, 3))
+        if vectors is not None:
+            mode_shapes = np.array([_real_shape(column) for column in vectors[:size, order].T])
         natural = np.abs(values)
         return Modes(
             frequencies=natural / (2.0 * np.pi), damping_ratios=-values.real / natural,
-            shapes=np.array(mode_shapes), damped_frequencies=values.imag / (2.0 * np.pi),
+            shapes=mode_shapes, damped_frequencies=values.imag / (2.0 * np.pi),
         )  # fmt: skip
 
     # -- energy -----------------------------------------------------------------
@@ -508,6 +499,12 @@ class CatheterDynamics:
         segment_mu = np.einsum("kij,kjc,c->ki", frames.R_base_mid, rod.segment_moment_per_ampere, loads.currents)
         magnetic = -(node_mu.sum(axis=0) + segment_mu.sum(axis=0)) @ loads.field
         return float(kinetic + elastic + dead + magnetic)
+
+
+def _real_shape(column: np.ndarray) -> np.ndarray:
+    """A complex mode's angles (N, 3), turned to its largest entry's phase, real, scaled to a largest entry of 1."""
+    real = (column * np.exp(-1j * np.angle(column[np.argmax(np.abs(column))]))).real
+    return (real / np.max(np.abs(real))).reshape(-1, 3)
 
 
 def _check_start(state: DynamicState) -> None:
