@@ -125,6 +125,12 @@ def environment_catheter(catheter: Catheter, water: bool, gravity: bool) -> Cath
     )
 
 
+def elastic(catheter: Catheter) -> Catheter:
+    """The catheter with a perfectly elastic tube: the references (the modal analysis, PyElastica's
+    rod) have no internal damping, so the comparisons leave the tube's out."""
+    return dataclasses.replace(catheter, tube=dataclasses.replace(catheter.tube, retardation_time=0.0))
+
+
 def without_drag(environment):
     """The same fluid with every drag coefficient 0 (the added mass kept)."""
     return dataclasses.replace(
@@ -715,7 +721,7 @@ def main() -> None:
         return
     from magcath_ros.model.catheter import load_catheter
 
-    catheter = load_catheter(PROTOTYPE)
+    catheter = elastic(load_catheter(PROTOTYPE))
     json_path = RESULTS / "dynamics_step.json"
     loads = [os.getloadavg()]
     peer_load = None  # PyElastica's runs' load average when they come from an earlier run
@@ -756,7 +762,7 @@ def _pyelastica_main() -> None:
     """``--pyelastica-only``: PyElastica's traces into the JSON (the expensive part), nothing else."""
     from magcath_ros.model.catheter import load_catheter
 
-    traces = pyelastica_traces(load_catheter(PROTOTYPE))
+    traces = pyelastica_traces(elastic(load_catheter(PROTOTYPE)))
     path = RESULTS / "dynamics_step.json"
     data = json.loads(path.read_text()) if path.exists() else {}
     data["pyelastica"] = [t.to_json() for t in traces]

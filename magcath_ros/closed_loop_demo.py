@@ -407,7 +407,8 @@ def plot_step_response(traces_path: Path, path: Path) -> None:
     step = ", ".join(f"{name} {1e3 * amps:g} mA" for name, amps in data["step_currents"].items())
     ax.set_xlabel("time since the current step (s)")
     ax.set_ylabel("tip displacement (mm)")
-    ax.set_title(f"step response in water ({step}): ours against PyElastica", fontsize=9)
+    # bench/dynamics.py compares the codes on a perfectly elastic tube: PyElastica's rod has no internal damping
+    ax.set_title(f"step response in water, elastic tube ({step}): ours against PyElastica", fontsize=9)
     ax.grid(True, lw=0.3)
     ax.legend(fontsize=7)
     source = data["provenance"].split(" (")[0]

@@ -7,6 +7,13 @@ catheter:
   youngs_modulus: 10.15e6  # Pa, the paper's fitted value (maker's range 1-50 MPa)
   poisson_ratio: 0.47      # G = E / (2 (1 + nu)); J = 2 I for the tube
   density: 1120.0          # kg/m^3, measured
+  # ASSUMPTION (retardation_time, s): the silicone's internal damping, read only by the dynamic
+  # model: a Kelvin-Voigt solid, moments E I (kappa + tau d kappa/dt). Not measured on this tube;
+  # silicone elastomers' loss tangent near 1 Hz is about 0.03-0.1, and tau = 0.05 / (2 pi 1.3 Hz)
+  # gives 0.05 at the first bending mode (damping ratio + 0.025 there). Kelvin-Voigt's loss grows
+  # with frequency (omega tau), faster than a rubber's: it overdamps the fast modes of short
+  # segments (above about 50 Hz), which a 5 Hz scan never resolves. 0 = perfectly elastic.
+  retardation_time: 6.0e-3
 environment:
   fluid_density: 1000.0    # kg/m^3, the catheter hangs in water
   # Base frame: z along the clamped catheter, base to tip; the catheter hangs

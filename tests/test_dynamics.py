@@ -25,6 +25,11 @@ def prototype():
     return load_catheter(ROOT / "msg_config" / "prototype.yaml")
 
 
+def _elastic(catheter):
+    """The same catheter with a perfectly elastic tube (no internal damping)."""
+    return dataclasses.replace(catheter, tube=dataclasses.replace(catheter.tube, retardation_time=0.0))
+
+
 def _bare_in_vacuum(catheter):
     """The tube alone, no coil masses, no fluid, no gravity: the Euler-Bernoulli cantilever."""
     sets = tuple(dataclasses.replace(s, mass=0.0) for s in catheter.coil_sets)
@@ -81,9 +86,11 @@ def test_the_modes_without_shapes_are_the_modes_with_them(prototype) -> None:
     full = dynamics.modes(currents, FIELD, count=3)
     fast = dynamics.modes(currents, FIELD, count=3, shapes=False)
     assert fast.shapes.shape == (0, 27, 3) and full.shapes.shape == (3, 27, 3)
-    assert fast.frequencies == pytest.approx(full.frequencies, rel=1e-8)
-    assert fast.damping_ratios == pytest.approx(full.damping_ratios, rel=1e-8)
-    assert fast.damped_frequencies == pytest.approx(full.damped_frequencies, rel=1e-8)
+    # To rounding, amplified by the problem's spread: the tube's internal damping puts entries of
+    # about 1e7 1/s into M^-1 C (the short segments' fast modes) beside the first mode's 8 rad/s.
+    assert fast.frequencies == pytest.approx(full.frequencies, rel=1e-6)
+    assert fast.damping_ratios == pytest.approx(full.damping_ratios, rel=1e-6)
+    assert fast.damped_frequencies == pytest.approx(full.damped_frequencies, rel=1e-6)
     assert np.all(np.diff(fast.frequencies) > 0.0)
 
 
@@ -103,7 +110,8 @@ def test_the_hanging_catheter_in_water_is_stiffened_by_its_weight_as_the_modal_a
 
 @pytest.mark.parametrize("alpha", [0.01, 0.05])
 def test_energy_without_drag_decays_only_as_the_scheme_says(prototype, alpha: float) -> None:
-    catheter = dataclasses.replace(prototype, fluid_density=0.0)  # in vacuum, hanging: weight, no drag
+    # in vacuum, hanging: weight, no drag, no internal damping
+    catheter = dataclasses.replace(_elastic(prototype), fluid_density=0.0)
     dynamics = CatheterDynamics(DeflectionModel(catheter, 27), NO_DRAG, numerical_damping=alpha)
     zero = np.zeros(6)
     rest = dynamics.rest(zero, FIELD)
@@ -123,6 +131,33 @@ def test_energy_without_drag_decays_only_as_the_scheme_says(prototype, alpha: fl
     assert predicted < 0.95  # a decay the test can tell from none
     assert measured == pytest.approx(predicted, abs=0.01)
     assert energies.max() < energies[0] * (1.0 + 0.01)
+
+
+def test_internal_damping_damps_each_mode_as_a_kelvin_voigt_beam(prototype) -> None:
+    """Without fluid, gravity or current, the stiffness is the tube's alone and the damping
+    tau K: each mode's damping ratio is omega tau / 2 (closed form), and tau = 0 gives none."""
+    catheter = _bare_in_vacuum(prototype)
+    tau = catheter.tube.retardation_time
+    assert tau > 0.0  # the prototype's stated assumption
+    modes = CatheterDynamics(DeflectionModel(catheter, 27)).modes(np.zeros(6), FIELD, count=4)
+    assert modes.damping_ratios == pytest.approx(math.pi * modes.frequencies * tau, rel=1e-6)
+    elastic = CatheterDynamics(DeflectionModel(_elastic(catheter), 27)).modes(np.zeros(6), FIELD, count=4)
+    assert elastic.damping_ratios == pytest.approx(0.0, abs=1e-9)
+    assert elastic.frequencies == pytest.approx(modes.frequencies, rel=1e-9)  # undamped natural: K and M alone
+
+
+def test_the_step_across_the_twist_fold_converges_with_internal_damping() -> None:
+    """bench/dynamics_twist_fold.py's step (the closed loop's lost target): the new currents
+    leave the old shape unstable in twist. The tube's internal damping takes the fast twist
+    that follows; without it the step failed at 40 ms (dynamics_twist_fold.md)."""
+    from bench import dynamics_twist_fold as fold
+
+    dynamics = CatheterDynamics(DeflectionModel(load_catheter(fold.AS_BUILT), fold.SEGMENTS))
+    trajectory = dynamics.simulate(dynamics.rest(fold.FROM, fold.FIELD), fold.TO, fold.FIELD, 1.0, fold.DT)
+    assert trajectory.converged, trajectory.message
+    settled = dynamics.model.solve(fold.TO, fold.FIELD).tip_position
+    away = np.linalg.norm(trajectory.tips - settled, axis=1)
+    assert away[-1] < 0.1 * away[0]  # swinging in to TO's rest (69 mm away at the start), not elsewhere
 
 
 def test_an_unconverged_step_is_reported_not_returned_as_good(prototype) -> None:
@@ -180,4 +215,14 @@ def test_environment_keys_are_optional_and_validated(prototype) -> None:
     assert catheter_from_dict(data) == prototype
     bad = {**data, "environment": {**data["environment"], "normal_drag_coefficient": -1.0}}
     with pytest.raises(ValueError, match=r"environment\.normal_drag_coefficient: must not be negative"):
+        catheter_from_dict(bad)
+
+
+def test_the_retardation_time_is_optional_and_validated(prototype) -> None:
+    data = catheter_to_dict(prototype)
+    assert data["catheter"]["retardation_time"] == prototype.tube.retardation_time > 0.0  # written back
+    without = {**data, "catheter": {k: v for k, v in data["catheter"].items() if k != "retardation_time"}}
+    assert catheter_from_dict(without).tube.retardation_time == 0.0  # a file without it: elastic
+    bad = {**data, "catheter": {**data["catheter"], "retardation_time": -1e-3}}
+    with pytest.raises(ValueError, match=r"catheter\.retardation_time: must not be negative"):
         catheter_from_dict(bad)

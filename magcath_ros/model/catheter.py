@@ -32,6 +32,9 @@ class Tube:
     youngs_modulus: float  # Pa
     poisson_ratio: float  # 1
     density: float  # kg/m^3, of the tube wall
+    #: s: the wall's Kelvin-Voigt internal damping, read only by the dynamic model
+    #: (:func:`magcath_ros.model.dyn_kernels.add_internal_damping`); 0 = perfectly elastic.
+    retardation_time: float = 0.0
 
     @property
     def wall_area(self) -> float:
@@ -206,7 +209,7 @@ _SECTIONS = {
     "environment": {"fluid_density", "gravity"},
 }
 _FLUID_KEYS = tuple(FluidEnvironment.__dataclass_fields__)
-_OPTIONAL = {"catheter": frozenset({"rest_curvature"}), "environment": frozenset(_FLUID_KEYS)}
+_OPTIONAL = {"catheter": frozenset({"rest_curvature", "retardation_time"}), "environment": frozenset(_FLUID_KEYS)}
 _COIL_SET_KEYS = {"name", "position", "mass", "coils"}
 _COIL_SET_OPTIONAL = frozenset({"length", "stiffness_factor"})
 _PIECE_KEYS = {"from", "to", "curvature"}
@@ -272,6 +275,7 @@ def catheter_from_dict(data: Any, source: str = "<memory>") -> Catheter:
         youngs_modulus=check.number("catheter.youngs_modulus", c["youngs_modulus"], positive=True),
         poisson_ratio=check.number("catheter.poisson_ratio", c["poisson_ratio"]),
         density=check.number("catheter.density", c["density"], non_negative=True),
+        retardation_time=check.number("catheter.retardation_time", c.get("retardation_time", 0.0), non_negative=True),
     )
     if tube.inner_diameter >= tube.outer_diameter:
         raise check.fail(
@@ -469,6 +473,7 @@ def catheter_to_dict(catheter: Catheter) -> dict[str, Any]:
             "youngs_modulus": t.youngs_modulus,
             "poisson_ratio": t.poisson_ratio,
             "density": t.density,
+            **({"retardation_time": t.retardation_time} if t.retardation_time > 0.0 else {}),
             **(
                 {
                     "rest_curvature": [

@@ -8,7 +8,9 @@ the static weight plus the segment's or coil set's d'Alembert force and the flui
 force (:func:`point_loads`). The d'Alembert couples of the segments' rotary inertia
 are the one load the static rod has no slot for; :func:`add_couples` adds their
 moment about each cut to the residual, with the cut's share and frame of
-:mod:`magcath_ros.model.recursion`. See :mod:`magcath_ros.model.dynamics` for the model.
+:mod:`magcath_ros.model.recursion`. The tube's internal damping adds to each cut's
+elastic moment (:func:`add_internal_damping`). See :mod:`magcath_ros.model.dynamics` for
+the model.
 
 Kinematics (:class:`Motion`) are Cartesian, base frame: the position, velocity and
 acceleration of each segment's centre (its arc midpoint, where Delta W acts) and of
@@ -49,6 +51,7 @@ class Inertia(NamedTuple):
     linear_tangential: np.ndarray  # (N,) N s/m: C_v mu dz / 2
     segment_weight: np.ndarray  # (N, 3) N: the static rod's Delta W
     node_weight: np.ndarray  # (N+1, 3) N: the static rod's W^p
+    retardation_time: np.ndarray  # (N,) s: the tube's Kelvin-Voigt damping (:func:`add_internal_damping`)
 
 
 class Motion(NamedTuple):
@@ -217,29 +220,54 @@ def add_couples(rod: Rod, frames: Frames, couples: np.ndarray, residual: np.ndar
             distal[i] += couples[k, i]
 
 
+@njit(cache=True)
+def add_internal_damping(rod: Rod, inertia: Inertia, theta_rate: np.ndarray, residual: np.ndarray) -> None:
+    """The tube's internal damping in eq. (20)'s residual (not in the paper): a Kelvin-Voigt
+    solid, whose moment at each cut is K (theta - theta_rest + tau theta_dot) / dz, tau the
+    segment's ``retardation_time``. It damps a mode of angular frequency omega with a
+    damping ratio of omega tau / 2 (loss factor omega tau), so it hardly touches the first
+    bending mode and overdamps the split's fast modes of short segments."""
+    for k in range(len(theta_rate)):
+        tau, K, dz = inertia.retardation_time[k], rod.stiffness[k], rod.segment_lengths[k]
+        if tau == 0.0:
+            continue
+        for i in range(3):
+            residual[k, i] += (
+                tau * (K[i, 0] * theta_rate[k, 0] + K[i, 1] * theta_rate[k, 1] + K[i, 2] * theta_rate[k, 2]) / dz
+            )
+
+
 class Work(NamedTuple):
-    """A step's scratch (one allocation per stepper): frames, balance, couples, kinematics."""
+    """A step's scratch (one allocation per stepper): frames, balance, couples, kinematics,
+    and the angles' Newmark state at the step's start with their rate at its end."""
 
     frames: Frames
     balance: Balance  # its residual is the step's, couples included
     couples: np.ndarray  # (N, 3) N m, base frame
     motion: Motion  # the step's end
+    angles_start: np.ndarray  # (3, N, 3): q (rad), q_dot (rad/s), q_ddot (rad/s^2) at the step's start
+    theta_rate: np.ndarray  # (N, 3) rad/s: q_dot at the step's end
+    theta_acceleration: np.ndarray  # (N, 3) rad/s^2: q_ddot at the step's end
 
 
 @njit(cache=True)
 def new_work(n: int) -> Work:
     frames = Frames(np.empty((n + 1, 3, 3)), np.empty((n + 1, 3)), np.empty((n, 3, 3)), np.empty((n, 3)))
-    return Work(frames, Balance(np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))), np.empty((n, 3)), new_motion(n))
+    return Work(
+        frames, Balance(np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))), np.empty((n, 3)), new_motion(n),
+        np.zeros((3, n, 3)), np.zeros((n, 3)), np.zeros((n, 3)),
+    )  # fmt: skip
 
 
 @njit(cache=True)
 def loads_residual(theta: np.ndarray, rod: Rod, loads: LoadCase, inertia: Inertia, work: Work) -> float:
-    """Eq. (20)'s residual at ``theta`` with the frames and ``work.motion`` already set:
-    the static balance on the dynamic loads, plus the couples. Returns max |residual|
-    (N m), NaN if any is not finite."""
+    """Eq. (20)'s residual at ``theta`` with the frames, ``work.motion`` and ``work.theta_rate``
+    already set: the static balance on the dynamic loads, plus the couples and the internal
+    damping. Returns max |residual| (N m), NaN if any is not finite."""
     point_loads(inertia, work.motion, rod, work.couples)
     balance(theta, rod, loads, work.frames, work.balance)
     add_couples(rod, work.frames, work.couples, work.balance.residual)
+    add_internal_damping(rod, inertia, work.theta_rate, work.balance.residual)
     worst = 0.0
     for k in range(len(theta)):
         for i in range(3):
@@ -255,9 +283,13 @@ def step_residual(
     theta: np.ndarray, rod: Rod, loads: LoadCase, inertia: Inertia, old: Motion, scheme: Scheme, work: Work
 ) -> float:
     """The residual of one Newmark step ending at ``theta``: frames (eq. (21)-(23)),
-    kinematics by Newmark from ``old``, then :func:`loads_residual`."""
+    kinematics by Newmark from ``old``, the angles' rate by Newmark from
+    ``work.angles_start``, then :func:`loads_residual`."""
     segment_frames(theta, rod.segment_lengths, work.frames)
     newmark(work.frames, old, scheme, work.motion)
+    q, qd, qdd = work.angles_start[0], work.angles_start[1], work.angles_start[2]
+    for k in range(len(theta)):
+        _newmark_point(theta[k], q[k], qd[k], qdd[k], scheme, work.theta_rate[k], work.theta_acceleration[k])
     return loads_residual(theta, rod, loads, inertia, work)
 
 
@@ -384,6 +416,9 @@ def advance(
         loads = LoadCase(currents[j], field, 1.0)
         tolerance = rtol * (moment_scale(static_rod, loads) + elastic_scale)
         old = motion_view(motions[j], n)
+        work.angles_start[0] = q
+        work.angles_start[1] = qd
+        work.angles_start[2] = qdd
         for k in range(n):
             for a in range(3):
                 predictor[k, a] = q[k, a] + dt * qd[k, a] + 0.5 * dt * dt * qdd[k, a]
@@ -412,18 +447,15 @@ def advance(
         if not ok:
             fresh[0] = False
             return j
-        for k in range(n):
-            for a in range(3):
-                acc = (x[k, a] - q[k, a] - dt * qd[k, a] - dt * dt * (0.5 - beta) * qdd[k, a]) / (beta * dt * dt)
-                qd[k, a] += dt * ((1.0 - gamma) * qdd[k, a] + gamma * acc)
-                qdd[k, a] = acc
+        # work holds the last residual's state, the converged one's: its angle rates too.
+        qd[:, :] = work.theta_rate
+        qdd[:, :] = work.theta_acceleration
         q[:, :] = x
         out_q[j] = q
         out_q_dot[j] = qd
         out_q_ddot[j] = qdd
         out_p[j] = work.frames.p_base_node
         out_R[j] = work.frames.R_base_node
-        # work.motion holds the kinematics of the last residual, the converged one.
         _pack(work.motion, motions[j + 1])
     return len(currents)
 

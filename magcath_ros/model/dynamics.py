@@ -16,7 +16,12 @@ holds with these loads added to the dead loads (d'Alembert's principle):
 * the drag of :class:`~magcath_ros.model.catheter.FluidEnvironment`: Morison's quadratic
   normal drag, a linear viscous normal drag, half of it tangentially, and a quadratic
   tangential skin drag, on the segment's centre velocity relative to still water. With
-  ``fluid_density`` 0 there is no fluid: no added mass, lumen water or drag at all.
+  ``fluid_density`` 0 there is no fluid: no added mass, lumen water or drag at all;
+* the tube's internal damping (not in the paper): a Kelvin-Voigt solid of retardation time
+  tau = ``Tube.retardation_time``, whose moment at each cut is K (theta - theta_rest +
+  tau theta_dot) / dz, theta_dot the angles' Newmark rate at the step's end
+  (:func:`~magcath_ros.model.dyn_kernels.add_internal_damping`). It damps a mode of
+  angular frequency omega by omega tau / 2, and overdamps the split's fast modes.
 
 The weight (net of buoyancy for the tube, without it for the coil sets) stays a dead
 load at its point, so the tension of a hanging catheter's own weight stiffens it by
@@ -36,7 +41,7 @@ end for theta by Newton's method on an inverse Jacobian kept from step to step (
 finite-difference Jacobian of the compiled step residual, recomputed only when the
 iteration stagnates), so that a step costs a few residuals; all the steps of a call run
 compiled. ``q_dot`` and ``q_ddot`` are Newmark's rates of the angles themselves,
-which the residual does not use: the model's velocities are the points'.
+which only the internal damping reads: the inertia's and the drag's velocities are the points'.
 
 At rest (``rest``) the state is :meth:`DeflectionModel.solve`'s equilibrium with zero
 rates. A step that does not converge, or whose residual is not finite, is taken again
@@ -386,14 +391,21 @@ class CatheterDynamics:
 
     def matrices(self, q: np.ndarray, loads: LoadCase) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(K, C, M), each (3N, 3N): the residual's derivatives in the angles, their rates and
-        their accelerations about ``q`` at rest (central differences of the compiled residual)."""
+        their accelerations about ``q`` at rest (central differences of the compiled residual);
+        C holds the drag's and the tube's internal damping."""
         n = self.model.segments
         q = np.array(q, dtype=float).reshape(n, 3)
         work = self._work
 
-        def residual(theta: np.ndarray, velocity: np.ndarray | None = None, scale: float = 0.0) -> np.ndarray:
+        def residual(
+            theta: np.ndarray,
+            velocity: np.ndarray | None = None,
+            scale: float = 0.0,
+            theta_rate: float | np.ndarray = 0.0,
+        ) -> np.ndarray:
             segment_frames(theta, self.model.segment_lengths, work.frames)
             kern.motion_at_rest(work.frames, work.motion)
+            work.theta_rate[:, :] = theta_rate
             if velocity is not None:
                 rates = velocity
                 for target, source in zip(
@@ -418,7 +430,8 @@ class CatheterDynamics:
             rates = self._rates(plus, minus, h)
             M[:, column] = residual(q, rates) - base
             eps = 1e-6
-            C[:, column] = (residual(q, tuple(eps * r for r in rates), scale=1.0) - base) / eps
+            moving = tuple(eps * r for r in rates)
+            C[:, column] = (residual(q, moving, scale=1.0, theta_rate=eps / h * step.reshape(n, 3)) - base) / eps
         return K, C, M
 
     def _rates(self, plus: np.ndarray, minus: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -559,4 +572,5 @@ def inertia_of(model: DeflectionModel, environment: FluidEnvironment) -> kern.In
         linear_tangential=(0.5 * environment.viscous_drag_coefficient * environment.fluid_viscosity * dz) * fluid,
         segment_weight=np.ascontiguousarray(model.rod.segment_weight, dtype=float),
         node_weight=np.ascontiguousarray(model.rod.node_weight, dtype=float),
+        retardation_time=np.full(len(dz), tube.retardation_time),
     )
