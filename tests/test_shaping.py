@@ -106,6 +106,20 @@ def test_shaped_ramp_keeps_the_rate_and_the_limits() -> None:
     assert shaped.settled_since == pytest.approx(0.4 + zvd(1.3, 0.05).duration, abs=period)
 
 
+def test_a_change_sent_whole_while_parts_are_pending_stays_within_the_limits() -> None:
+    """A shaped change up, then a move down to the limit sent whole (``shape_moves`` off) before the
+    first change's second part: the sum is the move less that part, beyond the limit; the output is
+    clipped to it, and lands on the input once the part is applied."""
+    limit = np.array([0.2])
+    for limits, lowest in ((None, -0.25), (limit, -0.2)):
+        shaped = ShapedCommand(1, zv(1.0, 0.0), limits)
+        shaped.update(0.0, np.array([0.1]))  # half now, half at 0.5 s
+        shaped.shaper = UNSHAPED
+        low = shaped.update(0.1, np.array([-0.2]))[0]
+        assert low == pytest.approx(lowest)
+        assert shaped.update(0.5, np.array([-0.2]))[0] == -0.2 and not shaped.busy
+
+
 def test_the_amplifiers_lag_in_series_does_not_undo_the_shaping() -> None:
     """Shaped steps through a 20 ms first-order lag into the mode, simulated exactly at 1 ms:
     the residual is still ~0 at the design mode (impulse times on the grid)."""

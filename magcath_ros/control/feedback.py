@@ -281,7 +281,7 @@ class FeedbackController:
         self.shaping: ModalShaper | None = None
         if config.shaping != ShaperKind.NONE.value:
             kind = ShaperKind(config.shaping)
-            self.shaping = ModalShaper(kind, dynamics, len(self.max_currents), config.shaping_modes)
+            self.shaping = ModalShaper(kind, dynamics, len(self.max_currents), config.shaping_modes, self.max_currents)
         self.observer: MotionObserver | None = None
         if config.observe_motion:
             keep_for = config.stale_after + 1.0

@@ -58,12 +58,14 @@ def merged(frequencies: np.ndarray, dampings: np.ndarray) -> tuple[np.ndarray, n
 class ModalShaper:
     """The shaped command (A) and its design at the destination's modes (module docstring)."""
 
-    def __init__(self, kind: ShaperKind, source: ModeSource, size: int, count: int) -> None:
+    def __init__(
+        self, kind: ShaperKind, source: ModeSource, size: int, count: int, limits: np.ndarray | None = None
+    ) -> None:
         self.kind = kind
         self.source = source
         self.count = int(count)
         self.size = int(size)  # coils
-        self.command = ShapedCommand(size)
+        self.command = ShapedCommand(size, limits=limits)  # limits: A per coil
         self.frequencies = np.zeros(0)  # Hz: the modes shaped
         self.dampings = np.zeros(0)
         self.message = "no design yet: unshaped"

@@ -23,7 +23,13 @@ controller's rate limiter: each change of the rate-limited command is spread ove
 shaper's impulses. A sum of delayed copies with positive weights summing to 1 is a convex
 combination of earlier commands, so the shaped command stays within the coils' limits and
 changes no faster than ``max_current_rate`` (below the supervisor's own rate limit, which
-then passes it unchanged). The amplifiers' first-order lag is linear and in series, so it
+then passes it unchanged). That holds while every change is shaped by one shaper. A change
+sent whole (a move, with ``shape_moves`` off) or one shaped by a new design, while parts of
+earlier changes are still to come, breaks it: the output is then the new input less the
+parts still to come, which can lie beyond the input's range, by the size of those parts.
+So the output is clipped to the coils' limits (``limits``): a command beyond them is not
+one the amplifiers may be sent (found on the moving catheter: 0.04 mA beyond a side coil's
+0.2 A, which the controller's own model then refused). The amplifiers' first-order lag is linear and in series, so it
 does not undo the cancellation (convolutions commute); only the delay of applying an
 impulse at the controller's next tick remains (at most one control period, 10 ms, against
 a period of about a second). Each change is shaped with the shaper in force when it was made, so a new design
@@ -156,13 +162,17 @@ class ShapedCommand:
     """The shaped command (A, coil order): each change of the input is spread over the impulses of
     the shaper in force when it was made (module docstring).
 
-    ``update(t, command)`` takes the rate-limited command at ``t`` (s) and returns the shaped one;
-    times must not go back. ``settled_since`` is the time from which the output has not changed
-    and will not change while the input holds.
+    ``update(t, command)`` takes the rate-limited command at ``t`` (s) and returns the shaped one,
+    within ``limits`` (A per coil, none if not given; module docstring); times must not go back.
+    ``settled_since`` is the time from which the output has not changed and will not change while
+    the input holds.
     """
 
-    def __init__(self, size: int, shaper: Shaper = UNSHAPED) -> None:
+    def __init__(self, size: int, shaper: Shaper = UNSHAPED, limits: np.ndarray | None = None) -> None:
         self.shaper = shaper
+        self.limits = np.full(size, np.inf) if limits is None else np.asarray(limits, dtype=float)
+        if self.limits.shape != (size,):
+            raise ValueError(f"expected {size} current limits, got {self.limits.shape}")
         self._input = np.zeros(size)
         self._output = np.zeros(size)
         self._pending: list[tuple[float, np.ndarray]] = []  # (due time s, change A), in due order
@@ -182,12 +192,12 @@ class ShapedCommand:
             if not self._pending:
                 self._output = self._input.copy()  # exactly the input once every part is applied
         self.settled_since = math.inf if self._pending else (float(t) if due else self.settled_since)
-        return self._output.copy()
+        return self.output
 
     @property
     def output(self) -> np.ndarray:
-        """The last shaped command (A)."""
-        return self._output.copy()
+        """The last shaped command (A), within the limits."""
+        return np.clip(self._output, -self.limits, self.limits)
 
     @property
     def busy(self) -> bool:
