@@ -30,6 +30,10 @@ frames), swing below 0.3 mm. The robustness sweep changes the simulated
 catheter's fluid (drag coefficients x 0.5 and x 1.5, added-mass coefficient 0.5 and 1.5)
 and a few of the quasi-static sweep's departures; the controller keeps its nominal fluid.
 
+With ``--target-seeds S,S,...`` the controllers of :data:`CONTROLLERS` also run on other
+target sets of ``--targets`` targets each (the Halton sample with those seeds), and the table
+pools them with the sweep's: one set of targets is one sample of a controller's share.
+
 Writes ``closed_loop_dynamic.md`` and ``closed_loop_dynamic.json`` to ``--out-dir``.
 """
 
@@ -299,6 +303,35 @@ def _row(name: str, result: list | str) -> str:
     return f"| {name} | {result} |" if isinstance(result, str) else row(name, summarise_dynamic(result))
 
 
+def other_target_sets(
+    args, other_sets: dict[int, Sequence[TargetStep]], main: Sequence[list | str], others: Sequence[list | str]
+) -> list[str]:
+    """The table of ``--target-seeds``: each controller on other target sets of the same size, and pooled
+    with the sweep's (a controller's share on one set of targets is one sample of it)."""
+    names = list(CONTROLLERS)
+    lines = [
+        "",
+        f"## Other target sets: {args.targets} targets each, the controllers of the sweep (target seeds "
+        f"{', '.join(str(s) for s in other_sets)}; the sweep's is {args.target_seed})",
+        "",
+        HEADER.replace("| controller |", "| target seed | controller |"),
+        RULE.replace("|---|", "|---|---|", 1),
+    ]
+    pooled = {name: list(run) for name, run in zip(names, main[: len(names)], strict=True) if not isinstance(run, str)}
+    for k, seed in enumerate(other_sets):
+        for j, name in enumerate(names):
+            result = others[k * len(names) + j]
+            lines.append(_row(name, result).replace("| ", f"| {seed} | ", 1))
+            if isinstance(result, str):
+                pooled.pop(name, None)
+            elif name in pooled:
+                pooled[name] += result
+    for name in names:
+        if name in pooled:
+            lines.append(_row(name, pooled[name]).replace("| ", f"| all {1 + len(other_sets)} sets | ", 1))
+    return lines
+
+
 def main_dynamic(args) -> None:
     """``bench/closed_loop.py --dynamics``: the sweep (and ``--robustness``) before and after, the runs
     spread over ``--jobs`` processes (before and after interleaved)."""
@@ -310,6 +343,12 @@ def main_dynamic(args) -> None:
     jobs = [(DEFAULT, targets, name) for name in SWEEP_CONTROLLERS]
     if args.robustness:
         jobs += [(setting, subset, name) for setting in dynamic_settings() for name in CONTROLLERS]
+    seeds = [int(s) for s in args.target_seeds.split(",") if s.strip()]
+    other_sets = {
+        seed: workspace_targets(as_built, args.targets, args.frames, DEFAULT.frame_rate, seed) for seed in seeds
+    }
+    robust_count = len(jobs) - len(SWEEP_CONTROLLERS)
+    jobs += [(DEFAULT, chosen, name) for chosen in other_sets.values() for name in CONTROLLERS]
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         futures = [pool.submit(_task, setting, chosen, flag, args.seed, segments) for setting, chosen, flag in jobs]
         results = []
@@ -346,8 +385,11 @@ def main_dynamic(args) -> None:
         report += ["", f"## Robustness on the moving catheter: the first {args.robust_targets} targets per setting",
                    "", HEADER.replace("| controller |", "| setting | controller |"),
                    RULE.replace("|---|", "|---|---|", 1)]  # fmt: skip
-        for (setting, _, name), result in zip(jobs[count:], results[count:], strict=True):
+        robust = slice(count, count + robust_count)
+        for (setting, _, name), result in zip(jobs[robust], results[robust], strict=True):
             report.append(_row(name, result).replace("| ", f"| {setting.name} | ", 1))
+    if other_sets:
+        report += other_target_sets(args, other_sets, results[:count], results[count + robust_count :])
     print("\n".join(report), flush=True)
     out: Path = args.out_dir
     out.mkdir(parents=True, exist_ok=True)
