@@ -17,7 +17,14 @@ for every setting of a level, each image with its own noise.
 one coronal slice, a fresh tracker for each image: the cold start); the same with the
 tracker kept from image to image (the stream, as the node runs); two slices (coronal +
 sagittal); pixels of 1.1 and 3.3 mm (the same 280 mm field of view: 256 and 85 pixels);
-SNR 5, 10, 40.
+SNR 5, 10, 40. And **truths drawn from the tracker's prior**: the as-built catheter of
+the other settings departs from the nominal in the image plane only (its rest force is
+along x), so it cannot tell whether the intervals hold for a catheter that departs out of
+it. In these rows each shape has a catheter of its own, the nominal with the departures of
+the tracker's own :class:`~magcath_ros.imaging.shape_model.Prior` drawn at random: E times
+exp(N(0, 0.2)), a rest tip force N(0, 0.5 mN) in x and in y, each coil set moved N(0, 3 mm)
+along the tube (its torque too, which the tracker's offset does not move). Over truths drawn
+from the prior, a calibrated 95 % region holds the truth 95 % of the time.
 
 **The figures**: the in-plane tip error (the error's part in the coronal plane, x-z) and
 the out-of-plane one (|y|), median and 95th percentile; how often the 95 % region holds
@@ -36,6 +43,7 @@ over it). Usage::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -47,9 +55,11 @@ from pathlib import Path
 import numpy as np
 
 from magcath_ros.imaging.render import render, scene_from_solution
+from magcath_ros.imaging.shape_model import Prior
 from magcath_ros.imaging.slices import CORONAL, SAGITTAL, Slice, centred_slice
 from magcath_ros.imaging.tracker import Tracker
 from magcath_ros.model import DeflectionModel, Solution, load_catheter
+from magcath_ros.model.catheter import Catheter
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "bench" / "results" / "tracking.md"
@@ -71,6 +81,7 @@ class Setting:
     snr: float = 20.0
     sagittal: bool = False
     stream: bool = False
+    truths_from_prior: bool = False  # each shape's catheter drawn from the tracker's prior (module docstring)
 
     def slices(self) -> list[Slice]:
         n = round(FOV / self.pixel)
@@ -101,6 +112,8 @@ SETTINGS = (
     Setting("SNR 5", snr=5.0),
     Setting("SNR 10", snr=10.0),
     Setting("SNR 40", snr=40.0),
+    Setting("one slice, truths from the prior", truths_from_prior=True),
+    Setting("two slices, truths from the prior", sagittal=True, truths_from_prior=True),
 )
 
 
@@ -120,14 +133,39 @@ def shapes(truth: DeflectionModel, level: float, count: int, rng: np.random.Gene
     return out
 
 
+def drawn_truths(
+    nominal: Catheter, level: float, count: int, rng: np.random.Generator
+) -> list[tuple[DeflectionModel, Solution]]:
+    """``count`` catheters drawn from the tracker's prior (module docstring), each at N = ``TRUTH_SEGMENTS``
+    with one shape of ``shapes`` at ``level``."""
+    prior = Prior()
+    out = []
+    while len(out) < count:
+        tube = dataclasses.replace(
+            nominal.tube, youngs_modulus=nominal.tube.youngs_modulus * math.exp(rng.normal(0.0, prior.log_stiffness))
+        )
+        force_x, force_y = rng.normal(0.0, prior.force, 2)
+        sets = tuple(
+            dataclasses.replace(s, position=s.position + rng.normal(0.0, prior.set_offset)) for s in nominal.coil_sets
+        )
+        try:
+            catheter = dataclasses.replace(nominal, tube=tube, tip_force=(force_x, force_y, 0.0), coil_sets=sets)
+            truth = DeflectionModel(catheter, TRUTH_SEGMENTS)
+        except ValueError:  # a set moved past the tip: draw again
+            continue
+        out.append((truth, shapes(truth, level, 1, rng)[0]))
+    return out
+
+
 def track_setting(
-    setting: Setting, truth: DeflectionModel, nominal: DeflectionModel, solutions: list[Solution], seed: int
+    setting: Setting, truths: list[tuple[DeflectionModel, Solution]], nominal: DeflectionModel, seed: int
 ) -> list[dict]:
+    """Each (truth, shape) of ``truths`` rendered and tracked in ``setting``."""
     planes = setting.slices()
     rng = np.random.default_rng(seed)
     tracker = Tracker(nominal, planes)
     rows = []
-    for sol in solutions:
+    for truth, sol in truths:
         render_cpu = time.process_time()
         scene = scene_from_solution(truth, sol, snr=setting.snr)
         images = {p.frame_id: render(p, setting.shape, scene, rng) for p in planes}
@@ -273,6 +311,8 @@ def main() -> None:
     nominal.load_kernels()
     rng = np.random.default_rng([args.seed, 1])
     solutions = {level: shapes(truth, level, args.shapes, rng) for level in LEVELS}
+    nominal_catheter = load_catheter(NOMINAL)
+    drawn = {level: drawn_truths(nominal_catheter, level, args.shapes, rng) for level in LEVELS}
     settings = SETTINGS[:1] if args.quick else SETTINGS
     # Warm the tracker's and the renderer's kernels before any clock runs.
     Tracker(nominal, [CORONAL]).track(
@@ -284,9 +324,8 @@ def main() -> None:
     for k, setting in enumerate(settings):
         results[setting.name] = {}
         for level in LEVELS:
-            rows = track_setting(
-                setting, truth, nominal, solutions[level], seed=args.seed * 1000 + k * 10 + int(level * 100)
-            )
+            truths = drawn[level] if setting.truths_from_prior else [(truth, sol) for sol in solutions[level]]
+            rows = track_setting(setting, truths, nominal, seed=args.seed * 1000 + k * 10 + int(level * 100))
             results[setting.name][round(level * 1000)] = summarise(rows)
             print(setting.name, round(level * 1000), results[setting.name][round(level * 1000)], flush=True)
     load_after = os.getloadavg()

@@ -33,7 +33,10 @@ The method (issue 20, section 2), for each set of images taken together:
    plus the tube's radius, h, of the plane, which counts as a measurement of that
    point's offset along the normal with the bound's uniform variance h^2 / 3, through
    the point's sensitivity to the parameters. The estimate is not pulled into the slab:
-   the bound narrows the covariance only.
+   the bound narrows the covariance only. This covariance is too narrow for a catheter
+   that departs from the nominal across the plane by as much as the prior allows (a rest
+   force of 0.5 mN in y takes the tip millimetres out of the slab, where one slice does not
+   see it): ``bench/results/tracking.md``, the rows "truths from the prior".
 
 SI units and the base frame throughout; pixels only inside the feature finding.
 """
