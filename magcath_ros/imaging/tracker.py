@@ -33,10 +33,14 @@ The method (issue 20, section 2), for each set of images taken together:
    plus the tube's radius, h, of the plane, which counts as a measurement of that
    point's offset along the normal with the bound's uniform variance h^2 / 3, through
    the point's sensitivity to the parameters. The estimate is not pulled into the slab:
-   the bound narrows the covariance only. This covariance is too narrow for a catheter
-   that departs from the nominal across the plane by as much as the prior allows (a rest
-   force of 0.5 mN in y takes the tip millimetres out of the slab, where one slice does not
-   see it): ``bench/results/tracking.md``, the rows "truths from the prior".
+   the bound narrows the covariance only. A node near an energised coil set (within its
+   void's radius plus the void's margin and ``tube_reach``) does not count as seen: the
+   void's dephasing darkens pixels beyond its mask whether or not the tube is in the slab
+   there, and counting them put the bound at the tip of a catheter that had left the slab
+   centimetres before (``bench/results/tracking.md``, the rows "truths from the prior").
+   In the plane the covariance is still too narrow for a catheter that departs across the
+   plane as much as the prior allows: its linearisation at the fitted shape has no part
+   for the foreshortening of a tip out of the plane.
 
 SI units and the base frame throughout; pixels only inside the feature finding.
 """
@@ -272,7 +276,9 @@ class Tracker:
         data_jac = jac[:-p]
         dof = max(1, len(data_residuals) - p)
         scale = max(1.0, float(data_residuals @ data_residuals) / dof)
-        cov_z = np.linalg.inv(data_jac.T @ data_jac / scale + np.eye(p) + self._slab_information(data, base, shapes))
+        cov_z = np.linalg.inv(
+            data_jac.T @ data_jac / scale + np.eye(p) + self._slab_information(data, base, shapes, z, void_radii)
+        )
         tips = shapes[-1]
         tip_cov = tips @ cov_z @ tips.T + settings.model_sigma**2 * np.eye(3)
         expected_voids = sum(
@@ -297,15 +303,24 @@ class Tracker:
             solution=base,
         )
 
-    def _slab_information(self, data: list[_SliceData], sol: Solution, shapes: np.ndarray) -> np.ndarray:
+    def _slab_information(
+        self, data: list[_SliceData], sol: Solution, shapes: np.ndarray, z: np.ndarray, radii: np.ndarray
+    ) -> np.ndarray:
         """(p, p): what each slice's slab says of the parameters (module docstring, step 4):
-        the most distal centreline node with tube pixels near it is inside the slab."""
+        the most distal centreline node with tube pixels near it is inside the slab. A node
+        within reach of an energised coil set's void (its radius, ``radii``, plus the void's
+        margin and ``tube_reach``) does not count: the void's dephasing darkens pixels beyond
+        its mask whether or not the tube is in the slab there, so such pixels do not show it."""
         settings = self.settings
         info = np.zeros((shapes.shape[2], shapes.shape[2]))
+        pixel = max(max(d.plane.pixel_spacing) for d in data)
+        reach = np.where(radii >= pixel, radii + settings.features.void_margin + settings.tube_reach, 0.0)
+        to_sets = np.linalg.norm(sol.positions[:, None, :] - self._middles(sol, z)[None, :, :], axis=2)
+        near_void = np.any(to_sets < reach[None, :], axis=1)
         for d in data:
             half = d.plane.thickness / 2.0 + self._tube_radius
             uv_nodes, offsets = _project(d.plane, sol.positions)
-            inside = np.flatnonzero(np.abs(offsets) < half)
+            inside = np.flatnonzero((np.abs(offsets) < half) & ~near_void)
             if len(inside) == 0 or len(d.tube_uv) == 0:
                 continue
             gaps = np.linalg.norm(d.tube_uv[None, :, :] - uv_nodes[inside, None, :], axis=2)  # nodes x pixels
