@@ -155,3 +155,21 @@ def test_a_rest_force_out_of_the_plane_is_seen_by_the_sagittal_slice(
     result = Tracker(nominal, [CORONAL, SAGITTAL]).track(images, truth.currents, FIELD)
     assert result.ok, result.reason
     assert np.linalg.norm(result.tip - truth.tip_position) < 1e-3
+
+
+def test_a_void_does_not_show_the_tube_in_the_slab(nominal: DeflectionModel) -> None:
+    """A catheter with a rest force across the plane (0.8 mN in y) leaves the coronal slab
+    before its energised distal coil set, whose void still shows: the dark pixels beside the
+    void are its dephasing, not the tube, so the slab's bound must not be put at the tip.
+    The 95 % interval of y holds the truth, which is centimetres out of the plane."""
+    catheter = dataclasses.replace(load_catheter(CONFIG / "prototype.yaml"), tip_force=(0.0, 8e-4, 0.0))
+    truth_model = DeflectionModel(catheter, segments=100)
+    rng = np.random.default_rng(4)
+    for currents in ([0.0, 0.0, 0.0, 0.1, 0.0, 0.0], [0.05, 0.0, 0.0, -0.1, 0.0, 0.0]):
+        truth = truth_model.solve(currents, FIELD)
+        assert truth.converged and abs(truth.tip_position[1]) > 5e-3  # well out of the 5 mm slab
+        image = render(CORONAL, DEFAULT_SHAPE, scene_from_solution(truth_model, truth), rng)
+        result = Tracker(nominal, [CORONAL]).track({"coronal": image}, truth.currents, FIELD)
+        assert result.ok, result.reason
+        error_y = result.tip[1] - truth.tip_position[1]
+        assert abs(error_y) <= 1.96 * math.sqrt(result.tip_covariance[1, 1]), (error_y, result.tip_covariance[1, 1])
