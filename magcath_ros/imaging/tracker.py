@@ -38,9 +38,11 @@ The method (issue 20, section 2), for each set of images taken together:
    void's dephasing darkens pixels beyond its mask whether or not the tube is in the slab
    there, and counting them put the bound at the tip of a catheter that had left the slab
    centimetres before (``bench/results/tracking.md``, the rows "truths from the prior").
-   In the plane the covariance is still too narrow for a catheter that departs across the
-   plane as much as the prior allows: its linearisation at the fitted shape has no part
-   for the foreshortening of a tip out of the plane.
+   The linear part misses that a tip out of the plane is foreshortened in it whichever way
+   it leaves: along each direction of the parameters that the data hardly measure, the
+   tip's second difference adds its second-order spread (:meth:`Tracker._curvature`).
+   In the plane the covariance is still too narrow, though less, for a catheter that
+   departs across the plane as much as the prior allows (the same rows).
 
 SI units and the base frame throughout; pixels only inside the feature finding.
 """
@@ -65,6 +67,11 @@ from magcath_ros.model import DeflectionModel, Solution
 #: Sub-boxes per voxel of the predicted image near a void (coarser than the simulator's:
 #: the void's centroid averages the error out).
 PREDICTION_SAMPLES = (2, 2, 3)
+
+#: The posterior variance (in units of the prior's) above which a direction of the parameters
+#: gets the tip's second-order spread (:meth:`Tracker._curvature`): about what the data leave
+#: of a parameter they hardly measure.
+CURVED_VARIANCE = 0.2
 
 
 @dataclass(frozen=True)
@@ -280,7 +287,7 @@ class Tracker:
             data_jac.T @ data_jac / scale + np.eye(p) + self._slab_information(data, base, shapes, z, void_radii)
         )
         tips = shapes[-1]
-        tip_cov = tips @ cov_z @ tips.T + settings.model_sigma**2 * np.eye(3)
+        tip_cov = tips @ cov_z @ tips.T + self._curvature(z, c, b, base, cov_z) + settings.model_sigma**2 * np.eye(3)
         expected_voids = sum(
             1 for d in data for j in range(len(void_radii)) if self._void_expected(d, base, z, j, void_radii)
         )
@@ -302,6 +309,27 @@ class Tracker:
             | {"stiffness_scale": float(math.exp(theta[0]))},
             solution=base,
         )
+
+    def _curvature(self, z: np.ndarray, c: np.ndarray, b: np.ndarray, sol: Solution, cov_z: np.ndarray) -> np.ndarray:
+        """(3, 3) m^2: the tip's second-order spread along the parameters' poorly determined
+        directions, which the linear part (the tip's sensitivity) misses: a tip out of the
+        plane is foreshortened in it whichever way it leaves. Along each eigendirection v of
+        ``cov_z`` (prior units) with variance s^2 above ``CURVED_VARIANCE``, the second
+        difference d = tip(z + s v) + tip(z - s v) - 2 tip(z) gives, for a quadratic tip and a
+        normal posterior, the spread 3/4 d d^T (variance s^4 h^2 / 2 and the offset of the mean,
+        s^2 h / 2, as part of the error, with d = s^2 h)."""
+        values, vectors = np.linalg.eigh(cov_z)
+        extra = np.zeros((3, 3))
+        for value, direction in zip(values, vectors.T, strict=True):
+            if value < CURVED_VARIANCE:
+                continue
+            step = math.sqrt(value) * direction
+            plus, minus = self._solve(z + step, c, b, sol), self._solve(z - step, c, b, sol)
+            if plus is None or minus is None:
+                continue
+            second = plus.tip_position + minus.tip_position - 2.0 * sol.tip_position
+            extra += 0.75 * np.outer(second, second)
+        return extra
 
     def _slab_information(
         self, data: list[_SliceData], sol: Solution, shapes: np.ndarray, z: np.ndarray, radii: np.ndarray
