@@ -173,3 +173,20 @@ def test_a_void_does_not_show_the_tube_in_the_slab(nominal: DeflectionModel) -> 
         assert result.ok, result.reason
         error_y = result.tip[1] - truth.tip_position[1]
         assert abs(error_y) <= 1.96 * math.sqrt(result.tip_covariance[1, 1]), (error_y, result.tip_covariance[1, 1])
+
+
+def test_a_tip_out_of_the_plane_widens_the_in_plane_region(nominal: DeflectionModel) -> None:
+    """A rest force across the plane (0.8 mN in y) holds the tip 13 mm out of the coronal
+    slice at rest: its projection is foreshortened whichever way it left, which the tip's
+    linear sensitivity misses (chi^2 about 41 without the second-order part). The in-plane
+    95 % region (chi^2, 2 degrees of freedom) holds the truth."""
+    catheter = dataclasses.replace(load_catheter(CONFIG / "prototype.yaml"), tip_force=(0.0, 8e-4, 0.0))
+    truth_model = DeflectionModel(catheter, segments=100)
+    truth = truth_model.solve(np.zeros(6), FIELD)
+    assert truth.converged and abs(truth.tip_position[1]) > 10e-3
+    image = render(CORONAL, DEFAULT_SHAPE, scene_from_solution(truth_model, truth), np.random.default_rng(4))
+    result = Tracker(nominal, [CORONAL]).track({"coronal": image}, truth.currents, FIELD)
+    assert result.ok, result.reason
+    error = (result.tip - truth.tip_position)[[0, 2]]
+    covariance = result.tip_covariance[np.ix_([0, 2], [0, 2])]
+    assert error @ np.linalg.solve(covariance, error) <= 5.991
