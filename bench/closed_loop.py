@@ -97,9 +97,14 @@ class Setting:
     frame_rate: float = 5.0  # Hz
     drag_factor: float = 1.0  # the fluid's drag coefficients times this (--dynamics)
     added_mass: float = 1.0  # the fluid's added-mass coefficient (--dynamics)
+    damping_factor: float = 1.0  # the tube's internal damping (retardation time) times this (--dynamics)
 
     def catheter(self, nominal: Catheter) -> Catheter:
-        tube = dataclasses.replace(nominal.tube, youngs_modulus=nominal.tube.youngs_modulus * self.youngs_factor)
+        tube = dataclasses.replace(
+            nominal.tube,
+            youngs_modulus=nominal.tube.youngs_modulus * self.youngs_factor,
+            retardation_time=nominal.tube.retardation_time * self.damping_factor,
+        )
         sets = tuple(
             dataclasses.replace(s, position=s.position + self.proximal_shift) if s.name == "proximal" else s
             for s in nominal.coil_sets

@@ -27,8 +27,10 @@ a peak-to-peak; the same definition for every controller. **Swing late** is the 
 distance over the dwell's last 2 s, whether or not the tip came within 1 mm: what is
 left of the motion 4 s after the target was set. Targets: within 1 mm in at most 3 s (15
 frames), swing below 0.3 mm. The robustness sweep changes the simulated
-catheter's fluid (drag coefficients x 0.5 and x 1.5, added-mass coefficient 0.5 and 1.5)
-and a few of the quasi-static sweep's departures; the controller keeps its nominal fluid.
+catheter's fluid (drag coefficients x 0.5 and x 1.5, added-mass coefficient 0.5 and 1.5),
+the tube's internal damping (its retardation time x 0.5 and x 2: an assumption, not a
+measurement) and a few of the quasi-static sweep's departures; the controller keeps its
+nominal fluid and damping.
 
 With ``--target-seeds S,S,...`` the controllers of :data:`CONTROLLERS` also run on other
 target sets of ``--targets`` targets each (the Halton sample with those seeds), and the table
@@ -94,6 +96,8 @@ def dynamic_settings() -> list[Setting]:
         Setting("drag x 1.5", drag_factor=1.5),
         Setting("added mass 0.5", added_mass=0.5),
         Setting("added mass 1.5", added_mass=1.5),
+        Setting("tube damping x 0.5", damping_factor=0.5),
+        Setting("tube damping x 2", damping_factor=2.0),
         Setting("E x 0.7", youngs_factor=0.7),
         Setting("E x 1.3", youngs_factor=1.3),
     ]
