@@ -23,10 +23,12 @@ and the **residual swing**: the largest distance, after that time, of the true t
 from the as-built catheter's equilibrium for the currents delivered at that instant (the
 part of the error that is motion, not the loop's aim). It is neither the amplitude about
 the tip's mean (that would count the loop's own slow approach to the target as swing) nor
-a peak-to-peak; the same definition for every controller. **Swing late** is the same
-distance over the dwell's last 2 s, whether or not the tip came within 1 mm: what is
-left of the motion 4 s after the target was set. Targets: within 1 mm in at most 3 s (15
-frames), swing below 0.3 mm. The robustness sweep changes the simulated
+a peak-to-peak; the same definition for every controller. **Swing once settled** is the
+same distance from the delivery of the image after which the loop's status stays
+``settled`` (the controller's own judgement) to the dwell's end; none if it does not end
+settled. **Swing late** is the same distance over the dwell's last 2 s, whether or not
+the tip came within 1 mm: what is left of the motion 4 s after the target was set.
+Targets: within 1 mm in at most 3 s (15 frames), swing below 0.3 mm. The robustness sweep changes the simulated
 catheter's fluid (drag coefficients x 0.5 and x 1.5, added-mass coefficient 0.5 and 1.5),
 the tube's internal damping (its retardation time x 0.5 and x 2: an assumption, not a
 measurement) and a few of the quasi-static sweep's departures; the controller keeps its
@@ -139,6 +141,30 @@ class DynamicRun:
         return float(np.max(np.linalg.norm(self.tips[after] - self.equilibria[after], axis=1)))
 
     @property
+    def settled_from(self) -> float | None:
+        """s from the target to the delivery of the image from which the loop's status stays
+        ``settled`` to the dwell's end; ``None``: it does not end settled."""
+        # (the dwell's last image is delivered after it, under the next target's status)
+        end = self.run.start + self.run.target.dwell
+        delivered = [record for record in self.run.frames if record.verdict and record.frame.delivery_time < end]
+        if not delivered or delivered[-1].status != SETTLED:
+            return None
+        k = len(delivered) - 1
+        while k > 0 and delivered[k - 1].status == SETTLED:
+            k -= 1
+        return float(delivered[k].frame.delivery_time - self.run.start)
+
+    @property
+    def settled_swing(self) -> float | None:
+        """m: the largest distance of the true tip from the equilibrium once the loop says settled
+        (from :attr:`settled_from` on); ``None``: it never says so for good."""
+        start = self.settled_from
+        after = self.times >= start if start is not None else np.zeros(len(self.times), dtype=bool)
+        if not np.any(after):
+            return None
+        return float(np.max(np.linalg.norm(self.tips[after] - self.equilibria[after], axis=1)))
+
+    @property
     def late_swing(self) -> float:
         """m: the largest distance of the true tip from the equilibrium over the dwell's last ``LATE`` s."""
         late = self.times >= self.run.target.dwell - LATE
@@ -198,6 +224,7 @@ class DynamicSummary:
     frames: list[int | None]
     seconds: list[float | None]
     swings: list[float | None]  # m
+    settled_swings: list[float | None]  # m: the swing once the loop says settled
     late: list[float]  # m: the swing over the dwell's last LATE s
     steady: np.ndarray  # m
     statuses: dict[str, int]
@@ -214,6 +241,10 @@ class DynamicSummary:
     def swing_met(self) -> float:
         return float(np.mean([s is not None and s < SWING_LIMIT for s in self.swings]))
 
+    @property
+    def settled_swing_met(self) -> float:
+        return float(np.mean([s is not None and s < SWING_LIMIT for s in self.settled_swings]))
+
 
 def summarise_dynamic(every: Sequence[DynamicRun]) -> DynamicSummary:
     """The figures over the runs that are not void (a void one is counted, not judged)."""
@@ -226,6 +257,7 @@ def summarise_dynamic(every: Sequence[DynamicRun]) -> DynamicSummary:
         frames=[r.frames_to_1mm for r in runs],
         seconds=[r.time_to_1mm for r in runs],
         swings=[r.swing for r in runs],
+        settled_swings=[r.settled_swing for r in runs],
         late=[r.late_swing for r in runs],
         steady=steady,
         statuses=statuses,
@@ -247,10 +279,11 @@ def _median_max(values: Sequence[float | None], scale: float = 1.0, digits: int 
 HEADER = (
     "| controller | within 1 mm in <= 3 s (50 Hz true tip) | time to 1 mm, s (median / max) "
     "| frames to 1 mm (median / max) | residual swing after it, mm (median / max) | swing < 0.3 mm "
+    "| swing once settled, mm (median / max) | once settled < 0.3 mm "
     "| swing late (last 2 s), mm (median / max) | steady-state error, mm (median / max) | final status "
     "| silent failures |"
 )
-RULE = "|---|---:|---|---|---|---:|---|---|---|---:|"
+RULE = "|---|---:|---|---|---|---:|---|---:|---|---|---|---:|"
 
 
 def row(name: str, s: DynamicSummary) -> str:
@@ -259,7 +292,8 @@ def row(name: str, s: DynamicSummary) -> str:
         statuses += f"; {s.void} void (a step of the moving catheter failed)"
     return (
         f"| {name} | {100 * s.met:.0f} % | {_median_max(s.seconds)} | {_median_max(s.frames, digits=0)} "
-        f"| {_median_max(s.swings, 1e3)} | {100 * s.swing_met:.0f} % | {_median_max(s.late, 1e3)} "
+        f"| {_median_max(s.swings, 1e3)} | {100 * s.swing_met:.0f} % "
+        f"| {_median_max(s.settled_swings, 1e3)} | {100 * s.settled_swing_met:.0f} % | {_median_max(s.late, 1e3)} "
         f"| {1e3 * np.median(s.steady):.2f} / {1e3 * s.steady.max():.2f} | {statuses} | {s.silent + s.diverged} |"
     )
 
