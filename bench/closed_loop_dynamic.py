@@ -28,9 +28,9 @@ same distance from the delivery of the image after which the loop's status stays
 ``settled`` (the controller's own judgement) to the dwell's end; none if it does not end
 settled. **Swing late** is the same distance over the dwell's last 2 s, whether or not
 the tip came within 1 mm: what is left of the motion 4 s after the target was set.
-Targets: within 1 mm in at most 3 s (15 frames), swing below 0.3 mm. The robustness sweep changes the simulated
-catheter's fluid (drag coefficients x 0.5 and x 1.5, added-mass coefficient 0.5 and 1.5),
-the tube's internal damping (its retardation time x 0.5 and x 2: an assumption, not a
+Targets: within 1 mm in at most 3 s (15 frames), swing below 0.3 mm. The robustness sweep
+changes the simulated catheter's fluid (drag coefficients x 0.5 and x 1.5, added-mass
+coefficient 0.5 and 1.5), the tube's internal damping (its retardation time x 0.5 and x 2: an assumption, not a
 measurement) and a few of the quasi-static sweep's departures; the controller keeps its
 nominal fluid and damping.
 
@@ -134,10 +134,14 @@ class DynamicRun:
     @property
     def swing(self) -> float | None:
         """m: the largest distance of the true tip from the equilibrium after the time to 1 mm."""
-        start = self.time_to_1mm
-        if start is None:
+        return self._swing_from(self.time_to_1mm)
+
+    def _swing_from(self, start: float | None) -> float | None:
+        """m: the largest distance of the true tip from the equilibrium from ``start`` (s since
+        the target) to the dwell's end; ``None`` for no start or no sample after it."""
+        after = self.times >= start if start is not None else np.zeros(len(self.times), dtype=bool)
+        if not np.any(after):
             return None
-        after = self.times >= start
         return float(np.max(np.linalg.norm(self.tips[after] - self.equilibria[after], axis=1)))
 
     @property
@@ -158,17 +162,12 @@ class DynamicRun:
     def settled_swing(self) -> float | None:
         """m: the largest distance of the true tip from the equilibrium once the loop says settled
         (from :attr:`settled_from` on); ``None``: it never says so for good."""
-        start = self.settled_from
-        after = self.times >= start if start is not None else np.zeros(len(self.times), dtype=bool)
-        if not np.any(after):
-            return None
-        return float(np.max(np.linalg.norm(self.tips[after] - self.equilibria[after], axis=1)))
+        return self._swing_from(self.settled_from)
 
     @property
     def late_swing(self) -> float:
         """m: the largest distance of the true tip from the equilibrium over the dwell's last ``LATE`` s."""
-        late = self.times >= self.run.target.dwell - LATE
-        return float(np.max(np.linalg.norm(self.tips[late] - self.equilibria[late], axis=1)))
+        return float(self._swing_from(self.run.target.dwell - LATE))
 
 
 def run_dynamic(

@@ -34,7 +34,7 @@ from magcath_ros.model.recursion import Frames, LoadCase, Rod, cut_frame, cut_sh
 
 
 class Inertia(NamedTuple):
-    """The discretised catheter's inertia and fluid constants (SI), per segment or node.
+    """The discretised catheter's inertia, fluid and internal-damping constants (SI), per segment or node.
 
     The translational masses act at the segment centres and nodes; ``segment_rotary``
     holds the principal moments of inertia of each segment about its centre in its
