@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bench.dynamics import elastic
 from magcath_ros.model import DeflectionModel, load_catheter
 from magcath_ros.model.catheter import FluidEnvironment, catheter_from_dict, catheter_to_dict
 from magcath_ros.model.dynamics import CatheterDynamics, energy_ratio_per_step, numerical_damping_ratio
@@ -23,11 +24,6 @@ NO_DRAG = FluidEnvironment(normal_drag_coefficient=0.0, viscous_drag_coefficient
 @pytest.fixture(scope="module")
 def prototype():
     return load_catheter(ROOT / "msg_config" / "prototype.yaml")
-
-
-def _elastic(catheter):
-    """The same catheter with a perfectly elastic tube (no internal damping)."""
-    return dataclasses.replace(catheter, tube=dataclasses.replace(catheter.tube, retardation_time=0.0))
 
 
 def _bare_in_vacuum(catheter):
@@ -111,7 +107,7 @@ def test_the_hanging_catheter_in_water_is_stiffened_by_its_weight_as_the_modal_a
 @pytest.mark.parametrize("alpha", [0.01, 0.05])
 def test_energy_without_drag_decays_only_as_the_scheme_says(prototype, alpha: float) -> None:
     # in vacuum, hanging: weight, no drag, no internal damping
-    catheter = dataclasses.replace(_elastic(prototype), fluid_density=0.0)
+    catheter = dataclasses.replace(elastic(prototype), fluid_density=0.0)
     dynamics = CatheterDynamics(DeflectionModel(catheter, 27), NO_DRAG, numerical_damping=alpha)
     zero = np.zeros(6)
     rest = dynamics.rest(zero, FIELD)
@@ -141,9 +137,9 @@ def test_internal_damping_damps_each_mode_as_a_kelvin_voigt_beam(prototype) -> N
     assert tau > 0.0  # the prototype's stated assumption
     modes = CatheterDynamics(DeflectionModel(catheter, 27)).modes(np.zeros(6), FIELD, count=4)
     assert modes.damping_ratios == pytest.approx(math.pi * modes.frequencies * tau, rel=1e-6)
-    elastic = CatheterDynamics(DeflectionModel(_elastic(catheter), 27)).modes(np.zeros(6), FIELD, count=4)
-    assert elastic.damping_ratios == pytest.approx(0.0, abs=1e-9)
-    assert elastic.frequencies == pytest.approx(modes.frequencies, rel=1e-9)  # undamped natural: K and M alone
+    undamped = CatheterDynamics(DeflectionModel(elastic(catheter), 27)).modes(np.zeros(6), FIELD, count=4)
+    assert undamped.damping_ratios == pytest.approx(0.0, abs=1e-9)
+    assert undamped.frequencies == pytest.approx(modes.frequencies, rel=1e-9)  # undamped natural: K and M alone
 
 
 def test_the_step_across_the_twist_fold_converges_with_internal_damping() -> None:

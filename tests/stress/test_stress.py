@@ -304,14 +304,16 @@ def test_too_few_segments_is_a_value_error() -> None:
 
 # The hypothesis tests above and below accept an honest failure, and the symmetry and
 # continuity tests skip (``assume``) a case whose solve failed: had every solve failed,
-# they would all pass. So the prototype-like strategies must converge at a floor rate, on
-# a fixed (derandomized) draw. Measured at 636be86: 100 % of 200 draws of each strategy
-# (and 96 % of 200 draws of the general ``cases()``, which are not prototype-like: 1 m
-# tubes at 7 T, currents at 5 times the limit). The floor, 97 % of 100 draws, leaves room
-# for three failures where a new hypothesis version draws other cases, not for a solver
-# that stopped converging.
-RATE_DRAWS = 100
-RATE_FLOOR = 0.97
+# they would all pass. So the prototype-like strategies must converge at a floor rate.
+# The draws are derandomized but not fixed: hypothesis mixes the literals of every local
+# module imported so far into its draws, so the cases drawn depend on which test files
+# (and the modules they import) came first. The floor therefore holds for any draw of
+# RATE_DRAWS cases: `bench/convergence_rate.py` measures each strategy's rate on many
+# random draws and the chance that a sound solver falls below the floor by chance
+# (bench/results/convergence_rate.md), while a solver that stopped converging on one case
+# in ten fails it.
+RATE_DRAWS = 200
+RATE_FLOOR = 0.95
 
 
 def convergence_rate(strategy: st.SearchStrategy[Any], converges: Any) -> float:
@@ -340,12 +342,7 @@ def test_symmetric_cases_converge_at_the_floor_rate() -> None:
 def test_prototype_inputs_converge_at_the_floor_rate() -> None:
     """Cold solves of the continuity test's scenes (the prototype, 0.5-7 T)."""
 
-    def converges(inputs: tuple[list[float], float, float, float, str]) -> bool:
-        currents, magnitude, azimuth, elevation, scheme = inputs
-        model = DeflectionModel(catheter_from_dict(prototype_description()), segments=20, scheme=scheme)
-        return model.solve(np.array(currents), prototype_field(magnitude, azimuth, elevation)).converged
-
-    rate = convergence_rate(st.tuples(*PROTOTYPE_INPUTS), converges)
+    rate = convergence_rate(st.tuples(*PROTOTYPE_INPUTS), lambda inputs: prototype_solve(inputs).converged)
     assert rate >= RATE_FLOOR, f"{rate:.0%} of the prototype's inputs converged"
 
 
@@ -367,6 +364,13 @@ def prototype_field(magnitude: float, azimuth: float, elevation: float) -> np.nd
     return magnitude * np.array(
         [math.cos(elevation) * math.cos(azimuth), math.cos(elevation) * math.sin(azimuth), math.sin(elevation)]
     )
+
+
+def prototype_solve(inputs: tuple[list[float], float, float, float, str]) -> Solution:
+    """A cold solve of the prototype at N = 20 under one draw of PROTOTYPE_INPUTS."""
+    currents, magnitude, azimuth, elevation, scheme = inputs
+    model = DeflectionModel(catheter_from_dict(prototype_description()), segments=20, scheme=scheme)
+    return model.solve(np.array(currents), prototype_field(magnitude, azimuth, elevation))
 
 
 @SOME
