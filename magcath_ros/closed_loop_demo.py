@@ -72,6 +72,8 @@ TARGETS = "msg_config/closed_loop_targets.yaml"
 STEP_TRACES = "msg_config/dynamics_step.json"
 DISCOVERY_TIMEOUT_S = 30.0
 SETTLED_WITHIN = 1e-3  # m
+#: s: the time within which issue 19 asks the loop to bring a swinging catheter within SETTLED_WITHIN for good.
+SETTLE_TARGET_S = 3.0
 #: The simulated catheter's segments on the dynamic simulator: few enough for its dynamics to
 #: keep up with real time on the demo's one executor (the module's docstring says why).
 DYNAMIC_SEGMENTS = 40
@@ -315,7 +317,10 @@ def _time_to(trace: PhaseTrace, k: int, threshold: float) -> float | None:
 
 
 def summary(traces: Sequence[PhaseTrace], targets: TargetList) -> tuple[str, list[str]]:
-    """The table the demo prints, and the problems found (an empty list: verified)."""
+    """The table the demo prints (with a line naming the targets the closed loop took longer
+    than :data:`SETTLE_TARGET_S` to bring within 1 mm), and the problems found (an empty list:
+    verified)."""
+    late: list[str] = []
     lines = ["| target | position (mm) | open loop: error at the end (mm) | closed loop: error at the end (mm) "
              "| closed loop: frames to 1 mm | closed loop: time to 1 mm (s) |",
              "|---:|---|---:|---:|---:|---:|"]  # fmt: skip
@@ -338,6 +343,11 @@ def summary(traces: Sequence[PhaseTrace], targets: TargetList) -> tuple[str, lis
                      f"| {'never' if seconds is None else f'{seconds:.2f}'} |")  # fmt: skip
         if ends[1][-1] > SETTLED_WITHIN:
             problems.append(f"closed loop: target {k + 1} ended {1e3 * ends[1][-1]:.2f} mm away (not within 1 mm)")
+        if seconds is None or seconds > SETTLE_TARGET_S:
+            late.append(str(k + 1))
+    if late:
+        lines.append(f"\nwithin 1 mm later than {SETTLE_TARGET_S:g} s (issue 19's target for a swinging catheter), "
+                     f"or never: target {', '.join(late)}")  # fmt: skip
     return "\n".join(lines), problems
 
 

@@ -44,7 +44,7 @@ def recorded(mcap: Path, topics: list[str]) -> tuple[set[str], list[tuple[str, o
 
 def test_the_demo_targets_are_valid() -> None:
     targets = load_targets(ROOT / "msg_config" / "closed_loop_targets.yaml")
-    assert len(targets.steps) == 3 and targets.duration == 9.0
+    assert len(targets.steps) == 3 and targets.duration == 18.0  # 30 frames each, as the dynamic sweep's
 
 
 @pytest.mark.slow  # wall-clock heavy: .ci/run must stay under 8 min (python -m pytest -m slow)
@@ -114,6 +114,10 @@ def test_closed_loop_demo_on_the_moving_catheter(tmp_path: Path, capsys, monkeyp
         ends = errors[-1:] if k == 0 else errors[-5:]  # the last target's dwell ends with the phase, a few ms apart
         assert min(abs(float(cells[3]) - e) for e in ends) < 0.006, (cells, ends)
         assert (float(cells[3]) > 1.0) == (f"closed loop: target {k + 1} ended" in printed.err), printed.err
+    late = [cells[0] for cells in rows if cells[5] == "never" or float(cells[5]) > closed_loop_demo.SETTLE_TARGET_S]
+    named = [line for line in printed.out.splitlines() if line.startswith("within 1 mm later than")]
+    assert named == ([f"within 1 mm later than 3 s (issue 19's target for a swinging catheter), or never: "
+                      f"target {', '.join(late)}"] if late else [])  # fmt: skip
     settled = all(float(cells[3]) <= 1.0 for cells in rows)
     restarted = "failed (it restarted" in printed.err  # the simulator's moving catheter: also not verified
     assert (code == 0) == (settled and not restarted), printed.out + printed.err
