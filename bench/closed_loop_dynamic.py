@@ -10,8 +10,10 @@ void: counted, not judged. In the same run, on the same targets and noise:
 * **before**: today's controller, unchanged (``FeedbackConfig`` defaults, the quasi-static
   sweep's settings);
 * **after**: the same controller with its corrections shaped at the destination's modes of
-  the nominal dynamic model (``shaping``) and the images compared with the model's moving
-  tip (``observe_motion``): :data:`AFTER`, and the same with ZV shapers (:data:`CONTROLLERS`).
+  the nominal dynamic model (``shaping``), the images compared with the model's moving
+  tip (``observe_motion``) and "settled" said only once the swing that model predicts is
+  within 0.3 mm (``settle_swing``, the status only: the commands are the same without it):
+  :data:`AFTER`, and the same with ZV shapers (:data:`CONTROLLERS`).
 
 * **after, no corrections** (the sweep only): the after controller open loop
   (``feedback: False``): the same moves, no correction at all, to tell the swing the move
@@ -25,9 +27,10 @@ part of the error that is motion, not the loop's aim). It is neither the amplitu
 the tip's mean (that would count the loop's own slow approach to the target as swing) nor
 a peak-to-peak; the same definition for every controller. **Swing once settled** is the
 same distance from the delivery of the image after which the loop's status stays
-``settled`` (the controller's own judgement) to the dwell's end; none if it does not end
-settled. **Swing late** is the same distance over the dwell's last 2 s, whether or not
-the tip came within 1 mm: what is left of the motion 4 s after the target was set.
+``settled`` (the controller's own judgement) to the dwell's end, and **said settled after**
+the time of that image; none if it does not end settled. **Swing late** is the same distance
+over the dwell's last 2 s, whether or not the tip came within 1 mm: what is left of the
+motion 4 s after the target was set.
 Targets: within 1 mm in at most 3 s (15 frames), swing below 0.3 mm. The robustness sweep
 changes the simulated catheter's fluid (drag coefficients x 0.5 and x 1.5, added-mass
 coefficient 0.5 and 1.5), the tube's internal damping (its retardation time x 0.5 and x 2: an assumption, not a
@@ -78,9 +81,9 @@ SWING_LIMIT = 3e-4  # m
 
 #: The after controller's settings (on top of the quasi-static sweep's): the corrections shaped (ZVD) at the
 #: destination's modes, not the ramp to a new target (the quadratic drag damps that large motion, where a
-#: shaper designed on the linearisation cancels little and costs its duration), and the images compared with
-#: the model's moving tip.
-AFTER = {"shaping": "zvd", "shape_moves": False, "observe_motion": True}
+#: shaper designed on the linearisation cancels little and costs its duration), the images compared with
+#: the model's moving tip, and settled said once that model's swing is within the swing target.
+AFTER = {"shaping": "zvd", "shape_moves": False, "observe_motion": True, "settle_swing": SWING_LIMIT}
 
 #: The controllers compared: today's, and the after with each shaper (ZV: half the delay, less robust).
 CONTROLLERS = {"before": {}, "after, ZVD": AFTER, "after, ZV": {**AFTER, "shaping": "zv"}}
@@ -223,6 +226,7 @@ class DynamicSummary:
     frames: list[int | None]
     seconds: list[float | None]
     swings: list[float | None]  # m
+    settled_times: list[float | None]  # s: from the target until the loop says settled for good
     settled_swings: list[float | None]  # m: the swing once the loop says settled
     late: list[float]  # m: the swing over the dwell's last LATE s
     steady: np.ndarray  # m
@@ -256,6 +260,7 @@ def summarise_dynamic(every: Sequence[DynamicRun]) -> DynamicSummary:
         frames=[r.frames_to_1mm for r in runs],
         seconds=[r.time_to_1mm for r in runs],
         swings=[r.swing for r in runs],
+        settled_times=[r.settled_from for r in runs],
         settled_swings=[r.settled_swing for r in runs],
         late=[r.late_swing for r in runs],
         steady=steady,
@@ -278,11 +283,11 @@ def _median_max(values: Sequence[float | None], scale: float = 1.0, digits: int 
 HEADER = (
     "| controller | within 1 mm in <= 3 s (50 Hz true tip) | time to 1 mm, s (median / max) "
     "| frames to 1 mm (median / max) | residual swing after it, mm (median / max) | swing < 0.3 mm "
-    "| swing once settled, mm (median / max) | once settled < 0.3 mm "
+    "| said settled after, s (median / max) | swing once settled, mm (median / max) | once settled < 0.3 mm "
     "| swing late (last 2 s), mm (median / max) | steady-state error, mm (median / max) | final status "
     "| silent failures |"
 )
-RULE = "|---|---:|---|---|---|---:|---|---:|---|---|---|---:|"
+RULE = "|---|---:|---|---|---|---:|---|---|---:|---|---|---|---:|"
 
 
 def row(name: str, s: DynamicSummary) -> str:
@@ -292,7 +297,8 @@ def row(name: str, s: DynamicSummary) -> str:
     return (
         f"| {name} | {100 * s.met:.0f} % | {_median_max(s.seconds)} | {_median_max(s.frames, digits=0)} "
         f"| {_median_max(s.swings, 1e3)} | {100 * s.swing_met:.0f} % "
-        f"| {_median_max(s.settled_swings, 1e3)} | {100 * s.settled_swing_met:.0f} % | {_median_max(s.late, 1e3)} "
+        f"| {_median_max(s.settled_times)} | {_median_max(s.settled_swings, 1e3)} | {100 * s.settled_swing_met:.0f} % "
+        f"| {_median_max(s.late, 1e3)} "
         f"| {1e3 * np.median(s.steady):.2f} / {1e3 * s.steady.max():.2f} | {statuses} | {s.silent + s.diverged} |"
     )
 

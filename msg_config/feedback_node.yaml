@@ -48,5 +48,6 @@ catheter_feedback:
     settle_motion: 1.0e-3                       # m: the model's tip motion within settle_wait that counts as moving
     observe_motion: false                       # compare each image with the dynamic model's moving tip
     observe_step: 0.01                          # s: the moving tip's integration step, a fixed grid (the control period)
+    settle_swing: 0.0                           # m: settled also needs the swing the dynamic model predicts within this (needs observe_motion; 0: off)
     # The tracker's covariance (docs/imaging_loop.md): off by default, the isotropic filter on tracking_noise.
     use_covariance: false                       # read measured_tip_cov_topic and weigh each update and the settle test per direction by its covariance

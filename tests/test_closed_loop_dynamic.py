@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.closed_loop import AS_BUILT, FIELD, NOMINAL
-from bench.closed_loop_dynamic import AFTER
+from bench.closed_loop import AS_BUILT, DEFAULT, FIELD, NOMINAL, SIM_SEGMENTS, workspace_targets
+from bench.closed_loop_dynamic import AFTER, SWEEP_CONTROLLERS, SWING_LIMIT, run_dynamic
 from magcath_ros.control import FeedbackConfig, FeedbackController, ScannerConfig, ScannerSim, TargetStep
 from magcath_ros.control.feedback import SETTLED
 from magcath_ros.control.loop import run_loop, settle_frame
@@ -49,6 +49,23 @@ def test_the_loop_settles_a_swinging_catheter_on_two_targets(nominal: Deflection
     # the move swings: the catheter was not at the static equilibrium of the currents in every image
     first = runs[0].frames[3].frame
     assert np.linalg.norm(first.true_tip - as_built.solve(first.currents, FIELD).tip_position) > 1e-3
+
+
+def test_settled_is_said_once_the_true_swing_has_died_down(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``settle_swing``: the status waits for the swing the controller's model predicts, and then the
+    true catheter's swing (50 Hz, from its own equilibrium) is within the target; without it the
+    status says settled while the true tip swings beyond it. The commands are the same."""
+    as_built = DeflectionModel(load_catheter(AS_BUILT), SIM_SEGMENTS)
+    targets = workspace_targets(as_built, 3, 30, DEFAULT.frame_rate)  # the dynamic sweep's first three
+    without = {key: value for key, value in AFTER.items() if key != "settle_swing"}
+    monkeypatch.setitem(SWEEP_CONTROLLERS, "after, swing not judged", without)
+    judged = run_dynamic(DEFAULT, targets, "after, ZVD", 0, N)
+    plain = run_dynamic(DEFAULT, targets, "after, swing not judged", 0, N)
+    for a, b in zip(judged, plain, strict=True):
+        assert not a.void and np.array_equal(a.tips, b.tips)  # the status only
+        assert a.settled_from is not None and b.settled_from is not None and a.settled_from > b.settled_from
+        assert a.settled_swing < SWING_LIMIT, a.settled_swing
+    assert max(b.settled_swing for b in plain) > SWING_LIMIT
 
 
 def test_the_observer_follows_the_models_motion(nominal: DeflectionModel) -> None:

@@ -445,6 +445,32 @@ def test_settling_needs_every_recent_frame_close_and_leaves_at_twice_the_toleran
     assert not settling.settled and settling.mean_error is None and settling.frames_since_target == 0
 
 
+def test_settling_waits_for_the_swing_the_model_predicts() -> None:
+    """With a swing tolerance, errors within the tolerance are settled only while the predicted
+    swing of the last frames is within it too (an unknown one never is); without, it is not judged."""
+    judged, plain = Settling(1e-3, 3, 5e-4, swing_tolerance=3e-4), Settling(1e-3, 3, 5e-4)
+    error = np.array([0.5e-3, 0.0, 0.0])
+    for k, swing in enumerate((1e-3, 0.2e-3, 0.2e-3)):
+        judged.add(error, 0.2 * k, swing=swing)
+        plain.add(error, 0.2 * k, swing=swing)
+    assert plain.settled and not plain.swinging
+    assert not judged.settled and judged.swinging and judged.predicted_swing == pytest.approx(1e-3)
+    facts = Facts(has_target=True, failure="", gave_up="", recovering="", since_accepted=0.1, settled=False,
+                  out_of_reach=False, aim_error=0.0, mean_error=judged.mean_error, frames_since_target=3,
+                  feedback=True, stale_after=0.5, settle_tolerance=1e-3, settle_timeout_frames=20,
+                  predicted_swing=judged.predicted_swing, settle_swing=3e-4)  # fmt: skip
+    assert decide(facts) == (Mode.SETTLING, "3 frames since the target; measured error 0.50 mm; the model predicts "
+                             "the catheter still swings by 1.00 mm (settle_swing 0.3 mm)")  # fmt: skip
+    judged.add(error, 0.6, swing=0.1e-3)  # the 1 mm swing has left the last three frames
+    assert judged.settled and judged.predicted_swing == pytest.approx(0.2e-3)
+    judged.add(error, 0.8, swing=math.inf)  # the model's motion not known: not settled
+    assert not judged.settled
+    with pytest.raises(ValueError, match="settle_swing needs observe_motion"):
+        FeedbackConfig(settle_swing=3e-4)
+    with pytest.raises(ValueError, match="settle_swing must be >= 0"):
+        FeedbackConfig(settle_swing=-1e-4, observe_motion=True)
+
+
 def test_the_mode_is_decided_in_one_order() -> None:
     everything = Facts(has_target=True, failure="the inverse failed", gave_up="held at rest", recovering="3 jumps",
                        since_accepted=math.inf, settled=True, out_of_reach=True, aim_error=2e-3, mean_error=5e-4,

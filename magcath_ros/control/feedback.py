@@ -37,7 +37,12 @@ thin; each job is a part of its own:
 * :mod:`.observer` (``observe_motion``, off by default): the dynamic model moved by the
   commands sent, so that each image is compared with the model's moving tip at its time,
   not with the equilibrium: the swing the model predicts is no model error (integrated on a
-  fixed grid of ``observe_step`` s, so that a late controller step catches up cheaply);
+  fixed grid of ``observe_step`` s, so that a late controller step catches up cheaply).
+  With ``settle_swing`` the loop is settled only once that swing has died down too: the
+  model's moving tip within ``settle_swing`` of the equilibrium of the commands in force,
+  sampled every :data:`SWING_SAMPLE` s over the frames the settle test averages. Three
+  images a fifth of a second apart with 0.5 mm noise cannot see a swing of a few tenths
+  of a millimetre; the model, moved by the same commands, can;
 * :mod:`.recovery`: back to rest when the catheter sits on another equilibrium than the model's;
 * :mod:`.settling`: frames since the target and whether the measured tip is settled;
 * :mod:`.mode`: the status, an enum, decided in one place from what the parts know.
@@ -114,6 +119,9 @@ SHAPINGS = tuple(kind.value for kind in ShaperKind)
 
 #: Verdict kinds that deserve a warning (the others are normal).
 WARNING_KINDS = frozenset({"frame", "not finite", "stale", "jump", "no prediction"})
+#: s between the samples of the model's predicted swing (``settle_swing``): about 16 a period of the
+#: first bending mode in water (1.3 Hz), so that a sample lies within 12 degrees of each peak.
+SWING_SAMPLE = 0.05
 
 
 @dataclass(frozen=True)
@@ -150,6 +158,7 @@ class FeedbackConfig:
     settle_motion: float = 1e-3  # m: the model's tip motion over settle_wait that counts as moving
     observe_motion: bool = False  # compare each image with the dynamic model's moving tip (needs the dynamics)
     observe_step: float = 0.01  # s: the moving tip's integration step, a fixed grid (the node's control period)
+    settle_swing: float = 0.0  # m: settled also needs the model's predicted swing within this (observe_motion; 0: off)
     use_covariance: bool = False  # weigh each measurement by its covariance, per direction (filter and settling)
     base_frame: str = "catheter_base"
 
@@ -161,7 +170,7 @@ class FeedbackConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name} must be a positive number, got {value!r}")
-        for name in ("tracking_noise", "model_error_drift", "reference_weight", "settle_wait"):
+        for name in ("tracking_noise", "model_error_drift", "reference_weight", "settle_wait", "settle_swing"):
             value = getattr(self, name)
             if isinstance(value, bool) or not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be >= 0, got {value!r}")
@@ -171,6 +180,8 @@ class FeedbackConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or int(value) != value or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if self.settle_swing > 0.0 and not self.observe_motion:
+            raise ValueError("settle_swing needs observe_motion: the swing is the dynamic model's")
         if self.shaping not in SHAPINGS:
             raise ValueError(f"shaping must be one of {', '.join(SHAPINGS)}, got {self.shaping!r}")
         if not self.base_frame:
@@ -275,7 +286,9 @@ class FeedbackController:
         self.limiter = RateLimiter(self.max_currents, config.max_current_rate, config.max_step_interval)
         self.filter = ModelErrorFilter(config)
         self.recovery = Recovery(config.resync_after, config.max_jump)
-        self.settling = Settling(config.settle_tolerance, config.settle_frames, config.tracking_noise)
+        self.settling = Settling(
+            config.settle_tolerance, config.settle_frames, config.tracking_noise, config.settle_swing
+        )
         if dynamics is None and (config.shaping != ShaperKind.NONE.value or config.observe_motion):
             raise ValueError("shaping and observe_motion need the dynamic model (dynamics)")
         self.shaping: ModalShaper | None = None
@@ -362,9 +375,10 @@ class FeedbackController:
         motion = self._motion(stamp, command, predicted)
         if motion > config.settle_motion:
             # The catheter swings after such a move: the image shows the way, not the equilibrium.
+            swing = self._predicted_swing(stamp)
             self._measured, self._measured_stamp, self._accepted_at = p, stamp, float(now)
             if self._target is not None:
-                self.settling.add(self._target - p, stamp, covariance)
+                self.settling.add(self._target - p, stamp, covariance, swing)
             return self._verdict(
                 "moving", f"taken while the commands moved the model's tip by {motion * 1e3:.2f} mm within "
                 f"settle_wait = {config.settle_wait:g} s: for the status only, no correction"
@@ -394,10 +408,28 @@ class FeedbackController:
                 self._start_recovery(f"the model error estimate reached max_offset = {config.max_offset * 1e3:g} mm")
             elif self._target is not None:
                 self._work = max(self._work, _Work.CORRECTION)
+        swing = self._predicted_swing(stamp)
         self._measured, self._measured_stamp, self._accepted_at = p, stamp, float(now)
         if self._target is not None:
-            self.settling.add(self._target - p, stamp, covariance)
+            self.settling.add(self._target - p, stamp, covariance, swing)
         return self._verdict("accepted", "used")
+
+    def _predicted_swing(self, stamp: float) -> float | None:
+        """m: the largest distance of the model's moving tip from the equilibrium of the commands in
+        force, sampled every :data:`SWING_SAMPLE` s back from ``stamp`` (s) to the last measurement
+        used (at most ``stale_after`` before, not before the target); ``None`` with ``settle_swing``
+        off; inf where it is not known (the motion not covered, an equilibrium that does not solve)."""
+        if self.config.settle_swing <= 0.0 or self.observer is None or self._field is None:
+            return None
+        start = max(self._measured_stamp, stamp - self.config.stale_after, self.settling.target_time)
+        largest = 0.0
+        for t in stamp - SWING_SAMPLE * np.arange(math.floor((stamp - start) / SWING_SAMPLE + 1e-9) + 1):
+            moving = self.observer.tip_at(t)
+            equilibrium = self.history.prediction(self.history.at(t), self._field, self.planner.solution)
+            if moving is None or equilibrium is None:
+                return math.inf
+            largest = max(largest, float(np.linalg.norm(moving - equilibrium.tip_position)))
+        return largest
 
     def _update_filter(
         self, innovation: np.ndarray, predicted: np.ndarray, destination: np.ndarray, covariance: np.ndarray | None
@@ -512,6 +544,8 @@ class FeedbackController:
             settle_tolerance=config.settle_tolerance,
             settle_timeout_frames=config.settle_timeout_frames,
             unmeasured_sigma=self.settling.unmeasured_sigma,
+            predicted_swing=self.settling.predicted_swing,
+            settle_swing=config.settle_swing,
         )
 
     def state(self, t: float) -> LoopState:

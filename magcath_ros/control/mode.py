@@ -12,7 +12,9 @@ this order of precedence (the first that holds):
 ``no measurement``      none accepted for ``stale_after`` s: the command is the model's with the
                         last estimate
 ``settled``             :mod:`.settling` (with the measurement's covariance: in the directions the
-                        images measure, and the reason says so)
+                        images measure, and the reason says so; with ``settle_swing``, also once
+                        the swing the dynamic model predicts has died down: until then the
+                        reason of ``settling`` and ``not settling`` names it)
 ``out of reach``        the aim is beyond the model's reach: the currents of the closest tip found
                         are commanded, with the corrections' pull
 ``not settling``        not settled ``settle_timeout_frames`` frames after the target was set
@@ -59,6 +61,8 @@ class Facts:
     settle_tolerance: float
     settle_timeout_frames: int
     unmeasured_sigma: float = 0.0  # m: the largest sigma along a direction the settle test did not judge
+    predicted_swing: float = 0.0  # m: the largest swing the dynamic model predicts over the settle test's frames
+    settle_swing: float = 0.0  # m: the swing within which the loop may be settled (0: not judged)
 
 
 def decide(facts: Facts) -> tuple[Mode, str]:
@@ -68,6 +72,9 @@ def decide(facts: Facts) -> tuple[Mode, str]:
     if facts.failure:
         return Mode.FAILED, facts.failure
     measured = "" if facts.mean_error is None else f"; measured error {facts.mean_error * 1e3:.2f} mm"
+    if facts.settle_swing > 0.0 and not facts.predicted_swing <= facts.settle_swing:
+        measured += (f"; the model predicts the catheter still swings by {facts.predicted_swing * 1e3:.2f} mm "
+                     f"(settle_swing {facts.settle_swing * 1e3:g} mm)")  # fmt: skip
     if facts.gave_up:
         return Mode.NOT_SETTLING, facts.gave_up
     if facts.recovering:

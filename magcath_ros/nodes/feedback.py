@@ -123,6 +123,8 @@ LOOP_PARAMETERS: tuple[ParameterSpec, ...] = (
     ("observe_motion", _DEFAULTS.observe_motion, "compare each image with the dynamic model's moving tip", _BOOL),
     ("observe_step", _DEFAULTS.observe_step, "s: the moving tip's integration step, a fixed grid (the control "
      "period)", _DOUBLE),
+    ("settle_swing", _DEFAULTS.settle_swing, "m: settled also needs the swing the dynamic model predicts within "
+     "this (needs observe_motion; 0: off)", _DOUBLE),
     ("use_covariance", _DEFAULTS.use_covariance, "read measured_tip_cov_topic in place of measured_tip_topic and "
      "weigh each update and the settle test per direction by the tracker's covariance", _BOOL),
 )  # fmt: skip
