@@ -12,11 +12,12 @@ void: counted, not judged. In the same run, on the same targets and noise:
 * **after**: the same controller with its corrections shaped at the destination's modes of
   the nominal dynamic model (``shaping``), the images compared with the model's moving
   tip (``observe_motion``) and "settled" said only once the swing that model predicts is
-  within 0.3 mm (``settle_swing``, the status only: the commands are the same without it):
-  :data:`AFTER`, and the same with ZV shapers (:data:`CONTROLLERS`).
+  within 0.3 mm (``settle_swing``, the status only: the commands are the same without it),
+  and its catheter refitted (E and a rest tip force) to the tips measured at each settled
+  target (``calibrate_online``): :data:`AFTER`, and the same with ZV shapers (:data:`CONTROLLERS`).
 
-* **after, no corrections** (the sweep only): the after controller open loop
-  (``feedback: False``): the same moves, no correction at all, to tell the swing the move
+* **after, no corrections** (the sweep only): the after controller open loop on the nominal
+  model (``feedback: False``, no calibration): the moves, no correction at all, to tell the swing the move
   leaves from the swing the corrections add.
 
 Per target: frames to 1 mm (true tip at the images, as the quasi-static table), the time
@@ -82,14 +83,21 @@ SWING_LIMIT = 3e-4  # m
 #: The after controller's settings (on top of the quasi-static sweep's): the corrections shaped (ZVD) at the
 #: destination's modes, not the ramp to a new target (the quadratic drag damps that large motion, where a
 #: shaper designed on the linearisation cancels little and costs its duration), the images compared with
-#: the model's moving tip, and settled said once that model's swing is within the swing target.
-AFTER = {"shaping": "zvd", "shape_moves": False, "observe_motion": True, "settle_swing": SWING_LIMIT}
+#: the model's moving tip, settled said once that model's swing is within the swing target, and the model
+#: recalibrated (E, a rest tip force) on the tips measured at each settled target.
+AFTER = {
+    "shaping": "zvd",
+    "shape_moves": False,
+    "observe_motion": True,
+    "settle_swing": SWING_LIMIT,
+    "calibrate_online": True,
+}
 
 #: The controllers compared: today's, and the after with each shaper (ZV: half the delay, less robust).
 CONTROLLERS = {"before": {}, "after, ZVD": AFTER, "after, ZV": {**AFTER, "shaping": "zv"}}
 
 #: The sweep's controllers: also the after one without corrections (the swing that the moves leave).
-SWEEP_CONTROLLERS = {**CONTROLLERS, "after, no corrections": {**AFTER, "feedback": False}}
+SWEEP_CONTROLLERS = {**CONTROLLERS, "after, no corrections": {**AFTER, "feedback": False, "calibrate_online": False}}
 
 LATE = 2.0  # s: the dwell's last seconds over which "swing late" is taken
 
@@ -407,9 +415,9 @@ def main_dynamic(args) -> None:
         f"N = {segments}, the controller at N = {MODEL_SEGMENTS}",
         "",
         f"Before: today's controller unchanged; after: {AFTER}, with ZVD or ZV shapers; after, no corrections: "
-        "the after controller open loop. The moving catheter's failed steps are taken again in halves (down to "
-        "1/16 of the step); a target during which one still failed is void. One run on the same "
-        "targets and noise, the runs "
+        "the after controller open loop, on the nominal model. The moving catheter's failed steps are taken "
+        "again in halves (down to 1/16 of the step); a target during which one still failed is void. One run "
+        "on the same targets and noise, the runs "
         f"spread over {args.jobs} processes; the machine was shared (load average {load[0]:.1f} on "
         f"{os.cpu_count()} cores at the end, wall time {time.perf_counter() - clock:.0f} s).",
         "",

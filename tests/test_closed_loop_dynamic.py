@@ -54,12 +54,15 @@ def test_the_loop_settles_a_swinging_catheter_on_two_targets(nominal: Deflection
 def test_settled_is_said_once_the_true_swing_has_died_down(monkeypatch: pytest.MonkeyPatch) -> None:
     """``settle_swing``: the status waits for the swing the controller's model predicts, and then the
     true catheter's swing (50 Hz, from its own equilibrium) is within the target; without it the
-    status says settled while the true tip swings beyond it. The commands are the same."""
+    status says settled while the true tip swings beyond it. The commands are the same (without the
+    calibration, whose samples are the settled images)."""
     as_built = DeflectionModel(load_catheter(AS_BUILT), SIM_SEGMENTS)
     targets = workspace_targets(as_built, 3, 30, DEFAULT.frame_rate)  # the dynamic sweep's first three
-    without = {key: value for key, value in AFTER.items() if key != "settle_swing"}
+    judging = {**AFTER, "calibrate_online": False}
+    without = {key: value for key, value in judging.items() if key != "settle_swing"}
+    monkeypatch.setitem(SWEEP_CONTROLLERS, "after, swing judged", judging)
     monkeypatch.setitem(SWEEP_CONTROLLERS, "after, swing not judged", without)
-    judged = run_dynamic(DEFAULT, targets, "after, ZVD", 0, N)
+    judged = run_dynamic(DEFAULT, targets, "after, swing judged", 0, N)
     plain = run_dynamic(DEFAULT, targets, "after, swing not judged", 0, N)
     for a, b in zip(judged, plain, strict=True):
         assert not a.void and np.array_equal(a.tips, b.tips)  # the status only

@@ -92,12 +92,13 @@ from magcath_ros.control.modal_shaping import ModalShaper, ModeSource
 from magcath_ros.control.mode import Facts, Mode, decide
 from magcath_ros.control.model_error import ModelErrorFilter
 from magcath_ros.control.observer import Dynamics, MotionObserver
+from magcath_ros.control.online_calibration import OnlineCalibration
 from magcath_ros.control.planner import CommandPlanner
 from magcath_ros.control.rate_limit import RateLimiter
 from magcath_ros.control.recovery import Recovery
 from magcath_ros.control.settling import Settling
 from magcath_ros.control.shaping import ShaperKind
-from magcath_ros.model import InverseResult, InverseSolver, Solution
+from magcath_ros.model import DeflectionModel, InverseResult, InverseSolver, Solution
 
 NO_TARGET = Mode.NO_TARGET.value
 SETTLING = Mode.SETTLING.value
@@ -112,6 +113,9 @@ STATUSES = (NO_TARGET, SETTLING, SETTLED, NOT_SETTLING, OUT_OF_REACH, RECOVERING
 
 class DynamicModel(ModeSource, Dynamics, Protocol):
     """The dynamic model's modes and steps (:class:`magcath_ros.model.dynamics.CatheterDynamics`)."""
+
+    def with_model(self, model: DeflectionModel) -> DynamicModel:
+        """The same integrator for another model of the catheter (``calibrate_online``)."""
 
 
 #: The values of ``FeedbackConfig.shaping``.
@@ -159,6 +163,7 @@ class FeedbackConfig:
     observe_motion: bool = False  # compare each image with the dynamic model's moving tip (needs the dynamics)
     observe_step: float = 0.01  # s: the moving tip's integration step, a fixed grid (the node's control period)
     settle_swing: float = 0.0  # m: settled also needs the model's predicted swing within this (observe_motion; 0: off)
+    calibrate_online: bool = False  # refit E and a rest tip force to the settled tips at each new target
     use_covariance: bool = False  # weigh each measurement by its covariance, per direction (filter and settling)
     base_frame: str = "catheter_base"
 
@@ -241,6 +246,7 @@ class LoopState:
     recoveries: int
     counts: dict[str, int] = field(default_factory=dict)
     shaping: str = ""  # the shaper's design ("": no shaping)
+    calibration: str = ""  # the online calibration's last fit ("": calibrate_online off)
 
 
 class _Work(IntEnum):
@@ -299,6 +305,8 @@ class FeedbackController:
         if config.observe_motion:
             keep_for = config.stale_after + 1.0
             self.observer = MotionObserver(dynamics, keep_for, config.observe_step, config.max_current_rate)
+        self.dynamics = dynamics
+        self.calibration = OnlineCalibration(self.model, config.tracking_noise) if config.calibrate_online else None
         self._sent = np.zeros(len(self.max_currents))  # the last command returned (shaped, if shaping)
         self._on_move = False  # ramping to a new target's inverse (not a correction)
         self.commands = 0
@@ -338,6 +346,10 @@ class FeedbackController:
     ) -> None:
         """A new target (m, base frame; optional tip axis) from time ``t`` (s); ``ValueError`` if invalid."""
         self._target, self._direction = self.planner.inverse.check_target(position, direction)
+        if self.calibration is not None:
+            self.calibration.close()  # the last target's settled images: one sample
+            if not self.recovery.active and (model := self.calibration.refit()) is not None:
+                self._use_model(model)
         self.settling.new_target(t)
         self.recovery.new_target()
         self.planner.new_target()
@@ -412,7 +424,33 @@ class FeedbackController:
         self._measured, self._measured_stamp, self._accepted_at = p, stamp, float(now)
         if self._target is not None:
             self.settling.add(self._target - p, stamp, covariance, swing)
+            if self.calibration is not None and self.settling.settled and not self.recovery.active:
+                self.calibration.add(command.currents, self._field, p)
+            elif self.calibration is not None:
+                self.calibration.discard()
         return self._verdict("accepted", "used")
+
+    def _use_model(self, model: DeflectionModel) -> None:
+        """Use ``model`` (the online calibration's) from now on: the inverse, the predictions and
+        the dynamic model. The model error estimate moves by what the model changed at the commands
+        in force, so that the tip it predicts there, with the estimate, stays where it was."""
+        field = self._field
+        if field is not None:
+            old = self.history.prediction(self.history.at(math.inf), field, self.planner.solution)
+            new = model.solve(self.history.at(math.inf).currents, field, initial=old, enforce_limits=False)
+            if old is not None and new.converged:
+                self.filter.rebase(old.tip_position - new.tip_position)
+        self.model = model
+        self.planner.use_inverse(self.planner.inverse.with_model(model), field)
+        self.history.use_model(model)
+        if self.dynamics is not None:
+            self.dynamics = self.dynamics.with_model(model)
+            if self.shaping is not None:
+                self.shaping.source = self.dynamics
+            if self.observer is not None:
+                self.observer.dynamics = self.dynamics
+                if field is not None:
+                    self.observer.set_field(field, self._sent)  # at rest under the commands in force
 
     def _predicted_swing(self, stamp: float) -> float | None:
         """m: the largest distance of the model's moving tip from the equilibrium of the commands in
@@ -573,6 +611,7 @@ class FeedbackController:
             recoveries=self.recovery.count,
             counts=dict(self.counts),
             shaping="" if self.shaping is None else self.shaping.message,
+            calibration="" if self.calibration is None else self.calibration.message,
         )
 
     @property

@@ -67,6 +67,11 @@ class CommandHistory:
                 command.solution = solution
         return command.solution
 
+    def use_model(self, model: DeflectionModel) -> None:
+        """Predict with ``model`` (an online calibration's) from now on: every equilibrium solved again."""
+        self.model = model
+        self.forget_solutions()
+
     def forget_solutions(self) -> None:
         """A new field: every equilibrium was solved in the old one."""
         for command in self._commands:

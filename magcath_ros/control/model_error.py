@@ -79,6 +79,12 @@ class ModelErrorFilter:
         self.covariance = self.variance * np.eye(3)  # m^2: P of update_weighted
         self._last_destination: np.ndarray | None = None
 
+    def rebase(self, change: np.ndarray) -> None:
+        """The model's predictions moved by ``-change`` (m; another model): the estimate and the running
+        mean move by ``change``, so that prediction plus estimate stays where it was."""
+        self.offset = self.offset + change
+        self.mean_offset = self.mean_offset + change
+
     def correlation(self, distance: float) -> float:
         """``rho(s)``: how much of the model error at one tip remains ``distance`` (m) away."""
         return math.exp(-0.5 * (distance / self.settings.model_error_length) ** 2)

@@ -70,6 +70,22 @@ class CommandPlanner:
         """The full inverse may search once more for other currents."""
         self._searched = False
 
+    def use_inverse(self, inverse: InverseSolver, field: np.ndarray | None) -> None:
+        """Plan on ``inverse`` (another model of the same catheter: an online calibration's) from now
+        on, from the same desired currents: their equilibrium in the new model, solved warm from the
+        old one in ``field`` (T), is its warm state (cold when there is no field or it does not solve)."""
+        solution = None
+        if field is not None:
+            solution = inverse.model.solve(self.desired, field, initial=self.solution, enforce_limits=False)
+            solution = solution if solution.converged else None
+        old = self.corrector
+        self.inverse = inverse
+        self.corrector = Corrector(inverse.model, old.damping, old.steps, old.tolerance)
+        self.solution = solution
+        inverse.last_solution = solution
+        if field is not None:
+            inverse.prepare(field)
+
     def rest(self) -> None:
         """Head for zero currents; the next full inverse is cold (the load path from rest)."""
         self.desired = np.zeros_like(self.desired)

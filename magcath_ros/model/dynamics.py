@@ -219,6 +219,13 @@ class CatheterDynamics:
         tube = model.catheter.tube
         self._elastic_scale = tube.bending_stiffness / tube.length
 
+    def with_model(self, model: DeflectionModel) -> CatheterDynamics:
+        """The same integrator (fluid, numerical damping, tolerances) for another model of the catheter
+        (an online calibration's)."""
+        return CatheterDynamics(model, self.environment, numerical_damping=self.numerical_damping, rtol=self.rtol,
+                                max_iterations=self.max_iterations, max_halvings=self.max_halvings,
+                                broyden=self.broyden)  # fmt: skip
+
     # -- inputs ---------------------------------------------------------------
 
     def loads(self, currents: CurrentsLike, field_base: Sequence[float] | np.ndarray) -> LoadCase:

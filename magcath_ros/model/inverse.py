@@ -300,6 +300,13 @@ class InverseSolver:
             raise ValueError(f"reach_verdicts must be a non-negative integer, got {reach_verdicts!r}")
         if isinstance(branch_restarts, bool) or int(branch_restarts) != branch_restarts or branch_restarts < 0:
             raise ValueError(f"branch_restarts must be a non-negative integer, got {branch_restarts!r}")
+        #: The settings this solver was built with (:meth:`with_model` builds another with them).
+        self.settings = dict(tolerance=tolerance, direction_tolerance=direction_tolerance,
+                             direction_weight=direction_weight, max_iterations=max_iterations,
+                             current_tolerance=current_tolerance, damping=damping, initial_radius=initial_radius,
+                             max_step=max_step, branch_restarts=branch_restarts, seeds=seeds, max_starts=max_starts,
+                             trial_iterations=trial_iterations, reach_slack=reach_slack,
+                             reach_verdicts=reach_verdicts)  # fmt: skip
         self.model = model
         self.tolerance = float(tolerance)
         self.direction_tolerance = float(direction_tolerance)
@@ -336,6 +343,11 @@ class InverseSolver:
         # so that the first target is answered as fast as the others.
         model.load_kernels(sensitivities=True)
         bounded_quadratic(np.eye(1), np.zeros(1), -np.ones(1), np.ones(1))
+
+    def with_model(self, model: DeflectionModel) -> InverseSolver:
+        """A solver with this one's settings for another model of the catheter (an online calibration's),
+        cold: no warm state, its seeds built when first needed or by :meth:`prepare`."""
+        return InverseSolver(model, **self.settings)
 
     # -- the warm state ----------------------------------------------------------
 

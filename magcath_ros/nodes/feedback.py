@@ -123,6 +123,8 @@ LOOP_PARAMETERS: tuple[ParameterSpec, ...] = (
     ("observe_motion", _DEFAULTS.observe_motion, "compare each image with the dynamic model's moving tip", _BOOL),
     ("observe_step", _DEFAULTS.observe_step, "s: the moving tip's integration step, a fixed grid (the control "
      "period)", _DOUBLE),
+    ("calibrate_online", _DEFAULTS.calibrate_online, "refit E and a rest tip force to the tips measured at "
+     "rest at each new target, and use that catheter", _BOOL),
     ("settle_swing", _DEFAULTS.settle_swing, "m: settled also needs the swing the dynamic model predicts within "
      "this (needs observe_motion; 0: off)", _DOUBLE),
     ("use_covariance", _DEFAULTS.use_covariance, "read measured_tip_cov_topic in place of measured_tip_topic and "
@@ -355,6 +357,7 @@ class FeedbackNode(Node):
             "commanded": " ".join(f"{c:.6f}" for c in state.commanded),
             "measurements": " ".join(f"{kind}={n}" for kind, n in sorted(state.counts.items())),
             "shaping": state.shaping,
+            "calibration": state.calibration,
             "rejected": str(self.stats.rejected),
             "last_rejection": self._last_rejection,
         }

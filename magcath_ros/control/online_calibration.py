@@ -1,0 +1,164 @@
+"""Online calibration: the controller's catheter refitted to the tips the loop measured at rest.
+
+The nominal model misses the as-built catheter by millimetres: its modulus, a rest shape.
+The paper fits two such things to its images, the modulus E and a "virtual" tip force for
+the rest shape (``magcath fit`` does the same offline, on picked shapes). With the feedback's
+``calibrate_online`` the loop fits them on its own measured tips, as the tracker's shape
+model does (:mod:`magcath_ros.imaging.shape_model`: theta = (ln(E / E_nominal), force_x,
+force_y), the force in N added to the nominal tip force, base frame):
+
+* **Samples.** Each target at which the loop said settled gives one: the mean of the tips
+  measured while it was settled there and of the currents in force at those images, with
+  the field (a catheter at rest: on one that swings, with ``settle_swing``, once the swing
+  the dynamic model predicts has died down). At most :data:`MAX_SAMPLES`, the newest.
+* **The fit.** At each new target with a new sample since the last fit, Levenberg-Marquardt
+  (:func:`magcath_ros.model.levenberg_marquardt.least_squares`) on
+
+      sum_k |p_k - tip(I_k, B_k; theta)|^2 / (sigma^2 / n_k)  +  |theta / s|^2,
+
+  sigma the tracking noise per axis, n_k the sample's images, ``s`` the tracker's prior
+  (:class:`~magcath_ros.imaging.shape_model.Prior`: E within about 20 %, the force within
+  0.5 mN per axis), which keeps a direction the samples do not determine at the nominal.
+  The Jacobian is by forward differences; each model is the nominal catheter with theta
+  applied (:func:`calibrated`), solved warm from the sample's last equilibrium.
+* **What it leaves.** A coil set's place, a rest curvature and what else theta cannot
+  express remain model error, for the model-error filter, as before.
+
+A fit whose solves do not converge, or that does not lower the cost, keeps the last
+catheter, and :attr:`OnlineCalibration.message` says why. No ROS; SI units.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from magcath_ros.imaging.shape_model import Prior
+from magcath_ros.model import Catheter, DeflectionModel, Solution
+from magcath_ros.model.levenberg_marquardt import least_squares
+
+#: The newest samples (targets) a fit uses.
+MAX_SAMPLES = 12
+#: Forward-difference steps of (ln E, force_x N, force_y N).
+DIFFERENCE_STEPS = np.array([1e-3, 1e-6, 1e-6])
+#: Bounds of theta: E within a factor e of the nominal, the force within 5 mN per axis.
+LOWER, UPPER = np.array([-1.0, -5e-3, -5e-3]), np.array([1.0, 5e-3, 5e-3])
+
+
+def calibrated(nominal: Catheter, theta: np.ndarray) -> Catheter:
+    """The ``nominal`` catheter with theta = (ln(E / E_nominal), force_x, force_y) applied."""
+    log_stiffness, force_x, force_y = (float(v) for v in theta)
+    tube = dataclasses.replace(nominal.tube, youngs_modulus=nominal.tube.youngs_modulus * math.exp(log_stiffness))
+    tip_force = tuple(float(v) for v in np.asarray(nominal.tip_force) + np.array([force_x, force_y, 0.0]))
+    return dataclasses.replace(nominal, tube=tube, tip_force=tip_force)
+
+
+@dataclass
+class Sample:
+    """A target at which the loop was settled: the means (A, m) over ``frames`` images, in ``field`` (T)."""
+
+    currents: np.ndarray
+    field: np.ndarray
+    tip: np.ndarray
+    frames: int
+    solution: Solution | None = None  # the last equilibrium solved for it (the warm start)
+
+
+class OnlineCalibration:
+    """The samples, the fitted theta and the calibrated model (module docstring)."""
+
+    def __init__(self, nominal: DeflectionModel, tracking_noise: float, prior: Prior | None = None) -> None:
+        self.nominal = nominal
+        self.tracking_noise = float(tracking_noise)
+        self.prior_sigma = (prior or Prior()).sigma(0)[:3]
+        self.theta = np.zeros(3)
+        self.samples: list[Sample] = []
+        self.fits = 0
+        self.message = "not calibrated: no settled target yet"
+        self._pending: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # this target's (currents, field, tip)
+        self._fresh = False  # a sample since the last fit
+
+    # -- samples ------------------------------------------------------------------
+
+    def add(self, currents: np.ndarray, field: np.ndarray, tip: np.ndarray) -> None:
+        """One image while the loop is settled at the current target: the currents in force (A), the field (T)
+        and the measured tip (m)."""
+        image = (np.array(currents, dtype=float), np.array(field, dtype=float), np.array(tip, dtype=float))
+        self._pending.append(image)
+
+    def discard(self) -> None:
+        """The images since the last :meth:`close` do not show the catheter at rest (it left settled)."""
+        self._pending = []
+
+    def close(self) -> None:
+        """The target is over: its settled images, if any, become one sample (all in one field)."""
+        pending, self._pending = self._pending, []
+        if not pending or any(not np.array_equal(field, pending[0][1]) for _, field, _ in pending):
+            return
+        currents, _, tips = (np.array(part) for part in zip(*pending, strict=True))
+        self.samples.append(Sample(currents.mean(axis=0), pending[0][1], tips.mean(axis=0), len(pending)))
+        del self.samples[:-MAX_SAMPLES]
+        self._fresh = True
+
+    # -- the fit --------------------------------------------------------------------
+
+    def model(self, theta: np.ndarray) -> DeflectionModel:
+        """The nominal model's discretisation and solver for the catheter under ``theta``."""
+        nominal = self.nominal
+        return DeflectionModel(calibrated(nominal.catheter, theta), nominal.segments, nominal.scheme,
+                               rtol=nominal.rtol, max_iterations=nominal.max_iterations)  # fmt: skip
+
+    def _residuals(self, theta: np.ndarray) -> np.ndarray:
+        """(3 K + 3,): each sample's tip error in units of its mean's noise, then theta in units of the prior."""
+        model, out = self.model(theta), []
+        for sample in self.samples:
+            solution = model.solve(sample.currents, sample.field, initial=sample.solution, enforce_limits=False)
+            if not solution.converged:
+                raise RuntimeError(f"the model under theta {theta.tolist()} does not solve: {solution.message}")
+            sample.solution = solution
+            out.append((sample.tip - solution.tip_position) * (math.sqrt(sample.frames) / self.tracking_noise))
+        return np.concatenate([*out, theta / self.prior_sigma])
+
+    def _jacobian(self, theta: np.ndarray) -> np.ndarray:
+        base = self._residuals(theta)
+        columns = []
+        for j, h in enumerate(DIFFERENCE_STEPS):
+            shifted = theta.copy()
+            shifted[j] += h
+            columns.append((self._residuals(shifted) - base) / h)
+        self._residuals(theta)  # the warm starts back at theta
+        return np.column_stack(columns)
+
+    def refit(self) -> DeflectionModel | None:
+        """Fit theta to the samples if a new one came since the last fit: the calibrated model, or
+        ``None`` (nothing new, or a fit that failed: :attr:`message` says which)."""
+        if not self._fresh:
+            return None
+        self._fresh = False
+        try:
+            start = self.theta.copy()
+            cost = 0.5 * float(np.sum(self._residuals(start) ** 2))
+            result = least_squares(self._residuals, self._jacobian, start, LOWER, UPPER, max_evaluations=20)
+        except (RuntimeError, ValueError, np.linalg.LinAlgError) as exc:
+            self.message = f"the calibration failed ({exc}): the last catheter stays"
+            return None
+        if not (np.all(np.isfinite(result.x)) and result.cost <= cost):
+            self.message = f"the calibration did not lower its cost ({result.message}): the last catheter stays"
+            return None
+        self.theta = result.x
+        self.fits += 1
+        frames = sum(s.frames for s in self.samples)
+        e, fx, fy = self.theta
+        self.message = (
+            f"calibrated on {len(self.samples)} settled targets ({frames} images): E x {math.exp(e):.3f}, "
+            f"rest tip force [{1e3 * fx:.3f}, {1e3 * fy:.3f}] mN; rms {self._rms(result.r):.2f} mm"
+        )
+        return self.model(self.theta)
+
+    def _rms(self, r: np.ndarray) -> float:
+        """mm: the samples' tip errors (not the prior's part) at the fit, in length."""
+        errors = [r[3 * k : 3 * k + 3] * self.tracking_noise / math.sqrt(s.frames) for k, s in enumerate(self.samples)]
+        return 1e3 * float(np.sqrt(np.mean(np.square(errors))))
