@@ -64,6 +64,7 @@ from bench.closed_loop import (
     summarise,
 )
 from bench.closed_loop_dynamic import (
+    AFTER,
     SAMPLE_PERIOD,
     DynamicRun,
     DynamicSummary,
@@ -80,6 +81,7 @@ from magcath_ros.control.slice_follower import SliceFollower
 from magcath_ros.imaging.slices import CORONAL, SAGITTAL, Slice
 from magcath_ros.imaging.tracker import Tracker
 from magcath_ros.model import DeflectionModel, InverseSolver, load_catheter
+from magcath_ros.model.dynamics import CatheterDynamics
 
 #: (name, plan, whether the slice follower moves the plan through each target, whether the
 #: controller weighs each measurement by the tracker's covariance).
@@ -95,6 +97,8 @@ PLANS: tuple[tuple[str, tuple[Slice, ...], bool, bool], ...] = (
 #: The rows on the moving catheter (its motion integrated in water, each image at its acquisition instant).
 MOVING_IDEAL = "moving catheter: ideal tip sensor (0.5 mm noise)"
 MOVING_IMAGES = "moving catheter: images, coronal + sagittal, following the target"
+#: The same two on the moving catheter's controller (bench/closed_loop_dynamic.py's after, ZVD).
+AFTER_SUFFIX = ", the dynamic bench's after controller"
 DYNAMIC_SEGMENTS = 27  # N of the moving catheter, as bench/closed_loop_dynamic.md's
 WITHIN_S_IMAGES = SETTLE_WITHIN / DEFAULT.frame_rate  # s: the 10 frames of the issue's target
 
@@ -138,24 +142,31 @@ def _tracked(sim: ScannerSim, as_built: DeflectionModel, plan: tuple[Slice, ...]
                           SliceFollower(plan) if follow else None)  # fmt: skip
 
 
-def _controller(overrides: dict[str, float], use_covariance: bool = False) -> FeedbackController:
-    """Today's controller (its defaults, as the quasi-static sweep's) on the nominal model."""
+def _controller(overrides: dict[str, float], use_covariance: bool = False, after: bool = False) -> FeedbackController:
+    """Today's controller (its defaults, as the quasi-static sweep's) on the nominal model; with ``after``
+    the dynamic bench's after controller (:data:`bench.closed_loop_dynamic.AFTER`, on the nominal dynamics)."""
+    settings = {**(AFTER if after else {}), **overrides}
     config = FeedbackConfig(
-        feedback=True, stale_after=2.5 / DEFAULT.frame_rate, use_covariance=use_covariance, **overrides
+        feedback=True, stale_after=2.5 / DEFAULT.frame_rate, use_covariance=use_covariance, **settings
     )
-    return FeedbackController(InverseSolver(DeflectionModel(load_catheter(NOMINAL), MODEL_SEGMENTS)), config)
+    nominal = DeflectionModel(load_catheter(NOMINAL), MODEL_SEGMENTS)
+    return FeedbackController(InverseSolver(nominal), config, CatheterDynamics(nominal) if after else None)
 
 
 def run_dynamic_on_images(
-    targets: Sequence[TargetStep], seed: int, overrides: dict[str, float], plan: tuple[Slice, ...] | None
+    targets: Sequence[TargetStep],
+    seed: int,
+    overrides: dict[str, float],
+    plan: tuple[Slice, ...] | None,
+    after: bool = False,
 ) -> tuple[list[DynamicRun], TrackedScanner | None]:
     """The closed loop on the moving as-built catheter (``DYNAMIC_SEGMENTS``, the true tip at 50 Hz):
     on the ideal tip sensor (``plan`` None) or on the images of ``plan``, the slice follower moving
-    it through each target; today's controller."""
+    it through each target; today's controller, or with ``after`` the dynamic bench's after one."""
     as_built = DeflectionModel(load_catheter(AS_BUILT), DYNAMIC_SEGMENTS)
     sim = ScannerSim(as_built, ScannerConfig(field=FIELD, frame_rate=DEFAULT.frame_rate, seed=seed, dynamics=True,
                                              true_tip_rate=1.0 / SAMPLE_PERIOD))  # fmt: skip
-    controller = _controller(overrides)
+    controller = _controller(overrides, after=after)
     samples: list[tuple[float, np.ndarray, np.ndarray]] = []
     failures: list[float] = []  # s: when a step of the moving catheter failed
 
@@ -215,8 +226,8 @@ def _task(job: tuple) -> Row:
         plan, follow, use_covariance = rest
         runs, scanner = run_on_images(targets, seed, overrides, plan, follow, use_covariance)
         return _row(name, runs, scanner)
-    (plan,) = rest
-    dynamic, scanner = run_dynamic_on_images(targets, seed, overrides, plan)
+    plan, after = rest
+    dynamic, scanner = run_dynamic_on_images(targets, seed, overrides, plan, after)
     return _row(name, [d.run for d in dynamic], scanner, dynamic)
 
 
@@ -260,8 +271,10 @@ def images_report(args: argparse.Namespace, targets: Sequence[TargetStep], overr
     moving_targets = list(targets[: args.dynamic_targets] if args.dynamic_targets > 0 else targets)
     common = (args.seed, overrides)
     jobs = [  # the longest first
-        ("dynamic", MOVING_IMAGES, moving_targets, *common, (CORONAL, SAGITTAL)),
-        ("dynamic", MOVING_IDEAL, moving_targets, *common, None),
+        ("dynamic", MOVING_IMAGES + AFTER_SUFFIX, moving_targets, *common, (CORONAL, SAGITTAL), True),
+        ("dynamic", MOVING_IMAGES, moving_targets, *common, (CORONAL, SAGITTAL), False),
+        ("dynamic", MOVING_IDEAL + AFTER_SUFFIX, moving_targets, *common, None, True),
+        ("dynamic", MOVING_IDEAL, moving_targets, *common, None, False),
         ("ideal", "ideal tip sensor (0.5 mm noise)", targets, *common),
         *(("images", name, targets, *common, plan, follow, weigh) for name, plan, follow, weigh in PLANS),
     ]
@@ -271,7 +284,7 @@ def images_report(args: argparse.Namespace, targets: Sequence[TargetStep], overr
             done[row.name] = row
             print(f"{row.name}: done ({time.perf_counter() - clock:.0f} s)", flush=True)
     rows = [done["ideal tip sensor (0.5 mm noise)"], *(done[name] for name, *_ in PLANS)]
-    moving = [done[MOVING_IDEAL], done[MOVING_IMAGES]]
+    moving = [done[name + suffix] for suffix in ("", AFTER_SUFFIX) for name in (MOVING_IDEAL, MOVING_IMAGES)]
     lines = [
         f"## The loop on images: {len(targets)} targets (target seed {args.target_seed}), {args.frames} frames each, "
         f"5 Hz, latency 1 frame, quasi-static simulator (seed {args.seed})",
@@ -289,7 +302,7 @@ def images_report(args: argparse.Namespace, targets: Sequence[TargetStep], overr
               "| tip from | frames | in plane median / p95 (mm) | out of plane (y) median / p95 (mm) "
               "| 95 % region holds the truth: in / out of plane (target 90-98 %) | median sigma of y (mm) |",
               "|---|---:|---|---|---|---:|"]  # fmt: skip
-    for row in [*rows[1:], moving[1]]:
+    for row in [*rows[1:], moving[1], moving[3]]:
         in_plane, out_of_plane = _tracking_errors(row)
         covered_in, covered_out, sigma_y = _coverage(row)
         name = f"{row.name} (next section)" if row.dynamic is not None else row.name
@@ -326,18 +339,21 @@ def _moving_section(args: argparse.Namespace, targets: Sequence[TargetStep], row
     lines = [
         f"## On the moving catheter: the first {len(targets)} targets, {args.frames} frames each, 5 Hz, "
         f"latency 1 frame (seed {args.seed}); the moving as-built catheter at N = {DYNAMIC_SEGMENTS}, "
-        "each image rendered at its acquisition instant; today's controller",
+        "each image rendered at its acquisition instant; today's controller, and the dynamic bench's after "
+        "controller (bench/closed_loop_dynamic.py's AFTER, on the nominal dynamic model)",
         "",
         "| tip from | within 1 mm in <= 10 frames (true tip at the images) | within 1 mm in <= 2 s (50 Hz true tip) "
-        "| frames to 1 mm (median / max) | time to 1 mm, s (median / max) | swing late (last 2 s), mm (median / max) "
-        "| steady-state error median / max (mm) | final status | 'settled' while > 2 mm off | frames not tracked |",
-        "|---|---:|---:|---|---|---|---|---|---:|---:|",
+        "| within 1 mm in <= 3 s (50 Hz true tip) | frames to 1 mm (median / max) | time to 1 mm, s (median / max) "
+        "| swing late (last 2 s), mm (median / max) | steady-state error median / max (mm) | final status "
+        "| 'settled' while > 2 mm off | frames not tracked |",
+        "|---|---:|---:|---:|---|---|---|---|---|---:|---:|",
     ]
     for row in rows:
         s, d = row.summary, row.dynamic
         assert d is not None
         statuses = _statuses(s.statuses) + (f"; {d.void} void (a step of the moving catheter failed)" if d.void else "")
-        lines.append(f"| {row.name} | {100 * s.met:.0f} % | {100 * row.within_2s:.0f} % | {_frames(s.settle_1mm)} "
+        lines.append(f"| {row.name} | {100 * s.met:.0f} % | {100 * row.within_2s:.0f} % | {100 * d.met:.0f} % "
+                     f"| {_frames(s.settle_1mm)} "
                      f"| {_median_max(d.seconds)} | {_median_max(d.late, 1e3)} | {_steady(s.steady)} | {statuses} "
                      f"| {s.silent} | {_untracked(row)} |")  # fmt: skip
     lines += ["", "Within 1 mm: of the true tip at the image times (from that frame on every image of the dwell "

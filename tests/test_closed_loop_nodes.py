@@ -150,6 +150,14 @@ def test_stale_jumping_and_wrong_frame_measurements_are_ignored(executor, make_n
     assert not probe.commands  # no target: nothing commanded
 
 
+def test_the_online_calibration_is_a_parameter_and_says_what_it_fitted(executor, make_node, spin_until) -> None:
+    feedback = make_node(FeedbackNode, parameter_overrides=_params(calibrate_online=True))
+    probe = Probe(make_node)
+    assert feedback.controller.calibration is not None
+    assert spin_until(executor, lambda: bool(probe.diagnostics), 10.0)
+    assert _values(probe.diagnostics[-1])["calibration"] == "not calibrated: no settled target yet"
+
+
 def test_the_inverse_node_does_not_listen_to_measurements(make_node) -> None:
     """Open loop and closed loop are two nodes: the inverse node has no feedback and no measured tip."""
     inverse = make_node(InverseNode)
