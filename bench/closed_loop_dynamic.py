@@ -69,7 +69,7 @@ from bench.closed_loop import (
     workspace_targets,
 )
 from magcath_ros.control import FeedbackConfig, FeedbackController, ScannerConfig, ScannerSim, TargetStep
-from magcath_ros.control.feedback import SETTLED
+from magcath_ros.control.feedback import SETTLED, SWINGING_CATHETER
 from magcath_ros.control.loop import TargetRun, run_loop, settle_frame
 from magcath_ros.model import DeflectionModel, InverseSolver, load_catheter
 from magcath_ros.model.dynamics import CatheterDynamics
@@ -80,18 +80,14 @@ WITHIN_S = 3.0  # s: the target's time to 1 mm
 WITHIN_FRAMES = 15
 SWING_LIMIT = 3e-4  # m
 
-#: The after controller's settings (on top of the quasi-static sweep's): the corrections shaped (ZVD) at the
-#: destination's modes, not the ramp to a new target (the quadratic drag damps that large motion, where a
-#: shaper designed on the linearisation cancels little and costs its duration), the images compared with
-#: the model's moving tip, settled said once that model's swing is within the swing target, and the model
-#: recalibrated (E, a rest tip force) on the tips measured at each settled target.
-AFTER = {
-    "shaping": "zvd",
-    "shape_moves": False,
-    "observe_motion": True,
-    "settle_swing": SWING_LIMIT,
-    "calibrate_online": True,
-}
+#: The after controller's settings: the package's settings for a catheter that swings
+#: (:data:`magcath_ros.control.feedback.SWINGING_CATHETER`, on top of the quasi-static sweep's): the
+#: corrections shaped (ZVD) at the destination's modes, not the ramp to a new target (the quadratic drag
+#: damps that large motion, where a shaper designed on the linearisation cancels little and costs its
+#: duration), the images compared with the model's moving tip, settled said once that model's swing is
+#: within the swing target, and the model recalibrated (E, a rest tip force) on the tips measured at each
+#: settled target.
+AFTER = dict(SWINGING_CATHETER)
 
 #: The controllers compared: today's, and the after with each shaper (ZV: half the delay, less robust).
 CONTROLLERS = {"before": {}, "after, ZVD": AFTER, "after, ZV": {**AFTER, "shaping": "zv"}}

@@ -19,9 +19,9 @@ images and its true tip ``catheter/true_tip`` is published at 50 Hz), at
 catheter in real time on the demo's one executor, beside the model, feedback and supervisor
 nodes, and at N = 100 its steps alone take a good part of a 2-core machine (see
 ``bench/results/dynamics_cost.md``), so that it would fall behind the images it owes. The
-feedback node runs with its own defaults (``msg_config/feedback_node.yaml``): the demo shows
-what the default loop does with a catheter that swings, and says so when a target is not
-settled.
+feedback node runs with the settings for a catheter that swings
+(:data:`~magcath_ros.control.feedback.SWINGING_CATHETER`, the rest its defaults of
+``msg_config/feedback_node.yaml``), and the demo says so when a target is not settled.
 
 Afterwards the demo reads the recording back, prints per target the true tip error at the
 end of its dwell (the last 50 Hz sample), open and closed loop, the frames the closed loop
@@ -32,9 +32,7 @@ trace as a line, the measured tips at the image times as points and the target, 
 error of both phases; and ``OUT/step_response.png``: the tip's response to a current step,
 the dynamic model against PyElastica (:data:`STEP_TRACES`, whose provenance the picture
 states). Exit status 0 when the outputs were written, every target was recorded in both
-phases and the closed loop ended every dwell within 1 mm; 1 otherwise, saying which (on the
-swinging catheter the default loop may not settle a target within its dwell: the demo then
-says so and exits 1).
+phases and the closed loop ended every dwell within 1 mm; 1 otherwise, saying which.
 
 With ``--images`` the simulator is the quasi-static one (``dynamics: false``: it renders the
 moving catheter too, but on it the loop on images does not settle, see
@@ -61,6 +59,7 @@ from typing import Any
 
 import numpy as np
 
+from magcath_ros.control.feedback import SWINGING_CATHETER
 from magcath_ros.control.loop import settle_frame
 from magcath_ros.control.targets import TargetList, load_targets
 from magcath_ros.resources import share_path
@@ -451,11 +450,14 @@ def run(args: argparse.Namespace, ros_args: list[str], sim_parameters: dict[str,
                  "docs/imaging_loop.md)")  # fmt: skip
     else:
         sim_parameters = {**DYNAMIC_SIM, **(sim_parameters or {})}
+        feedback_parameters = dict(SWINGING_CATHETER)
+        settings = ", ".join(f"{name} {value}" for name, value in SWINGING_CATHETER.items())
         plant = (f"the dynamic simulator (the catheter moves in water, N = {sim_parameters['segments']}; "
-                 "the feedback node's default settings)")  # fmt: skip
+                 f"the feedback node's settings for a catheter that swings: {settings})")  # fmt: skip
     moving = bool(sim_parameters["dynamics"])
     if not moving and not sim_parameters.get("images"):
-        plant = "the quasi-static simulator (dynamics: false)"
+        plant = "the quasi-static simulator (dynamics: false; the feedback node's default settings)"
+        feedback_parameters = {}
     try:
         targets = targets or load_targets(share_path(TARGETS))
         timeout = max(args.timeout or 0.0, 4.0 * targets.duration)  # for each target's images
