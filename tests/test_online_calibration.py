@@ -66,6 +66,27 @@ def test_the_calibration_recovers_the_as_built_modulus_and_rest_force(nominal, a
     assert calibration.refit() is None  # no new sample: no new fit
 
 
+def test_a_direction_the_images_do_not_measure_does_not_pull_the_fit(nominal, as_built) -> None:
+    """Tips whose y is a guess 3 mm off (one coronal slice), with the tracker's covariance saying so
+    (sigma_y 10 mm), move the fit from the true tips' a fifth as much as the same guesses weighed
+    as if y were measured, which pull the rest force's y by 0.3 mN and more."""
+    guessed, true, isotropic = (OnlineCalibration(nominal, NOISE) for _ in range(3))
+    covariance = np.diag([NOISE**2, 1e-4, NOISE**2])
+    for currents in CURRENTS:
+        tip = as_built.solve(np.array(currents), FIELD).tip_position
+        guess = tip + np.array([0.0, 3e-3, 0.0])
+        for _ in range(10):
+            guessed.add(np.array(currents), FIELD, guess, covariance)
+            true.add(np.array(currents), FIELD, tip, covariance)
+            isotropic.add(np.array(currents), FIELD, guess)
+        for calibration in (guessed, true, isotropic):
+            calibration.close()
+    assert all(c.refit() is not None for c in (guessed, true, isotropic))
+    weighed_shift, isotropic_shift = np.abs(guessed.theta - true.theta), np.abs(isotropic.theta - true.theta)
+    assert isotropic_shift[2] > 3e-4  # 0.3 mN of rest force in y from a guess
+    assert np.all(weighed_shift[[0, 2]] < 0.25 * isotropic_shift[[0, 2]])  # E and force_y
+
+
 def test_only_settled_images_in_one_field_make_a_sample(nominal) -> None:
     calibration = OnlineCalibration(nominal, NOISE)
     tip = nominal.solve(np.zeros(6), FIELD).tip_position

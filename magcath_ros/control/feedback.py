@@ -433,7 +433,7 @@ class FeedbackController:
         if self._target is not None:
             self.settling.add(self._target - p, stamp, covariance, swing)
             if self.calibration is not None and self.settling.settled and not self.recovery.active:
-                self.calibration.add(command.currents, self._field, p)
+                self.calibration.add(command.currents, self._field, p, covariance)
             elif self.calibration is not None:
                 self.calibration.discard()
         return self._verdict("accepted", "used")

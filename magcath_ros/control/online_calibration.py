@@ -14,9 +14,12 @@ force_y), the force in N added to the nominal tip force, base frame):
 * **The fit.** At each new target with a new sample since the last fit, Levenberg-Marquardt
   (:func:`magcath_ros.model.levenberg_marquardt.least_squares`) on
 
-      sum_k |p_k - tip(I_k, B_k; theta)|^2 / (sigma^2 / n_k)  +  |theta / s|^2,
+      sum_k (p_k - tip(I_k, B_k; theta))^T C_k^-1 (p_k - tip(I_k, B_k; theta))  +  |theta / s|^2,
 
-  sigma the tracking noise per axis, n_k the sample's images, ``s`` the tracker's prior
+  C_k the covariance of the sample's mean tip: the mean of its images' covariances over their
+  count n_k, each the tracker's (the feedback's ``use_covariance``: one slice measures the
+  direction out of its plane poorly, and the fit weighs it so) or sigma^2 I with sigma the
+  tracking noise per axis; ``s`` the tracker's prior
   (:class:`~magcath_ros.imaging.shape_model.Prior`: E within about 20 %, the force within
   0.5 mN per axis), which keeps a direction the samples do not determine at the nominal.
   The Jacobian is by forward differences; each model is the nominal catheter with theta
@@ -44,6 +47,8 @@ from magcath_ros.model.levenberg_marquardt import least_squares
 MAX_SAMPLES = 12
 #: Forward-difference steps of (ln E, force_x N, force_y N).
 DIFFERENCE_STEPS = np.array([1e-3, 1e-6, 1e-6])
+#: m^2 added to each image's covariance, so that a singular one (a direction measured exactly) stays invertible.
+MIN_VARIANCE = 1e-12
 #: Bounds of theta: E within a factor e of the nominal, the force within 5 mN per axis.
 LOWER, UPPER = np.array([-1.0, -5e-3, -5e-3]), np.array([1.0, 5e-3, 5e-3])
 
@@ -64,7 +69,12 @@ class Sample:
     field: np.ndarray
     tip: np.ndarray
     frames: int
+    covariance: np.ndarray  # m^2 (3, 3): the mean tip's
     solution: Solution | None = None  # the last equilibrium solved for it (the warm start)
+
+    def whitened(self, error: np.ndarray) -> np.ndarray:
+        """``error`` (m) in units of the mean tip's uncertainty: L^-1 e with C = L L^T."""
+        return np.linalg.solve(np.linalg.cholesky(self.covariance), error)
 
 
 class OnlineCalibration:
@@ -78,15 +88,21 @@ class OnlineCalibration:
         self.samples: list[Sample] = []
         self.fits = 0
         self.message = "not calibrated: no settled target yet"
-        self._pending: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # this target's (currents, field, tip)
+        self._pending: list[tuple[np.ndarray, ...]] = []  # this target's (currents, field, tip, covariance)
         self._fresh = False  # a sample since the last fit
 
     # -- samples ------------------------------------------------------------------
 
-    def add(self, currents: np.ndarray, field: np.ndarray, tip: np.ndarray) -> None:
-        """One image while the loop is settled at the current target: the currents in force (A), the field (T)
-        and the measured tip (m)."""
-        image = (np.array(currents, dtype=float), np.array(field, dtype=float), np.array(tip, dtype=float))
+    def add(
+        self, currents: np.ndarray, field: np.ndarray, tip: np.ndarray, covariance: np.ndarray | None = None
+    ) -> None:
+        """One image while the loop is settled at the current target: the currents in force (A), the field (T),
+        the measured tip (m) and its covariance (m^2, 3x3; ``None``: the tracking noise, isotropic)."""
+        if covariance is None:
+            covariance = self.tracking_noise**2 * np.eye(3)
+        covariance = np.array(covariance, dtype=float) + MIN_VARIANCE * np.eye(3)
+        image = (np.array(currents, dtype=float), np.array(field, dtype=float), np.array(tip, dtype=float),
+                 covariance)  # fmt: skip
         self._pending.append(image)
 
     def discard(self) -> None:
@@ -96,10 +112,12 @@ class OnlineCalibration:
     def close(self) -> None:
         """The target is over: its settled images, if any, become one sample (all in one field)."""
         pending, self._pending = self._pending, []
-        if not pending or any(not np.array_equal(field, pending[0][1]) for _, field, _ in pending):
+        if not pending or any(not np.array_equal(image[1], pending[0][1]) for image in pending):
             return
-        currents, _, tips = (np.array(part) for part in zip(*pending, strict=True))
-        self.samples.append(Sample(currents.mean(axis=0), pending[0][1], tips.mean(axis=0), len(pending)))
+        currents, _, tips, covariances = (np.array(part) for part in zip(*pending, strict=True))
+        n = len(pending)
+        self.samples.append(Sample(currents.mean(axis=0), pending[0][1], tips.mean(axis=0), n,
+                                   covariances.mean(axis=0) / n))  # fmt: skip
         del self.samples[:-MAX_SAMPLES]
         self._fresh = True
 
@@ -119,7 +137,7 @@ class OnlineCalibration:
             if not solution.converged:
                 raise RuntimeError(f"the model under theta {theta.tolist()} does not solve: {solution.message}")
             sample.solution = solution
-            out.append((sample.tip - solution.tip_position) * (math.sqrt(sample.frames) / self.tracking_noise))
+            out.append(sample.whitened(sample.tip - solution.tip_position))
         return np.concatenate([*out, theta / self.prior_sigma])
 
     def _jacobian(self, theta: np.ndarray) -> np.ndarray:
@@ -160,5 +178,5 @@ class OnlineCalibration:
 
     def _rms(self, r: np.ndarray) -> float:
         """mm: the samples' tip errors (not the prior's part) at the fit, in length."""
-        errors = [r[3 * k : 3 * k + 3] * self.tracking_noise / math.sqrt(s.frames) for k, s in enumerate(self.samples)]
+        errors = [np.linalg.cholesky(s.covariance) @ r[3 * k : 3 * k + 3] for k, s in enumerate(self.samples)]
         return 1e3 * float(np.sqrt(np.mean(np.square(errors))))
