@@ -43,6 +43,10 @@ thin; each job is a part of its own:
   sampled every :data:`SWING_SAMPLE` s over the frames the settle test averages. Three
   images a fifth of a second apart with 0.5 mm noise cannot see a swing of a few tenths
   of a millimetre; the model, moved by the same commands, can;
+* :mod:`.online_calibration` (``calibrate_online``, off by default): E and a rest tip force
+  refitted to the tips measured at each settled target; from the next target on the
+  controller uses that catheter (the inverse, the predictions, the dynamic model), its model
+  error estimate moved so that the tip it predicts for the commands in force stays;
 * :mod:`.recovery`: back to rest when the catheter sits on another equilibrium than the model's;
 * :mod:`.settling`: frames since the target and whether the measured tip is settled;
 * :mod:`.mode`: the status, an enum, decided in one place from what the parts know.
