@@ -9,7 +9,13 @@ There is no ``ros2 launch`` on PyPI, so this starts the nodes as separate proces
 * ``model``: the model node (``model_node.yaml``);
 * ``inverse``: the inverse node (``inverse_node.yaml``), open loop; or, with ``--sim`` or
   ``--feedback`` (a measured tip is expected), in its place ``feedback``: the feedback
-  node (``feedback_node.yaml``), which closes the loop on the measured tip;
+  node (``feedback_node.yaml``), which closes the loop on the measured tip. With ``--sim``
+  (without ``--images``) the simulated catheter swings; unless ``--params-dir`` is given
+  (then its files say), the feedback node gets the settings for a catheter that swings
+  (:data:`~magcath_ros.control.feedback.SWINGING_CATHETER`) and the simulator
+  ``DYNAMIC_SEGMENTS`` = 40 segments, as in ``magcath demo --closed-loop``, as ``-p``
+  overrides: at the node's 100 its real-time dynamics fall seconds behind on a 2-core
+  machine beside the other nodes, and the feedback ignores its tips as stale;
 * ``sim``, with ``--sim``: the scanner simulator (``scanner_sim.yaml``), which also
   publishes the field and the delivered currents;
 * ``tracker``, with ``--sim --images``: the simulator renders MR images
@@ -57,6 +63,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
+from magcath_ros.closed_loop_demo import DYNAMIC_SEGMENTS
+from magcath_ros.control.feedback import SWINGING_CATHETER
 from magcath_ros.resources import share_path
 
 _PR_SET_PDEATHSIG = 1  # prctl option: a signal for the child when its parent dies (Linux)
@@ -130,7 +138,8 @@ def plan(args: argparse.Namespace, ros_args: list[str]) -> list[NodeProcess]:
     if args.sim:
         # images: quasi-static by choice (docs/imaging_loop.md, "On the moving catheter")
         images = ["-p", "images:=true", "-p", "dynamics:=false"] if args.images else []
-        nodes.append(node("sim", "scanner-sim", "scanner_sim.yaml", *images))
+        moving = ["-p", f"segments:={DYNAMIC_SEGMENTS}"] if _swinging(args) else []
+        nodes.append(node("sim", "scanner-sim", "scanner_sim.yaml", *images, *moving))
     if args.images:
         nodes.append(node("tracker", "tracker", "tracker_node.yaml"))
         nodes.append(node("follower", "slice-follower", "slice_follower.yaml"))
@@ -139,7 +148,8 @@ def plan(args: argparse.Namespace, ros_args: list[str]) -> list[NodeProcess]:
     if args.sim or args.feedback:
         # With images the tracker's work adds to the scanner's latency: a tip is up to a second old.
         stale = ["-p", f"stale_after:={IMAGES_STALE_AFTER}"] if args.images else []
-        nodes.append(node("feedback", "feedback", "feedback_node.yaml", *stale))
+        swinging = swinging_overrides() if _swinging(args) else []
+        nodes.append(node("feedback", "feedback", "feedback_node.yaml", *stale, *swinging))
     else:
         nodes.append(node("inverse", "inverse-node", "inverse_node.yaml"))
     if args.igtl:
@@ -147,6 +157,19 @@ def plan(args: argparse.Namespace, ros_args: list[str]) -> list[NodeProcess]:
     if args.foxglove:
         nodes.append(node("foxglove", "foxglove", "foxglove_bridge.yaml"))
     return nodes
+
+
+def _swinging(args: argparse.Namespace) -> bool:
+    """Whether the stack gets the settings for a swinging catheter (the module docstring)."""
+    return args.sim and not args.images and args.params_dir is None
+
+
+def swinging_overrides() -> list[str]:
+    """``-p name:=value`` for each of the settings for a catheter that swings."""
+    out = []
+    for name, value in SWINGING_CATHETER.items():
+        out += ["-p", f"{name}:={str(value).lower() if isinstance(value, bool) else value}"]
+    return out
 
 
 def discovery_environment(args: argparse.Namespace) -> dict[str, str]:

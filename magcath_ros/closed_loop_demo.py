@@ -74,7 +74,8 @@ SETTLED_WITHIN = 1e-3  # m
 #: s: the time within which issue 19 asks the loop to bring a swinging catheter within SETTLED_WITHIN for good.
 SETTLE_TARGET_S = 3.0
 #: The simulated catheter's segments on the dynamic simulator: few enough for its dynamics to
-#: keep up with real time on the demo's one executor (the module's docstring says why).
+#: keep up with real time on the demo's one executor (the module's docstring says why), and in
+#: ``magcath bringup --sim`` beside the other nodes' processes.
 DYNAMIC_SEGMENTS = 40
 #: The simulator's parameters without images: the catheter moves in water, its true tip at 50 Hz.
 DYNAMIC_SIM = {"dynamics": True, "true_tip_rate": 50.0, "segments": DYNAMIC_SEGMENTS}

@@ -173,8 +173,8 @@ def test_bringup_closes_the_loop_records_and_stops_cleanly(tmp_path: Path, local
 
 
 def test_the_plan_starts_the_feedback_node_in_place_of_the_inverse_node(tmp_path: Path) -> None:
-    """Open loop: model and inverse; --sim or --feedback: the feedback node instead, with its own file;
-    the supervisor always."""
+    """Open loop: model and inverse; --sim or --feedback: the feedback node instead, with its own file
+    (with --sim and the installed files, the settings for the swinging catheter); the supervisor always."""
     directory = _params_dir(tmp_path)
     parser = argparse.ArgumentParser()
     add_arguments(parser)
@@ -190,6 +190,15 @@ def test_the_plan_starts_the_feedback_node_in_place_of_the_inverse_node(tmp_path
             (node,) = [n for n in nodes if n.name == "feedback"]
             assert node.argv[3:5] == ["magcath_ros.cli", "feedback"]
             assert str(directory / "feedback_node.yaml") in node.argv
+            assert "calibrate_online:=true" not in node.argv  # a params dir says what the feedback does
+    (feedback,) = [n for n in plan(parser.parse_args(["--sim"]), []) if n.name == "feedback"]
+    overrides = [feedback.argv[k + 1] for k, a in enumerate(feedback.argv) if a == "-p"]
+    assert overrides == ["shaping:=zvd", "shape_moves:=false", "observe_motion:=true", "settle_swing:=0.0003",
+                         "calibrate_online:=true", "settle_timeout_frames:=30"]  # fmt: skip
+    (sim,) = [n for n in plan(parser.parse_args(["--sim"]), []) if n.name == "sim"]
+    assert sim.argv[-2:] == ["-p", "segments:=40"]  # the demo's: its real-time dynamics keep up
+    (feedback,) = [n for n in plan(parser.parse_args(["--sim", "--images"]), []) if n.name == "feedback"]
+    assert "calibrate_online:=true" not in feedback.argv  # the quasi-static simulator renders the images
     (directory / "feedback_node.yaml").unlink()
     with pytest.raises(FileNotFoundError, match=r"feedback_node\.yaml"):
         plan(parser.parse_args(["--sim", "--params-dir", str(directory)]), [])
