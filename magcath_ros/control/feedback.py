@@ -450,8 +450,9 @@ class FeedbackController:
         in force, so that the tip it predicts there, with the estimate, stays where it was."""
         field = self._field
         if field is not None:
-            old = self.history.prediction(self.history.at(math.inf), field, self.planner.solution)
-            new = model.solve(self.history.at(math.inf).currents, field, initial=old, enforce_limits=False)
+            in_force = self.history.at(math.inf)
+            old = self.history.prediction(in_force, field, self.planner.solution)
+            new = model.solve(in_force.currents, field, initial=old, enforce_limits=False)
             if old is not None and new.converged:
                 self.filter.rebase(old.tip_position - new.tip_position)
         self.model = model

@@ -90,6 +90,7 @@ class OnlineCalibration:
         self.message = "not calibrated: no settled target yet"
         self._pending: list[tuple[np.ndarray, ...]] = []  # this target's (currents, field, tip, covariance)
         self._fresh = False  # a sample since the last fit
+        self._last: tuple[np.ndarray, np.ndarray] | None = None  # the last kept (theta, residuals)
 
     # -- samples ------------------------------------------------------------------
 
@@ -120,6 +121,7 @@ class OnlineCalibration:
                                    covariances.mean(axis=0) / n))  # fmt: skip
         del self.samples[:-MAX_SAMPLES]
         self._fresh = True
+        self._last = None  # other samples: other residuals
 
     # -- the fit --------------------------------------------------------------------
 
@@ -129,25 +131,33 @@ class OnlineCalibration:
         return DeflectionModel(calibrated(nominal.catheter, theta), nominal.segments, nominal.scheme,
                                rtol=nominal.rtol, max_iterations=nominal.max_iterations)  # fmt: skip
 
-    def _residuals(self, theta: np.ndarray) -> np.ndarray:
-        """(3 K + 3,): each sample's tip error in units of its mean's noise, then theta in units of the prior."""
+    def _residuals(self, theta: np.ndarray, keep: bool = True) -> np.ndarray:
+        """(3 K + 3,): each sample's tip error in units of its mean's noise, then theta in units of the prior.
+        With ``keep`` the equilibria become the samples' warm starts and the residuals are kept for
+        :meth:`_jacobian` (the fit asks for the Jacobian where it last asked for the residuals)."""
+        if keep and self._last is not None and np.array_equal(self._last[0], theta):
+            return self._last[1].copy()
         model, out = self.model(theta), []
         for sample in self.samples:
             solution = model.solve(sample.currents, sample.field, initial=sample.solution, enforce_limits=False)
             if not solution.converged:
                 raise RuntimeError(f"the model under theta {theta.tolist()} does not solve: {solution.message}")
-            sample.solution = solution
+            if keep:
+                sample.solution = solution
             out.append(sample.whitened(sample.tip - solution.tip_position))
-        return np.concatenate([*out, theta / self.prior_sigma])
+        residuals = np.concatenate([*out, theta / self.prior_sigma])
+        if keep:
+            self._last = (theta.copy(), residuals.copy())
+        return residuals
 
     def _jacobian(self, theta: np.ndarray) -> np.ndarray:
+        """Forward differences from ``theta``, each shifted model solved warm from theta's equilibria."""
         base = self._residuals(theta)
         columns = []
         for j, h in enumerate(DIFFERENCE_STEPS):
             shifted = theta.copy()
             shifted[j] += h
-            columns.append((self._residuals(shifted) - base) / h)
-        self._residuals(theta)  # the warm starts back at theta
+            columns.append((self._residuals(shifted, keep=False) - base) / h)
         return np.column_stack(columns)
 
     def refit(self) -> DeflectionModel | None:
