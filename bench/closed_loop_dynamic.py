@@ -12,7 +12,7 @@ void: counted, not judged. In the same run, on the same targets and noise:
 * **after**: the same controller with its corrections shaped at the destination's modes of
   the nominal dynamic model (``shaping``), the images compared with the model's moving
   tip (``observe_motion``) and "settled" said only once the swing that model predicts is
-  within 0.3 mm (``settle_swing``, the status only: the commands are the same without it),
+  within 0.3 mm (``settle_swing``: by itself the status only, the commands are the same without it),
   and its catheter refitted (E and a rest tip force) to the tips measured at each settled
   target (``calibrate_online``): :data:`AFTER`, and the same with ZV shapers (:data:`CONTROLLERS`).
 

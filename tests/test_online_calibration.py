@@ -101,6 +101,17 @@ def test_only_settled_images_in_one_field_make_a_sample(nominal) -> None:
     assert calibration.message == "not calibrated: no settled target yet"
 
 
+def test_a_fit_that_cannot_solve_keeps_the_last_catheter_and_says_why(nominal) -> None:
+    calibration = OnlineCalibration(nominal, NOISE)
+    tip = nominal.solve(np.zeros(6), FIELD).tip_position
+    calibration.add(np.full(6, 0.2), np.array([-1e5, 3e4, 0.0]), tip)  # 100 kT: the model does not converge
+    calibration.close()
+    assert calibration.refit() is None and np.array_equal(calibration.theta, np.zeros(3))
+    assert calibration.message.startswith("the calibration failed (the model under theta")
+    assert "does not solve: iteration budget exhausted" in calibration.message
+    assert calibration.message.endswith("the last catheter stays")
+
+
 def test_calibrated_applies_the_parameters_to_the_catheter(nominal) -> None:
     catheter = calibrated(nominal.catheter, np.array([math.log(1.5), 1e-4, -2e-4]))
     assert catheter.tube.youngs_modulus == pytest.approx(1.5 * nominal.catheter.tube.youngs_modulus)
