@@ -23,8 +23,8 @@ along x), so it cannot tell whether the intervals hold for a catheter that depar
 it. In these rows each shape has a catheter of its own, the nominal with the departures of
 the tracker's own :class:`~magcath_ros.imaging.shape_model.Prior` drawn at random: E times
 exp(N(0, 0.2)), a rest tip force N(0, 0.5 mN) in x and in y, each coil set moved N(0, 3 mm)
-along the tube (its torque too, which the tracker's offset does not move). Over truths drawn
-from the prior, a calibrated 95 % region holds the truth 95 % of the time.
+along the tube, its torque and weight too (a set moved past the tip is drawn again). Over
+truths drawn from the prior, a calibrated 95 % region holds the truth 95 % of the time.
 
 **The figures**: the in-plane tip error (the error's part in the coronal plane, x-z) and
 the out-of-plane one (|y|), median and 95th percentile; how often the 95 % region holds

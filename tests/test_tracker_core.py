@@ -9,9 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from magcath_ros.imaging import tracker as tracker_module
 from magcath_ros.imaging.render import render, scene_from_solution
+from magcath_ros.imaging.shape_model import ParametricShape
 from magcath_ros.imaging.slices import CORONAL, DEFAULT_SHAPE, SAGITTAL
-from magcath_ros.imaging.tracker import Tracker, TrackerSettings
+from magcath_ros.imaging.tracker import Tracker, TrackerSettings, _slab_variance
 from magcath_ros.model import DeflectionModel, Solution, load_catheter
 
 CONFIG = Path(__file__).resolve().parent.parent / "msg_config"
@@ -137,6 +139,86 @@ def test_the_slab_bounds_the_out_of_plane_uncertainty(as_built: DeflectionModel,
     assert math.sqrt(bounded.tip_covariance[1, 1]) <= half / math.sqrt(3.0)
     assert math.sqrt(unbounded.tip_covariance[1, 1]) > 2.0 * half / math.sqrt(3.0)
     assert np.allclose(bounded.tip, unbounded.tip)  # the bound narrows the covariance, not the estimate
+
+
+def test_a_set_offset_moves_the_set_in_the_model() -> None:
+    """The tracker's shape model with the as-built file's three departures (E x 1.2, a rest
+    force of 0.3 mN in x, the proximal set 3 mm distal) is the as-built catheter: at N = 100
+    its tip is within 0.02 mm of the as-built model's, on the nominal nodes. With the set's
+    offset moving only its void, as before, the tips were 0.3-0.9 mm apart."""
+    nominal_fine = DeflectionModel(load_catheter(CONFIG / "prototype.yaml"), segments=100)
+    as_built_fine = DeflectionModel(load_catheter(CONFIG / "prototype_as_built.yaml"), segments=100)
+    shape = ParametricShape(nominal_fine)
+    departures = np.array([math.log(1.2), 3e-4, 0.0, 3e-3, 0.0])
+    unmoved = departures * np.array([1.0, 1.0, 1.0, 0.0, 0.0])
+    for currents in ([0.1, 0.02, -0.01, -0.15, 0.03, 0.0], [0.2, 0.0, 0.0, 0.0, 0.0, 0.0]):
+        c = np.array(currents)
+        truth = as_built_fine.solve(c, FIELD).tip_position
+        moved = shape.solve(departures, c, np.array(FIELD), None).tip_position
+        assert np.linalg.norm(moved - truth) < 0.02e-3
+        assert np.linalg.norm(shape.solve(unmoved, c, np.array(FIELD), None).tip_position - truth) > 0.3e-3
+
+
+def test_the_tracker_finds_a_coil_set_off_its_place(as_built: DeflectionModel, nominal: DeflectionModel) -> None:
+    """The as-built catheter's proximal set sits 3 mm distal of its nominal place, the
+    distal one where it should: the fitted offsets recover 3 mm and 0 (the median over
+    shapes at 100 mA, each from a cold start)."""
+    rng = np.random.default_rng(3)
+    proximal, distal = [], []
+    for _ in range(4):
+        truth = _shape(as_built, 0.1, rng)
+        image = render(CORONAL, DEFAULT_SHAPE, scene_from_solution(as_built, truth), rng)
+        result = Tracker(nominal, [CORONAL]).track({"coronal": image}, truth.currents, FIELD)
+        assert result.ok, result.reason
+        proximal.append(result.parameters["set_offset_proximal"])
+        distal.append(result.parameters["set_offset_distal"])
+    assert abs(np.median(proximal) - 3e-3) < 0.5e-3, proximal
+    assert abs(np.median(distal)) < 1e-3, distal
+
+
+def test_the_slab_variance_of_a_tube_that_runs_on_or_leaves() -> None:
+    """The slab's bound at the most distal node the image shows: the uniform h^2 / 3 when
+    the tube runs on in the slab, as far as the image can tell; when the estimate puts a
+    node beyond it (past one node's grace) in the slab where the image shows no tube, the
+    tube left the slab in between, and the offset at the seen node is near the bound on a
+    side the image cannot tell: h^2 (1 + r + r^2) / 3 with r the ratio of the two nodes'
+    sensitivities (h^2 when they grow alike)."""
+    half = 3.5e-3
+    normal = np.array([0.0, 1.0, 0.0])
+    shapes = np.zeros((10, 3, 2))
+    shapes[:, 1, 1] = np.arange(10) * 1e-3  # the offsets' sensitivity grows along the tube
+    g = normal @ shapes[6]
+    assert _slab_variance(half, g, normal, shapes, np.arange(10), seen=9) == pytest.approx(half**2 / 3.0)
+    assert _slab_variance(half, g, normal, shapes, np.arange(8), seen=6) == pytest.approx(half**2 / 3.0)  # grace
+    r = 6.0 / 8.0  # node 8 is the first beyond the grace
+    leaving = _slab_variance(half, g, normal, shapes, np.arange(10), seen=6)
+    assert leaving == pytest.approx(half**2 * (1.0 + r + r * r) / 3.0)
+    assert half**2 / 3.0 < leaving < half**2
+
+
+def test_a_tube_that_leaves_the_slab_gets_the_leaving_variance(
+    nominal: DeflectionModel, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """At rest with a rest force across the plane (0.5 mN in y, the prior's sigma) the tube
+    leaves the coronal slab before the tip: the tracker takes the leaving variance there,
+    and its 95 % interval of y holds the truth."""
+    catheter = dataclasses.replace(load_catheter(CONFIG / "prototype.yaml"), tip_force=(0.0, 5e-4, 0.0))
+    truth_model = DeflectionModel(catheter, segments=100)
+    truth = truth_model.solve(np.zeros(6), FIELD)
+    assert truth.converged and abs(truth.tip_position[1]) > 5e-3
+    image = render(CORONAL, DEFAULT_SHAPE, scene_from_solution(truth_model, truth), np.random.default_rng(4))
+    taken = []
+
+    def spy(half, *args, **kwargs):
+        taken.append((half, _slab_variance(half, *args, **kwargs)))
+        return taken[-1][1]
+
+    monkeypatch.setattr(tracker_module, "_slab_variance", spy)
+    result = Tracker(nominal, [CORONAL]).track({"coronal": image}, truth.currents, FIELD)
+    assert result.ok, result.reason
+    assert taken and all(variance > 1.5 * half**2 / 3.0 for half, variance in taken), taken
+    error_y = result.tip[1] - truth.tip_position[1]
+    assert abs(error_y) <= 1.96 * math.sqrt(result.tip_covariance[1, 1])
 
 
 def test_a_rest_force_out_of_the_plane_is_seen_by_the_sagittal_slice(

@@ -7,18 +7,24 @@ parameters that absorb most of that (SI units, base frame):
   of every segment (G = E / (2 (1 + nu)) scales with E);
 * ``force_x``, ``force_y``: a rest-shape tip force (N, base frame) added to the nominal
   ``tip_force``: the paper's "virtual force" for a tube that is not straight at rest;
-* one ``set_offset`` per coil set (m along the centreline): where the set's void sits
-  against the nominal set's middle (hand-wound sets are placed by hand). It moves the
-  void the model predicts, not the set's torque in the model.
+* one ``set_offset`` per coil set (m along the centreline): where the set sits against
+  its nominal place (hand-wound sets are placed by hand). It moves the whole set: its
+  torque and weight in the model (spread over the segments it now covers, the nodes
+  staying where they are) and the void the model predicts. A set is kept on the tube:
+  between the clamp and the tip. A point set (length 0) has to sit on a node, so its
+  offset moves its void only; a set's stiffening (``stiffness_factor``) stays at its
+  nominal place (:func:`~magcath_ros.model.discretisation.segment_stiffness` gives a
+  segment the factor whole, so the shape would jump with the offset).
 
 A parameter vector is solved as the nominal :class:`~magcath_ros.model.DeflectionModel`
-with its rod's stiffness and tip force replaced (the same discretisation, coils, weights
-and solver), warm-started from the last solution.
+with its rod's stiffness, tip force and coil loads replaced (the same discretisation,
+coils and solver), warm-started from the last solution.
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -27,6 +33,7 @@ import numpy as np
 
 from magcath_ros.model import DeflectionModel, Solution
 from magcath_ros.model.continuation import LoadPath
+from magcath_ros.model.discretisation import LoadLayout, layout_loads
 
 NAMES = ("log_stiffness", "force_x", "force_y")  # the parameters the model is solved with
 
@@ -55,8 +62,10 @@ class ParametricShape:
         self._stiffness = np.asarray(model.rod.stiffness, dtype=float).copy()
         self._tip_force = np.asarray(model.rod.tip_force, dtype=float).copy()
         catheter = model.catheter
+        self._catheter = catheter
         arcs = np.asarray(model.arc_lengths, dtype=float)
         self.arc_lengths = arcs
+        self._layouts: tuple[tuple[float, ...], LoadLayout] | None = None  # the last offsets' loads
         #: Arc length (m) of each coil set's middle, clamp to tip (the set's void's centre).
         self.set_middles = np.array([s.position - s.length / 2.0 for s in catheter.coil_sets])
         self.set_names = tuple(s.name for s in catheter.coil_sets)
@@ -69,13 +78,40 @@ class ParametricShape:
         self.moment_per_ampere = np.array([float(np.linalg.norm(c.moment_per_ampere)) for c in catheter.coils])
 
     def variant(self, theta: Sequence[float] | np.ndarray) -> DeflectionModel:
-        """The nominal model with ``theta`` = (log_stiffness, force_x, force_y, ...) applied."""
+        """The nominal model with ``theta`` = (log_stiffness, force_x, force_y, one set
+        offset per set) applied; missing offsets are zero."""
         a, fx, fy = (float(v) for v in theta[:3])
         other = copy.copy(self.model)
         tip_force = self._tip_force + np.array([fx, fy, 0.0])
-        other.rod = self.model.rod._replace(stiffness=self._stiffness * math.exp(a), tip_force=tip_force)
+        rod = self.model.rod._replace(stiffness=self._stiffness * math.exp(a), tip_force=tip_force)
+        offsets = tuple(float(v) for v in theta[3:])
+        if any(offsets):
+            layout = self._moved_layout(offsets)
+            rod = rod._replace(
+                node_moment_per_ampere=layout.node_moment_per_ampere,
+                segment_moment_per_ampere=layout.segment_moment_per_ampere,
+                node_weight=layout.node_weight,
+                segment_weight=layout.segment_weight,
+            )
+        other.rod = rod
         other.path = LoadPath(other.rod, self.model.rtol, self.model.path.stable_sign)
         return other
+
+    def _moved_layout(self, offsets: tuple[float, ...]) -> LoadLayout:
+        """The coil loads with each set moved by its offset (m) along the tube, kept between
+        the clamp and the tip, on the nominal nodes (the last offsets' layout is kept: a fit's
+        Jacobian solves several parameter vectors with the same offsets)."""
+        if self._layouts is not None and self._layouts[0] == offsets:
+            return self._layouts[1]
+        catheter = self._catheter
+        length = catheter.tube.length
+        sets = tuple(
+            dataclasses.replace(s, position=min(length, max(s.length, s.position + offset))) if s.length > 0.0 else s
+            for s, offset in zip(catheter.coil_sets, offsets, strict=True)
+        )
+        layout = layout_loads(dataclasses.replace(catheter, coil_sets=sets), self.arc_lengths)
+        self._layouts = (offsets, layout)
+        return layout
 
     def solve(self, theta: np.ndarray, currents: np.ndarray, field: np.ndarray, initial: Solution | None) -> Solution:
         """The equilibrium under ``theta``, ``currents`` (A, the model's order) and ``field`` (T)."""

@@ -8,12 +8,12 @@ The method (issue 20, section 2), for each set of images taken together:
    found, the result is ``ok=False`` with the reason.
 2. **The model's shape** (:mod:`.shape_model`): the nominal deflection model under the
    delivered currents and field, with free parameters (the stiffness scale, a rest tip
-   force in x and y, and each coil set's void's offset along the centreline), started
-   from the last good image's parameters.
+   force in x and y, and each coil set's offset along the tube, which moves its torque,
+   its weight and its void), started from the last good image's parameters.
 3. **The fit**: Levenberg-Marquardt on the parameters (forward-difference Jacobian, each
    solve warm-started) of
    * each void's centre against the projection into its slice of its coil set's
-     (offset) middle (a void is the set's dipole line's dephasing, symmetric about it);
+     (moved) middle (a void is the set's dipole line's dephasing, symmetric about it);
      the centre is the deficit-weighted centroid within a window, corrected by the same
      centroid of the image the model predicts there (:mod:`.render` of the fitted
      shape), which removes what the tube and the window's cut add to it;
@@ -31,10 +31,12 @@ The method (issue 20, section 2), for each set of images taken together:
    the most distal point of the model's centreline with tube pixels found near it (within
    ``tube_reach`` in the plane, at least ``slab_pixels``) is within half the thickness
    plus the tube's radius, h, of the plane, which counts as a measurement of that
-   point's offset along the normal with the bound's uniform variance h^2 / 3, through
-   the point's sensitivity to the parameters. The estimate is not pulled into the slab:
-   the bound narrows the covariance only. A node near an energised coil set (within its
-   void's radius plus the void's margin and ``tube_reach``) does not count as seen: the
+   point's offset along the normal through the point's sensitivity to the parameters:
+   with the bound's uniform variance h^2 / 3 if the tube runs on in the slab, near the
+   bound if the image shows the tube leaving the slab there (:func:`_slab_variance`).
+   The estimate is not pulled into the slab: the bound narrows the covariance only. A
+   node near an energised coil set (within its void's radius plus the void's margin and
+   ``tube_reach``) does not count as seen: the
    void's dephasing darkens pixels beyond its mask whether or not the tube is in the slab
    there, and counting them put the bound at the tip of a catheter that had left the slab
    centimetres before (``bench/results/tracking.md``, the rows "truths from the prior").
@@ -42,7 +44,8 @@ The method (issue 20, section 2), for each set of images taken together:
    it leaves: along each direction of the parameters that the data hardly measure, the
    tip's second difference adds its second-order spread (:meth:`Tracker._curvature`).
    In the plane the covariance is still too narrow, though less, for a catheter that
-   departs across the plane as much as the prior allows (the same rows).
+   departs across the plane as much as the prior allows (the same rows): one slice shows
+   no sign of a rest force across the plane, and the fit keeps it near zero.
 
 SI units and the base frame throughout; pixels only inside the feature finding.
 """
@@ -355,11 +358,11 @@ class Tracker:
             seen = inside[np.count_nonzero(gaps < settings.tube_reach, axis=1) >= settings.slab_pixels]
             if len(seen):
                 g = d.plane.normal @ shapes[seen[-1]]  # d offset / d z of the most distal one
-                info += np.outer(g, g) * 3.0 / half**2
+                info += np.outer(g, g) / _slab_variance(half, g, d.plane.normal, shapes, inside, seen[-1])
         return info
 
     def _solve(self, z: np.ndarray, c: np.ndarray, b: np.ndarray, initial: Solution | None) -> Solution | None:
-        sol = self.shape.solve(z[:3] * self._sigma[:3], c, b, initial)
+        sol = self.shape.solve(z * self._sigma, c, b, initial)
         return sol if sol.converged and sol.stable else None
 
     def _levenberg_marquardt(self, data, z, base, c, b, gate, final):
@@ -411,34 +414,26 @@ class Tracker:
         for k in range(len(z)):
             zk = z.copy()
             zk[k] += step
-            if k < 3:
-                sol_k = self._solve(zk, c, b, base)
-                if sol_k is None:
-                    raise _Refusal("the model does not solve near the fitted shape")
-                shapes[:, :, k] = (sol_k.positions - base.positions) / step
-                rk, _ = self._residuals(data, sol_k, zk, gate, details)
-            else:  # a set's offset moves its void only: the tube's residuals are the base's
-                rk, _ = self._residuals(data, base, zk, gate, details, same_shape=True)
+            sol_k = self._solve(zk, c, b, base)
+            if sol_k is None:
+                raise _Refusal("the model does not solve near the fitted shape")
+            shapes[:, :, k] = (sol_k.positions - base.positions) / step
+            rk, _ = self._residuals(data, sol_k, zk, gate, details)
             jac[:, k] = (rk - r0) / step
         return jac, shapes
 
-    def _residuals(self, data, sol, z, gate, keep=None, same_shape=False):
+    def _residuals(self, data, sol, z, gate, keep=None):
         """The normalised residuals (tube pixels, voids, prior) of ``sol``. With ``keep``
-        (the details of a base point), the same tube pixels are used (for the Jacobian);
-        with ``same_shape`` too, ``sol`` is that base point's, and its tube distances are
-        taken from ``keep`` rather than computed again."""
+        (the details of a base point), the same tube pixels are used (for the Jacobian)."""
         settings = self.settings
         parts = []
         details = []
         middles = self._middles(sol, z)
         for i, d in enumerate(data):
-            if same_shape:
-                dist = keep[i]["tube_distance"]
-            else:
-                uv_nodes, offsets = _project(d.plane, sol.positions)
-                visible = np.abs(offsets) < d.plane.thickness / 2.0 + self._tube_radius + 1e-3
-                segments = visible[:-1] & visible[1:]
-                dist = _distance_to_segments(d.tube_uv, uv_nodes, segments)
+            uv_nodes, offsets = _project(d.plane, sol.positions)
+            visible = np.abs(offsets) < d.plane.thickness / 2.0 + self._tube_radius + 1e-3
+            segments = visible[:-1] & visible[1:]
+            dist = _distance_to_segments(d.tube_uv, uv_nodes, segments)
             used = dist < gate if keep is None else keep[i]["tube_used"]
             # Cut at the gate, not dropped: a pixel the shape leaves (or leaves out of the
             # slab) costs the gate, so moving away from the data never pays.
@@ -544,6 +539,29 @@ class Tracker:
                 del d.void_targets[j]
                 continue
             d.void_targets[j] = uv[j] + (c_obs - c_pred) * spacing
+
+
+def _slab_variance(
+    half: float, g: np.ndarray, normal: np.ndarray, shapes: np.ndarray, inside: np.ndarray, seen: int
+) -> float:
+    """The variance (m^2) of the offset from the plane of the most distal node ``seen`` with
+    tube pixels near it, which is within ``half`` of the plane (``g``: its sensitivity to the
+    parameters). If the tube runs on in the slab to the tip, as far as the image can tell, the
+    offset is anywhere in the bound: uniform, h^2 / 3. If the estimate puts a node beyond it
+    (one node's grace: the count of pixels falls off at the end of a visible run) in the slab,
+    clear of the voids, but the image shows no tube there (``inside`` holds the nodes in the
+    estimate's slab and clear of voids), the tube leaves the slab between them: the true
+    offset at ``seen`` is near the bound, on a side the image cannot tell. With the offsets
+    growing like their sensitivities, its size is in [r h, h], r = |g| / |g_out| of that
+    node; uniform there with either sign, the variance is h^2 (1 + r + r^2) / 3. Taking the
+    bound's uniform variance there too made the one-slice 95 % region too narrow on
+    catheters that leave the plane (``bench/results/tracking.md``, "truths from the prior")."""
+    beyond = inside[inside > seen + 1]
+    if len(beyond) == 0:
+        return half**2 / 3.0
+    g_out = float(np.linalg.norm(normal @ shapes[beyond[0]]))
+    r = min(1.0, float(np.linalg.norm(g)) / g_out) if g_out > 0.0 else 1.0
+    return half**2 * (1.0 + r + r * r) / 3.0
 
 
 class _Refusal(Exception):
