@@ -15,6 +15,7 @@ from magcath_ros.imaging.shape_model import ParametricShape
 from magcath_ros.imaging.slices import CORONAL, DEFAULT_SHAPE, SAGITTAL
 from magcath_ros.imaging.tracker import Tracker, TrackerSettings, _slab_variance
 from magcath_ros.model import DeflectionModel, Solution, load_catheter
+from magcath_ros.model.discretisation import layout_loads
 
 CONFIG = Path(__file__).resolve().parent.parent / "msg_config"
 FIELD = (-3.0, 0.0, 0.0)
@@ -157,6 +158,25 @@ def test_a_set_offset_moves_the_set_in_the_model() -> None:
         moved = shape.solve(departures, c, np.array(FIELD), None).tip_position
         assert np.linalg.norm(moved - truth) < 0.02e-3
         assert np.linalg.norm(shape.solve(unmoved, c, np.array(FIELD), None).tip_position - truth) > 0.3e-3
+
+
+def test_moved_sections_are_the_layout_of_the_moved_catheter() -> None:
+    """The shape model's moved coil loads are the model's own layout of a catheter with the
+    sets moved (one rule, :func:`~magcath_ros.model.discretisation.section_loads`), on the
+    nominal nodes; an offset past the tip keeps the set at the tip."""
+    catheter = load_catheter(CONFIG / "prototype.yaml")
+    model = DeflectionModel(catheter, segments=27)
+    shape = ParametricShape(model)
+    for offsets in ((1.3e-3, -2.0e-3), (-4.0e-3, 5.0e-3)):
+        length = catheter.tube.length
+        sets = tuple(
+            dataclasses.replace(s, position=min(length, s.position + o))
+            for s, o in zip(catheter.coil_sets, offsets, strict=True)
+        )
+        layout = layout_loads(dataclasses.replace(catheter, coil_sets=sets), model.arc_lengths)
+        rod = shape.variant(np.array([0.0, 0.0, 0.0, *offsets])).rod
+        assert np.allclose(rod.segment_moment_per_ampere, layout.segment_moment_per_ampere, rtol=0.0, atol=1e-15)
+        assert np.allclose(rod.segment_weight, layout.segment_weight, rtol=0.0, atol=1e-15)
 
 
 def test_the_tracker_finds_a_coil_set_off_its_place(as_built: DeflectionModel, nominal: DeflectionModel) -> None:

@@ -24,7 +24,6 @@ coils and solver), warm-started from the last solution.
 from __future__ import annotations
 
 import copy
-import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -33,7 +32,7 @@ import numpy as np
 
 from magcath_ros.model import DeflectionModel, Solution
 from magcath_ros.model.continuation import LoadPath
-from magcath_ros.model.discretisation import LoadLayout, layout_loads
+from magcath_ros.model.discretisation import section_loads
 
 NAMES = ("log_stiffness", "force_x", "force_y")  # the parameters the model is solved with
 
@@ -65,7 +64,6 @@ class ParametricShape:
         self._catheter = catheter
         arcs = np.asarray(model.arc_lengths, dtype=float)
         self.arc_lengths = arcs
-        self._layouts: tuple[tuple[float, ...], LoadLayout] | None = None  # the last offsets' loads
         #: Arc length (m) of each coil set's middle, clamp to tip (the set's void's centre).
         self.set_middles = np.array([s.position - s.length / 2.0 for s in catheter.coil_sets])
         self.set_names = tuple(s.name for s in catheter.coil_sets)
@@ -74,6 +72,16 @@ class ParametricShape:
         for s in catheter.coil_sets:
             self._set_coils.append(slice(index, index + len(s.coils)))
             index += len(s.coils)
+        layout = model.layout
+        self._gravity = np.asarray(catheter.gravity, dtype=float)
+        #: The coil sections (length > 0), which an offset moves: (index, its coils' columns, the set).
+        self._sections = [(j, self._set_coils[j], s) for j, s in enumerate(catheter.coil_sets) if s.length > 0.0]
+        #: The segments' weight less the sections' (the tube's own, N): a moved section adds its own.
+        self._unmoved_weight = layout.segment_weight - sum(
+            (section_loads(s, s.position, arcs, self._gravity)[1] for _, _, s in self._sections),
+            np.zeros_like(layout.segment_weight),
+        )
+        self._loads: tuple[tuple[float, ...], np.ndarray, np.ndarray] | None = None  # the last offsets' loads
         #: m^2 per coil: the coils' moment per ampere magnitude (N A).
         self.moment_per_ampere = np.array([float(np.linalg.norm(c.moment_per_ampere)) for c in catheter.coils])
 
@@ -85,33 +93,31 @@ class ParametricShape:
         tip_force = self._tip_force + np.array([fx, fy, 0.0])
         rod = self.model.rod._replace(stiffness=self._stiffness * math.exp(a), tip_force=tip_force)
         offsets = tuple(float(v) for v in theta[3:])
-        if any(offsets):
-            layout = self._moved_layout(offsets)
-            rod = rod._replace(
-                node_moment_per_ampere=layout.node_moment_per_ampere,
-                segment_moment_per_ampere=layout.segment_moment_per_ampere,
-                node_weight=layout.node_weight,
-                segment_weight=layout.segment_weight,
-            )
+        if any(offsets) and self._sections:
+            moment, weight = self._moved_sections(offsets)
+            rod = rod._replace(segment_moment_per_ampere=moment, segment_weight=weight)
         other.rod = rod
         other.path = LoadPath(other.rod, self.model.rtol, self.model.path.stable_sign)
         return other
 
-    def _moved_layout(self, offsets: tuple[float, ...]) -> LoadLayout:
-        """The coil loads with each set moved by its offset (m) along the tube, kept between
-        the clamp and the tip, on the nominal nodes (the last offsets' layout is kept: a fit's
-        Jacobian solves several parameter vectors with the same offsets)."""
-        if self._layouts is not None and self._layouts[0] == offsets:
-            return self._layouts[1]
-        catheter = self._catheter
-        length = catheter.tube.length
-        sets = tuple(
-            dataclasses.replace(s, position=min(length, max(s.length, s.position + offset))) if s.length > 0.0 else s
-            for s, offset in zip(catheter.coil_sets, offsets, strict=True)
-        )
-        layout = layout_loads(dataclasses.replace(catheter, coil_sets=sets), self.arc_lengths)
-        self._layouts = (offsets, layout)
-        return layout
+    def _moved_sections(self, offsets: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+        """The segments' coil moments per ampere (N, 3, coils) and weights (N, 3) with each
+        coil section moved by its set's offset (m) along the tube, kept between the clamp and
+        the tip, on the nominal nodes (:func:`~magcath_ros.model.discretisation.section_loads`,
+        as the model's own layout spreads them). The last offsets' loads are kept: a fit's
+        Jacobian solves several parameter vectors with the same offsets."""
+        if self._loads is not None and self._loads[0] == offsets:
+            return self._loads[1], self._loads[2]
+        length = self._catheter.tube.length
+        moment = self.model.layout.segment_moment_per_ampere.copy()
+        weight = self._unmoved_weight.copy()
+        for j, columns, s in self._sections:
+            position = min(length, max(s.length, s.position + offsets[j]))
+            set_moment, set_weight = section_loads(s, position, self.arc_lengths, self._gravity)
+            moment[:, :, columns] = set_moment
+            weight += set_weight
+        self._loads = (offsets, moment, weight)
+        return moment, weight
 
     def solve(self, theta: np.ndarray, currents: np.ndarray, field: np.ndarray, initial: Solution | None) -> Solution:
         """The equilibrium under ``theta``, ``currents`` (A, the model's order) and ``field`` (T)."""

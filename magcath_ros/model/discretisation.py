@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from magcath_ros.model.catheter import Catheter
+from magcath_ros.model.catheter import Catheter, CoilSet
 
 
 def node_arc_lengths(catheter: Catheter, segments: int) -> np.ndarray:
@@ -96,15 +96,14 @@ def layout_loads(catheter: Catheter, arc_lengths: np.ndarray) -> LoadLayout:
     column = 0
     for coil_set in catheter.coil_sets:
         columns = slice(column, column + len(coil_set.coils))
-        per_ampere = np.array([coil.moment_per_ampere for coil in coil_set.coils]).reshape(-1, 3).T
         column += len(coil_set.coils)
         if coil_set.length > 0.0:
-            share = section_shares(coil_set.start, coil_set.position, arc_lengths)
-            segment_moment[:, :, columns] += share[:, None, None] * per_ampere[None]
-            segment_weight += share[:, None] * (coil_set.mass * gravity)[None, :]
+            set_moment, set_weight = section_loads(coil_set, coil_set.position, arc_lengths, gravity)
+            segment_moment[:, :, columns] += set_moment
+            segment_weight += set_weight
             continue
         k = node_at(arc_lengths, coil_set.position, catheter.tube.length, coil_set.name)
-        moment[k, :, columns] = per_ampere
+        moment[k, :, columns] = set_moment_per_ampere(coil_set)
         weight[k] += coil_set.mass * gravity
     # A set at the clamp (s = 0) loads only the clamp: it cannot bend the catheter.
     moment[0] = 0.0
@@ -119,6 +118,21 @@ def layout_loads(catheter: Catheter, arc_lengths: np.ndarray) -> LoadLayout:
         tip_force=np.asarray(catheter.tip_force, dtype=float),
         tip_moment=np.asarray(catheter.tip_moment, dtype=float),
     )
+
+
+def set_moment_per_ampere(coil_set: CoilSet) -> np.ndarray:
+    """(3, k) A m^2 per A: the moment of each of the set's k coils per ampere, in the set's frame."""
+    return np.array([coil.moment_per_ampere for coil in coil_set.coils]).reshape(-1, 3).T
+
+
+def section_loads(
+    coil_set: CoilSet, position: float, arc_lengths: np.ndarray, gravity: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """A coil section ending at ``position`` (m), spread over the segments it covers: each
+    segment's moment per ampere of its coils (N, 3, k) and its weight (N, 3), in proportion
+    to the share of the section inside it."""
+    share = section_shares(position - coil_set.length, position, arc_lengths)
+    return share[:, None, None] * set_moment_per_ampere(coil_set)[None], share[:, None] * (coil_set.mass * gravity)
 
 
 def node_at(arc_lengths: np.ndarray, position: float, length: float, what: str) -> int:
