@@ -36,10 +36,10 @@ The method (issue 20, section 2), for each set of images taken together:
    bound if the image shows the tube leaving the slab there (:func:`_slab_variance`).
    The estimate is not pulled into the slab: the bound narrows the covariance only. A
    node near an energised coil set (within its void's radius plus the void's margin and
-   ``tube_reach``) does not count as seen: the
-   void's dephasing darkens pixels beyond its mask whether or not the tube is in the slab
-   there, and counting them put the bound at the tip of a catheter that had left the slab
-   centimetres before (``bench/results/tracking.md``, the rows "truths from the prior").
+   ``tube_reach``) does not count as seen: the void's dephasing darkens pixels beyond its
+   mask whether or not the tube is in the slab there, and counting them put the bound at
+   the tip of a catheter that had left the slab centimetres before
+   (``bench/results/tracking.md``, the rows "truths from the prior").
    The linear part misses that a tip out of the plane is foreshortened in it whichever way
    it leaves: along each direction of the parameters that the data hardly measure, the
    tip's second difference adds its second-order spread (:meth:`Tracker._curvature`).
