@@ -69,10 +69,11 @@ from bench.closed_loop import (
     workspace_targets,
 )
 from magcath_ros.control import FeedbackConfig, FeedbackController, ScannerConfig, ScannerSim, TargetStep
-from magcath_ros.control.feedback import SETTLED, SWINGING_CATHETER
+from magcath_ros.control.feedback import SETTLED
 from magcath_ros.control.loop import TargetRun, run_loop, settle_frame
 from magcath_ros.model import DeflectionModel, InverseSolver, load_catheter
 from magcath_ros.model.dynamics import CatheterDynamics
+from magcath_ros.presets import SWINGING_CATHETER
 
 SAMPLE_PERIOD = 0.02  # s: the true tip at 50 Hz
 WITHIN = 1e-3  # m
@@ -81,7 +82,7 @@ WITHIN_FRAMES = 15
 SWING_LIMIT = 3e-4  # m
 
 #: The after controller's settings: the package's settings for a catheter that swings
-#: (:data:`magcath_ros.control.feedback.SWINGING_CATHETER`, on top of the quasi-static sweep's): the
+#: (:data:`magcath_ros.presets.SWINGING_CATHETER`, on top of the quasi-static sweep's): the
 #: corrections shaped (ZVD) at the destination's modes, not the ramp to a new target (the quadratic drag
 #: damps that large motion, where a shaper designed on the linearisation cancels little and costs its
 #: duration), the images compared with the model's moving tip, settled said once that model's swing is

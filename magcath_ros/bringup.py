@@ -12,7 +12,7 @@ There is no ``ros2 launch`` on PyPI, so this starts the nodes as separate proces
   node (``feedback_node.yaml``), which closes the loop on the measured tip. With ``--sim``
   (without ``--images``) the simulated catheter swings; unless ``--params-dir`` is given
   (then its files say), the feedback node gets the settings for a catheter that swings
-  (:data:`~magcath_ros.control.feedback.SWINGING_CATHETER`) and the simulator
+  (:data:`~magcath_ros.presets.SWINGING_CATHETER`) and the simulator
   ``DYNAMIC_SEGMENTS`` = 40 segments, as in ``magcath demo --closed-loop``, as ``-p``
   overrides: at the node's 100 its real-time dynamics fall seconds behind on a 2-core
   machine beside the other nodes, and the feedback ignores its tips as stale;
@@ -63,8 +63,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
-from magcath_ros.closed_loop_demo import DYNAMIC_SEGMENTS
-from magcath_ros.control.feedback import SWINGING_CATHETER
+from magcath_ros.presets import DYNAMIC_SEGMENTS, SWINGING_CATHETER
 from magcath_ros.resources import share_path
 
 _PR_SET_PDEATHSIG = 1  # prctl option: a signal for the child when its parent dies (Linux)

@@ -15,12 +15,12 @@ short.
 
 The simulator is the dynamic one (:data:`DYNAMIC_SIM`: the catheter moves in water between
 images and its true tip ``catheter/true_tip`` is published at 50 Hz), at
-:data:`DYNAMIC_SEGMENTS` segments instead of the node's 100: the simulator integrates the
-catheter in real time on the demo's one executor, beside the model, feedback and supervisor
+:data:`~magcath_ros.presets.DYNAMIC_SEGMENTS` segments instead of the node's 100: the
+simulator integrates the catheter in real time on the demo's one executor, beside the model, feedback and supervisor
 nodes, and at N = 100 its steps alone take a good part of a 2-core machine (see
 ``bench/results/dynamics_cost.md``), so that it would fall behind the images it owes. The
 feedback node runs with the settings for a catheter that swings
-(:data:`~magcath_ros.control.feedback.SWINGING_CATHETER`, the rest its defaults of
+(:data:`~magcath_ros.presets.SWINGING_CATHETER`, the rest its defaults of
 ``msg_config/feedback_node.yaml``), and the demo says so when a target is not settled.
 
 Afterwards the demo reads the recording back, prints per target the true tip error at the
@@ -59,9 +59,9 @@ from typing import Any
 
 import numpy as np
 
-from magcath_ros.control.feedback import SWINGING_CATHETER
 from magcath_ros.control.loop import settle_frame
 from magcath_ros.control.targets import TargetList, load_targets
+from magcath_ros.presets import DYNAMIC_SEGMENTS, SWINGING_CATHETER
 from magcath_ros.resources import share_path
 
 TARGETS = "msg_config/closed_loop_targets.yaml"
@@ -73,10 +73,6 @@ DISCOVERY_TIMEOUT_S = 30.0
 SETTLED_WITHIN = 1e-3  # m
 #: s: the time within which issue 19 asks the loop to bring a swinging catheter within SETTLED_WITHIN for good.
 SETTLE_TARGET_S = 3.0
-#: The simulated catheter's segments on the dynamic simulator: few enough for its dynamics to
-#: keep up with real time on the demo's one executor (the module's docstring says why), and in
-#: ``magcath bringup --sim`` beside the other nodes' processes.
-DYNAMIC_SEGMENTS = 40
 #: The simulator's parameters without images: the catheter moves in water, its true tip at 50 Hz.
 DYNAMIC_SIM = {"dynamics": True, "true_tip_rate": 50.0, "segments": DYNAMIC_SEGMENTS}
 #: With images, on one executor: the simulator's frame rate (Hz) and the feedback's stale_after (s), since

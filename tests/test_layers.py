@@ -1,7 +1,7 @@
 """The package's layers import downwards only, and use no private rclpy API.
 
 The layers, lowest first: the leaf modules (version, resources, exit codes, argument
-parsing, names); the MCAP module ``bag`` and the physics core ``model`` (neither imports
+parsing, names, presets); the MCAP module ``bag`` and the physics core ``model`` (neither imports
 the other, nor ROS); ``imaging`` (MR images and the tracker's core, no ROS); ``control``
 and ``bridges`` (OpenIGTLink and Foxglove without ROS); ``nodes``; the commands
 (``commands``, ``sessions``, the demos, ``bringup``); the ``magcath`` entry point ``cli``.
@@ -26,6 +26,7 @@ RANKS = {
     "exit_codes": 0,
     "arguments": 0,
     "names": 0,
+    "presets": 0,
     "bag": 1,
     "model": 1,
     "imaging": 2,

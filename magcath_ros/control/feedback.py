@@ -127,16 +127,6 @@ SHAPINGS = tuple(kind.value for kind in ShaperKind)
 
 #: Verdict kinds that deserve a warning (the others are normal).
 WARNING_KINDS = frozenset({"frame", "not finite", "stale", "jump", "no prediction"})
-#: The settings for a catheter that swings (docs/closed_loop.md, "A catheter that swings"), on top of
-#: the defaults (the quasi-static loop): corrections shaped at the destination's modes, the images
-#: compared with the model's moving tip, settled once the model's swing is within 0.3 mm, the
-#: catheter refitted at each settled target, and "not settling" only after 30 frames (6 s at 5 Hz: a
-#: move's swing of 10 mm takes ln(10 / 0.3) / (zeta omega) = 5.7 s to fall to 0.3 mm at the first mode's
-#: 1.3 Hz and damping ratio of 0.075). ``bench/closed_loop_dynamic.py`` measures them ("after, ZVD");
-#: ``magcath demo --closed-loop`` and ``magcath bringup --sim`` run the feedback node with them.
-SWINGING_CATHETER = {"shaping": "zvd", "shape_moves": False, "observe_motion": True, "settle_swing": 3e-4,
-                     "calibrate_online": True, "settle_timeout_frames": 30}  # fmt: skip
-
 #: s between the samples of the model's predicted swing (``settle_swing``): about 16 a period of the
 #: first bending mode in water (1.3 Hz), so that a sample lies within 12 degrees of each peak.
 SWING_SAMPLE = 0.05
