@@ -33,7 +33,6 @@ catheter, and :attr:`OnlineCalibration.message` says why. No ROS; SI units.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -41,6 +40,7 @@ import numpy as np
 
 from magcath_ros.imaging.shape_model import Prior
 from magcath_ros.model import Catheter, DeflectionModel, Solution
+from magcath_ros.model.fit_parameters import with_parameters
 from magcath_ros.model.levenberg_marquardt import least_squares
 
 #: The newest samples (targets) a fit uses.
@@ -56,9 +56,8 @@ LOWER, UPPER = np.array([-1.0, -5e-3, -5e-3]), np.array([1.0, 5e-3, 5e-3])
 def calibrated(nominal: Catheter, theta: np.ndarray) -> Catheter:
     """The ``nominal`` catheter with theta = (ln(E / E_nominal), force_x, force_y) applied."""
     log_stiffness, force_x, force_y = (float(v) for v in theta)
-    tube = dataclasses.replace(nominal.tube, youngs_modulus=nominal.tube.youngs_modulus * math.exp(log_stiffness))
-    tip_force = tuple(float(v) for v in np.asarray(nominal.tip_force) + np.array([force_x, force_y, 0.0]))
-    return dataclasses.replace(nominal, tube=tube, tip_force=tip_force)
+    tip_force = np.asarray(nominal.tip_force) + np.array([force_x, force_y, 0.0])
+    return with_parameters(nominal, nominal.tube.youngs_modulus * math.exp(log_stiffness), tip_force)
 
 
 @dataclass
