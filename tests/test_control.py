@@ -458,7 +458,7 @@ def test_settling_waits_for_the_swing_the_model_predicts() -> None:
     facts = Facts(has_target=True, failure="", gave_up="", recovering="", since_accepted=0.1, settled=False,
                   out_of_reach=False, aim_error=0.0, mean_error=judged.mean_error, frames_since_target=3,
                   feedback=True, stale_after=0.5, settle_tolerance=1e-3, settle_timeout_frames=20,
-                  predicted_swing=judged.predicted_swing, settle_swing=3e-4)  # fmt: skip
+                  swinging=judged.swinging, predicted_swing=judged.predicted_swing, settle_swing=3e-4)  # fmt: skip
     assert decide(facts) == (Mode.SETTLING, "3 frames since the target; measured error 0.50 mm; the model predicts "
                              "the catheter still swings by 1.00 mm (settle_swing 0.3 mm)")  # fmt: skip
     judged.add(error, 0.6, swing=0.1e-3)  # the 1 mm swing has left the last three frames

@@ -587,6 +587,7 @@ class FeedbackController:
             settle_tolerance=config.settle_tolerance,
             settle_timeout_frames=config.settle_timeout_frames,
             unmeasured_sigma=self.settling.unmeasured_sigma,
+            swinging=self.settling.swinging,
             predicted_swing=self.settling.predicted_swing,
             settle_swing=config.settle_swing,
         )

@@ -61,6 +61,7 @@ class Facts:
     settle_tolerance: float
     settle_timeout_frames: int
     unmeasured_sigma: float = 0.0  # m: the largest sigma along a direction the settle test did not judge
+    swinging: bool = False  # the swing is judged and the one the dynamic model predicts is beyond settle_swing
     predicted_swing: float = 0.0  # m: the largest swing the dynamic model predicts over the settle test's frames
     settle_swing: float = 0.0  # m: the swing within which the loop may be settled (0: not judged)
 
@@ -72,7 +73,7 @@ def decide(facts: Facts) -> tuple[Mode, str]:
     if facts.failure:
         return Mode.FAILED, facts.failure
     measured = "" if facts.mean_error is None else f"; measured error {facts.mean_error * 1e3:.2f} mm"
-    if facts.settle_swing > 0.0 and not facts.predicted_swing <= facts.settle_swing:
+    if facts.swinging:
         measured += (f"; the model predicts the catheter still swings by {facts.predicted_swing * 1e3:.2f} mm "
                      f"(settle_swing {facts.settle_swing * 1e3:g} mm)")  # fmt: skip
     if facts.gave_up:
