@@ -61,7 +61,7 @@ class ParametricShape:
         self._stiffness = np.asarray(model.rod.stiffness, dtype=float).copy()
         self._tip_force = np.asarray(model.rod.tip_force, dtype=float).copy()
         catheter = model.catheter
-        self._catheter = catheter
+        self._tube_length = catheter.tube.length
         arcs = np.asarray(model.arc_lengths, dtype=float)
         self.arc_lengths = arcs
         #: Arc length (m) of each coil set's middle, clamp to tip (the set's void's centre).
@@ -108,11 +108,10 @@ class ParametricShape:
         Jacobian solves several parameter vectors with the same offsets."""
         if self._loads is not None and self._loads[0] == offsets:
             return self._loads[1], self._loads[2]
-        length = self._catheter.tube.length
         moment = self.model.layout.segment_moment_per_ampere.copy()
         weight = self._unmoved_weight.copy()
         for j, columns, s in self._sections:
-            position = min(length, max(s.length, s.position + offsets[j]))
+            position = min(self._tube_length, max(s.length, s.position + offsets[j]))
             set_moment, set_weight = section_loads(s, position, self.arc_lengths, self._gravity)
             moment[:, :, columns] = set_moment
             weight += set_weight
