@@ -14,6 +14,7 @@ Writes ``bench/results/tracking_time.md`` (or ``--output``).
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -24,11 +25,12 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "bench" / "results" / "tracking_time.md"
-ROW = "| default (cold start) |"
+SETTING = "default (cold start)"  # the setting ``--quick`` runs
 
 
 def cpu_per_level(tree: Path) -> dict[str, float]:
-    """One ``tracking.py --quick`` run in ``tree``: each level's median CPU time per image (ms)."""
+    """One ``tracking.py --quick`` run in ``tree``: each level's median CPU time per image (ms),
+    from the results it writes beside its table (``tracking.json``, unrounded)."""
     with tempfile.TemporaryDirectory() as scratch:
         out = Path(scratch) / "tracking.md"
         env = dict(os.environ, PYTHONPATH=str(tree))
@@ -39,8 +41,8 @@ def cpu_per_level(tree: Path) -> dict[str, float]:
             check=True,
             capture_output=True,
         )
-        cells = [line.split("|") for line in out.read_text().splitlines() if line.startswith(ROW)]
-    return {cell[2].strip(): float(cell[9]) for cell in cells}  # level (mA) -> CPU time median (ms)
+        results = json.loads(out.with_suffix(".json").read_text())[SETTING]
+    return {level: row["cpu_median_ms"] for level, row in results.items()}  # level (mA) -> ms
 
 
 def main() -> None:
@@ -76,7 +78,7 @@ def main() -> None:
     for level in levels:
         before = float(np.median([r[level] for r in runs["before"]]))
         after = float(np.median([r[level] for r in runs["after"]]))
-        lines.append(f"| {level} | {before:.0f} | {after:.0f} | {after / before:.2f} |")
+        lines.append(f"| {level} | {before:.1f} | {after:.1f} | {after / before:.2f} |")
     args.output.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
