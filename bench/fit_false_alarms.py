@@ -17,6 +17,7 @@ Writes ``bench/results/fit_false_alarms.md`` (or ``--output``).
 from __future__ import annotations
 
 import argparse
+import functools
 import itertools
 import os
 import time
@@ -32,10 +33,15 @@ SEED = 20261221  # trial t of setting s draws from default_rng([SEED, picks, s, 
 FAMILY = ("scatter", "sessions")  # the scatter test's causes (its stated rate is 5 %)
 
 
+@functools.cache
+def _inputs() -> tuple:
+    """The catheter and the rod's true shapes, solved once per worker process."""
+    return load_catheter(independent.CONFIG), independent.truths()
+
+
 def trials(picks: int, clamp: bool, noise: float, first: int, count: int) -> list[str]:
     """The causes of exit 3 ('' for a fit that did not exit 3) of trials first..first+count."""
-    catheter = load_catheter(independent.CONFIG)
-    truths = independent.truths()
+    catheter, truths = _inputs()
     s = list(itertools.product(CLAMP, NOISE_MM)).index((clamp, noise))
     out = []
     for t in range(first, first + count):
