@@ -33,8 +33,8 @@ from pathlib import Path
 import numpy as np
 
 from bench import independent
-from bench.fit_alarm_diagnosis import model_truths
 from bench.fit_coverage import CLAMP, NOISE_MM, PICKS, SEED, SEGMENTS, one_fit, share
+from bench.model_truths import model_truths
 from magcath_ros.model import fit_uncertainty as fu
 from magcath_ros.model import load_catheter
 

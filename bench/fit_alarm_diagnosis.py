@@ -26,8 +26,9 @@ removes), and the p-values again against a null whose draws go through the exact
         [--sources model54 rod model]
 
 It diagnoses the test of adff831 (the null through the matching linearised at the noisy
-picks) and runs against that tree. Writes ``bench/results/fit_alarm_diagnosis.md`` (or
-``--output``) after each row.
+picks) and runs against that tree (with ``bench/model_truths.py`` copied in): the fit has
+not matched picks by chord length since (:mod:`magcath_ros.model.fit_problem`). Writes
+``bench/results/fit_alarm_diagnosis.md`` (or ``--output``) after each row.
 """
 
 from __future__ import annotations
@@ -40,46 +41,14 @@ import numpy as np
 
 from bench import independent
 from bench.fit_coverage import SEGMENTS, one_fit, share
-from bench.synthetic import case_steps
+from bench.model_truths import FINE, model_truths
 from magcath_ros.model import fit_uncertainty, load_catheter
 from magcath_ros.model.evaluation import chord_fractions, project, resample_polyline
-from magcath_ros.model.fit_parameters import with_parameters
 from magcath_ros.model.fit_problem import RESIDUAL_UNIT, matching_map
-from magcath_ros.model.solver import DeflectionModel
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "bench" / "results"
 SEED = 20261221
-FINE = 216  # segments of our model when it makes the data
-
-
-class ModelShape:
-    """A true shape from our model: positions at arc length, as the rod's solution gives them."""
-
-    def __init__(self, arcs: np.ndarray, positions: np.ndarray) -> None:
-        self.arcs, self.nodes = arcs, positions
-        self.spec = type("Spec", (), {"length": float(arcs[-1])})()
-
-    def positions(self, s: np.ndarray) -> np.ndarray:
-        return np.column_stack([np.interp(s, self.arcs, self.nodes[:, j]) for j in range(3)])
-
-
-def model_truths(catheter, segments: int = FINE) -> dict:
-    """The rod's sessions with their true shapes from our model at ``segments``."""
-    out = {}
-    for name, case in independent.SESSIONS.items():
-        force = independent.TIP_FORCES[name]
-        model = DeflectionModel(with_parameters(catheter, independent.YOUNGS_MODULUS, force), segments, "midpoint")
-        shapes, last = [], None
-        for currents in case_steps(case):
-            c = np.array([currents.get(n, 0.0) for n in catheter.coil_names])
-            sol = model.solve(c, np.asarray(independent.FIELD_T), initial=last, enforce_limits=False)
-            if not sol.converged:
-                raise RuntimeError(f"{name}: our model did not converge: {sol.message}")
-            last = sol
-            shapes.append(independent.TrueStep(currents, ModelShape(model.arc_lengths, sol.positions)))
-        out[name] = shapes
-    return out
 
 
 class Recorder:

@@ -182,9 +182,12 @@ def main() -> None:
     print(f"true shapes from the reference rod in {time.perf_counter() - start:.1f} s", flush=True)
     table, times = coverage_rows(catheter, truths, args.trials, args.seed)
     alarms = alarm_rows(catheter, args.alarm_trials, args.seed)
-    noise_map = {2: "exact matching (drawn)", 1: "whole matching, linearised", 0: "interpolation between two picks"}[
-        _matching()
-    ]
+    noise_map = {
+        3: "residuals, each pick's offset across the model's centreline",
+        2: "exact matching (drawn)",
+        1: "whole matching, linearised",
+        0: "interpolation between two picks",
+    }[_matching()]
     truth = independent.true_values()
     lines = [
         f"Sessions from the independent Kirchhoff rod (`bench/independent.py`: 3 sessions of 9, 9 and 7 steps, "
@@ -208,12 +211,16 @@ def main() -> None:
 
 
 def _matching() -> int:
-    """How the tree under test carries picking noise: 2 drawn through the exact matching,
-    1 through the linearised whole matching, 0 through the interpolation between two picks."""
+    """How the tree under test carries picking noise: 3 through residuals that are each
+    pick's offset from the model's centreline; 2 drawn through the paper's matching by
+    chord length, exactly; 1 through that matching linearised whole; 0 through the
+    interpolation between two picks."""
     try:
         from magcath_ros.model import fit_problem
     except ImportError:
         return 0
+    if hasattr(fit_problem, "shape_residuals"):
+        return 3
     if hasattr(fit_problem.FitProblem, "picking_draws"):
         return 2
     return 1 if hasattr(fit_problem, "matching_map") else 0

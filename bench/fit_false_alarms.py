@@ -1,12 +1,11 @@
 """How often does ``magcath fit`` exit 3 on data the model describes? Many trials (issue 22)
 
 :mod:`bench.fit_coverage` measures the intervals' coverage and the rate of exit 3 in 100
-trials per setting, too few to tell a rate of 5 % from one of 6-7 %: its pooled rate at 19
-picks (38 of 600) sits above the target, with a binomial interval that reaches below it.
-This bench measures only the rate of exit 3 and its causes, in many more trials, on the
-same sessions (the independent Kirchhoff rod of :mod:`bench.independent`, fitted as
-``magcath fit --force-axes xz`` does) with noise of its own seed: a different draw of the
-same experiment. Each setting's rate comes with its binomial (Wilson) 95 % interval, and
+trials per setting, too few to tell a rate of 5 % from one of 6-7 %. This bench measures
+only the rate of exit 3 and its causes, in many more trials, on the same sessions (the
+independent Kirchhoff rod of :mod:`bench.independent`, fitted as ``magcath fit
+--force-axes xz`` does) with noise of its own seed: a different draw of the same
+experiment. Each setting's rate comes with its binomial (Wilson) 95 % interval, and
 the settings pooled at each number of picks.
 
     PYTHONPATH=. python bench/fit_false_alarms.py [--trials 500] [--picks 19] [--jobs 2]

@@ -141,17 +141,23 @@ def test_interval_covers_the_bias_of_sampling_clean_shapes(catheter) -> None:
 
 def test_95_percent_intervals_cover_the_truth_in_noisy_trials(catheter) -> None:
     # 20 trials with picking noise like the sample sessions' (8 picks per step, N = 20): the
-    # fit's interval of E must cover the truth in at least 16 (it covers 19); the naive one covers 8.
+    # fit's interval of E must cover the truth in at least 16 (it covers 20), and its std
+    # must be the spread of E over the trials (0.95 of it); the naive std is a third too
+    # narrow (the spread is 1.6 times it), so the test can tell the two apart.
     fitted = truth(catheter, 0.0, modulus=catheter.tube.youngs_modulus)  # the section stiffness known
     shapes = centrelines(catheter, 40)
-    covered = naive = 0
+    covered, values, stds, plain = 0, [], [], []
     for trial in range(20):
         sessions = measured_sessions(shapes, catheter.coil_names, catheter.tube.length, [77, trial], picks=8)
         e = fit(fitted, sessions, steps=2, segments=20, groups=("modulus", "rest-curvature")).youngs_modulus
         covered += e.low <= TRUE_E <= e.high
-        naive += abs(e.value - TRUE_E) <= 1.96 * e.std_plain
+        values.append(e.value)
+        stds.append(e.std)
+        plain.append(e.std_plain)
+    spread = float(np.std(values, ddof=1))
     assert covered >= 16, covered
-    assert naive < 12, naive  # the test can fail: with the naive intervals it would
+    assert 0.7 <= spread / np.mean(stds) <= 1.4, (spread, np.mean(stds))
+    assert spread / np.mean(plain) > 1.3, (spread, np.mean(plain))
 
 
 def test_fit_validation_errors(catheter, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

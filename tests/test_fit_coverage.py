@@ -10,18 +10,19 @@ setting with 100 trials. The 100-trial coverage here is marked ``slow`` (deselec
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
 from bench import independent
-from bench.fit_alarm_diagnosis import model_truths
 from bench.fit_coverage import SEGMENTS, one_fit, point_coils, reason
+from bench.model_truths import model_truths
 from magcath_ros.model import fit_uncertainty, load_catheter
 from magcath_ros.model.calibration import fit
 from magcath_ros.model.catheter import Catheter
-from magcath_ros.model.evaluation import resample_polyline
 from magcath_ros.model.fit_parameters import Parameterisation
-from magcath_ros.model.fit_problem import FitProblem, matching_map
+from magcath_ros.model.fit_problem import FitProblem, shape_residuals
 from magcath_ros.model.fit_uncertainty import family_thresholds
 
 NOISE = 0.5e-3  # m, on x and z of every pick
@@ -63,22 +64,33 @@ def quick(catheter: Catheter, truths: dict) -> dict:
     return trials(catheter, truths, 24, 19, 2201)
 
 
-def test_matching_map_is_the_derivative_of_the_matching() -> None:
-    rng = np.random.default_rng(3)
-    s = np.linspace(0.0, 1.0, 12)
-    points = np.column_stack([np.sin(s), s**2]) + 0.01 * rng.standard_normal((12, 2))
-    fractions = np.linspace(0.0, 1.0, 9)
-    exact = matching_map(points, fractions)
-    h = 1e-7
-    numeric = np.zeros_like(exact)
-    for k in range(points.size):
-        moved = points.copy().ravel()
-        moved[k] += h
-        numeric[:, k] = ((resample_polyline(moved.reshape(points.shape), fractions) -
-                          resample_polyline(points, fractions)) / h).ravel()  # fmt: skip
-    np.testing.assert_allclose(exact, numeric, atol=1e-5)
-    # The chord lengths matter: sliding the tip pick along the curve moves every inner point.
-    assert np.abs(exact[2:-2, -2:]).max() > 0.05
+def test_pick_maps_are_the_derivative_of_the_residuals(catheter: Catheter, truths: dict) -> None:
+    # Picks on a bent shape: a pick's error moves its own residual across the shape only,
+    # the tip's in full; the maps say so to first order in the error times the curvature.
+    sessions = independent.measure(truths, catheter.coil_names, picks=19, noise=0.0, noisy_clamp=False, seed=[1])
+    parameters = Parameterisation(catheter, [s.name for s in sessions], force_axes="xz")
+    used = {s.name: tuple(o.index for o in s.steps) for s in sessions}
+    problem = FitProblem(parameters, sessions, used, SEGMENTS, "midpoint", 1.0, (0, 2))
+    truth = independent.true_values()
+    x = np.array([spec.variable(truth[spec.name]) for spec in parameters.specs])
+    problem.residuals(x)  # solves the steps at the truth
+    clean = problem.noise_free_picks(x)
+    step = len(clean) - 1  # the largest excitation of the last session
+    M = problem.pick_maps(clean)[step]
+    solution = problem.cache[sessions[-1].name][-1]
+    curve = problem.centreline(solution)
+    # Picking errors of 0.5 mm through the residuals themselves (nearest points on the
+    # model's centreline), against the maps: within a few per cent of the errors' size.
+    rng = np.random.default_rng(7)
+    errors = 0.5 * rng.standard_normal((200, *clean[step].shape))
+    errors[:, 0] = 0.0  # the clamp is no residual
+    exact = np.array([shape_residuals(clean[step] + e, curve, 1.0) - shape_residuals(clean[step], curve, 1.0)
+                      for e in errors])  # fmt: skip
+    linear = errors[:, 1:].reshape(len(errors), -1) @ M.T
+    assert np.sqrt(np.mean((exact - linear) ** 2)) < 0.02 * 0.5, np.sqrt(np.mean((exact - linear) ** 2))
+    # Across the shape only: each inner pick's block has the tangent in its null space.
+    assert np.all(np.abs(np.linalg.det(M[:2, :2])) < 1e-9)
+    assert np.abs(M[2:-4, :2]).max() == 0.0 and np.abs(M[-4:, -2:] - np.vstack([np.eye(2)] * 2)).max() == 0.0
 
 
 def test_family_thresholds_hold_the_family_wise_rate() -> None:
@@ -113,13 +125,12 @@ def test_each_data_set_draws_its_own_null(catheter: Catheter, truths: dict) -> N
     assert seed(one) != seed(other)
 
 
-def test_noise_estimate_through_the_exact_matching(catheter: Catheter, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_noise_estimate_on_the_models_own_data(catheter: Catheter, monkeypatch: pytest.MonkeyPatch) -> None:
     # Data our model describes exactly (its shapes at 2N, as r_sys assumes), picks 3.2 mm
-    # apart with 1 mm of noise: the matching linearised at the noisy picks put sigma at
-    # two thirds of the truth and the scatter test fired in about 1 fit in 6
-    # (bench/results/fit_alarm_diagnosis.md); through the exact matching it is within a
-    # tenth (a little low still: the noise-free picks sit at the noisy picks' arc fractions,
-    # so the draws' picks carry the along-curve noise twice).
+    # apart with 1 mm of noise: under the paper's chord-length matching, linearised at the
+    # noisy picks, sigma came out at two thirds of the truth and the scatter test fired in
+    # about 1 fit in 6 (bench/results/fit_alarm_diagnosis.md); from each pick's offset
+    # across the centreline it is within a tenth.
     seen = []
     original = fit_uncertainty.covariances
 
@@ -158,11 +169,31 @@ def flagged(catheter: Catheter, truths: dict, model: Catheter, count: int = 3) -
     return out
 
 
-def test_alarm_when_the_modulus_differs_between_sessions(catheter: Catheter) -> None:
+@pytest.fixture(scope="module")
+def moduli_apart() -> dict:
+    """The rod's sessions with E 10 % apart between them (8.6 MPa times 0.9, 1, 1.1)."""
+    return independent.truths(modulus_spread=0.10)
+
+
+def test_alarm_when_the_modulus_differs_between_sessions(catheter: Catheter, moduli_apart: dict) -> None:
     # Its power at 0.5 mm is about 3 in 4 (bench/results/fit_coverage_exact_matching.md),
     # so 2 of 3 fits flagged, which sound fits (5 % each) give in under 1 % of runs.
-    reasons = flagged(catheter, independent.truths(modulus_spread=0.10), catheter)
+    reasons = flagged(catheter, moduli_apart, catheter)
     assert reasons.count("quiet") <= 1, reasons
+
+
+def test_sessions_warning_names_each_sessions_modulus(catheter: Catheter, moduli_apart: dict) -> None:
+    # At 0.2 mm of noise the sessions' disagreement is plain; the warning gives what each
+    # session alone would fit, in MPa, near its own truth (it once scaled the moves by 1 / sigma).
+    sessions = independent.measure(moduli_apart, catheter.coil_names, picks=50, noise=0.2e-3, noisy_clamp=True,
+                                   seed=[5, 0])  # fmt: skip
+    result, _, code = one_fit(catheter, sessions)
+    warning = next((w for w in result.warnings if "sessions disagree" in w), None)
+    assert code == 3 and warning is not None, result.warnings
+    found = re.search(r"youngs_modulus ([\d.]+), ([\d.]+), ([\d.]+) MPa", warning)
+    assert found, warning
+    truths = [independent.YOUNGS_MODULUS * 1e-6 * f for f in (0.9, 1.0, 1.1)]
+    np.testing.assert_allclose([float(v) for v in found.groups()], truths, rtol=0.05)
 
 
 def test_alarm_when_a_rest_curvature_is_not_fitted(catheter: Catheter) -> None:
@@ -176,12 +207,21 @@ def test_alarm_when_point_coils_are_fitted_to_section_data(catheter: Catheter, t
 
 
 def test_clean_sessions_fit_the_secret(catheter: Catheter, truths: dict) -> None:
+    # Noise-free picks of the independent rod: what is left of E is the model's
+    # discretisation, of second order (a quarter with twice the segments: -0.31 %, -0.07 %),
+    # and the interval's bias term, from the shapes solved twice as finely and extrapolated
+    # (Richardson), is that error (without the extrapolation it was a fifth short).
     sessions = independent.measure(truths, catheter.coil_names, picks=50, noise=0.0, noisy_clamp=False, seed=[0])
-    result = fit(catheter, sessions, force_axes="xz")
-    assert result.success, result.message
-    # The model describes the rod to a fraction of a per cent of E; the interval, made for
-    # picking noise, is narrower than that without noise (docs/sessions_and_fit.md, limits).
-    assert abs(result.youngs_modulus.value / independent.YOUNGS_MODULUS - 1.0) < 0.005
+    errors = []
+    for segments in (SEGMENTS, 2 * SEGMENTS):
+        result = fit(catheter, sessions, force_axes="xz", segments=segments)
+        assert result.success, result.message
+        e = result.youngs_modulus
+        errors.append(e.value / independent.YOUNGS_MODULUS - 1.0)
+        assert e.low <= independent.YOUNGS_MODULUS <= e.high, (segments, e)
+        if segments == SEGMENTS:
+            assert e.bias / independent.YOUNGS_MODULUS == pytest.approx(errors[0], rel=0.12), (e.bias, errors)
+    assert abs(errors[0]) < 0.005 and abs(errors[1]) < abs(errors[0]) / 3, errors
 
 
 @pytest.mark.slow

@@ -14,17 +14,16 @@ asked, by bounded Levenberg-Marquardt (:mod:`magcath_ros.model.levenberg_marquar
   by default, ``sections="per-set"`` for one each) and ``rest-curvature`` (per session,
   uniform or ``rest_pieces`` pieces). The default is the paper's ``modulus, forces``.
   One shared factor is the default because the sample sessions cannot tell two apart:
-  fitted separately they come out 3.6 (95 %: 2.4-5.2) and 3.0 (1.9-4.6), shared 3.3
-  (2.1-5.2), and the information criterion prefers the shared one.
+  fitted separately, each one's interval holds the other's value, and the information
+  criterion prefers the shared one (``bench/results/sessions.md``).
 * **Steps, residuals, Jacobian** (:mod:`magcath_ros.model.fit_problem`): the rest step and
-  ``steps`` others per session, the rest held out; image-plane differences at the
-  segment end points (Section IV-D) with the tip counted ``1 + tip_weight`` times;
-  forward differences of warm-started solves.
+  ``steps`` others per session, the rest held out; in the image plane, each pick's offset
+  from the model's centreline, and the tip's difference (Section IV-D) counted
+  ``1 + tip_weight`` times; forward differences of warm-started solves.
 * **Intervals** (:mod:`magcath_ros.model.fit_uncertainty`): the picking noise carried
-  through the matching of picks to segment end points (the chord lengths included), the
-  bias that the model's discretisation and the sampling of each centreline at K picks
-  cause, and the scatter between steps where it exceeds what picking noise explains (a
-  model discrepancy, judged with the sessions' agreement about the shared parameters as
+  through those residuals, the bias that the model's discretisation causes, and the
+  scatter between steps where it exceeds what picking noise explains (a model
+  discrepancy, judged with the sessions' agreement about the shared parameters as
   one family at a stated false-alarm rate). The naive s^2 (J^T J)^-1 is kept as
   ``std_plain`` for comparison only: in ``bench/fit_coverage.py`` and
   ``bench/fit_coverage_sessions.py`` its 95 % interval of E covers the truth far less often.
@@ -366,9 +365,7 @@ def _omitted_axes(
     x = np.array([spec.variable(values[spec.name]) for spec in parameters.specs])
     r = problem.residuals(x) * RESIDUAL_UNIT
     J = problem.jacobian(x) * RESIDUAL_UNIT
-    d = len(problem.plane_axes)
-    per_step = d * (segments + 1)  # the N end points, then the tip once more (weight 0 here)
-    points = np.concatenate([np.arange(i, i + d * segments) for i in range(0, len(r), per_step)])
+    points = problem.point_rows()
     column = {spec.name: j for j, spec in enumerate(parameters.specs)}
     force_cols = [column[f"tip_force_{a}[{name}]"] for name in names for a in "xyz"]
     # A component the shapes do not depend on to first order (y, out of the image plane, for

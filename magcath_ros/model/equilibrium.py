@@ -65,10 +65,13 @@ from magcath_ros.model.recursion import (
     start_at_tip,
 )
 
-__all__ = ["MIDPOINT", "PAPER", "SCHEMES", "SCHEME_CODES", "Balance", "Frames", "LoadCase", "Rod"]
+__all__ = ["MIDPOINT", "PAPER", "SCHEMES", "SCHEME_CODES", "SCHEME_ORDER", "Balance", "Frames", "LoadCase", "Rod"]
 
 SCHEMES = ("midpoint", "paper")
 SCHEME_CODES = {"paper": PAPER, "midpoint": MIDPOINT}
+#: Each scheme's order of convergence in the segments' length (measured: paper 0.99,
+#: midpoint 2.08, ``bench/results/accuracy.md``).
+SCHEME_ORDER = {"paper": 1, "midpoint": 2}
 
 
 class Balance(NamedTuple):

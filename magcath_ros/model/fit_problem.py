@@ -2,10 +2,19 @@
 
 * **Steps.** Per session the rest step and ``steps`` others spread evenly over the session
   (:func:`select_steps`); the rest are held out.
-* **Residuals.** Per used step, the image-plane differences (x and z, in mm) between the
-  measured points matched to the segment end points 1..N (Section IV-D, see
-  :mod:`magcath_ros.model.evaluation`) and the model's end points; the tip's difference
-  enters once more, times ``tip_weight`` (the tip error of Section IV-D).
+* **Residuals.** Per used step, in the image plane (x and z, in mm): each picked point
+  between the clamp and the tip minus its nearest point on the model's centreline
+  (:meth:`FitProblem.centreline`), the tip pick minus the model's tip, and that tip
+  difference once more, times ``tip_weight`` (the tip error of Section IV-D). The paper's
+  errors (Section IV-D, :mod:`magcath_ros.model.evaluation`) match the picks to the end
+  points by chord length along the picked polyline; a fit departs from that on purpose.
+  Picks closer together than their noise zig-zag and lengthen every chord at random, and
+  the chord lengths then slide the matched points along the shape: at 50 picks and 1 mm
+  of noise the tip forces came out worse determined than from 19 picks
+  (``bench/results/fit_coverage_before_nearest.md``). The distance to the nearest point
+  does not depend on where along the shape a pick lies, nor on any other pick, so each
+  pick's noise enters its own residual only, across the shape. The first pick is the
+  clamp, which the model holds fixed: it is no residual.
 * **Solves.** Each session's steps are solved in time order, each warm-started from the
   same step's last converged solution (or the step before), as the currents were ramped
   (:func:`predict`).
@@ -25,12 +34,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from magcath_ros.model.discretisation import node_arc_lengths
-from magcath_ros.model.evaluation import chord_fractions, match_measured, project, resample_polyline
+from magcath_ros.model.equilibrium import SCHEME_ORDER
+from magcath_ros.model.evaluation import chord_fractions, project
 from magcath_ros.model.fit_parameters import Parameterisation
 from magcath_ros.model.solver import DeflectionModel, Solution
 
 RESIDUAL_UNIT = 1.0e-3  # residuals in mm
-EXACT_CLAMP = 1.0e-12  # m: a first pick this close to the clamp was set there, not picked
+CENTRELINE_REFINE = 4  # points per segment of the centreline that the picks are measured against
+FINER = 2  # the noise-free picks' shapes have this many times the fit's segments
 
 
 @dataclass(frozen=True)
@@ -117,10 +128,9 @@ class FitProblem:
         self.sessions = list(sessions)
         self.steps = {s.name: [o for o in s.steps if o.index in used[s.name]] for s in sessions}
         # The split depends on where the sections and pieces are, not on the values.
-        arcs = node_arc_lengths(parameters.catheter(np.zeros(len(parameters.specs)), 0), segments)
-        self.arc_lengths = arcs
-        self.matched = {
-            name: [match_measured(o.measured, arcs, plane_axes)[1:] for o in obs] for name, obs in self.steps.items()
+        self.arc_lengths = node_arc_lengths(parameters.catheter(np.zeros(len(parameters.specs)), 0), segments)
+        self.picked = {
+            name: [project(o.measured, plane_axes) / RESIDUAL_UNIT for o in obs] for name, obs in self.steps.items()
         }
         self.cache: dict[str, list[Solution | None]] = {n: [None] * len(o) for n, o in self.steps.items()}
         self.evaluations = 0
@@ -136,11 +146,10 @@ class FitProblem:
         s = self.sessions[k]
         sols = predict(self.model(x, k), self.steps[s.name], self.cache[s.name])
         parts = []
-        for sol, matched, obs in zip(sols, self.matched[s.name], self.steps[s.name], strict=True):
+        for sol, picked, obs in zip(sols, self.picked[s.name], self.steps[s.name], strict=True):
             if not sol.converged:
                 self.failures.append(f"{s.name} step {obs.index}: {sol.message}")
-            diff = (matched - project(sol.positions, self.plane_axes)[1:]) / RESIDUAL_UNIT
-            parts += [diff.reshape(-1), self.tip_weight * diff[-1]]
+            parts.append(shape_residuals(picked, self.centreline(sol), self.tip_weight))
         if keep:
             self.cache[s.name] = [sol if sol.converged else None for sol in sols]
         return np.concatenate(parts)
@@ -176,69 +185,70 @@ class FitProblem:
                 J[rows, j] = (self.session_residuals(xj, k, False) - r0) / h
         return J
 
-    def pick_maps(self) -> list[np.ndarray]:
-        """Per used step, d(its residual rows, mm)/d(its picked points' image-plane coordinates,
-        mm): how picking errors enter the residuals (:func:`matching_map`), through the two
-        picks around each matched point and through the chord lengths that place it.
+    def centreline(self, solution: Solution) -> np.ndarray:
+        """The model's centreline in the image plane (mm) that the picks are measured against:
+        :func:`centreline_at` :data:`CENTRELINE_REFINE` points per segment. The end points'
+        polyline alone sags inside a bent shape by kappa h^2 / 8, on the same side at every
+        pick, which a fit of hundreds of picks sees."""
+        arcs = self.arc_lengths
+        at = (arcs[:-1, None] + np.diff(arcs)[:, None] * np.arange(CENTRELINE_REFINE) / CENTRELINE_REFINE).ravel()
+        return centreline_at(solution, arcs, np.append(at, arcs[-1]), self.plane_axes) / RESIDUAL_UNIT
 
-        A first pick exactly at the clamp (the base frame's origin, within
-        :data:`EXACT_CLAMP`) was not picked but set there: it carries no noise, and its
-        columns are left out. Any other first pick is a noisy pick like the rest.
-        """
-        d = len(self.plane_axes)
+    def pick_maps(self, clean: Sequence[np.ndarray]) -> list[np.ndarray]:
+        """Per used step, d(its residual rows, mm)/d(its picks after the clamp, image plane,
+        mm) at the noise-free picks ``clean`` (:meth:`noise_free_picks`): a pick's error moves
+        its own residual only, across the shape (I - t t^T, t the shape's unit tangent there),
+        and the tip's in full. First order in the error times the shape's curvature: a
+        millimetre of noise at a curvature of 20 1/m is 10 um off."""
         out = []
-        for obs in self.steps.values():
-            for o in obs:
-                picked = project(o.measured, self.plane_axes)
-                M = matching_map(picked, self.arc_lengths / self.arc_lengths[-1])[d:]  # the clamp is no residual
-                if np.all(np.abs(picked[0]) <= EXACT_CLAMP):
-                    M = M[:, d:]
-                out.append(np.vstack([M, self.tip_weight * M[-d:]]))
+        for picks in clean:
+            K, d = picks.shape
+            M = np.zeros((d * K, d * (K - 1)))  # rows of shape_residuals; columns picks 1..K-1
+            tangents = picks[2:] - picks[:-2]
+            tangents /= np.maximum(np.linalg.norm(tangents, axis=1), 1e-300)[:, None]
+            for j, t in enumerate(tangents):
+                M[d * j : d * (j + 1), d * j : d * (j + 1)] = np.eye(d) - np.outer(t, t)
+            M[d * (K - 2) : d * (K - 1), -d:] = np.eye(d)
+            M[d * (K - 1) :, -d:] = self.tip_weight * np.eye(d)
+            out.append(M)
         return out
 
-    def noise_free_picks(self, x: np.ndarray, refine: int = 2) -> list[np.ndarray]:
+    def noise_free_picks(self, x: np.ndarray) -> list[np.ndarray]:
         """Per used step, the picks (image plane, mm) a noise-free measurement of the fitted
-        shape at ``x`` would give: the shape solved ``refine`` times finer (the model's own
+        shape at ``x`` would give: the shape solved :data:`FINER` times finer (the model's own
         discretisation error), picked at the measured points' arc fractions, smoothed over
         the pick index (:func:`smooth_fractions`)."""
         out = []
         for k, s in enumerate(self.sessions):
-            fine_model = DeflectionModel(self.parameters.catheter(x, k), refine * self.segments, self.scheme)
+            fine_model = DeflectionModel(self.parameters.catheter(x, k), FINER * self.segments, self.scheme)
             for o, f in zip(self.steps[s.name], predict(fine_model, self.steps[s.name]), strict=True):
                 arcs = fine_model.arc_lengths
                 at = smooth_fractions(chord_fractions(project(o.measured, self.plane_axes))) * arcs[-1]
-                picks = np.column_stack([np.interp(at, arcs, f.positions[:, j]) for j in self.plane_axes])
-                out.append(picks / RESIDUAL_UNIT)
+                out.append(centreline_at(f, arcs, at, self.plane_axes) / RESIDUAL_UNIT)
         return out
 
     def systematic_residuals(self, x: np.ndarray, clean: Sequence[np.ndarray]) -> np.ndarray:
-        """The residuals (mm) that the noise-free picks ``clean`` (:meth:`noise_free_picks`)
-        would leave at ``x``: the error of the model's discretisation and of sampling a
-        centreline at K points, matched like the data, against this model's prediction."""
-        parts, fractions, i = [], self.arc_lengths / self.arc_lengths[-1], 0
-        for k, s in enumerate(self.sessions):
-            coarse = predict(self.model(x, k), self.steps[s.name], self.cache[s.name])
-            for c in coarse:
-                matched = resample_polyline(clean[i], fractions)[1:]
-                i += 1
-                diff = matched - project(c.positions, self.plane_axes)[1:] / RESIDUAL_UNIT
-                parts += [diff.reshape(-1), self.tip_weight * diff[-1]]
-        return np.concatenate(parts)
-
-    def picking_draws(self, clean: Sequence[np.ndarray], noise: np.ndarray) -> np.ndarray:
-        """(m, draws) residual changes (mm) that picking errors ``noise`` (draws, K, d) per step
-        (mm, one array per used step) cause through the exact matching: the noise-free picks
-        ``clean`` plus the errors, matched, minus the noise-free picks matched. A first pick
-        at the clamp (:data:`EXACT_CLAMP`) was set, not picked: it gets no error."""
-        fractions = self.arc_lengths / self.arc_lengths[-1]
+        """The residuals (mm) that a noise-free measurement of the converged shapes at ``x``
+        would leave against this model's: the error of the model's discretisation. The
+        noise-free picks ``clean`` (:meth:`noise_free_picks`) of the shapes solved
+        :data:`FINER` = 2 times as finely leave (1 - 2^-p) of it for a scheme of order p
+        (:data:`SCHEME_ORDER`), the rest being the finer shapes' own; Richardson's
+        extrapolation scales them by 2^p / (2^p - 1). Without it the scatter test's null
+        lacked a quarter of the midpoint scheme's discretisation and fired too often where
+        the noise is low (``docs/sessions_and_fit.md``)."""
+        gain = float(FINER) ** SCHEME_ORDER[self.scheme]
+        richardson = gain / (gain - 1.0)
         parts = []
-        for obs, (picks, e) in zip(self.observations(), zip(clean, noise, strict=True), strict=True):
-            e = e.copy()
-            if np.all(np.abs(project(obs.measured, self.plane_axes)[0]) <= EXACT_CLAMP):
-                e[:, 0] = 0.0
-            moved = resample_many(picks[None] + e, fractions)[:, 1:] - resample_polyline(picks, fractions)[None, 1:]
-            draws = moved.reshape(len(e), -1)
-            parts.append(np.hstack([draws, self.tip_weight * moved[:, -1]]).T)
+        for k, s in enumerate(self.sessions):
+            for c in predict(self.model(x, k), self.steps[s.name], self.cache[s.name]):
+                parts.append(shape_residuals(clean[len(parts)], self.centreline(c), self.tip_weight))
+        return richardson * np.concatenate(parts)
+
+    def picking_draws(self, clean: Sequence[np.ndarray], noise: Sequence[np.ndarray]) -> np.ndarray:
+        """(m, draws) residual changes (mm) that picking errors ``noise`` (draws, K, d) per step
+        (mm, one array per used step) cause at the noise-free picks ``clean``
+        (:meth:`pick_maps`); the clamp's pick is no residual, so its error is none."""
+        parts = [M @ e[:, 1:].reshape(len(e), -1).T for M, e in zip(self.pick_maps(clean), noise, strict=True)]
         return np.vstack(parts)
 
     def observations(self) -> list[Observation]:
@@ -248,19 +258,23 @@ class FitProblem:
     def step_rows(self) -> list[slice]:
         """The residual rows of each used step, in order."""
         out, row = [], 0
-        per_step = len(self.plane_axes) * (self.segments + 1)  # N end points and the tip once more
-        for s in self.sessions:
-            for _ in self.steps[s.name]:
-                out.append(slice(row, row + per_step))
-                row += per_step
+        for o in self.observations():
+            per_step = len(self.plane_axes) * len(o.measured)  # the picks after the clamp and the tip once more
+            out.append(slice(row, row + per_step))
+            row += per_step
         return out
+
+    def point_rows(self) -> np.ndarray:
+        """The residual rows of the picks and the tip, without the tip's weighted copy."""
+        d = len(self.plane_axes)
+        return np.concatenate([np.arange(rows.start, rows.stop - d) for rows in self.step_rows()])
 
     def observation_count(self) -> int:
         """The independent measured coordinates behind the residuals: per used step, the
-        picked points after the clamp (at most N, the points matched), times the plane's axes."""
-        return sum(
-            len(self.plane_axes) * min(len(o.measured) - 1, self.segments) for obs in self.steps.values() for o in obs
-        )
+        distance across the shape of each pick between the clamp and the tip (the plane's
+        axes less one), and the tip's every axis."""
+        d = len(self.plane_axes)
+        return sum((d - 1) * (len(o.measured) - 2) + d for o in self.observations())
 
 
 def smooth_fractions(fractions: np.ndarray) -> np.ndarray:
@@ -279,57 +293,41 @@ def smooth_fractions(fractions: np.ndarray) -> np.ndarray:
     return np.clip(np.maximum.accumulate(t + basis @ coefficients), 0.0, 1.0)
 
 
-def resample_many(points: np.ndarray, fractions: np.ndarray) -> np.ndarray:
-    """:func:`~magcath_ros.model.evaluation.resample_polyline` of many polylines at once:
-    ``points`` (D, K, d) resampled at ``fractions`` (M,) of each one's chord length, (D, M, d)."""
-    p = np.asarray(points, dtype=float)
-    D, K, _ = p.shape
-    lengths = np.linalg.norm(np.diff(p, axis=1), axis=2)
-    cumulative = np.concatenate([np.zeros((D, 1)), np.cumsum(lengths, axis=1)], axis=1)
-    target = np.clip(np.asarray(fractions, dtype=float), 0.0, 1.0)[None, :] * cumulative[:, -1:]
-    # One search over all polylines: each one's cumulative lengths offset above the last's.
-    offset = (np.arange(D) * (2.0 * cumulative[:, -1].max() + 1.0))[:, None]
-    flat = np.searchsorted((cumulative + offset).ravel(), (target + offset).ravel(), side="right") - 1
-    i = np.clip(flat.reshape(target.shape) - np.arange(D)[:, None] * K, 0, K - 2)
-    rows = np.arange(D)[:, None]
-    chord = lengths[rows, i]
-    w = np.divide(target - cumulative[rows, i], chord, out=np.zeros_like(target), where=chord > 0.0)
-    return p[rows, i] + w[..., None] * (p[rows, i + 1] - p[rows, i])
+def centreline_at(solution: Solution, arc_lengths: np.ndarray, at: np.ndarray, plane_axes: Sequence[int]) -> np.ndarray:
+    """The image-plane points (M, d) of a solution's centreline at the arc lengths ``at`` (M,),
+    its segments ending at ``arc_lengths`` (N+1,) (m): in each segment the cubic (Hermite)
+    through its end points with their frames' tangents (their z axes). A planar segment of
+    curvature kappa and length h departs from its constant-curvature arc by about
+    kappa^3 h^4 / 384 (0.02 um at 20 1/m and the prototype's 27 segments), where the chord
+    sags by kappa h^2 / 8 (86 um)."""
+    p = project(solution.positions, plane_axes)
+    t = project(solution.rotations[:, :, 2], plane_axes)
+    k = np.clip(np.searchsorted(arc_lengths, at, side="right") - 1, 0, len(arc_lengths) - 2)
+    h = (arc_lengths[k + 1] - arc_lengths[k])[:, None]
+    u = (np.asarray(at, dtype=float)[:, None] - arc_lengths[k][:, None]) / h
+    h00, h10, h01, h11 = 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u, 3 * u**2 - 2 * u**3, u**3 - u**2
+    return h00 * p[k] + h10 * h * t[k] + h01 * p[k + 1] + h11 * h * t[k + 1]
 
 
-def matching_map(points: np.ndarray, fractions: np.ndarray) -> np.ndarray:
-    """d(the polyline through ``points`` (K, d) resampled at ``fractions`` (M,) of its chord
-    length)/d(points), (M d, K d), row- and column-major by point then coordinate: the
-    linearisation of :func:`~magcath_ros.model.evaluation.resample_polyline`.
+def nearest_points(points: np.ndarray, nodes: np.ndarray) -> np.ndarray:
+    """The points (M, d) of the polyline through ``nodes`` (P, d) nearest to each of ``points`` (M, d).
 
-    A matched point m = p_i + (f C - c_i) u_i lies on chord i (unit vector u_i, length l_i,
-    cumulative length c_i, total C). A pick moves it directly (the two picks around it) and
-    through the chord lengths: dc_i = sum_{k<i} u_k . (dp_{k+1} - dp_k), dC the same sum over
-    every chord, so a pick's error along the curve, at the clamp and the tip above all, slides
-    every matched point along the shape. Holding the chord lengths fixed misses that part:
-    it is the error that correlates a shape's residuals from end to end.
+    The whole polyline is searched: a shape that came back to within a pick's noise of
+    itself would need the search limited to near the pick's place along it.
     """
-    p = np.asarray(points, dtype=float)
-    K, d = p.shape
-    chords = np.diff(p, axis=0)
-    lengths = np.linalg.norm(chords, axis=1)
-    u = chords / np.where(lengths > 0.0, lengths, 1.0)[:, None]
-    cumulative = np.concatenate([[0.0], np.cumsum(lengths)])
-    total = cumulative[-1]
-    dl = np.zeros((K - 1, K, d))  # d(chord length k)/d(pick, coordinate)
-    rows = np.arange(K - 1)
-    dl[rows, rows] = -u
-    dl[rows, rows + 1] = u
-    dc = np.concatenate([np.zeros((1, K, d)), np.cumsum(dl, axis=0)])  # d(cumulative length i)
-    f = np.clip(np.asarray(fractions, dtype=float), 0.0, 1.0)
-    target = f * total
-    i = np.clip(np.searchsorted(cumulative, target, side="right") - 1, 0, K - 2)
-    w = np.divide(target - cumulative[i], lengths[i], out=np.zeros_like(target), where=lengths[i] > 0.0)
-    out = np.zeros((len(f), d, K, d))
-    eye = np.eye(d)
-    for m, (j, wj) in enumerate(zip(i, w, strict=True)):
-        uu = np.outer(u[j], u[j])
-        out[m, :, j] += (1.0 - wj) * eye + wj * uu
-        out[m, :, j + 1] += wj * (eye - uu)
-        out[m] += u[j][:, None, None] * (f[m] * dc[-1] - dc[j])[None]
-    return out.reshape(len(f) * d, K * d)
+    starts, chords = nodes[:-1], np.diff(nodes, axis=0)
+    lengths2 = np.maximum(np.einsum("ij,ij->i", chords, chords), 1e-300)
+    offsets = points[:, None, :] - starts[None]
+    along = np.clip(np.einsum("mij,ij->mi", offsets, chords) / lengths2, 0.0, 1.0)
+    feet = starts[None] + along[..., None] * chords[None]
+    nearest = np.argmin(np.sum((points[:, None, :] - feet) ** 2, axis=2), axis=1)
+    return feet[np.arange(len(points)), nearest]
+
+
+def shape_residuals(picks: np.ndarray, curve: np.ndarray, tip_weight: float) -> np.ndarray:
+    """(d K,) residuals of one step (module docstring): picks 1..K-2 of ``picks`` (K, d) minus
+    their nearest points on the model's centreline ``curve`` (P, d, clamp to tip), the tip
+    pick minus the curve's end, and that times ``tip_weight``."""
+    inner = picks[1:-1] - nearest_points(picks[1:-1], curve)
+    tip = picks[-1] - curve[-1]
+    return np.concatenate([inner.reshape(-1), tip, tip_weight * tip])

@@ -1,32 +1,28 @@
 """How well the data determine a fit's parameters: covariance, 95 % intervals, warnings.
 
-The residuals of a fit are not independent samples: a step's N matched points are
-interpolated from its K picked points, and placed along the picked polyline by its chord
-lengths, which every pick moves; a noise-free measurement would still leave residuals
-from sampling the centreline at K points and from the model's own discretisation, and a
-model that misses an effect leaves residuals that the steps do not share. The naive
-covariance s^2 (J^T J)^-1, which treats every residual as an independent sample, is too
-narrow and ignores any bias (``bench/fit_coverage.py`` measures both). The interval here
-has three terms:
+The residuals of a fit (:mod:`~magcath_ros.model.fit_problem`: each pick's offset across
+the model's centreline, and the tip's difference) are not samples of one variance: a
+pick's noise along the shape reaches none of them, so half of the inner rows carry no
+noise, and the tip's enters twice. A noise-free measurement would still leave residuals
+from the model's own discretisation, and a model that misses an effect leaves residuals
+that the steps do not share. The naive covariance s^2 (J^T J)^-1, which treats every
+row as an independent sample of the same variance, is too narrow and ignores any bias
+(``bench/fit_coverage.py`` measures both). The interval here has three terms:
 
 * **Picking noise.** Each picked coordinate carries independent noise of variance
-  sigma^2. It reaches the residuals through the matching: the two picks around each
-  matched point and the chord lengths that place it, so a pick's error along the curve
-  slides the whole shape's matched points and a step's residuals are correlated from
-  clamp to tip. Picks 3 mm apart with 1 mm of noise zig-zag, and the noise lengthens
-  every chord: the matched points then wander along the shape in a way that the
-  matching linearised at the noisy picks (``FitProblem.pick_maps``) gets wrong: its
-  sigma came out low and the test below fired too often, on data from this very model
-  too (``bench/fit_alarm_diagnosis.py``). So the noise is drawn instead: seeded draws of
-  picking errors of sigma added to the noise-free picks of the fitted shapes
-  (``FitProblem.noise_free_picks``) and matched exactly (``FitProblem.picking_draws``);
+  sigma^2; each pick's reaches its own residual through ``FitProblem.pick_maps``, at
+  the noise-free picks of the fitted shapes (``FitProblem.noise_free_picks``). Seeded
+  draws of picking errors of sigma go through those maps (``FitProblem.picking_draws``);
   the least-squares estimate moves by G J^T r with G = (J^T J)^-1, and Cov_noise is the
-  mean of its outer product over the draws. sigma solves E|r|^2 = |r|^2 for the draws
-  plus the systematic residuals below, projected off J's columns as the fit's residuals
-  are (a few fixed-point steps from the linearised estimate).
+  mean of its outer product over the draws, which the scatter test below reuses as its
+  null. sigma solves E|r|^2 = |r|^2 for the noise plus the systematic residuals below,
+  projected off J's columns as the fit's residuals are (:func:`noise_sigma`). While the
+  fit matched picks to the end points by chord length, every pick's error slid the whole
+  shape's matched points, and that matching had to be drawn exactly, not linearised
+  (``bench/fit_alarm_diagnosis.py``).
 * **Discretisation.** The residuals r_sys that a noise-free measurement of the fitted
   shapes would leave (``FitProblem.systematic_residuals``: the shapes solved twice as
-  finely, picked at the measured points' arc fractions and matched like the data) shift
+  finely, picked at the measured points' arc fractions and measured like the data) shift
   the estimate by b = -G J^T r_sys; b b^T is added, so each interval reaches at least
   about twice that bias.
 * **Model discrepancy.** A cluster-robust (sandwich) covariance with one cluster per step
@@ -64,12 +60,10 @@ from scipy import special
 from magcath_ros.model.fit_problem import FitProblem
 
 _RANK_TOLERANCE = 1e-7  # scaled singular values below this times the largest: not determined
-_NULL_DRAWS = 1000  # draws of picking noise through the exact matching: its covariance, the tests' null
-_SIGMA_DRAWS = 250  # the first of them, for the noise estimate
+_NULL_DRAWS = 1000  # draws of picking noise through the residuals: its covariance, the tests' null
 #: The share of fits on data the model describes in which the scatter test flags some parameter.
 FAMILY_FALSE_ALARM = 0.05
 _NULL_SEED = 13  # with the data's own seed (data_seed): the same data always give the same intervals
-_SIGMA_ITERATIONS = 3  # fixed-point steps of the noise estimate through the exact matching
 
 
 @dataclass(frozen=True)
@@ -124,43 +118,57 @@ def covariances(problem: FitProblem, x: np.ndarray, J: np.ndarray, r: np.ndarray
         g = J[sl].T @ r[sl]
         meat += np.outer(g, g)
     robust = G @ meat @ G * (len(rows) / max(len(rows) - n, 1))
-    # Picking noise through the exact matching, at the noise-free picks of the fitted shapes;
-    # sigma from the residuals: E|r|^2 (noise and r_sys, projected off J) = |r|^2.
+    # Picking noise through the residuals, at the noise-free picks of the fitted shapes.
     clean = problem.noise_free_picks(x)
     systematic = problem.systematic_residuals(x, clean)
     rss = float(r @ r)
-    sigma = _linear_sigma(problem, J, G, rows, rss)
+    sigma = noise_sigma(problem.pick_maps(clean), J, G, rows, rss, systematic)
     rng = np.random.default_rng([_NULL_SEED, data_seed(problem)])
-    unit_draws = [rng.standard_normal((_NULL_DRAWS, *c.shape)) for c in clean]
-    for _ in range(_SIGMA_ITERATIONS):
-        R = problem.picking_draws(clean, [sigma * e[:_SIGMA_DRAWS] for e in unit_draws])
-        expected = float(np.mean(np.sum(_project_off(J, G, R + systematic[:, None]) ** 2, axis=0)))
-        sigma *= np.sqrt(rss / max(expected, 1e-300))
-    R = problem.picking_draws(clean, [sigma * e for e in unit_draws])
-    moves = G @ (J.T @ R)  # the estimate moves by -moves
-    noise = moves @ moves.T / R.shape[1]
-    sigma2 = sigma**2
+    unit = problem.picking_draws(clean, [rng.standard_normal((_NULL_DRAWS, *c.shape)) for c in clean])
+    moves = G @ (J.T @ unit)  # the estimate moves by -sigma moves
+    unit_noise = moves @ moves.T / unit.shape[1]
     # r = d - f(x): data d = f(x) + r_sys move the estimate by -(J^T J)^-1 J^T r_sys.
     bias = -G @ J.T @ systematic
     dof = max(problem.observation_count() - n, 1)
-    # Model discrepancy: where the steps scatter about a parameter more than picking noise
-    # alone would make them (family-wise), the scatter between steps sets its interval.
-    tested = ~undetermined
-    sessions = SessionAgreement(problem, J, R / sigma, tested)
-    unit_noise = np.diag(noise) / sigma2
-    null = scatter_statistics(J, G, rows, null_units(J, G, R, systematic, rss, sigma), unit_noise, sessions)
-    data = scatter_statistics(J, G, rows, r[:, None] / max(sigma, 1e-300), unit_noise, sessions)[0]
+    tested = ~undetermined if sigma > 0.0 else np.zeros(n, dtype=bool)
+    threshold, ratio = np.full(n, np.inf), np.ones(n)
+    if np.any(tested):
+        threshold, ratio = _discrepancy(problem, x, J, G, r, unit, unit_noise, systematic, sigma, tested, warnings)
+    discrepant = tested & (ratio > threshold)
+    stretch = np.where(discrepant, ratio, 1.0)
+    noise = sigma**2 * unit_noise
+    interval = noise * np.outer(stretch, stretch) + np.outer(bias, bias)
+    return Covariances(interval, noise, bias, plain, robust, sigma, undetermined, dof, threshold, discrepant)
+
+
+def _discrepancy(
+    problem: FitProblem,
+    x: np.ndarray,
+    J: np.ndarray,
+    G: np.ndarray,
+    r: np.ndarray,
+    unit: np.ndarray,
+    unit_noise: np.ndarray,
+    systematic: np.ndarray,
+    sigma: float,
+    tested: np.ndarray,
+    warnings: list[str],
+) -> tuple[np.ndarray, np.ndarray]:
+    """The scatter test (module docstring, "Model discrepancy"): each parameter's threshold and
+    ratio (n,); appends the sessions' warning if they disagree. ``unit`` (m, draws): picking
+    noise at unit sigma through the residuals; ``unit_noise`` its covariance of the estimate."""
+    n = J.shape[1]
+    rows = problem.step_rows()
+    rss = float(r @ r)
+    sessions = SessionAgreement(problem, J, unit, tested)
+    variances = np.diag(unit_noise)
+    null = scatter_statistics(J, G, rows, null_units(J, G, sigma * unit, systematic, rss, sigma), variances, sessions)
+    data = scatter_statistics(J, G, rows, r[:, None] / sigma, variances, sessions)[0]
     # One family: the scatter of each parameter and the sessions' agreement on the shared ones.
     limits = family_thresholds(null, data, np.append(tested, True) if sessions.tested else tested)
-    ratio, threshold = data[:n], limits[:n]
-    discrepant = tested & (ratio > threshold)
     if sessions.tested and data[n] > limits[n]:
-        warnings.append(sessions.warning(x, r / max(sigma, 1e-300)))
-    stretch = np.where(discrepant, ratio, 1.0)
-    interval = noise * np.outer(stretch, stretch) + np.outer(bias, bias)
-    return Covariances(
-        interval, noise, bias, plain, robust, float(np.sqrt(sigma2)), undetermined, dof, threshold, discrepant
-    )
+        warnings.append(sessions.warning(x, r))
+    return limits[:n], data[:n]
 
 
 def data_seed(problem: FitProblem) -> int:
@@ -230,15 +238,21 @@ def family_thresholds(
     return out
 
 
-def _linear_sigma(problem: FitProblem, J: np.ndarray, G: np.ndarray, rows: list[slice], rss: float) -> float:
-    """A first estimate of the picking noise (mm): |r|^2 over its expectation at unit noise
-    through the matching linearised at the picks (:meth:`FitProblem.pick_maps`)."""
+def noise_sigma(
+    maps: list[np.ndarray], J: np.ndarray, G: np.ndarray, rows: list[slice], rss: float, systematic: np.ndarray
+) -> float:
+    """The picking noise (mm) that the fit's residuals show: sigma^2 = (|r|^2 - |P r_sys|^2) /
+    tr(P A A^T), P the projection off J's columns, A the residuals' ``maps``
+    (:meth:`FitProblem.pick_maps`); its expectation holds |r|^2 for data that are noise
+    and r_sys. 0 where the residuals are within what the discretisation alone leaves (data
+    from this very model): then no noise is seen, and no scatter is tested."""
     spread, trace = np.zeros((J.shape[1],) * 2), 0.0
-    for sl, A in zip(rows, problem.pick_maps(), strict=True):
+    for sl, A in zip(rows, maps, strict=True):
         AJ = A.T @ J[sl]
         spread += AJ.T @ AJ
         trace += float(np.sum(A * A))
-    return float(np.sqrt(rss / max(trace - float(np.trace(G @ spread)), 1e-300)))
+    left = rss - float(np.sum(_project_off(J, G, systematic[:, None]) ** 2))
+    return float(np.sqrt(max(left, 0.0) / max(trace - float(np.trace(G @ spread)), 1e-300)))
 
 
 def _project_off(J: np.ndarray, G: np.ndarray, R: np.ndarray) -> np.ndarray:
@@ -283,7 +297,7 @@ class SessionAgreement:
 
     Each session alone, linearised at the joint fit, would move its parameters (the shared
     ones and its own) by d_k = -(J_k^T J_k)^-1 J_k^T r_k; with picking noise alone the shared
-    part s_k of d_k has the covariance V_k (through the matching, as ``Cov_noise``). The
+    part s_k of d_k has the covariance V_k (through the residuals, as ``Cov_noise``). The
     statistic is sum_k s_k^T V_k^-1 s_k, in units of the picking noise; its distribution
     without a discrepancy comes from the same seeded draws as the scatter test's. A
     modulus that differs between sessions shows here more than in the scatter between
@@ -291,7 +305,7 @@ class SessionAgreement:
     """
 
     def __init__(self, problem: FitProblem, J: np.ndarray, noise: np.ndarray, determined: np.ndarray) -> None:
-        """``noise`` (m, draws): draws of picking noise at unit sigma through the matching."""
+        """``noise`` (m, draws): draws of picking noise at unit sigma through the residuals."""
         specs = problem.parameters.specs
         self.names = problem.parameters.names
         self.shared = [j for j, spec in enumerate(specs) if spec.session is None and determined[j]]
@@ -326,7 +340,7 @@ class SessionAgreement:
         return total
 
     def warning(self, x: np.ndarray, r: np.ndarray) -> str:
-        """The warning for fit residuals ``r`` (in units of the picking noise) at ``x``."""
+        """The warning for the fit's residuals ``r`` (mm) at ``x``: each session's own values."""
         each = []
         for j in self.shared:
             spec = self.specs[j]
