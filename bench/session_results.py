@@ -143,7 +143,7 @@ def comparison_table(scores) -> list[str]:
         f"Model variants on the same steps (BIC = n ln(RSS/m) + k ln n, n = {any_result.observation_count} measured "
         f"coordinates, m = {any_result.residual_count} residuals):",
         "",
-        "| variant | parameters k | residual RMS (mm) | used steps: max tip / max RMS (mm) "
+        "| variant | parameters k | residual RMS per measured coordinate (mm) | used steps: max tip / max RMS (mm) "
         "| held-out steps: max tip / max RMS (mm) | BIC | dBIC |",
         "|---|---:|---:|---|---|---:|---:|",
     ]

@@ -205,7 +205,7 @@ def format_parameters(result: FitResult, check: ResidualCheck) -> str:
         lines.append(
             f"{p.name:<32} {p.value * k:10.4f} {p.std * k:9.4f} [{p.low * k:10.4f}, {p.high * k:10.4f}]  {p.unit}{flag}"
         )
-    lines.append(f"residual RMS {result.residual_rms * 1e3:.3f} mm per component; {result.message}")
+    lines.append(f"residual RMS {result.residual_rms * 1e3:.3f} mm per measured coordinate; {result.message}")
     lines.append(check.summary())
     lines += [f"warning: {w}" for w in (*result.warnings, *check.warnings)]
     return "\n".join(lines)

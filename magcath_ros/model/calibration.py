@@ -83,7 +83,7 @@ class FitResult:
     tip_forces: dict[str, np.ndarray]  # session -> (3,) N, base frame
     parameters: tuple[Parameter, ...]
     covariance: np.ndarray  # (n, n) SI units
-    residual_rms: float  # m, per residual component
+    residual_rms: float  # m, per measured coordinate (FitProblem.rms)
     cost: float
     evaluations: int
     success: bool
@@ -159,7 +159,7 @@ def fit(
         tip_forces={n: parameters.tip_force(x, k) for k, n in enumerate(names)},
         parameters=tuple(estimates),
         covariance=cov,
-        residual_rms=float(np.sqrt(np.mean(r**2))) * RESIDUAL_UNIT,
+        residual_rms=problem.rms(r) * RESIDUAL_UNIT,
         cost=float(result.cost),
         evaluations=problem.evaluations,
         success=bool(result.success),
@@ -317,8 +317,7 @@ def check_residual(
     warnings = [f"the fit does not explain the data: {check.summary()}"]
     with_all, axes_warning = None, ""
     if set(result.groups) == {"modulus", "forces"}:
-        with_all, axes_warning = _omitted_axes(result, base, sessions, segments, scheme, plane_axes, force_axes,
-                                               residual_rms)  # fmt: skip
+        with_all, axes_warning = _omitted_axes(result, base, sessions, segments, scheme, plane_axes, force_axes)
     if axes_warning:
         warnings.append(axes_warning)
         if with_all is not None and with_all <= limit * max(noise, _NOISE_FLOOR):  # the axes explain it all
@@ -348,10 +347,9 @@ def _omitted_axes(
     scheme: str,
     plane_axes: Sequence[int],
     force_axes: str,
-    residual_rms: float,
 ) -> tuple[float | None, str]:
-    """(RMS with every force axis fitted, by one Gauss-Newton step from the fit; a warning
-    naming the left-out axes that would lower the residual markedly, or "")."""
+    """(RMS per measured coordinate with every force axis fitted, by one Gauss-Newton step
+    from the fit; a warning naming the left-out axes that would lower it markedly, or "")."""
     omitted = [a for a in "xyz" if a not in force_axes]
     if not omitted or result.youngs_modulus is None:
         return None, ""
@@ -381,7 +379,7 @@ def _omitted_axes(
             c for name in names for a in axes if (c := column[f"tip_force_{a}[{name}]"]) in sensitive
         ]
         step, *_ = np.linalg.lstsq(J[np.ix_(points, cols)], -r[points], rcond=None)
-        return float(np.sqrt(np.mean((r[points] + J[np.ix_(points, cols)] @ step) ** 2)))
+        return float(np.sqrt(np.sum((r[points] + J[np.ix_(points, cols)] @ step) ** 2) / problem.observation_count()))
 
     fitted = rms_with(force_axes)
     helpful = [a for a in omitted if rms_with(force_axes + a) <= 0.75 * fitted]
@@ -393,5 +391,5 @@ def _omitted_axes(
     return with_all, (
         f"the rest force's {' and '.join(helpful)} component{'s were' if several else ' was'} left out "
         f"(--force-axes {force_axes}): fitting {'them' if several else 'it'} too (--force-axes {axes}) would "
-        f"bring the residual from {residual_rms * 1e3:.3f} mm to about {rms_with(axes) * 1e3:.3f} mm"
+        f"bring the fit's residual from {fitted * 1e3:.3f} mm to about {rms_with(axes) * 1e3:.3f} mm"
     )

@@ -269,6 +269,12 @@ class FitProblem:
         d = len(self.plane_axes)
         return np.concatenate([np.arange(rows.start, rows.stop - d) for rows in self.step_rows()])
 
+    def rms(self, r: np.ndarray) -> float:
+        """The RMS of residuals ``r`` (as :meth:`residuals` orders them) per measured
+        coordinate (:meth:`observation_count`): each inner pick's offset across the shape and
+        the tip's every axis, without the tip's weighted copy; in ``r``'s unit."""
+        return float(np.sqrt(np.sum(r[self.point_rows()] ** 2) / max(self.observation_count(), 1)))
+
     def observation_count(self) -> int:
         """The independent measured coordinates behind the residuals: per used step, the
         distance across the shape of each pick between the clamp and the tip (the plane's
