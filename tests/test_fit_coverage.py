@@ -224,6 +224,18 @@ def test_clean_sessions_fit_the_secret(catheter: Catheter, truths: dict) -> None
     assert abs(errors[0]) < 0.005 and abs(errors[1]) < abs(errors[0]) / 3, errors
 
 
+def test_noisy_fits_are_corrected_for_the_discretisation(catheter: Catheter, truths: dict) -> None:
+    # Picks of the rod with a little noise (0.02 mm): the fit at N = 27 is 0.3 % low, its
+    # discretisation; corrected by the extrapolated bias the estimate is within a third of that.
+    sessions = independent.measure(truths, catheter.coil_names, picks=50, noise=0.02e-3, noisy_clamp=True, seed=[9])
+    result, _, _ = one_fit(catheter, sessions)
+    e = result.youngs_modulus
+    corrected, uncorrected = e.value - independent.YOUNGS_MODULUS, e.value + e.bias - independent.YOUNGS_MODULUS
+    assert abs(uncorrected) > 0.002 * independent.YOUNGS_MODULUS, (corrected, uncorrected)
+    assert abs(corrected) < abs(uncorrected) / 3, (corrected, uncorrected)
+    assert e.low <= independent.YOUNGS_MODULUS <= e.high, e
+
+
 @pytest.mark.slow
 def test_coverage_at_19_picks_over_100_trials(catheter: Catheter, truths: dict) -> None:
     out = trials(catheter, truths, 100, 19, 2203)

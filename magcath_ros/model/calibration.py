@@ -149,7 +149,7 @@ def fit(
     lower, upper = parameters.bounds
     result = least_squares(problem.residuals, problem.jacobian, x0, lower, upper)
     x, r, J = result.x, result.r, result.J
-    estimates, cov, warnings = uncertainty(problem, x, J, r)
+    estimates, cov, warnings, x = uncertainty(problem, x, J, r)
     if problem.failures:
         warnings.append(f"{len(problem.failures)} solve(s) did not converge during the fit, e.g. {problem.failures[0]}")
     names = [s.name for s in sessions]

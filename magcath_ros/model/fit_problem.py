@@ -194,6 +194,12 @@ class FitProblem:
         at = (arcs[:-1, None] + np.diff(arcs)[:, None] * np.arange(CENTRELINE_REFINE) / CENTRELINE_REFINE).ravel()
         return centreline_at(solution, arcs, np.append(at, arcs[-1]), self.plane_axes) / RESIDUAL_UNIT
 
+    @property
+    def refinement_gain(self) -> float:
+        """How much smaller the discretisation error is at :data:`FINER` times the segments:
+        FINER^p for the scheme's order p (:data:`SCHEME_ORDER`)."""
+        return float(FINER) ** SCHEME_ORDER[self.scheme]
+
     def pick_maps(self, clean: Sequence[np.ndarray]) -> list[np.ndarray]:
         """Per used step, d(its residual rows, mm)/d(its picks after the clamp, image plane,
         mm) at the noise-free picks ``clean`` (:meth:`noise_free_picks`): a pick's error moves
@@ -236,8 +242,7 @@ class FitProblem:
         extrapolation scales them by 2^p / (2^p - 1). Without it the scatter test's null
         lacked a quarter of the midpoint scheme's discretisation and fired too often where
         the noise is low (``docs/sessions_and_fit.md``)."""
-        gain = float(FINER) ** SCHEME_ORDER[self.scheme]
-        richardson = gain / (gain - 1.0)
+        richardson = self.refinement_gain / (self.refinement_gain - 1.0)
         parts = []
         for k, s in enumerate(self.sessions):
             for c in predict(self.model(x, k), self.steps[s.name], self.cache[s.name]):

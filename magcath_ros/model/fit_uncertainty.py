@@ -20,11 +20,17 @@ row as an independent sample of the same variance, is too narrow and ignores any
   fit matched picks to the end points by chord length, every pick's error slid the whole
   shape's matched points, and that matching had to be drawn exactly, not linearised
   (``bench/fit_alarm_diagnosis.py``).
-* **Discretisation.** The residuals r_sys that a noise-free measurement of the fitted
+* **Discretisation.** The residuals r_sys that a noise-free measurement of the converged
   shapes would leave (``FitProblem.systematic_residuals``: the shapes solved twice as
-  finely, picked at the measured points' arc fractions and measured like the data) shift
-  the estimate by b = -G J^T r_sys; b b^T is added, so each interval reaches at least
-  about twice that bias.
+  finely, picked at the measured points' arc fractions, measured like the data and
+  extrapolated) shift the fit by b = -G J^T r_sys. The estimate is the fit corrected by
+  -b, the converged model's parameters, and the part of b that the extrapolation added,
+  b / 2^p for a scheme of order p, is the correction's own uncertainty: (b / 2^p)^2 is
+  added. Adding b b^T to an uncorrected fit instead made intervals that held the truth in
+  up to 99 % of trials where the bias is as large as the noise. Where the data show no
+  noise beyond what the discretisation leaves (sigma 0: data from this very model, at
+  these segments), there is no finer truth to correct for: the estimate is the fit, and
+  b b^T is added.
 * **Model discrepancy.** A cluster-robust (sandwich) covariance with one cluster per step
   measures how much the steps scatter about each parameter. The ratio of its standard
   deviation to the picking noise's is compared, for every determined parameter at once,
@@ -71,8 +77,9 @@ class Parameter:
     """A fitted parameter (SI) with its standard deviation and 95 % interval.
 
     ``std`` is what the interval uses (module docstring); ``std_noise`` (picking noise),
-    ``bias`` (discretisation) and ``std_robust`` (the scatter between steps) are its
-    parts; ``std_plain`` is the naive s^2 (J^T J)^-1, for comparison.
+    ``bias`` (discretisation: ``value`` is the fit corrected by it, unless no picking noise
+    was seen) and ``std_robust`` (the scatter between steps) are its parts; ``std_plain``
+    is the naive s^2 (J^T J)^-1, for comparison.
     ``unit``/``display``: the value times ``display`` is in ``unit``.
     """
 
@@ -94,7 +101,8 @@ class Parameter:
 class Covariances:
     """The estimates of one fit, in the optimiser's units."""
 
-    interval: np.ndarray  # Cov_noise (stretched where discrepant) + b b^T
+    interval: np.ndarray  # Cov_noise (stretched where discrepant) + the discretisation's part
+    centre: np.ndarray  # the estimate: the fit corrected by -b, or the fit where no noise is seen
     noise: np.ndarray
     bias: np.ndarray  # b
     plain: np.ndarray
@@ -137,8 +145,12 @@ def covariances(problem: FitProblem, x: np.ndarray, J: np.ndarray, r: np.ndarray
     discrepant = tested & (ratio > threshold)
     stretch = np.where(discrepant, ratio, 1.0)
     noise = sigma**2 * unit_noise
-    interval = noise * np.outer(stretch, stretch) + np.outer(bias, bias)
-    return Covariances(interval, noise, bias, plain, robust, sigma, undetermined, dof, threshold, discrepant)
+    if sigma > 0.0:  # data with noise beyond the discretisation: a finer truth, corrected for
+        centre, unresolved = x - bias, bias / problem.refinement_gain
+    else:  # data within this model's own discretisation: no finer truth is seen
+        centre, unresolved = x, bias
+    interval = noise * np.outer(stretch, stretch) + np.outer(unresolved, unresolved)
+    return Covariances(interval, centre, noise, bias, plain, robust, sigma, undetermined, dof, threshold, discrepant)
 
 
 def _discrepancy(
@@ -359,10 +371,12 @@ class SessionAgreement:
 
 def uncertainty(
     problem: FitProblem, x: np.ndarray, J: np.ndarray, r: np.ndarray
-) -> tuple[list[Parameter], np.ndarray, list[str]]:
-    """The parameters with their intervals, the covariance (SI) and the warnings."""
+) -> tuple[list[Parameter], np.ndarray, list[str], np.ndarray]:
+    """The parameters with their intervals, the covariance (SI), the warnings, and the
+    estimate in the optimiser's units (the fit ``x`` corrected for its discretisation)."""
     warnings: list[str] = []
     c = covariances(problem, x, J, r, warnings)
+    x = np.clip(c.centre, *problem.parameters.bounds)
     specs = problem.parameters.specs
     slope = problem.parameters.derivatives(x)  # d(SI value)/du
     t = float(special.stdtrit(c.dof, 0.975))  # Student's t quantile (scipy.stats takes 0.5 s to import)
@@ -414,4 +428,4 @@ def uncertainty(
             Parameter(spec.name, value, std, float(low), float(high), ok, si_std(c.plain, j), robust, spec.unit,
                       spec.display, noise, float(c.bias[j] * slope[j]))
         )  # fmt: skip
-    return params, cov, warnings
+    return params, cov, warnings, x
