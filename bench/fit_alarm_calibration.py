@@ -37,6 +37,7 @@ from bench.fit_coverage import CLAMP, NOISE_MM, PICKS, SEED, SEGMENTS, one_fit, 
 from bench.model_truths import model_truths
 from magcath_ros.model import fit_uncertainty as fu
 from magcath_ros.model import load_catheter
+from magcath_ros.model.fit_problem import picking_draws
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "bench" / "results"
@@ -88,7 +89,8 @@ def examine(problem, x, J, r, c, draws: int) -> dict:
     systematic = problem.systematic_residuals(x, clean)
     rng = np.random.default_rng([fu._NULL_SEED, fu.data_seed(problem)])
     unit_draws = [rng.standard_normal((fu._NULL_DRAWS, *p.shape)) for p in clean]
-    R = problem.picking_draws(clean, [sigma * e for e in unit_draws])
+    maps = problem.pick_maps(clean)
+    R = picking_draws(maps, [sigma * e for e in unit_draws])
     tested = ~c.undetermined
     sessions = fu.SessionAgreement(problem, J, R / sigma, tested)
     unit_noise = np.diag(c.noise) / sigma**2
@@ -103,7 +105,7 @@ def examine(problem, x, J, r, c, draws: int) -> dict:
     rng = np.random.default_rng(FRESH_SEED)
     for start in range(0, draws, CHUNK):
         count = min(CHUNK, draws - start)
-        Rf = problem.picking_draws(clean, [sigma * rng.standard_normal((count, *p.shape)) for p in clean])
+        Rf = picking_draws(maps, [sigma * rng.standard_normal((count, *p.shape)) for p in clean])
         fresh["scaled"].append(stat(fu.null_units(J, G, Rf, systematic, rss, sigma)))
         fresh["own"].append(stat(own_units(J, G, Rf, systematic, rss, sigma)[0]))
     out = {"names": [*problem.parameters.names, "sessions"][: len(family)], "tested": family}

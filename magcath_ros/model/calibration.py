@@ -379,7 +379,7 @@ def _omitted_axes(
             c for name in names for a in axes if (c := column[f"tip_force_{a}[{name}]"]) in sensitive
         ]
         step, *_ = np.linalg.lstsq(J[np.ix_(points, cols)], -r[points], rcond=None)
-        return float(np.sqrt(np.sum((r[points] + J[np.ix_(points, cols)] @ step) ** 2) / problem.observation_count()))
+        return problem.rms(r + J[:, cols] @ step)
 
     fitted = rms_with(force_axes)
     helpful = [a for a in omitted if rms_with(force_axes + a) <= 0.75 * fitted]

@@ -249,13 +249,6 @@ class FitProblem:
                 parts.append(shape_residuals(clean[len(parts)], self.centreline(c), self.tip_weight))
         return richardson * np.concatenate(parts)
 
-    def picking_draws(self, clean: Sequence[np.ndarray], noise: Sequence[np.ndarray]) -> np.ndarray:
-        """(m, draws) residual changes (mm) that picking errors ``noise`` (draws, K, d) per step
-        (mm, one array per used step) cause at the noise-free picks ``clean``
-        (:meth:`pick_maps`); the clamp's pick is no residual, so its error is none."""
-        parts = [M @ e[:, 1:].reshape(len(e), -1).T for M, e in zip(self.pick_maps(clean), noise, strict=True)]
-        return np.vstack(parts)
-
     def observations(self) -> list[Observation]:
         """The used steps, session after session, in the residuals' order."""
         return [o for s in self.sessions for o in self.steps[s.name]]
@@ -286,6 +279,13 @@ class FitProblem:
         axes less one), and the tip's every axis."""
         d = len(self.plane_axes)
         return sum((d - 1) * (len(o.measured) - 2) + d for o in self.observations())
+
+
+def picking_draws(maps: Sequence[np.ndarray], noise: Sequence[np.ndarray]) -> np.ndarray:
+    """(m, draws) residual changes (mm) that picking errors ``noise`` (draws, K, d) per step
+    (mm, one array per used step) cause through the steps' ``maps``
+    (:meth:`FitProblem.pick_maps`); the clamp's pick is no residual, so its error is none."""
+    return np.vstack([M @ e[:, 1:].reshape(len(e), -1).T for M, e in zip(maps, noise, strict=True)])
 
 
 def smooth_fractions(fractions: np.ndarray) -> np.ndarray:

@@ -12,7 +12,7 @@ row as an independent sample of the same variance, is too narrow and ignores any
 * **Picking noise.** Each picked coordinate carries independent noise of variance
   sigma^2; each pick's reaches its own residual through ``FitProblem.pick_maps``, at
   the noise-free picks of the fitted shapes (``FitProblem.noise_free_picks``). Seeded
-  draws of picking errors of sigma go through those maps (``FitProblem.picking_draws``);
+  draws of picking errors of sigma go through those maps (:func:`~magcath_ros.model.fit_problem.picking_draws`);
   the least-squares estimate moves by G J^T r with G = (J^T J)^-1, and Cov_noise is the
   mean of its outer product over the draws, which the scatter test below reuses as its
   null. sigma solves E|r|^2 = |r|^2 for the noise plus the systematic residuals below,
@@ -63,7 +63,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import special
 
-from magcath_ros.model.fit_problem import FitProblem
+from magcath_ros.model.fit_problem import FitProblem, picking_draws
 
 _RANK_TOLERANCE = 1e-7  # scaled singular values below this times the largest: not determined
 _NULL_DRAWS = 1000  # draws of picking noise through the residuals: its covariance, the tests' null
@@ -130,9 +130,10 @@ def covariances(problem: FitProblem, x: np.ndarray, J: np.ndarray, r: np.ndarray
     clean = problem.noise_free_picks(x)
     systematic = problem.systematic_residuals(x, clean)
     rss = float(r @ r)
-    sigma = noise_sigma(problem.pick_maps(clean), J, G, rows, rss, systematic)
+    maps = problem.pick_maps(clean)
+    sigma = noise_sigma(maps, J, G, rows, rss, systematic)
     rng = np.random.default_rng([_NULL_SEED, data_seed(problem)])
-    unit = problem.picking_draws(clean, [rng.standard_normal((_NULL_DRAWS, *c.shape)) for c in clean])
+    unit = picking_draws(maps, [rng.standard_normal((_NULL_DRAWS, *c.shape)) for c in clean])
     moves = G @ (J.T @ unit)  # the estimate moves by -sigma moves
     unit_noise = moves @ moves.T / unit.shape[1]
     # r = d - f(x): data d = f(x) + r_sys move the estimate by -(J^T J)^-1 J^T r_sys.
