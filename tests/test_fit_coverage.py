@@ -10,6 +10,7 @@ setting with 100 trials. The 100-trial coverage here is marked ``slow`` (deselec
 
 from __future__ import annotations
 
+import dataclasses
 import re
 
 import numpy as np
@@ -18,7 +19,7 @@ import pytest
 from bench import independent
 from bench.fit_coverage import SEGMENTS, one_fit, point_coils, reason
 from bench.model_truths import model_truths
-from magcath_ros.model import fit_uncertainty, load_catheter
+from magcath_ros.model import fit_problem, fit_uncertainty, load_catheter
 from magcath_ros.model.calibration import fit
 from magcath_ros.model.catheter import Catheter
 from magcath_ros.model.fit_parameters import Parameterisation
@@ -234,6 +235,30 @@ def test_noisy_fits_are_corrected_for_the_discretisation(catheter: Catheter, tru
     assert abs(uncorrected) > 0.002 * independent.YOUNGS_MODULUS, (corrected, uncorrected)
     assert abs(corrected) < abs(uncorrected) / 3, (corrected, uncorrected)
     assert e.low <= independent.YOUNGS_MODULUS <= e.high, e
+
+
+def test_no_correction_from_a_finer_solve_that_failed(
+    catheter: Catheter, truths: dict, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The same data as above, with every solve at twice the segments reported unconverged:
+    # the bias is not known, so the value is the fit's own, and the fit says why (exit 3).
+    sessions = independent.measure(truths, catheter.coil_names, picks=50, noise=0.02e-3, noisy_clamp=True, seed=[9])
+    sound, _, _ = one_fit(catheter, sessions)
+    original = fit_problem.predict
+
+    def failing(model, steps, initial=None):
+        sols = original(model, steps, initial)
+        if model.segments == 2 * SEGMENTS:
+            return [dataclasses.replace(s, converged=False, message="forced") for s in sols]
+        return sols
+
+    monkeypatch.setattr(fit_problem, "predict", failing)
+    result, _, code = one_fit(catheter, sessions)
+    assert code == 3 and any("did not converge" in w for w in result.warnings), result.warnings
+    e, s = result.youngs_modulus, sound.youngs_modulus
+    # value + bias is the uncorrected fit to first order in the bias (E is fitted as ln E).
+    assert e.value == pytest.approx(s.value + s.bias, rel=1e-4), (e.value, s.value, s.bias)
+    assert abs(e.value - s.value) > 1e-3 * s.value
 
 
 @pytest.mark.slow

@@ -223,11 +223,15 @@ class FitProblem:
         """Per used step, the picks (image plane, mm) a noise-free measurement of the fitted
         shape at ``x`` would give: the shape solved :data:`FINER` times finer (the model's own
         discretisation error), picked at the measured points' arc fractions, smoothed over
-        the pick index (:func:`smooth_fractions`)."""
+        the pick index (:func:`smooth_fractions`). A finer solve that does not converge is
+        recorded in :attr:`failures`: its shape, and the discretisation error from it, is not
+        to be trusted."""
         out = []
         for k, s in enumerate(self.sessions):
             fine_model = DeflectionModel(self.parameters.catheter(x, k), FINER * self.segments, self.scheme)
             for o, f in zip(self.steps[s.name], predict(fine_model, self.steps[s.name]), strict=True):
+                if not f.converged:
+                    self.failures.append(f"{s.name} step {o.index} at {fine_model.segments} segments: {f.message}")
                 arcs = fine_model.arc_lengths
                 at = smooth_fractions(chord_fractions(project(o.measured, self.plane_axes))) * arcs[-1]
                 out.append(centreline_at(f, arcs, at, self.plane_axes) / RESIDUAL_UNIT)

@@ -30,7 +30,7 @@ row as an independent sample of the same variance, is too narrow and ignores any
   up to 99 % of trials where the bias is as large as the noise. Where the data show no
   noise beyond what the discretisation leaves (sigma 0: data from this very model, at
   these segments), there is no finer truth to correct for: the estimate is the fit, and
-  b b^T is added.
+  b b^T is added; so too where a finer solve did not converge (the fit warns of it).
 * **Model discrepancy.** A cluster-robust (sandwich) covariance with one cluster per step
   measures how much the steps scatter about each parameter. The ratio of its standard
   deviation to the picking noise's is compared, for every determined parameter at once,
@@ -127,7 +127,9 @@ def covariances(problem: FitProblem, x: np.ndarray, J: np.ndarray, r: np.ndarray
         meat += np.outer(g, g)
     robust = G @ meat @ G * (len(rows) / max(len(rows) - n, 1))
     # Picking noise through the residuals, at the noise-free picks of the fitted shapes.
+    failures = len(problem.failures)
     clean = problem.noise_free_picks(x)
+    finer_solved = len(problem.failures) == failures  # else the bias is not known well enough to correct by
     systematic = problem.systematic_residuals(x, clean)
     rss = float(r @ r)
     maps = problem.pick_maps(clean)
@@ -146,7 +148,7 @@ def covariances(problem: FitProblem, x: np.ndarray, J: np.ndarray, r: np.ndarray
     discrepant = tested & (ratio > threshold)
     stretch = np.where(discrepant, ratio, 1.0)
     noise = sigma**2 * unit_noise
-    if sigma > 0.0:  # data with noise beyond the discretisation: a finer truth, corrected for
+    if sigma > 0.0 and finer_solved:  # data with noise beyond the discretisation: a finer truth, corrected for
         centre, unresolved = x - bias, bias / problem.refinement_gain
     else:  # data within this model's own discretisation: no finer truth is seen
         centre, unresolved = x, bias
