@@ -35,7 +35,7 @@ states). Exit status 0 when the outputs were written, every target was recorded 
 phases and the closed loop ended every dwell within 1 mm; 1 otherwise, saying which.
 
 With ``--images`` the simulator is the quasi-static one (``dynamics: false``: it renders the
-moving catheter too, but on it the loop on images does not settle, see
+moving catheter too, but on it the loop on images misses the 1 mm target in 10 frames, see
 ``bench/results/closed_loop_images.md``, and the demo shows the tracking); it renders MR images
 instead of measuring the tip, the tracker node (:mod:`magcath_ros.nodes.tracker`) measures
 it in them, in both phases (at ``IMAGES_FRAME_RATE``, with the feedback's ``stale_after`` at
@@ -443,7 +443,7 @@ def run(args: argparse.Namespace, ros_args: list[str], sim_parameters: dict[str,
     if getattr(args, "images", False):
         sim_parameters = {"frame_rate": IMAGES_FRAME_RATE, **(sim_parameters or {}), "images": True, "dynamics": False}
         feedback_parameters = {"stale_after": IMAGES_STALE_AFTER}
-        plant = ("the quasi-static simulator (on the moving catheter the loop on images does not settle: "
+        plant = ("the quasi-static simulator (on the moving catheter the loop on images misses 1 mm in 10 frames: "
                  "docs/imaging_loop.md)")  # fmt: skip
     else:
         sim_parameters = {**DYNAMIC_SIM, **(sim_parameters or {})}

@@ -14,7 +14,7 @@ from std_msgs.msg import String
 
 from magcath_ros.control.scanner import ScannerConfig, ScannerSim
 from magcath_ros.control.scanner_images import ImagingConfig, ScannerImages, TrackedScanner
-from magcath_ros.control.slice_follower import SliceFollower, slice_through
+from magcath_ros.control.slice_follower import FollowMode, SliceFollower, slice_through
 from magcath_ros.imaging.slices import CORONAL, SAGITTAL
 from magcath_ros.imaging.tracker import Tracker
 from magcath_ros.model import DeflectionModel, load_catheter
@@ -32,7 +32,7 @@ def _distance(plane, point) -> float:
 def test_each_slice_moves_along_its_normal_through_the_target_and_keeps_the_rest():
     target = np.array([0.05, -0.012, 0.11])
     follower = SliceFollower((CORONAL, SAGITTAL))
-    coronal, sagittal = follower.on_target(target)
+    coronal, sagittal = follower.on_target(target, 0.0)
     assert _distance(coronal, target) == pytest.approx(0.0, abs=1e-12)
     assert _distance(sagittal, target) == pytest.approx(0.0, abs=1e-12)
     assert coronal.origin[1] == pytest.approx(-0.012) and sagittal.origin[0] == pytest.approx(0.05)
@@ -43,11 +43,40 @@ def test_each_slice_moves_along_its_normal_through_the_target_and_keeps_the_rest
         assert (moved.row_direction, moved.column_direction) == (planned.row_direction, planned.column_direction)
         assert (moved.pixel_spacing, moved.thickness) == (planned.pixel_spacing, planned.thickness)
     assert follower.plan == (coronal, sagittal)
-    assert follower.on_target(target + np.array([0.0, 0.0, 0.02])) is None  # along both planes: no change
-    assert follower.on_target(target + np.array([0.0, 0.5e-3, 0.0]))[0].origin[1] == pytest.approx(-0.0115)
+    assert follower.on_target(target + np.array([0.0, 0.0, 0.02]), 0.1) is None  # along both planes: no change
+    assert follower.on_target(target + np.array([0.0, 0.5e-3, 0.0]), 0.2)[0].origin[1] == pytest.approx(-0.0115)
     assert slice_through(CORONAL, (0.0, 0.0, 0.0)) == CORONAL
     with pytest.raises(ValueError, match="3 finite numbers"):
-        follower.on_target([0.0, np.nan, 0.0])
+        follower.on_target([0.0, np.nan, 0.0], 0.3)
+
+
+def test_a_lost_catheter_is_searched_for_at_the_models_tip_and_the_plan_returns_once_it_is_found():
+    target = np.array([0.05, -0.012, 0.11])
+    rest = np.array([0.0, 0.0, 0.16])
+    follower = SliceFollower((CORONAL, SAGITTAL), lost_after=1.0)
+    assert not follower.lost(10.0)  # the clock starts at the first call
+    assert not follower.lost(10.9) and follower.lost(11.0)
+    through_target = follower.on_target(target, 20.0)
+    assert follower.mode is FollowMode.TARGET and follower.target_plan == through_target
+    assert not follower.lost(20.9)  # the tip has its time to get there
+    assert follower.on_tracked(target, 20.6) is None  # tracked, and the plan holds
+    assert not follower.lost(21.5) and follower.lost(21.6)
+    coronal, sagittal = follower.search(rest, 21.6)
+    assert follower.mode is FollowMode.SEARCHING
+    assert _distance(coronal, rest) == pytest.approx(0.0, abs=1e-12) and _distance(sagittal, rest) == pytest.approx(0.0)
+    assert follower.search(rest, 22.6) is None  # through it already: no change, still searching
+    assert follower.mode is FollowMode.SEARCHING and not follower.lost(23.5)
+    # Found, but outside the target's slabs (12 mm from its coronal plane): the search plan holds.
+    assert follower.on_tracked(rest, 23.6) is None and follower.mode is FollowMode.SEARCHING
+    half = CORONAL.thickness / 2.0
+    assert follower.on_tracked(target + np.array([0.0, 1.01 * half, 0.0]), 24.0) is None
+    # Inside every slab of the plan through the target: back there.
+    assert follower.on_tracked(target + np.array([0.001, 0.99 * half, 0.0]), 24.2) == through_target
+    assert follower.mode is FollowMode.TARGET and follower.plan == through_target
+    with pytest.raises(ValueError, match="lost_after must be > 0 s"):
+        SliceFollower((CORONAL,), lost_after=0.0)
+    with pytest.raises(ValueError, match="predicted tip must be 3 finite numbers"):
+        follower.search([0.0, np.inf, 0.1], 30.0)
 
 
 def test_the_images_are_of_the_plan_in_force_when_they_were_acquired(as_built_30):
@@ -77,6 +106,21 @@ def test_the_tracked_scanner_tracks_each_image_in_its_plan(as_built_30):
     assert sum(n for reason, n in scanner.untracked.items() if reason.startswith("nothing found")) == 2  # 0.3, 0.4 s
 
 
+def test_the_tracked_scanner_finds_a_catheter_the_slices_lost_at_the_models_tip(as_built_30):
+    sim = ScannerSim(as_built_30, ScannerConfig(frame_rate=10.0, latency_frames=1))
+    follower = SliceFollower((CORONAL,), lost_after=0.5)
+    scanner = TrackedScanner(sim, ScannerImages(as_built_30, ImagingConfig(seed=2)), Tracker(as_built_30, (CORONAL,)),
+                             follower)  # fmt: skip
+    scanner.set_target(np.array([0.0, 0.03, 0.15]), 0.05)  # no current: the catheter stays at rest, 30 mm away
+    delivered = [f for t in np.arange(0.1, 1.5001, 0.1) for f in scanner.advance(t)]  # as the loop steps it
+    lost = sum(n for reason, n in scanner.untracked.items() if reason.startswith("nothing found"))
+    assert follower.mode is FollowMode.SEARCHING
+    assert follower.plan[0].origin[1] == pytest.approx(0.0, abs=1e-6)  # through the model's rest tip
+    assert lost == 5  # the images of 0.1-0.5 s; the one delivered at 0.6 s, 0.55 s after the target, starts the search
+    assert [f.image_time for f in delivered] == pytest.approx([0.0, *np.arange(0.6, 1.41, 0.1)])  # then every one
+    assert np.linalg.norm(delivered[-1].measured_tip - delivered[-1].true_tip) < 1e-3
+
+
 def test_the_follower_node_requests_the_plan_through_each_target(executor, make_node, spin_until):
     follower = make_node(SliceFollowerNode)
     probe = make_node("probe")
@@ -101,6 +145,34 @@ def test_the_follower_node_requests_the_plan_through_each_target(executor, make_
     assert follower.requests == 2
 
 
+def test_the_follower_node_searches_at_the_models_tip_and_returns_to_the_target(executor, make_node, spin_until):
+    follower = make_node(SliceFollowerNode, parameter_overrides=[Parameter("lost_after", value=0.3)])
+    probe = make_node("probe")
+    plan = probe.create_publisher(String, "mri/slice_plan", slice_parameters.plan_qos())
+    targets = probe.create_publisher(PoseStamped, "catheter/target_tip", 10)
+    predicted = probe.create_publisher(PoseStamped, "catheter/tip", 10)
+    measured = probe.create_publisher(PoseStamped, "catheter/measured_tip", 10)
+    requests: list[String] = []
+    probe.create_subscription(String, "mri/slice_plan_request", requests.append, 10)
+    publishers = (plan, targets, predicted, measured)
+    assert spin_until(executor, lambda: all(p.get_subscription_count() for p in publishers), 5)
+    plan.publish(slice_parameters.plan_message((CORONAL, SAGITTAL)))
+    assert spin_until(executor, lambda: follower.follower is not None, 5.0)
+    stamp = probe.get_clock().now().to_msg()
+    target, rest = np.array([0.02, 0.01, 0.1]), np.array([0.0, 0.0, 0.16])
+    predicted.publish(conversions.pose_stamped(rest, np.eye(3), FRAME, stamp))
+    targets.publish(conversions.pose_stamped(target, np.eye(3), FRAME, stamp))
+    # No tracked tip: after lost_after the slices go through the model's tip.
+    assert spin_until(executor, lambda: len(requests) == 2, 5.0)
+    coronal, sagittal = slice_parameters.plan_from_text(requests[1].data)
+    assert coronal.origin[1] == pytest.approx(0.0) and sagittal.origin[0] == pytest.approx(0.0)
+    assert follower.follower.mode is FollowMode.SEARCHING
+    measured.publish(conversions.pose_stamped(target + np.array([0.0, 0.001, 0.0]), np.eye(3), FRAME, stamp))
+    assert spin_until(executor, lambda: len(requests) == 3, 5.0)
+    assert slice_parameters.plan_from_text(requests[2].data) == slice_parameters.plan_from_text(requests[0].data)
+    assert follower.follower.mode is FollowMode.TARGET
+
+
 def test_the_follower_params_file_lists_the_declared_parameters_and_loads(make_node):
     params = yaml.safe_load((ROOT / "msg_config" / "slice_follower.yaml").read_text())["slice_follower"][
         "ros__parameters"
@@ -110,6 +182,8 @@ def test_the_follower_params_file_lists_the_declared_parameters_and_loads(make_n
     assert node.requests == 0
     with pytest.raises(ValueError, match="tolerance must be >= 0 m"):
         make_node(SliceFollowerNode, parameter_overrides=[Parameter("tolerance", value=-1.0)])
+    with pytest.raises(ValueError, match="lost_after must be >= 0 s"):
+        make_node(SliceFollowerNode, parameter_overrides=[Parameter("lost_after", value=-1.0)])
 
 
 @pytest.fixture(scope="module")

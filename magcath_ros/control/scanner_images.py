@@ -20,7 +20,9 @@
   (:func:`magcath_ros.control.loop.run_loop`, ``bench/closed_loop.py --images``). A
   frame the tracker cannot track is not delivered (the node publishes nothing for it
   either) and is counted. With a follower, a new target (:meth:`TrackedScanner.set_target`)
-  moves the plan from the next image on, and the tracker joins each image's plan.
+  moves the plan from the next image on, and the tracker joins each image's plan; an image
+  not tracked for the follower's ``lost_after`` moves it through the nominal model's tip
+  under the delivered currents (the follower's search), a tracked one may move it back.
 
 SI units, base frame. No ROS.
 """
@@ -159,9 +161,20 @@ class TrackedScanner:
         """A new target at ``t`` (s): with a follower, the images acquired after ``t`` are of
         its plan through ``position`` (m)."""
         if self.follower is not None:
-            plan = self.follower.on_target(position)
-            if plan is not None:
-                self.imager.replan(plan, t)
+            self._replan(self.follower.on_target(position, t), t)
+
+    def _replan(self, plan: tuple[Slice, ...] | None, t: float) -> None:
+        if plan is not None:
+            self.imager.replan(plan, t)
+
+    def _search(self, frame: TrackingFrame, delivered: float, t: float) -> None:
+        """No image tracked for the follower's ``lost_after`` by ``delivered`` (s, this frame's delivery):
+        the plan, for the images acquired after ``t`` (s, now), through the nominal model's tip under
+        the frame's delivered currents, as the model node predicts it for the follower node."""
+        assert self.follower is not None
+        predicted = self.tracker.model.solve(frame.currents, self.field, enforce_limits=False)
+        if predicted.converged:
+            self._replan(self.follower.search(predicted.tip_position, delivered), t)
 
     def advance(self, t: float) -> list[TrackingFrame]:
         """The frames delivered by ``t`` that the tracker could track, their tips the tracked ones."""
@@ -176,8 +189,12 @@ class TrackedScanner:
             result = self.tracker.track(self.imager.images(frame, self.field), frame.currents, self.field)
             if not result.ok or not np.all(np.isfinite(result.tip)):
                 self.untracked[result.reason or "non-finite tip"] += 1
+                if self.follower is not None and self.follower.lost(frame.delivery_time):
+                    self._search(frame, frame.delivery_time, t)
                 continue
             self.results.append((frame, result))
+            if self.follower is not None:
+                self._replan(self.follower.on_tracked(result.tip, frame.delivery_time), t)
             path = np.asarray(result.path, dtype=float).reshape(-1, 3)
             covariance = np.asarray(result.tip_covariance, dtype=float)
             delivered.append(dataclasses.replace(frame, measured_tip=np.asarray(result.tip, float), measured_path=path,

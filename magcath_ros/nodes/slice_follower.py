@@ -1,21 +1,29 @@
-"""Node ``slice_follower``: the scanner's slices moved through each new target.
+"""Node ``slice_follower``: the scanner's slices moved through each new target, and back to
+the catheter when the images have lost it.
 
 Adapts :class:`magcath_ros.control.slice_follower.SliceFollower` to ROS topics; the policy
 is stated there (on a new target every slice moves along its own normal through it, and
-holds until the next target). It stands beside the scanner as the interventionalist's
-hand on the slice plan; with any scanner that publishes its plan and takes requests.
+holds while the images track the catheter; after ``lost_after`` s without a tracked tip,
+through the model's predicted tip; back through the target once a tracked tip is inside
+its slabs). It stands beside the scanner as the interventionalist's hand on the slice
+plan; with any scanner that publishes its plan and takes requests.
 
-Subscribes:
+Subscribes (reliable, volatile, keep-last ``qos_depth``, except the plan):
     ``catheter/target_tip`` (geometry_msgs/PoseStamped, base frame, m): the targets, as
-    the feedback node hears them (reliable, volatile, keep-last ``qos_depth``).
+    the feedback node hears them.
+    ``catheter/measured_tip`` (geometry_msgs/PoseStamped, base frame, m): the tracked tip
+    (the tracker node's): each one says the images see the catheter.
+    ``catheter/tip`` (geometry_msgs/PoseStamped, base frame, m): the model node's tip for
+    the currents the coils carry, where a lost catheter is searched for.
     ``mri/slice_plan`` (std_msgs/String, reliable, transient-local, depth 1): the
     scanner's plan, which the follower moves.
 
 Publishes:
     ``mri/slice_plan_request`` (std_msgs/String, reliable, volatile, keep-last
-    ``qos_depth``): the plan through the target (:mod:`.slice_parameters` JSON), once per
-    target that needs one. A target that comes before any plan is held and followed
-    once the plan arrives. A target in another frame is refused with a warning.
+    ``qos_depth``): the plan through the target, or through the predicted tip
+    (:mod:`.slice_parameters` JSON), once per change. A target that comes before any
+    plan is held and followed once the plan arrives. A pose in another frame is refused
+    with a warning; a search is logged as a warning, saying why.
 
 Run with ``magcath slice-follower``, ``slice_follower`` or
 ``python -m magcath_ros.nodes.slice_follower``, parameters from
@@ -25,6 +33,7 @@ Run with ``magcath slice-follower``, ``slice_follower`` or
 from __future__ import annotations
 
 import argparse
+import math
 from typing import Any
 
 import numpy as np
@@ -33,7 +42,7 @@ from rcl_interfaces.msg import ParameterType
 from rclpy.node import Node
 from std_msgs.msg import String
 
-from magcath_ros.control.slice_follower import DEFAULT_TOLERANCE, SliceFollower
+from magcath_ros.control.slice_follower import DEFAULT_LOST_AFTER, DEFAULT_TOLERANCE, SliceFollower
 from magcath_ros.names import SLICE_FOLLOWER_NODE
 from magcath_ros.nodes import conversions, slice_parameters
 from magcath_ros.nodes.common import (
@@ -55,7 +64,13 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     ("base_frame", "catheter_base", "frame of the clamp: targets must be in it", _STRING),
     ("tolerance", DEFAULT_TOLERANCE, "m: a target this close to every plane asks for no change",
      ParameterType.PARAMETER_DOUBLE),
+    ("lost_after", DEFAULT_LOST_AFTER, "s without a tracked tip before the slices go through the model's tip "
+     "(0: never)", ParameterType.PARAMETER_DOUBLE),
     ("target_topic", "catheter/target_tip", "input geometry_msgs/PoseStamped: the target tip (m)", _STRING),
+    ("measured_tip_topic", "catheter/measured_tip", "input geometry_msgs/PoseStamped: the tracked tip (m)",
+     _STRING),
+    ("predicted_tip_topic", "catheter/tip", "input geometry_msgs/PoseStamped: the model's tip for the currents "
+     "the coils carry (m)", _STRING),
     ("slice_plan_topic", "mri/slice_plan", "input std_msgs/String (latched): the scanner's slice plan (JSON)",
      _STRING),
     ("slice_plan_request_topic", "mri/slice_plan_request",
@@ -76,7 +91,12 @@ class SliceFollowerNode(Node):
         self._tolerance = float(value("tolerance"))
         if not (np.isfinite(self._tolerance) and self._tolerance >= 0.0):
             raise ValueError(f"tolerance must be >= 0 m, not {self._tolerance}")
+        lost_after = float(value("lost_after"))
+        if not (math.isfinite(lost_after) and lost_after >= 0.0):
+            raise ValueError(f"lost_after must be >= 0 s (0: never search), not {lost_after}")
+        self._lost_after = lost_after if lost_after > 0.0 else math.inf
         self._warn_throttle = ReasonThrottle(float(value("warn_throttle_period")))
+        self._predicted: np.ndarray | None = None  # the model's newest tip (m)
         self.follower: SliceFollower | None = None  # once the scanner's plan is known
         self._held: np.ndarray | None = None  # a target that came before the plan
         self.requests = 0
@@ -85,6 +105,12 @@ class SliceFollowerNode(Node):
         self._plan_sub = self.create_subscription(String, value("slice_plan_topic"), self._on_plan,
                                                   slice_parameters.plan_qos())  # fmt: skip
         self._target_sub = self.create_subscription(PoseStamped, value("target_topic"), self._on_target, qos)
+        self._measured_sub = self.create_subscription(PoseStamped, value("measured_tip_topic"), self._on_measured,
+                                                      qos)  # fmt: skip
+        self._predicted_sub = self.create_subscription(PoseStamped, value("predicted_tip_topic"), self._on_predicted,
+                                                       qos)  # fmt: skip
+        if math.isfinite(self._lost_after):
+            self._timer = self.create_timer(self._lost_after / 5.0, self._check_lost)
         self.get_logger().info(
             f"moving the slices of {self._plan_sub.topic_name} through each target of "
             f"{self._target_sub.topic_name}, requests on {self.request_publisher.topic_name}"
@@ -97,23 +123,35 @@ class SliceFollowerNode(Node):
         if self._warn_throttle.due(kind, reason_of(message)):
             self.get_logger().warning(message)
 
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _position(self, msg: PoseStamped, topic: str) -> np.ndarray | None:
+        """The pose's position (m), or ``None`` (warned) for a pose in another frame."""
+        if msg.header.frame_id != self._base_frame:
+            self._warn(topic, f"refused a pose in frame {msg.header.frame_id!r} on {topic}: "
+                              f"expected {self._base_frame!r}")  # fmt: skip
+            return None
+        return conversions.pose_arrays(msg)[0][0]
+
     def _on_plan(self, msg: String) -> None:
         try:
             plan = slice_parameters.plan_from_text(msg.data)
         except ValueError as exc:
             self._warn("plan", f"rejected the slice plan on {self._plan_sub.topic_name}: {exc}")
             return
-        self.follower = SliceFollower(plan, self._tolerance)
+        if self.follower is None:
+            self.follower = SliceFollower(plan, self._tolerance, self._lost_after)
+        else:
+            self.follower.on_plan(plan)
         if self._held is not None:
             held, self._held = self._held, None
             self._follow(held)
 
     def _on_target(self, msg: PoseStamped) -> None:
-        if msg.header.frame_id != self._base_frame:
-            self._warn("target", f"refused a target in frame {msg.header.frame_id!r} on "
-                                 f"{self._target_sub.topic_name}: expected {self._base_frame!r}")  # fmt: skip
+        position = self._position(msg, self._target_sub.topic_name)
+        if position is None:
             return
-        position = conversions.pose_arrays(msg)[0][0]
         if self.follower is None:
             self._held = position
             self._warn("no plan", f"a target before any slice plan on {self._plan_sub.topic_name}: held until one")
@@ -123,16 +161,52 @@ class SliceFollowerNode(Node):
     def _follow(self, position: np.ndarray) -> None:
         assert self.follower is not None
         try:
-            plan = self.follower.on_target(position)
+            plan = self.follower.on_target(position, self._now())
         except ValueError as exc:
             self._warn("target", f"refused a target on {self._target_sub.topic_name}: {exc}")
             return
+        self._request(plan, f"slices through the target {np.round(position * 1e3, 2).tolist()} mm")
+
+    def _on_measured(self, msg: PoseStamped) -> None:
+        tip = self._position(msg, self._measured_sub.topic_name)
+        if tip is None or self.follower is None:
+            return
+        try:
+            plan = self.follower.on_tracked(tip, self._now())
+        except ValueError as exc:
+            self._warn("measured", f"refused a tracked tip on {self._measured_sub.topic_name}: {exc}")
+            return
+        self._request(plan, f"the catheter found again at {np.round(tip * 1e3, 1).tolist()} mm, inside the "
+                            "target's slabs: slices back through the target")  # fmt: skip
+
+    def _on_predicted(self, msg: PoseStamped) -> None:
+        position = self._position(msg, self._predicted_sub.topic_name)
+        if position is not None and np.all(np.isfinite(position)):
+            self._predicted = position
+
+    def _check_lost(self) -> None:
+        """The timer: after ``lost_after`` without a tracked tip, the slices through the model's tip."""
+        if self.follower is None or not self.follower.lost(self._now()):
+            return
+        if self._predicted is None:
+            self._warn("no model tip", f"no tracked tip on {self._measured_sub.topic_name} for "
+                                       f"{self._lost_after:g} s, and no model tip on {self._predicted_sub.topic_name} "
+                                       "to search at (is the model node running?): the slices hold")  # fmt: skip
+            return
+        plan = self.follower.search(self._predicted, self._now())
+        if plan is not None:
+            self._warn("lost", f"no tracked tip on {self._measured_sub.topic_name} for {self._lost_after:g} s: "
+                               f"slices through the model's tip {np.round(self._predicted * 1e3, 1).tolist()} mm "
+                               f"({self._predicted_sub.topic_name}) to find the catheter")  # fmt: skip
+        self._request(plan, "")
+
+    def _request(self, plan, why: str) -> None:
         if plan is None:
             return
         self.request_publisher.publish(slice_parameters.plan_message(plan))
         self.requests += 1
-        self.get_logger().info(f"slices through the target {np.round(position * 1e3, 2).tolist()} mm: "
-                               f"{[s.frame_id for s in plan]} requested")  # fmt: skip
+        if why:
+            self.get_logger().info(f"{why}: {[s.frame_id for s in plan]} requested")
 
 
 # --------------------------------------------------------------------------- CLI
