@@ -57,7 +57,7 @@ def test_a_lost_catheter_is_searched_for_at_the_models_tip_and_the_plan_returns_
     assert not follower.lost(10.0)  # the clock starts at the first call
     assert not follower.lost(10.9) and follower.lost(11.0)
     through_target = follower.on_target(target, 20.0)
-    assert follower.mode is FollowMode.TARGET and follower.target_plan == through_target
+    assert follower.mode is FollowMode.TARGET and follower.target_plan() == through_target
     assert not follower.lost(20.9)  # the tip has its time to get there
     assert follower.on_tracked(target, 20.6) is None  # tracked, and the plan holds
     assert not follower.lost(21.5) and follower.lost(21.6)
@@ -73,6 +73,13 @@ def test_a_lost_catheter_is_searched_for_at_the_models_tip_and_the_plan_returns_
     # Inside every slab of the plan through the target: back there.
     assert follower.on_tracked(target + np.array([0.001, 0.99 * half, 0.0]), 24.2) == through_target
     assert follower.mode is FollowMode.TARGET and follower.plan == through_target
+    # The scanner's plan changed by another hand (the sagittal slice dropped) while searching: the
+    # mode and the target are kept, and the return goes through the target in the plan as it stands.
+    follower.search(rest, 30.0)
+    follower.on_plan((CORONAL,))
+    assert follower.mode is FollowMode.SEARCHING
+    (back,) = follower.on_tracked(target, 30.2)
+    assert _distance(back, target) == pytest.approx(0.0, abs=1e-12) and follower.plan == (back,)
     with pytest.raises(ValueError, match="lost_after must be > 0 s"):
         SliceFollower((CORONAL,), lost_after=0.0)
     with pytest.raises(ValueError, match="predicted tip must be 3 finite numbers"):

@@ -103,12 +103,12 @@ class SliceFollower:
         self.tolerance = tolerance
         self.lost_after = float(lost_after)
         self.mode = FollowMode.TARGET
-        self.target_plan: tuple[Slice, ...] | None = None  # the plan through the last target
+        self.target: np.ndarray | None = None  # m: the last target
         self._since: float | None = None  # s: the last tracked image or change of plan (None: not yet)
 
     def on_plan(self, plan: Sequence[Slice]) -> None:
         """The scanner's plan as it now stands (the follower's own request applied, or another's);
-        the mode, the target's plan and the clock are kept."""
+        the mode, the target and the clock are kept."""
         if not plan:
             raise ValueError("plan: the follower needs at least one slice to move")
         self.plan = tuple(plan)
@@ -116,23 +116,23 @@ class SliceFollower:
     def on_target(self, position: Sequence[float] | np.ndarray, t: float) -> tuple[Slice, ...] | None:
         """The plan through the new target ``position`` (m) at ``t`` (s), now :attr:`plan`;
         ``None`` when every plane is within :attr:`tolerance` of it already (no change)."""
-        point = _point(position, "target position")
+        self.target = _point(position, "target position")
         self.mode = FollowMode.TARGET
-        self.target_plan = tuple(slice_through(s, point) for s in self.plan)
         self._restart(t)  # the tip needs its time to get there
-        return self._move(self.target_plan)
+        return self._move(self.target_plan())
 
     def on_tracked(self, tip: Sequence[float] | np.ndarray, t: float) -> tuple[Slice, ...] | None:
         """An image tracked at ``t`` (s), its tip at ``tip`` (m). Searching, a tip inside every slab
         of the plan through the target returns the plan there (that plan); otherwise ``None``."""
         self._restart(t)
-        if self.mode is not FollowMode.SEARCHING or self.target_plan is None:
+        if self.mode is not FollowMode.SEARCHING or self.target is None:
             return None
-        half = np.array([s.thickness / 2.0 for s in self.target_plan])
-        if np.any(_offsets(self.target_plan, _point(tip, "tracked tip")) >= half):
+        target_plan = self.target_plan()
+        half = np.array([s.thickness / 2.0 for s in target_plan])
+        if np.any(_offsets(target_plan, _point(tip, "tracked tip")) >= half):
             return None
         self.mode = FollowMode.TARGET
-        return self._move(self.target_plan)
+        return self._move(target_plan)
 
     def lost(self, t: float) -> bool:
         """Whether at ``t`` (s) no image has been tracked for :attr:`lost_after` (the clock starts at
@@ -148,6 +148,11 @@ class SliceFollower:
         self.mode = FollowMode.SEARCHING
         self._restart(t)
         return self._move(tuple(slice_through(s, point) for s in self.plan))
+
+    def target_plan(self) -> tuple[Slice, ...]:
+        """The plan through the last target (every slice of :attr:`plan` moved along its normal)."""
+        assert self.target is not None
+        return tuple(slice_through(s, self.target) for s in self.plan)
 
     def _restart(self, t: float) -> None:
         """The loss clock from ``t`` (s); never back (a frame delivered before a target may come after it)."""
