@@ -157,13 +157,37 @@ def drawn_truths(
     return out
 
 
+def scenes(
+    seed: int, count: int
+) -> tuple[DeflectionModel, DeflectionModel, dict[float, list[Solution]], dict[float, list[tuple]]]:
+    """The as-built truth, the nominal model, ``count`` as-built shapes per level and ``count`` truths
+    drawn from the prior per level (module docstring), all from ``seed``."""
+    truth = DeflectionModel(load_catheter(AS_BUILT), TRUTH_SEGMENTS)
+    nominal = DeflectionModel(load_catheter(NOMINAL), TRACKER_SEGMENTS)
+    nominal.load_kernels()
+    rng = np.random.default_rng([seed, 1])
+    solutions = {level: shapes(truth, level, count, rng) for level in LEVELS}
+    nominal_catheter = load_catheter(NOMINAL)
+    drawn = {level: drawn_truths(nominal_catheter, level, count, rng) for level in LEVELS}
+    return truth, nominal, solutions, drawn
+
+
+def setting_seed(seed: int, index: int, level: float) -> int:
+    """The noise seed of the setting ``SETTINGS[index]`` at ``level`` (A)."""
+    return seed * 1000 + index * 10 + int(level * 100)
+
+
 def track_setting(
-    setting: Setting, truths: list[tuple[DeflectionModel, Solution]], nominal: DeflectionModel, seed: int
+    setting: Setting,
+    truths: list[tuple[DeflectionModel, Solution]],
+    nominal: DeflectionModel,
+    seed: int,
+    tracker_class: type[Tracker] = Tracker,
 ) -> list[dict]:
-    """Each (truth, shape) of ``truths`` rendered and tracked in ``setting``."""
+    """Each (truth, shape) of ``truths`` rendered and tracked in ``setting`` by a ``tracker_class``."""
     planes = setting.slices()
     rng = np.random.default_rng(seed)
-    tracker = Tracker(nominal, planes)
+    tracker = tracker_class(nominal, planes)
     rows = []
     for truth, sol in truths:
         render_cpu = time.process_time()
@@ -171,7 +195,7 @@ def track_setting(
         images = {p.frame_id: render(p, setting.shape, scene, rng) for p in planes}
         render_cpu = (time.process_time() - render_cpu) / len(planes)
         if not setting.stream:
-            tracker = Tracker(nominal, planes)
+            tracker = tracker_class(nominal, planes)
         cpu = time.process_time()
         result = tracker.track(images, sol.currents, FIELD)
         cpu = time.process_time() - cpu
@@ -306,14 +330,9 @@ def main() -> None:
     args = parser.parse_args()
     load_before = os.getloadavg()
     started = time.perf_counter()
-    truth = DeflectionModel(load_catheter(AS_BUILT), TRUTH_SEGMENTS)
-    nominal = DeflectionModel(load_catheter(NOMINAL), TRACKER_SEGMENTS)
-    nominal.load_kernels()
-    rng = np.random.default_rng([args.seed, 1])
-    solutions = {level: shapes(truth, level, args.shapes, rng) for level in LEVELS}
-    nominal_catheter = load_catheter(NOMINAL)
-    drawn = {level: drawn_truths(nominal_catheter, level, args.shapes, rng) for level in LEVELS}
+    truth, nominal, solutions, drawn = scenes(args.seed, args.shapes)
     settings = SETTINGS[:1] if args.quick else SETTINGS
+    rng = np.random.default_rng([args.seed, 2])
     # Warm the tracker's and the renderer's kernels before any clock runs.
     Tracker(nominal, [CORONAL]).track(
         {"coronal": render(CORONAL, (128, 128), scene_from_solution(truth, solutions[0.2][0]), rng)},
@@ -325,7 +344,7 @@ def main() -> None:
         results[setting.name] = {}
         for level in LEVELS:
             truths = drawn[level] if setting.truths_from_prior else [(truth, sol) for sol in solutions[level]]
-            rows = track_setting(setting, truths, nominal, seed=args.seed * 1000 + k * 10 + int(level * 100))
+            rows = track_setting(setting, truths, nominal, seed=setting_seed(args.seed, k, level))
             results[setting.name][round(level * 1000)] = summarise(rows)
             print(setting.name, round(level * 1000), results[setting.name][round(level * 1000)], flush=True)
     load_after = os.getloadavg()

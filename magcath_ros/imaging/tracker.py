@@ -284,8 +284,7 @@ class Tracker:
         # prior's sigma, the data's part scaled by their residual when it exceeds their sigma.
         p = len(z)
         data_jac = jac[:-p]
-        dof = max(1, len(data_residuals) - p)
-        scale = max(1.0, float(data_residuals @ data_residuals) / dof)
+        scale = self._noise_scale(data_residuals, p)
         cov_z = np.linalg.inv(
             data_jac.T @ data_jac / scale + np.eye(p) + self._slab_information(data, base, shapes, z, void_radii)
         )
@@ -312,6 +311,13 @@ class Tracker:
             | {"stiffness_scale": float(math.exp(theta[0]))},
             solution=base,
         )
+
+    def _noise_scale(self, data_residuals: np.ndarray, parameters: int) -> float:
+        """The factor on the assumed feature noises' variance in the covariance: the data residuals'
+        reduced chi-square where it exceeds 1 (the features scatter more than assumed), else 1 (the
+        noises set beforehand stand; ``bench/tracking_trials.py`` tries the reduced chi-square both ways)."""
+        dof = max(1, len(data_residuals) - parameters)
+        return max(1.0, float(data_residuals @ data_residuals) / dof)
 
     def _curvature(self, z: np.ndarray, c: np.ndarray, b: np.ndarray, sol: Solution, cov_z: np.ndarray) -> np.ndarray:
         """(3, 3) m^2: the tip's second-order spread along the parameters' poorly determined
