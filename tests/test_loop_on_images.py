@@ -1,5 +1,6 @@
 """The closed loop on MR images, in-process: simulator with images -> tracker -> feedback -> supervisor
-(and the slice follower, which moves the simulator's slices through each target).
+(and the slice follower, which moves the simulator's slices through each target, and through the
+model node's tip when the images have lost the catheter).
 
 coil_currents_request (catheter_feedback) -> coil_supervisor -> coil_currents_cmd ->
 catheter_scanner_sim (images: true) -> mri/image -> catheter_tracker ->
@@ -25,9 +26,11 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
 from magcath_ros.control import feedback as loop
+from magcath_ros.control.slice_follower import FollowMode
 from magcath_ros.imaging.slices import CORONAL, SAGITTAL
 from magcath_ros.nodes import conversions, slice_parameters
 from magcath_ros.nodes.feedback import FeedbackNode
+from magcath_ros.nodes.model_node import ModelNode
 from magcath_ros.nodes.scanner_sim import ScannerSimNode
 from magcath_ros.nodes.slice_follower import SliceFollowerNode
 from magcath_ros.nodes.supervisor import SupervisorNode
@@ -99,6 +102,35 @@ def test_the_loop_settles_on_images_for_two_targets(executor, make_node, spin_un
         targets.publish(conversions.pose_stamped(target, np.eye(3), FRAME, probe.get_clock().now().to_msg()))
         _assert_settles(executor, spin_until, feedback, tracker, true_tips, target, SETTLED_WITHIN)
     assert tracker.stats.tracked > 0 and feedback.stats.measurements >= tracker.stats.tracked - 1
+
+
+def test_slices_that_lost_the_catheter_find_it_again_at_the_model_nodes_tip(executor, make_node, spin_until) -> None:
+    # No current, so the catheter hangs at rest in y = 0; a target 30 mm across the coronal plane moves the
+    # slice there, where nothing is tracked, until the follower moves it through the model node's tip.
+    sim = make_node(
+        ScannerSimNode, parameter_overrides=_params(segments=40, frame_rate=2.0, seed=6, images=True, dynamics=False)
+    )
+    tracker = make_node(TrackerNode)
+    make_node(ModelNode)
+    follower = make_node(SliceFollowerNode, parameter_overrides=_params(lost_after=1.0))
+    probe = make_node("probe")
+    targets = probe.create_publisher(PoseStamped, "catheter/target_tip", 10)
+    measured: list[PoseStamped] = []
+    probe.create_subscription(PoseStamped, "catheter/measured_tip", measured.append, 10)
+    assert spin_until(executor, lambda: targets.get_subscription_count() > 0 and follower.follower is not None, 10.0)
+    assert spin_until(executor, lambda: len(measured) > 0, 20.0)  # the slice through the clamp sees the catheter
+    rest = _tip(measured[-1])
+    targets.publish(conversions.pose_stamped(rest + np.array([0.0, 0.03, -0.01]), np.eye(3), FRAME,
+                                             probe.get_clock().now().to_msg()))  # fmt: skip
+    assert spin_until(executor, lambda: sim.plan_changes == 1, 10.0)
+    assert sim.imager.plan[0].origin[1] == pytest.approx(rest[1] + 0.03)
+    untracked = tracker.stats.untracked
+    assert spin_until(executor, lambda: sim.plan_changes == 2, 20.0), (tracker.stats, follower.follower.mode)
+    assert follower.follower.mode is FollowMode.SEARCHING and tracker.stats.untracked > untracked
+    assert sim.imager.plan[0].origin[1] == pytest.approx(rest[1], abs=1e-4)  # through the model's rest tip
+    found = len(measured)
+    assert spin_until(executor, lambda: len(measured) > found, 20.0)
+    assert np.linalg.norm(_tip(measured[-1]) - rest) < 1e-3
 
 
 @pytest.mark.slow  # wall-clock heavy: .ci/run must stay under 8 min (python -m pytest -m slow)
