@@ -12,5 +12,6 @@ slice_follower:
     predicted_tip_topic: catheter/tip                 # input geometry_msgs/PoseStamped: the model's tip for the currents the coils carry, m
     slice_plan_topic: mri/slice_plan                  # input std_msgs/String (latched): the scanner's slice plan, JSON
     slice_plan_request_topic: mri/slice_plan_request  # output std_msgs/String: the plan through the target, JSON
+    diagnostics_topic: diagnostics                    # output diagnostic_msgs/DiagnosticArray: each change of plan and why
     qos_depth: 10                                     # keep-last depth of the target input and the request output
     warn_throttle_period: 1.0                         # s between two warnings of one kind

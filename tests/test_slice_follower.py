@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from rclpy.parameter import Parameter
 from std_msgs.msg import String
@@ -161,6 +162,8 @@ def test_the_follower_node_searches_at_the_models_tip_and_returns_to_the_target(
     measured = probe.create_publisher(PoseStamped, "catheter/measured_tip", 10)
     requests: list[String] = []
     probe.create_subscription(String, "mri/slice_plan_request", requests.append, 10)
+    reports: list[DiagnosticArray] = []
+    probe.create_subscription(DiagnosticArray, "diagnostics", reports.append, 10)
     publishers = (plan, targets, predicted, measured)
     assert spin_until(executor, lambda: all(p.get_subscription_count() for p in publishers), 5)
     plan.publish(slice_parameters.plan_message((CORONAL, SAGITTAL)))
@@ -174,6 +177,11 @@ def test_the_follower_node_searches_at_the_models_tip_and_returns_to_the_target(
     coronal, sagittal = slice_parameters.plan_from_text(requests[1].data)
     assert coronal.origin[1] == pytest.approx(0.0) and sagittal.origin[0] == pytest.approx(0.0)
     assert follower.follower.mode is FollowMode.SEARCHING
+    assert spin_until(executor, lambda: len(reports) == 2, 5.0)
+    (through_target,), (searching,) = (r.status for r in reports)
+    assert through_target.level == DiagnosticStatus.OK and searching.level == DiagnosticStatus.WARN
+    assert "no tracked tip on /catheter/measured_tip for 0.3 s" in searching.message
+    assert {v.key: v.value for v in searching.values}["mode"] == FollowMode.SEARCHING.value
     measured.publish(conversions.pose_stamped(target + np.array([0.0, 0.001, 0.0]), np.eye(3), FRAME, stamp))
     assert spin_until(executor, lambda: len(requests) == 3, 5.0)
     assert slice_parameters.plan_from_text(requests[2].data) == slice_parameters.plan_from_text(requests[0].data)

@@ -23,7 +23,10 @@ Publishes:
     ``qos_depth``): the plan through the target, or through the predicted tip
     (:mod:`.slice_parameters` JSON), once per change. A target that comes before any
     plan is held and followed once the plan arrives. A pose in another frame is refused
-    with a warning; a search is logged as a warning, saying why.
+    with a warning.
+    ``diagnostics`` (diagnostic_msgs/DiagnosticArray, reliable, volatile): each change of
+    plan and why (OK; WARN while searching, saying for how long nothing was tracked), with
+    the mode, the target, the request count and the plan.
 
 Run with ``magcath slice-follower``, ``slice_follower`` or
 ``python -m magcath_ros.nodes.slice_follower``, parameters from
@@ -37,12 +40,13 @@ import math
 from typing import Any
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import ParameterType
 from rclpy.node import Node
 from std_msgs.msg import String
 
-from magcath_ros.control.slice_follower import DEFAULT_LOST_AFTER, DEFAULT_TOLERANCE, SliceFollower
+from magcath_ros.control.slice_follower import DEFAULT_LOST_AFTER, DEFAULT_TOLERANCE, FollowMode, SliceFollower
 from magcath_ros.names import SLICE_FOLLOWER_NODE
 from magcath_ros.nodes import conversions, slice_parameters
 from magcath_ros.nodes.common import (
@@ -56,6 +60,7 @@ from magcath_ros.nodes.common import (
 from magcath_ros.nodes.process import console_main, run_node
 
 NODE_NAME = SLICE_FOLLOWER_NODE
+DIAGNOSTIC_NAME = "slice_follower: the slices through the target, or searching for the catheter"
 
 _STRING = ParameterType.PARAMETER_STRING
 
@@ -75,6 +80,8 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
      _STRING),
     ("slice_plan_request_topic", "mri/slice_plan_request",
      "output std_msgs/String: the plan through the target (JSON)", _STRING),
+    ("diagnostics_topic", "diagnostics", "output diagnostic_msgs/DiagnosticArray: each change of plan and why",
+     _STRING),
     ("qos_depth", 10, "keep-last depth of the target input and the request output", ParameterType.PARAMETER_INTEGER),
     ("warn_throttle_period", 1.0, "s between two warnings of one kind", ParameterType.PARAMETER_DOUBLE),
 )  # fmt: skip
@@ -102,6 +109,7 @@ class SliceFollowerNode(Node):
         self.requests = 0
         qos = input_qos(int(value("qos_depth")))
         self.request_publisher = self.create_publisher(String, value("slice_plan_request_topic"), qos)
+        self.diagnostics_publisher = self.create_publisher(DiagnosticArray, value("diagnostics_topic"), qos)
         self._plan_sub = self.create_subscription(String, value("slice_plan_topic"), self._on_plan,
                                                   slice_parameters.plan_qos())  # fmt: skip
         self._target_sub = self.create_subscription(PoseStamped, value("target_topic"), self._on_target, qos)
@@ -188,25 +196,42 @@ class SliceFollowerNode(Node):
         """The timer: after ``lost_after`` without a tracked tip, the slices through the model's tip."""
         if self.follower is None or not self.follower.lost(self._now()):
             return
+        lost = f"no tracked tip on {self._measured_sub.topic_name} for {self._lost_after:g} s"
         if self._predicted is None:
-            self._warn("no model tip", f"no tracked tip on {self._measured_sub.topic_name} for "
-                                       f"{self._lost_after:g} s, and no model tip on {self._predicted_sub.topic_name} "
-                                       "to search at (is the model node running?): the slices hold")  # fmt: skip
+            why = (f"{lost}, and no model tip on {self._predicted_sub.topic_name} to search at (is the model node "
+                   "running?): the slices hold")  # fmt: skip
+            self._warn("no model tip", why)
+            self._report(DiagnosticStatus.WARN, why)
             return
         plan = self.follower.search(self._predicted, self._now())
-        if plan is not None:
-            self._warn("lost", f"no tracked tip on {self._measured_sub.topic_name} for {self._lost_after:g} s: "
-                               f"slices through the model's tip {np.round(self._predicted * 1e3, 1).tolist()} mm "
-                               f"({self._predicted_sub.topic_name}) to find the catheter")  # fmt: skip
-        self._request(plan, "")
+        self._request(plan, f"{lost}: slices through the model's tip {np.round(self._predicted * 1e3, 1).tolist()} "
+                            f"mm ({self._predicted_sub.topic_name}) to find the catheter")  # fmt: skip
 
-    def _request(self, plan, why: str) -> None:
+    def _request(self, plan: tuple | None, why: str) -> None:
+        """Request ``plan`` (``None``: no change) because ``why``: logged (a warning while searching) and
+        reported on the diagnostics."""
         if plan is None:
             return
+        assert self.follower is not None
         self.request_publisher.publish(slice_parameters.plan_message(plan))
         self.requests += 1
-        if why:
-            self.get_logger().info(f"{why}: {[s.frame_id for s in plan]} requested")
+        message = f"{why}: {[s.frame_id for s in plan]} requested"
+        if self.follower.mode is FollowMode.SEARCHING:
+            self._warn("lost", message)
+            self._report(DiagnosticStatus.WARN, message)
+        else:
+            self.get_logger().info(message)
+            self._report(DiagnosticStatus.OK, message)
+
+    def _report(self, level: bytes, message: str) -> None:
+        assert self.follower is not None
+        target = "none" if self.follower.target is None else str(np.round(self.follower.target * 1e3, 3).tolist())
+        values = {"mode": self.follower.mode.value, "target_mm": target, "requests": str(self.requests),
+                  "plan": slice_parameters.plan_message(self.follower.plan).data}  # fmt: skip
+        stamp = self.get_clock().now().to_msg()
+        self.diagnostics_publisher.publish(
+            conversions.diagnostics(level, DIAGNOSTIC_NAME, message, self._base_frame, values, stamp)
+        )
 
 
 # --------------------------------------------------------------------------- CLI
