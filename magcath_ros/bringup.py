@@ -27,7 +27,8 @@ There is no ``ros2 launch`` on PyPI, so this starts the nodes as separate proces
   ``IMAGES_STALE_AFTER`` = 1 s old: the tracker's work adds to the latency), and
   ``follower``: the slice follower (``slice_follower.yaml``), which moves the simulator's
   slices through each new target, and through the model node's tip when the tracker has
-  lost the catheter;
+  lost the catheter; with ``--sagittal`` the simulator and the tracker image the default
+  coronal and sagittal slices (:func:`two_slice_overrides`);
 * ``igtl``, with ``--igtl``: the OpenIGTLink bridge (``igtl_bridge.yaml``), for 3D Slicer;
 * ``foxglove``, with ``--foxglove``: the Foxglove WebSocket server (``foxglove_bridge.yaml``);
 * ``record``, with ``--record FILE``: the recorder (every topic of the package), started
@@ -43,10 +44,11 @@ Every line a node writes is printed prefixed by its name (``[inverse] ...``). Ct
 have exited; it closes its file), then SIGTERM and SIGKILL for any that does not exit
 within ``--stop-timeout`` s. A node that exits by itself is reported and stops the
 rest; the exit status is then 1. Exit status 0 after a clean stop, 1 when a node
-failed, 2 for a missing parameter file or ``--images`` without ``--sim``.
+failed, 2 for a missing parameter file, ``--images`` without ``--sim`` or ``--sagittal`` without
+``--images``.
 
-    magcath bringup [--sim [--images]] [--record FILE] [--params-dir DIR] [--feedback] [--igtl] [--foxglove]
-                    [--stop-timeout S]
+    magcath bringup [--sim [--images [--sagittal]]] [--record FILE] [--params-dir DIR] [--feedback] [--igtl]
+                    [--foxglove] [--stop-timeout S]
                     [--discovery-range LOCALHOST|SUBNET] [--static-peers 'HOST;HOST']
 """
 
@@ -89,6 +91,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --sim: the simulator renders MR images, the tracker node measures the tip in "
                              "them (tracker_node.yaml) and the slice follower moves the slices through each target "
                              "(slice_follower.yaml)")  # fmt: skip
+    parser.add_argument("--sagittal", action="store_true",
+                        help="with --images: a sagittal slice (y-z through the clamp) beside the coronal one, for "
+                             "the simulator and the tracker; the default plan of both replaces their files' (two "
+                             "slices through the target meet the 1 mm target: docs/imaging_loop.md)")  # fmt: skip
     parser.add_argument("--record", type=Path, default=None, metavar="FILE", help="record every topic to FILE")
     parser.add_argument("--params-dir", type=Path, default=None, metavar="DIR",
                         help="where supervisor.yaml, model_node.yaml, inverse_node.yaml, feedback_node.yaml, "
@@ -135,13 +141,16 @@ def plan(args: argparse.Namespace, ros_args: list[str]) -> list[NodeProcess]:
         nodes.append(NodeProcess(RECORDER, [*python, "record", "-o", str(args.record), *ros_args]))
     if args.images and not args.sim:
         raise ValueError("--images needs --sim: the simulated scanner renders the images")
+    if args.sagittal and not args.images:
+        raise ValueError("--sagittal needs --images: it adds a slice to the simulator's images")
+    plan_overrides = two_slice_overrides() if args.sagittal else []
     if args.sim:
         # images: quasi-static by choice (docs/imaging_loop.md, "On the moving catheter")
         images = ["-p", "images:=true", "-p", "dynamics:=false"] if args.images else []
         moving = ["-p", f"segments:={DYNAMIC_SEGMENTS}"] if _swinging(args) else []
-        nodes.append(node("sim", "scanner-sim", "scanner_sim.yaml", *images, *moving))
+        nodes.append(node("sim", "scanner-sim", "scanner_sim.yaml", *images, *moving, *plan_overrides))
     if args.images:
-        nodes.append(node("tracker", "tracker", "tracker_node.yaml"))
+        nodes.append(node("tracker", "tracker", "tracker_node.yaml", *plan_overrides))
         nodes.append(node("follower", "slice-follower", "slice_follower.yaml"))
     nodes.append(node("supervisor", "supervisor", "supervisor.yaml"))
     nodes.append(node("model", "model-node", "model_node.yaml"))
@@ -162,6 +171,20 @@ def plan(args: argparse.Namespace, ros_args: list[str]) -> list[NodeProcess]:
 def _swinging(args: argparse.Namespace) -> bool:
     """Whether the stack gets the settings for a swinging catheter (the module docstring)."""
     return args.sim and not args.images and args.params_dir is None
+
+
+def two_slice_overrides() -> list[str]:
+    """``-p name:=value`` of the plan of the default coronal and sagittal slices (``--sagittal``), for the
+    simulator and the tracker alone: every other node refuses parameters it does not declare. Imported
+    here, not at the top: the launcher itself needs neither numpy nor rclpy."""
+    from magcath_ros.imaging.slices import CORONAL, SAGITTAL
+    from magcath_ros.nodes.slice_parameters import slice_parameters
+
+    out = []
+    for name, value in slice_parameters((CORONAL, SAGITTAL)).items():
+        text = f"[{', '.join(str(v) for v in value)}]" if isinstance(value, list) else str(value)
+        out += ["-p", f"{name}:={text}"]
+    return out
 
 
 def swinging_overrides() -> list[str]:

@@ -6,8 +6,12 @@ import argparse
 import shutil
 from pathlib import Path
 
+import yaml
+
 from magcath_ros import cli
 from magcath_ros.bringup import add_arguments, plan
+from magcath_ros.imaging.slices import CORONAL, SAGITTAL
+from magcath_ros.nodes.slice_parameters import slice_parameters
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -35,3 +39,19 @@ def test_images_start_the_tracker_and_switch_the_simulators_images_on(tmp_path: 
 def test_images_without_the_simulator_is_a_usage_error(capsys) -> None:
     assert cli.main(["bringup", "--images"]) == 2
     assert "--images needs --sim" in capsys.readouterr().err
+    assert cli.main(["bringup", "--sim", "--sagittal"]) == 2
+    assert "--sagittal needs --images" in capsys.readouterr().err
+
+
+def test_sagittal_gives_the_simulator_and_the_tracker_alone_the_two_slice_plan() -> None:
+    nodes = {n.name: n for n in plan(_parse("--sim", "--images", "--sagittal"), [])}
+    expected = slice_parameters((CORONAL, SAGITTAL))
+    for name, node in nodes.items():
+        overrides = dict(a.split(":=", 1) for a in node.argv if a.startswith("slices"))
+        assert bool(overrides) == (name in ("sim", "tracker")), name  # the others refuse undeclared parameters
+        if overrides:
+            assert overrides["slices"] == "[coronal, sagittal]"
+            assert set(overrides) == set(expected)
+            for key, value in expected.items():
+                if key != "slices":
+                    assert yaml.safe_load(overrides[key]) == value, key
