@@ -9,6 +9,7 @@ catheter_feedback:
     max_temperature_rise: 2.0                   # K: plan within the currents each coil can hold for ever within it (the supervisor's budget); 0: the coils' limits
     base_frame: catheter_base                   # frame of the clamp: targets and the field must be given in it
     target_topic: catheter/target_tip           # geometry_msgs/PoseStamped, m
+    max_target_age: 10.0                        # s: a latched target stamped longer before it arrives is refused
     field_topic: magnetic_field                 # sensor_msgs/MagneticField, T
     measured_tip_topic: catheter/measured_tip   # geometry_msgs/PoseStamped, m, stamped with the image time
     measured_tip_cov_topic: catheter/measured_tip_cov  # geometry_msgs/PoseWithCovarianceStamped (the tracker's), read in place of measured_tip with use_covariance

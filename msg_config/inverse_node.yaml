@@ -8,6 +8,7 @@ catheter_inverse:
     max_temperature_rise: 2.0                   # K: plan within the currents each coil can hold for ever within it (the supervisor's budget); 0: the coils' limits
     base_frame: catheter_base                   # frame of the clamp: targets and the field must be given in it
     target_topic: catheter/target_tip           # geometry_msgs/PoseStamped, m
+    max_target_age: 10.0                        # s: a latched target stamped longer before it arrives is refused
     field_topic: magnetic_field                 # sensor_msgs/MagneticField, T
     command_topic: coil_currents_request        # sensor_msgs/JointState, name = coil, effort = A (latched), to the supervisor
     command_refresh_period: 0.1                 # s between two re-sends of the held command, stamped now (0: never)

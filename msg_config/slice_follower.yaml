@@ -8,6 +8,7 @@ slice_follower:
     tolerance: 1.0e-4                                 # m: a target this close to every plane asks for no change
     lost_after: 1.0                                   # s without a tracked tip before the slices go through the model's tip (0: never)
     target_topic: catheter/target_tip                 # input geometry_msgs/PoseStamped: the target tip, m
+    max_target_age: 10.0                              # s: a latched target stamped longer before it arrives is refused
     measured_tip_topic: catheter/measured_tip         # input geometry_msgs/PoseStamped: the tracked tip, m
     predicted_tip_topic: catheter/tip                 # input geometry_msgs/PoseStamped: the model's tip for the currents the coils carry, m
     slice_plan_topic: mri/slice_plan                  # input std_msgs/String (latched): the scanner's slice plan, JSON

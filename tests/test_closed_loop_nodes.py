@@ -22,6 +22,7 @@ from sensor_msgs.msg import JointState, MagneticField
 
 from magcath_ros.control import feedback as loop
 from magcath_ros.nodes import conversions
+from magcath_ros.nodes.common import latched_qos
 from magcath_ros.nodes.feedback import DIAGNOSTIC_NAME, PARAMETERS, FeedbackNode
 from magcath_ros.nodes.inverse_node import InverseNode
 from magcath_ros.nodes.scanner_sim import ScannerSimNode
@@ -42,7 +43,7 @@ class Probe:
     def __init__(self, make_node: Callable[..., Any]) -> None:
         node = make_node("probe")
         self.node = node
-        self.targets = node.create_publisher(PoseStamped, "catheter/target_tip", 10)
+        self.targets = node.create_publisher(PoseStamped, "catheter/target_tip", latched_qos(10))
         self.measured = node.create_publisher(PoseStamped, "catheter/measured_tip", 10)
         self.field = node.create_publisher(MagneticField, "magnetic_field", 10)
         self.commands: list[JointState] = []

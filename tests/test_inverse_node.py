@@ -21,6 +21,7 @@ from sensor_msgs.msg import JointState, MagneticField
 
 from magcath_ros.model import DeflectionModel, load_catheter
 from magcath_ros.nodes import conversions
+from magcath_ros.nodes.common import latched_qos
 from magcath_ros.nodes.inverse_node import DIAGNOSTIC_NAME, PARAMETERS, InverseNode
 from magcath_ros.nodes.model_node import ModelNode
 
@@ -62,7 +63,7 @@ class Loop:
             remap = ["--ros-args", "-r", "coil_currents:=coil_currents_request"]
             self.model_node = make_node(ModelNode, cli_args=remap)
         probe = make_node("probe")
-        self.targets = probe.create_publisher(PoseStamped, "catheter/target_tip", 10)
+        self.targets = probe.create_publisher(PoseStamped, "catheter/target_tip", latched_qos(10))
         self.field = probe.create_publisher(MagneticField, "magnetic_field", 10)
         self.commands: list[JointState] = []
         self.reached: list[PoseStamped] = []

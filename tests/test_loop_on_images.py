@@ -29,6 +29,7 @@ from magcath_ros.control import feedback as loop
 from magcath_ros.control.slice_follower import FollowMode
 from magcath_ros.imaging.slices import CORONAL, SAGITTAL
 from magcath_ros.nodes import conversions, slice_parameters
+from magcath_ros.nodes.common import latched_qos
 from magcath_ros.nodes.feedback import FeedbackNode
 from magcath_ros.nodes.model_node import ModelNode
 from magcath_ros.nodes.scanner_sim import ScannerSimNode
@@ -79,7 +80,7 @@ def test_the_loop_settles_on_images_for_two_targets(executor, make_node, spin_un
     # stale_after above the latency: one frame period, and the frame's rendering and tracking.
     feedback = make_node(FeedbackNode, parameter_overrides=_params(max_current_rate=0.5, stale_after=2.5))
     probe = make_node("probe")
-    targets = probe.create_publisher(PoseStamped, "catheter/target_tip", 10)
+    targets = probe.create_publisher(PoseStamped, "catheter/target_tip", latched_qos(10))
     true_tips: list[PoseStamped] = []
     images: list[Image] = []
     plans: list[String] = []
@@ -114,7 +115,7 @@ def test_slices_that_lost_the_catheter_find_it_again_at_the_model_nodes_tip(exec
     make_node(ModelNode)
     follower = make_node(SliceFollowerNode, parameter_overrides=_params(lost_after=1.0))
     probe = make_node("probe")
-    targets = probe.create_publisher(PoseStamped, "catheter/target_tip", 10)
+    targets = probe.create_publisher(PoseStamped, "catheter/target_tip", latched_qos(10))
     measured: list[PoseStamped] = []
     probe.create_subscription(PoseStamped, "catheter/measured_tip", measured.append, 10)
     assert spin_until(executor, lambda: targets.get_subscription_count() > 0 and follower.follower is not None, 10.0)
@@ -147,7 +148,7 @@ def test_the_loop_settles_out_of_the_planned_slices_with_the_slices_following_th
     make_node(SupervisorNode)
     feedback = make_node(FeedbackNode, parameter_overrides=_params(max_current_rate=0.5, stale_after=2.5))
     probe = make_node("probe")
-    targets = probe.create_publisher(PoseStamped, "catheter/target_tip", 10)
+    targets = probe.create_publisher(PoseStamped, "catheter/target_tip", latched_qos(10))
     true_tips: list[PoseStamped] = []
     probe.create_subscription(PoseStamped, "catheter/true_tip", true_tips.append, 100)
 

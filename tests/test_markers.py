@@ -27,7 +27,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from magcath_ros.model import DeflectionModel, load_catheter
 from magcath_ros.model.so3 import quaternion_from_rotation, rotation_from_quaternion
 from magcath_ros.nodes import conversions, markers
-from magcath_ros.nodes.common import state_qos
+from magcath_ros.nodes.common import latched_qos, state_qos
 from magcath_ros.nodes.inverse_node import InverseNode
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -217,7 +217,7 @@ def test_failed_solve_turns_the_last_good_markers_grey(executor, make_node, spin
 def test_inverse_node_target_markers_by_status(executor, make_node, spin_until, model) -> None:
     node = make_node(InverseNode)
     probe = make_node("probe")
-    targets = probe.create_publisher(PoseStamped, "catheter/target_tip", 10)
+    targets = probe.create_publisher(PoseStamped, "catheter/target_tip", latched_qos(10))
     field = probe.create_publisher(type(field_msg(0)), "magnetic_field", 10)
     received: list[MarkerArray] = []
     reached: list[PoseStamped] = []

@@ -26,6 +26,7 @@ from magcath_ros.demo import Recording, Step, plot
 from magcath_ros.model import DeflectionModel, load_catheter
 from magcath_ros.model.catheter import catheter_to_dict
 from magcath_ros.nodes import conversions
+from magcath_ros.nodes.common import latched_qos
 from magcath_ros.nodes.inverse_node import InverseNode
 from magcath_ros.nodes.model_node import ModelNode
 from magcath_ros.sessions import StepRecord, write_session
@@ -104,7 +105,7 @@ def test_an_out_of_reach_target_is_logged(executor, make_node, spin_until) -> No
     probe, logs = rosout_probe(make_node)
     node = make_node(InverseNode, parameter_overrides=[Parameter("segments", value=6)])
     field = probe.create_publisher(MagneticField, "magnetic_field", 10)
-    targets = probe.create_publisher(PoseStamped, "catheter/target_tip", 10)
+    targets = probe.create_publisher(PoseStamped, "catheter/target_tip", latched_qos(10))
     assert spin_until(executor, lambda: field.get_subscription_count() > 0 and targets.get_subscription_count() > 0)
     msg = MagneticField()
     msg.header.frame_id = FRAME

@@ -20,6 +20,7 @@ from magcath_ros.imaging.slices import CORONAL, SAGITTAL
 from magcath_ros.imaging.tracker import Tracker
 from magcath_ros.model import DeflectionModel, load_catheter
 from magcath_ros.nodes import conversions, slice_parameters
+from magcath_ros.nodes.common import latched_qos
 from magcath_ros.nodes.slice_follower import PARAMETERS, SliceFollowerNode
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -133,7 +134,7 @@ def test_the_follower_node_requests_the_plan_through_each_target(executor, make_
     follower = make_node(SliceFollowerNode)
     probe = make_node("probe")
     plan = probe.create_publisher(String, "mri/slice_plan", slice_parameters.plan_qos())
-    targets = probe.create_publisher(PoseStamped, "catheter/target_tip", 10)
+    targets = probe.create_publisher(PoseStamped, "catheter/target_tip", latched_qos(10))
     requests: list[String] = []
     probe.create_subscription(String, "mri/slice_plan_request", requests.append, 10)
     assert spin_until(executor, lambda: targets.get_subscription_count() > 0 and plan.get_subscription_count(), 5)
@@ -157,7 +158,7 @@ def test_the_follower_node_searches_at_the_models_tip_and_returns_to_the_target(
     follower = make_node(SliceFollowerNode, parameter_overrides=[Parameter("lost_after", value=0.3)])
     probe = make_node("probe")
     plan = probe.create_publisher(String, "mri/slice_plan", slice_parameters.plan_qos())
-    targets = probe.create_publisher(PoseStamped, "catheter/target_tip", 10)
+    targets = probe.create_publisher(PoseStamped, "catheter/target_tip", latched_qos(10))
     predicted = probe.create_publisher(PoseStamped, "catheter/tip", 10)
     measured = probe.create_publisher(PoseStamped, "catheter/measured_tip", 10)
     requests: list[String] = []

@@ -83,6 +83,7 @@ from magcath_ros.nodes.common import (
 )
 from magcath_ros.nodes.process import console_main, run_node
 from magcath_ros.nodes.refresh import RefreshingPublisher
+from magcath_ros.nodes.target_input import MAX_TARGET_AGE, TargetInput, stale_error
 
 NODE_NAME = FEEDBACK_NODE
 DIAGNOSTIC_NAME = "catheter_feedback: closed loop on the measured tip"
@@ -136,6 +137,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     *MODEL_PARAMETERS,
     *COMMANDER_PARAMETERS,
     ("target_topic", "catheter/target_tip", "input geometry_msgs/PoseStamped (m)", _STRING),
+    MAX_TARGET_AGE,
     ("measured_tip_topic", "catheter/measured_tip", "input geometry_msgs/PoseStamped: the tracked tip (m)", _STRING),
     ("measured_tip_cov_topic", "catheter/measured_tip_cov", "input geometry_msgs/PoseWithCovarianceStamped: the "
      "tracked tip (m) and its covariance (m^2), read in place of measured_tip_topic with use_covariance", _STRING),
@@ -220,8 +222,8 @@ class FeedbackNode(Node):
         self.reached_publisher = self.create_publisher(PoseStamped, value("reached_topic"), state_qos())
         self.diagnostics_publisher = self.create_publisher(DiagnosticArray, value("diagnostics_topic"),
                                                            input_qos(depth))  # fmt: skip
-        self._target_sub = self.create_subscription(PoseStamped, value("target_topic"), self._on_target,
-                                                    input_qos(depth))  # fmt: skip
+        self._target_sub = TargetInput(self, value("target_topic"), self._on_target, depth,
+                                       float(value("max_target_age")), self._on_stale_target)  # fmt: skip
         self._field_sub = self.create_subscription(MagneticField, value("field_topic"), self._on_field,
                                                    input_qos(depth))  # fmt: skip
         if config.use_covariance:
@@ -267,6 +269,9 @@ class FeedbackNode(Node):
             return
         self.stats.targets += 1
         self.get_logger().info(f"new target {np.round(positions[0] * 1e3, 2).tolist()} mm: closing the loop")
+
+    def _on_stale_target(self, msg: PoseStamped, age: float) -> None:
+        self._reject(self._target_sub.topic_name, stale_error(age, self._target_sub.max_age), msg.header.stamp)
 
     def _on_field(self, msg: MagneticField) -> None:
         try:

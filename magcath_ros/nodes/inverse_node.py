@@ -84,6 +84,7 @@ from magcath_ros.nodes.common import (
 )
 from magcath_ros.nodes.process import console_main, run_node
 from magcath_ros.nodes.refresh import RefreshingPublisher
+from magcath_ros.nodes.target_input import MAX_TARGET_AGE, TargetInput, stale_error
 
 NODE_NAME = INVERSE_NODE
 DIAGNOSTIC_NAME = "catheter_inverse: damped least squares inverse"
@@ -93,6 +94,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     *MODEL_PARAMETERS,
     *COMMANDER_PARAMETERS,
     ("target_topic", "catheter/target_tip", "input geometry_msgs/PoseStamped (m)", ParameterType.PARAMETER_STRING),
+    MAX_TARGET_AGE,
     ("command_topic", "coil_currents_request", "output sensor_msgs/JointState (effort = A): to the supervisor",
      ParameterType.PARAMETER_STRING),
     ("command_refresh_period", 0.1, "s between two re-sends of the held command, stamped now, for the "
@@ -212,9 +214,8 @@ class InverseNode(Node):
         self.diagnostics_publisher = self.create_publisher(
             DiagnosticArray, self._value("diagnostics_topic"), input_qos(depth)
         )
-        self._target_sub = self.create_subscription(
-            PoseStamped, self._value("target_topic"), self._on_target, input_qos(depth)
-        )
+        self._target_sub = TargetInput(self, self._value("target_topic"), self._on_target, depth,
+                                       float(self._value("max_target_age")), self._on_stale_target)  # fmt: skip
         self._field_sub = self.create_subscription(
             MagneticField, self._value("field_topic"), self._on_field, input_qos(depth)
         )
@@ -231,6 +232,9 @@ class InverseNode(Node):
         self._target = target
         self.stats.targets += 1
         self._pending += 1
+
+    def _on_stale_target(self, msg: PoseStamped, age: float) -> None:
+        self._reject(self._target_sub.topic_name, stale_error(age, self._target_sub.max_age), msg.header.stamp)
 
     def _target_of(self, msg: PoseStamped) -> _Target:
         """The target of a PoseStamped, or ``ValueError`` saying what is wrong with it."""

@@ -58,6 +58,7 @@ from magcath_ros.nodes.common import (
     reason_of,
 )
 from magcath_ros.nodes.process import console_main, run_node
+from magcath_ros.nodes.target_input import MAX_TARGET_AGE, TargetInput, stale_error
 
 NODE_NAME = SLICE_FOLLOWER_NODE
 DIAGNOSTIC_NAME = "slice_follower: the slices through the target, or searching for the catheter"
@@ -72,6 +73,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     ("lost_after", DEFAULT_LOST_AFTER, "s without a tracked tip before the slices go through the model's tip "
      "(0: never)", ParameterType.PARAMETER_DOUBLE),
     ("target_topic", "catheter/target_tip", "input geometry_msgs/PoseStamped: the target tip (m)", _STRING),
+    MAX_TARGET_AGE,
     ("measured_tip_topic", "catheter/measured_tip", "input geometry_msgs/PoseStamped: the tracked tip (m)",
      _STRING),
     ("predicted_tip_topic", "catheter/tip", "input geometry_msgs/PoseStamped: the model's tip for the currents "
@@ -112,7 +114,8 @@ class SliceFollowerNode(Node):
         self.diagnostics_publisher = self.create_publisher(DiagnosticArray, value("diagnostics_topic"), qos)
         self._plan_sub = self.create_subscription(String, value("slice_plan_topic"), self._on_plan,
                                                   slice_parameters.plan_qos())  # fmt: skip
-        self._target_sub = self.create_subscription(PoseStamped, value("target_topic"), self._on_target, qos)
+        self._target_sub = TargetInput(self, value("target_topic"), self._on_target, int(value("qos_depth")),
+                                       float(value("max_target_age")), self._on_stale_target)  # fmt: skip
         self._measured_sub = self.create_subscription(PoseStamped, value("measured_tip_topic"), self._on_measured,
                                                       qos)  # fmt: skip
         self._predicted_sub = self.create_subscription(PoseStamped, value("predicted_tip_topic"), self._on_predicted,
@@ -155,6 +158,10 @@ class SliceFollowerNode(Node):
         if self._held is not None:
             held, self._held = self._held, None
             self._follow(held)
+
+    def _on_stale_target(self, _msg: PoseStamped, age: float) -> None:
+        self._warn("target", f"refused a target on {self._target_sub.topic_name}: "
+                             f"{stale_error(age, self._target_sub.max_age)}")  # fmt: skip
 
     def _on_target(self, msg: PoseStamped) -> None:
         position = self._position(msg, self._target_sub.topic_name)

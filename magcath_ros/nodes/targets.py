@@ -6,7 +6,7 @@ Playback starts once a subscriber has matched (the inverse node), and a running 
 too when the graph shows one within ``DISCOVERY_SETTLE_S`` (it then gets
 ``RECORDER_WAIT_S`` to subscribe). Discovery between two processes takes 0.5-3 s about one
 time in three, so a recorder may show later: the targets are published reliable and
-transient-local (latched; the inverse node's volatile input matches it), a recorder that
+transient-local (latched; :mod:`.target_input` takes them on both durabilities), a recorder that
 subscribes late still gets them all, and the command exits only once a recorder that shows
 within ``RECORDER_DISCOVERY_S`` of the first match has subscribed (or had
 ``RECORDER_WAIT_S``) and every subscriber has acknowledged. A recorder that discovery
@@ -87,8 +87,10 @@ class TargetPlayer(Node):
         """A subscriber other than a recorder (the inverse node) has matched, and so has a
         running recorder.
 
-        The inverse node's input is volatile: it must match before the first target. A
-        recorder subscribes to a topic once it discovers its publisher; waiting for it
+        The command waits for the inverse node's subscription to match before the first
+        target; the node's own side of the match may come later, and its input still takes
+        the latched target then (:mod:`.target_input`). A recorder subscribes to a topic
+        once it discovers its publisher; waiting for it
         keeps the targets' log times in the recording. Other participants are discovered
         in no fixed order, so the graph gets ``DISCOVERY_SETTLE_S`` after the first match
         to show a recorder's node; one that shows gets up to ``RECORDER_WAIT_S`` to
