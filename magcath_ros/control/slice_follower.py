@@ -54,8 +54,9 @@ from magcath_ros.imaging.slices import Slice
 #: m: a target this close to every plane of the plan changes nothing.
 DEFAULT_TOLERANCE = 0.1e-3
 #: s: no tracked image for this long, and the plan goes through the model's tip: 5 frames at
-#: 5 Hz, longer than a move takes to bring a tip into slices through its target (the quasi-static
-#: loop's untracked frames come one at a time, docs/imaging_loop.md).
+#: 5 Hz. The quasi-static loop on images is never that long untracked on its way to a target
+#: (its rows of bench/results/closed_loop_images.md are the same with the search and without);
+#: on the moving catheter 1.5 and 2 s did worse (docs/imaging_loop.md).
 DEFAULT_LOST_AFTER = 1.0
 
 
