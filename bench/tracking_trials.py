@@ -66,11 +66,7 @@ class AbsenceResidual(Tracker):
     def _residuals(self, data, sol, z, gate, keep=None):
         residuals, details = super()._residuals(data, sol, z, gate, keep)
         p = len(z)
-        settings = self.settings
-        pixel = max(max(d.plane.pixel_spacing) for d in data)
-        reach = np.where(self._radii >= pixel, self._radii + settings.features.void_margin + settings.tube_reach, 0.0)
-        to_sets = np.linalg.norm(sol.positions[:, None, :] - self._middles(sol, z)[None, :, :], axis=2)
-        near_void = np.any(to_sets < reach[None, :], axis=1)
+        near_void = self._near_void(data, sol, z, self._radii)
         absent = []
         for i, d in enumerate(data):
             half = d.plane.thickness / 2.0 + self._tube_radius
@@ -78,9 +74,7 @@ class AbsenceResidual(Tracker):
             if keep is None:
                 extent = (np.asarray(d.found.deficit.shape) - 1) * np.asarray(d.plane.pixel_spacing)
                 in_view = np.all((uv >= 0.0) & (uv <= extent), axis=1)
-                gaps = np.linalg.norm(d.tube_uv[None, :, :] - uv[:, None, :], axis=2)
-                near = np.count_nonzero(gaps < settings.tube_reach, axis=1) if len(d.tube_uv) else 0
-                empty = in_view & ~near_void & (near < settings.slab_pixels)
+                empty = in_view & ~near_void & ~self._shows_tube(d, uv)
                 empty[0] = False  # the clamp
             else:
                 empty = keep[i]["empty"]

@@ -348,24 +348,36 @@ class Tracker:
         within reach of an energised coil set's void (its radius, ``radii``, plus the void's
         margin and ``tube_reach``) does not count: the void's dephasing darkens pixels beyond
         its mask whether or not the tube is in the slab there, so such pixels do not show it."""
-        settings = self.settings
         info = np.zeros((shapes.shape[2], shapes.shape[2]))
-        pixel = max(max(d.plane.pixel_spacing) for d in data)
-        reach = np.where(radii >= pixel, radii + settings.features.void_margin + settings.tube_reach, 0.0)
-        to_sets = np.linalg.norm(sol.positions[:, None, :] - self._middles(sol, z)[None, :, :], axis=2)
-        near_void = np.any(to_sets < reach[None, :], axis=1)
+        near_void = self._near_void(data, sol, z, radii)
         for d in data:
             half = d.plane.thickness / 2.0 + self._tube_radius
             uv_nodes, offsets = _project(d.plane, sol.positions)
             inside = np.flatnonzero((np.abs(offsets) < half) & ~near_void)
             if len(inside) == 0 or len(d.tube_uv) == 0:
                 continue
-            gaps = np.linalg.norm(d.tube_uv[None, :, :] - uv_nodes[inside, None, :], axis=2)  # nodes x pixels
-            seen = inside[np.count_nonzero(gaps < settings.tube_reach, axis=1) >= settings.slab_pixels]
+            seen = inside[self._shows_tube(d, uv_nodes[inside])]
             if len(seen):
                 g = d.plane.normal @ shapes[seen[-1]]  # d offset / d z of the most distal one
                 info += np.outer(g, g) / _slab_variance(half, g, d.plane.normal, shapes, inside, seen[-1])
         return info
+
+    def _near_void(self, data: list[_SliceData], sol: Solution, z: np.ndarray, radii: np.ndarray) -> np.ndarray:
+        """(N+1,) bool: the centreline nodes within reach of an energised coil set's void (its radius,
+        ``radii``, plus the void's margin and ``tube_reach``), where dark pixels do not show the tube."""
+        settings = self.settings
+        pixel = max(max(d.plane.pixel_spacing) for d in data)
+        reach = np.where(radii >= pixel, radii + settings.features.void_margin + settings.tube_reach, 0.0)
+        to_sets = np.linalg.norm(sol.positions[:, None, :] - self._middles(sol, z)[None, :, :], axis=2)
+        return np.any(to_sets < reach[None, :], axis=1)
+
+    def _shows_tube(self, d: _SliceData, uv_nodes: np.ndarray) -> np.ndarray:
+        """(K,) bool: which of the nodes projected at ``uv_nodes`` (K, 2) m have at least ``slab_pixels``
+        of ``d``'s tube pixels within ``tube_reach`` of them."""
+        if len(d.tube_uv) == 0:
+            return np.zeros(len(uv_nodes), dtype=bool)
+        gaps = np.linalg.norm(d.tube_uv[None, :, :] - uv_nodes[:, None, :], axis=2)  # nodes x pixels
+        return np.count_nonzero(gaps < self.settings.tube_reach, axis=1) >= self.settings.slab_pixels
 
     def _solve(self, z: np.ndarray, c: np.ndarray, b: np.ndarray, initial: Solution | None) -> Solution | None:
         sol = self.shape.solve(z * self._sigma, c, b, initial)
