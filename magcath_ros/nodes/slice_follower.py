@@ -201,7 +201,8 @@ class SliceFollowerNode(Node):
 
     def _check_lost(self) -> None:
         """The timer: after ``lost_after`` without a tracked tip, the slices through the model's tip."""
-        if self.follower is None or not self.follower.lost(self._now()):
+        now = self._now()
+        if self.follower is None or not self.follower.lost(now):
             return
         lost = f"no tracked tip on {self._measured_sub.topic_name} for {self._lost_after:g} s"
         if self._predicted is None:
@@ -210,7 +211,7 @@ class SliceFollowerNode(Node):
             self._warn("no model tip", why)
             self._report(DiagnosticStatus.WARN, why)
             return
-        plan = self.follower.search(self._predicted, self._now())
+        plan = self.follower.search(self._predicted, now)
         self._request(plan, f"{lost}: slices through the model's tip {np.round(self._predicted * 1e3, 1).tolist()} "
                             f"mm ({self._predicted_sub.topic_name}) to find the catheter")  # fmt: skip
 

@@ -90,12 +90,13 @@ class TargetInput:
         """``on_target`` for a sample not handled already and not sent more than ``max_age`` before it
         arrived (``on_stale``; module docstring)."""
         sent = info.get("source_timestamp")
-        key = (sent, info.get("publication_sequence_number"))
-        if sent and key in self._recent:
-            return
-        self._recent.append(key)
-        age = (time.time_ns() - sent) * 1e-9 if sent else 0.0
-        if self.max_age > 0.0 and age > self.max_age:
-            self._on_stale(msg, age)
-            return
+        if sent:  # the middleware gives it (rmw_fastrtps does); without, each copy is handed on
+            key = (sent, info.get("publication_sequence_number"))
+            if key in self._recent:
+                return
+            self._recent.append(key)
+            age = (time.time_ns() - sent) * 1e-9
+            if self.max_age > 0.0 and age > self.max_age:
+                self._on_stale(msg, age)
+                return
         self._on_target(msg)
