@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from pathlib import Path
 
@@ -194,3 +195,16 @@ def test_point_sets_and_no_curvature_are_the_default(prototype_dict: dict) -> No
 def test_too_few_segments_for_the_coil_sets_is_a_clear_error() -> None:
     with pytest.raises(ValueError, match="segments=1 is too few"):
         DeflectionModel(load_catheter(PROTOTYPE), segments=1)
+
+
+@pytest.mark.parametrize("set_length", [0.0, 0.019])
+def test_a_coil_set_moved_past_the_tip_in_code_is_a_clear_error(set_length: float) -> None:
+    """The loader refuses a set past the tip; a catheter built in code is refused by the model,
+    which would otherwise drop the torque of the part past the tip (a point set failed an
+    internal assertion instead)."""
+    catheter = load_catheter(PROTOTYPE)
+    tip = catheter.tube.length
+    distal = dataclasses.replace(catheter.coil_sets[-1], position=tip + 2e-3, length=set_length)
+    moved = dataclasses.replace(catheter, coil_sets=(*catheter.coil_sets[:-1], distal))
+    with pytest.raises(ValueError, match=r"coil set 'distal': \[.*\] m does not lie on the tube \[0, 0.158\] m"):
+        DeflectionModel(moved, segments=27)

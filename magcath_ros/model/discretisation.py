@@ -95,6 +95,7 @@ def layout_loads(catheter: Catheter, arc_lengths: np.ndarray) -> LoadLayout:
     segment_weight = dz[:, None] * catheter.distributed_load[None, :]
     column = 0
     for coil_set in catheter.coil_sets:
+        _check_on_tube(coil_set, catheter.tube.length)
         columns = slice(column, column + len(coil_set.coils))
         column += len(coil_set.coils)
         if coil_set.length > 0.0:
@@ -118,6 +119,17 @@ def layout_loads(catheter: Catheter, arc_lengths: np.ndarray) -> LoadLayout:
         tip_force=np.asarray(catheter.tip_force, dtype=float),
         tip_moment=np.asarray(catheter.tip_moment, dtype=float),
     )
+
+
+def _check_on_tube(coil_set: CoilSet, length: float) -> None:
+    """``ValueError`` for a coil set not wholly on the tube [0, ``length``] m. The YAML loader
+    checks this; a catheter built in code (``dataclasses.replace``) is checked here, where a
+    section past the tip would otherwise lose the moment and weight of the part beyond it."""
+    if coil_set.start < 0.0 or coil_set.position > length:
+        raise ValueError(
+            f"coil set {coil_set.name!r}: [{coil_set.start:.6g}, {coil_set.position:.6g}] m "
+            f"does not lie on the tube [0, {length:.6g}] m"
+        )
 
 
 def set_moment_per_ampere(coil_set: CoilSet) -> np.ndarray:
