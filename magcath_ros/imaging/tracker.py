@@ -43,9 +43,9 @@ The method (issue 20, section 2), for each set of images taken together:
    The linear part misses that a tip out of the plane is foreshortened in it whichever way
    it leaves: along each direction of the parameters that the data hardly measure, the
    tip's second difference adds its second-order spread (:meth:`Tracker._curvature`).
-   In the plane the covariance is still too narrow, though less, for a catheter that
-   departs across the plane as much as the prior allows (the same rows): one slice shows
-   no sign of a rest force across the plane, and the fit keeps it near zero.
+   One slice shows no sign of a rest force across the plane, and the fit keeps it near
+   the prior's zero: out of the plane the covariance is then the prior's, narrowed by the
+   slab, and the tip's in-plane region as wide as that leaves it (the same rows).
 
 SI units and the base frame throughout; pixels only inside the feature finding.
 """
