@@ -10,11 +10,15 @@ parameters that absorb most of that (SI units, base frame):
 * one ``set_offset`` per coil set (m along the centreline): where the set sits against
   its nominal place (hand-wound sets are placed by hand). It moves the whole set: its
   torque and weight in the model (spread over the segments it now covers, the nodes
-  staying where they are) and the void the model predicts. A set is kept on the tube:
-  between the clamp and the tip. A point set (length 0) has to sit on a node, so its
-  offset moves its void only; a set's stiffening (``stiffness_factor``) stays at its
-  nominal place (:func:`~magcath_ros.model.discretisation.segment_stiffness` gives a
-  segment the factor whole, so the shape would jump with the offset).
+  staying where they are) and the void the model predicts. The torque and weight are kept
+  on the tube, between the clamp and the tip; the void is not: held at the tip too, a
+  distal set's offset past it moved nothing, and a fit that stepped there had no gradient
+  to come back (tried: with two slices on truths from the prior at 100 mA, the in-plane
+  95 % region held the truth 68 % of the time instead of 96 %; a scratch run, not in a
+  results file). A point set (length 0) has to sit on a node, so its offset moves its
+  void only; a set's stiffening (``stiffness_factor``) stays at its nominal place
+  (:func:`~magcath_ros.model.discretisation.segment_stiffness` gives a segment the factor
+  whole, so the shape would jump with the offset).
 
 A parameter vector is solved as the nominal :class:`~magcath_ros.model.DeflectionModel`
 with its rod's stiffness, tip force and coil loads replaced (the same discretisation,
