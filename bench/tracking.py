@@ -31,7 +31,8 @@ the out-of-plane one (|y|), median and 95th percentile; how often the 95 % regio
 the truth (in the plane: the 2-D ellipse of the x-z covariance, chi^2 with 2 degrees of
 freedom; out of it: +-1.96 sigma of y); the images refused and why; the tracker's time
 per image (its own wall clock, median and 95th percentile, and the CPU time; the
-machine's load average is in the output); the CPU time of rendering one image.
+machine's load average and its speed, a warm solve's time, are in the output); the CPU time of
+rendering one image.
 
 Writes ``bench/results/tracking.md``, ``bench/results/tracking.json`` and
 ``bench/results/tracking.png`` (one image at each level, the true and tracked centrelines
@@ -170,6 +171,20 @@ def scenes(
     nominal_catheter = load_catheter(NOMINAL)
     drawn = {level: drawn_truths(nominal_catheter, level, count, rng) for level in LEVELS}
     return truth, nominal, solutions, drawn
+
+
+def machine_reference(model: DeflectionModel, runs: int = 200) -> float:
+    """The machine's speed, so that runs can be compared: the median wall time (s) of a warm solve of
+    ``model`` (N = 27) 1 mA from its last solution, ``bench/before_after.py``'s "midpoint N=27 warm"."""
+    currents = {"proximal_axial": 0.2, "distal_axial": 0.2}
+    nudged = {"proximal_axial": 0.199, "distal_axial": 0.2}
+    base = model.solve(currents, FIELD)
+    times = []
+    for _ in range(runs):
+        start = time.perf_counter()
+        model.solve(nudged, FIELD, initial=base)
+        times.append(time.perf_counter() - start)
+    return float(np.median(times))
 
 
 def setting_seed(seed: int, index: int, level: float) -> int:
@@ -339,6 +354,7 @@ def main() -> None:
         solutions[0.2][0].currents,
         FIELD,
     )
+    reference_before = machine_reference(nominal)
     results: dict[str, dict[int, dict]] = {}
     for k, setting in enumerate(settings):
         results[setting.name] = {}
@@ -348,6 +364,7 @@ def main() -> None:
             results[setting.name][round(level * 1000)] = summarise(rows)
             print(setting.name, round(level * 1000), results[setting.name][round(level * 1000)], flush=True)
     load_after = os.getloadavg()
+    reference_after = machine_reference(nominal)
     elapsed = time.perf_counter() - started
     default = results[SETTINGS[0].name]
     refused = Counter()
@@ -393,11 +410,14 @@ def main() -> None:
         f"counted) and the process's CPU time over the same call (and, apart, over rendering one image of the "
         f"truth: the simulator's cost per slice and frame), on a 2-core machine: load average "
         f"{load_before[0]:.1f} at the start, {load_after[0]:.1f} at the end; the whole run took {elapsed:.0f} s. "
+        f"The machine's speed (a warm solve of the nominal model, `bench/before_after.py`'s \"midpoint N=27 "
+        f'warm", median of 200): {reference_before * 1e3:.3f} ms at the start, {reference_after * 1e3:.3f} ms at '
+        "the end. "
         + (
             "Under such load the wall clock overstates what the tracker costs on a machine of its own; the CPU "
             "time is closer to it."
             if max(load_before[0], load_after[0]) > 1.5
-            else "The machine was quiet."
+            else "The load was low; the warm solve's time says how fast the machine ran."
         ),
         "",
     ]
