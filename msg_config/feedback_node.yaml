@@ -50,6 +50,9 @@ catheter_feedback:
     observe_motion: false                       # compare each image with the dynamic model's moving tip
     observe_step: 0.01                          # s: the moving tip's integration step, a fixed grid (the control period)
     settle_swing: 0.0                           # m: settled also needs the swing the dynamic model predicts within this (needs observe_motion; 0: off)
+    damp_modes: 0                               # lowest modes damped through the currents by the dynamic model's velocities (needs observe_motion; 0: off)
+    damp_ratio: 0.3                             # the damping ratio added to each of those modes
+    damp_current: 0.02                          # A: the largest current the damping adds to a coil's
     calibrate_online: false                     # refit E and a rest tip force to the tips measured at rest at each new target, and use that catheter
     # The tracker's covariance (docs/imaging_loop.md): off by default, the isotropic filter on tracking_noise.
     use_covariance: false                       # read measured_tip_cov_topic and weigh each update and the settle test per direction by its covariance

@@ -43,6 +43,11 @@ thin; each job is a part of its own:
   sampled every :data:`SWING_SAMPLE` s over the frames the settle test averages. Three
   images a fifth of a second apart with 0.5 mm noise cannot see a swing of a few tenths
   of a millimetre; the model, moved by the same commands, can;
+* :mod:`.active_damping` (``damp_modes``, off by default; needs ``observe_motion``): the
+  observer's model's velocities in its ``damp_modes`` lowest modes about the destination,
+  fed back into the currents (at most ``damp_current`` A a coil) so that each mode gets the
+  damping ratio ``damp_ratio`` more: the commands then leave the model, and a catheter like
+  it, swinging less after each change, at the control rate rather than the images';
 * :mod:`.online_calibration` (``calibrate_online``, off by default): E and a rest tip force
   refitted to the tips measured at each settled target; from the next target on the
   controller uses that catheter (the inverse, the predictions, the dynamic model), its model
@@ -91,6 +96,7 @@ from typing import Protocol
 
 import numpy as np
 
+from magcath_ros.control.active_damping import ModalDamping, ModeInputs
 from magcath_ros.control.history import Command, CommandHistory
 from magcath_ros.control.modal_shaping import ModalShaper, ModeSource
 from magcath_ros.control.mode import Facts, Mode, decide
@@ -115,7 +121,7 @@ FAILED = Mode.FAILED.value
 STATUSES = (NO_TARGET, SETTLING, SETTLED, NOT_SETTLING, OUT_OF_REACH, RECOVERING, NO_MEASUREMENT, FAILED)
 
 
-class DynamicModel(ModeSource, Dynamics, Protocol):
+class DynamicModel(ModeSource, ModeInputs, Dynamics, Protocol):
     """The dynamic model's modes and steps (:class:`magcath_ros.model.dynamics.CatheterDynamics`)."""
 
     def with_model(self, model: DeflectionModel) -> DynamicModel:
@@ -167,6 +173,9 @@ class FeedbackConfig:
     observe_motion: bool = False  # compare each image with the dynamic model's moving tip (needs the dynamics)
     observe_step: float = 0.01  # s: the moving tip's integration step, a fixed grid (the node's control period)
     settle_swing: float = 0.0  # m: settled also needs the model's predicted swing within this (observe_motion; 0: off)
+    damp_modes: int = 0  # lowest modes damped through the currents by the model's velocities (observe_motion; 0: off)
+    damp_ratio: float = 0.3  # 1: the damping ratio damp_modes adds to each of those modes
+    damp_current: float = 0.02  # A: the largest current the damping adds to a coil's
     calibrate_online: bool = False  # refit E and a rest tip force to the settled tips at each new target
     use_covariance: bool = False  # weigh each measurement by its covariance, per direction (filter and settling)
     base_frame: str = "catheter_base"
@@ -191,6 +200,14 @@ class FeedbackConfig:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
         if self.settle_swing > 0.0 and not self.observe_motion:
             raise ValueError("settle_swing needs observe_motion: the swing is the dynamic model's")
+        if isinstance(self.damp_modes, bool) or int(self.damp_modes) != self.damp_modes or self.damp_modes < 0:
+            raise ValueError(f"damp_modes must be an integer >= 0, got {self.damp_modes!r}")
+        if self.damp_modes > 0 and not self.observe_motion:
+            raise ValueError("damp_modes needs observe_motion: the velocities damped are the dynamic model's")
+        for name in ("damp_ratio", "damp_current"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name} must be a positive number, got {value!r}")
         if self.shaping not in SHAPINGS:
             raise ValueError(f"shaping must be one of {', '.join(SHAPINGS)}, got {self.shaping!r}")
         if not self.base_frame:
@@ -250,6 +267,7 @@ class LoopState:
     recoveries: int
     counts: dict[str, int] = field(default_factory=dict)
     shaping: str = ""  # the shaper's design ("": no shaping)
+    damping: str = ""  # the active damping's design ("": no damping)
     calibration: str = ""  # the online calibration's last fit ("": calibrate_online off)
 
 
@@ -309,6 +327,9 @@ class FeedbackController:
         if config.observe_motion:
             keep_for = config.stale_after + 1.0
             self.observer = MotionObserver(dynamics, keep_for, config.observe_step, config.max_current_rate)
+        self.damping: ModalDamping | None = None
+        if config.damp_modes > 0:
+            self.damping = ModalDamping(dynamics, config.damp_modes, config.damp_ratio, config.damp_current)
         self.dynamics = dynamics
         self.calibration = OnlineCalibration(self.model, config.tracking_noise) if config.calibrate_online else None
         self._sent = np.zeros(len(self.max_currents))  # the last command returned (shaped, if shaping)
@@ -452,6 +473,8 @@ class FeedbackController:
             self.dynamics = self.dynamics.with_model(model)
             if self.shaping is not None:
                 self.shaping.source = self.dynamics
+            if self.damping is not None:
+                self.damping.use_source(self.dynamics)
             if self.observer is not None:
                 self.observer.dynamics = self.dynamics
                 if field is not None:
@@ -534,18 +557,25 @@ class FeedbackController:
             if work is _Work.INVERSE:
                 self._work = _Work.NONE
                 planner.solve(aim, self._field, self._direction)
-                if self.shaping is not None and planner.solution is not None and not planner.failure:
-                    self.shaping.design_at(planner.desired, self._field)  # the modes at the destination
-                    self._on_move = True
+                if planner.solution is not None and not planner.failure:
+                    if self.shaping is not None:
+                        self.shaping.design_at(planner.desired, self._field)  # the modes at the destination
+                        self._on_move = True
+                    if self.damping is not None:
+                        self.damping.follow(planner.solution)  # on the branch the inverse found
             elif work is _Work.CORRECTION:
                 self._work = _Work.NONE
                 planner.correct(aim, self._field, self._direction, self._ramping())
+                if self.damping is not None and planner.solution is not None:
+                    self.damping.follow(planner.solution)
         command = self.limiter.step(planner.desired, t)
         if self.shaping is not None:
             unshaped = self._on_move and not self.config.shape_moves
             shaped = self.shaping.update(t, self.limiter.commanded, not unshaped)
             self._on_move = self._on_move and self.limiter.ramping(planner.desired)
             command = None if np.array_equal(shaped, self._sent) else shaped
+        if self.damping is not None:
+            command = self._damped(command)
         if command is not None:
             self._sent = command.copy()
         if self.observer is not None:
@@ -558,6 +588,17 @@ class FeedbackController:
         if self.limiter.at_limit:
             self.limit_hits += 1
         return command
+
+    def _damped(self, command: np.ndarray | None) -> np.ndarray | None:
+        """The command (``None``: the one in force, shaped or not) with the damping currents
+        added (:mod:`.active_damping`), within the coils' limits; ``None`` if that is the one sent."""
+        base = command if command is not None else (
+            self.shaping.command.output if self.shaping is not None else self.limiter.commanded
+        )  # fmt: skip
+        rates = self.observer.angle_rates if self.observer is not None else None
+        extra = None if rates is None else self.damping.currents(rates)
+        damped = base if extra is None else np.clip(base + extra, -self.max_currents, self.max_currents)
+        return None if np.array_equal(damped, self._sent) else damped
 
     def _ramping(self) -> bool:
         """Whether the command is still on its way to the desired currents (rate limit or shaper)."""
@@ -617,6 +658,7 @@ class FeedbackController:
             recoveries=self.recovery.count,
             counts=dict(self.counts),
             shaping="" if self.shaping is None else self.shaping.message,
+            damping="" if self.damping is None else self.damping.message,
             calibration="" if self.calibration is None else self.calibration.message,
         )
 

@@ -53,6 +53,7 @@ class State(Protocol):
 
     t: float
     tip: np.ndarray
+    q_dot: np.ndarray
     converged: bool
     message: str
 
@@ -107,6 +108,11 @@ class MotionObserver:
         self._trace.clear()
         if self._state is None:
             self.message = f"the model's equilibrium does not solve: {state.message}"
+
+    @property
+    def angle_rates(self) -> np.ndarray | None:
+        """The model's angle rates (N, 3) rad/s at its last grid point; ``None`` without a state."""
+        return None if self._state is None else self._state.q_dot
 
     def _time_of(self, index: int) -> float:
         return self._start + index * self.step

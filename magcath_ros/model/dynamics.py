@@ -67,7 +67,8 @@ from magcath_ros.model.catheter import FluidEnvironment
 from magcath_ros.model.discretisation import node_at, section_shares
 from magcath_ros.model.equilibrium import new_frames, segment_frames
 from magcath_ros.model.recursion import LoadCase
-from magcath_ros.model.solver import CurrentsLike, DeflectionModel
+from magcath_ros.model.sensitivity import current_sensitivity_of
+from magcath_ros.model.solver import CurrentsLike, DeflectionModel, Solution
 
 __all__ = [
     "CatheterDynamics",
@@ -122,6 +123,24 @@ class Modes:
     damping_ratios: np.ndarray
     shapes: np.ndarray
     damped_frequencies: np.ndarray
+
+
+@dataclass(frozen=True)
+class ModalInputs:
+    """The lowest modes about an equilibrium as the currents drive them (beyond the paper).
+
+    Linearised, M q'' + C q' + K q = -B di, with ``B`` = d(residual)/d(currents) (the
+    quasi-static balance's, which the dynamic balance adds to). For mode j, with right and
+    left eigenvectors phi_j and psi_j of (K, M) (K phi = omega^2 M phi, psi^T K = omega^2
+    psi^T M), its coordinate eta_j = ``projection[j]`` q obeys eta_j'' + omega_j^2 eta_j =
+    ``inputs[j]`` di (plus damping) for the other modes' and its own amplitude apart:
+    ``projection[j]`` = psi_j^T M / (psi_j^T M phi_j), ``inputs[j]`` = -psi_j^T B /
+    (psi_j^T M phi_j). ``frequencies`` (count,) rad/s (undamped natural), ``projection``
+    (count, 3N) 1 per rad, ``inputs`` (count, n_coils) 1 / (A s^2)."""
+
+    frequencies: np.ndarray
+    projection: np.ndarray
+    inputs: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -490,6 +509,30 @@ class CatheterDynamics:
             frequencies=natural / (2.0 * np.pi), damping_ratios=-values.real / natural,
             shapes=mode_shapes, damped_frequencies=values.imag / (2.0 * np.pi),
         )  # fmt: skip
+
+    def modal_inputs(self, solution: Solution, count: int = 2) -> ModalInputs:
+        """:class:`ModalInputs` of the ``count`` lowest modes with real frequencies about the
+        equilibrium ``solution`` (of this model: its angles, currents and field); ``ValueError``
+        if it did not converge or has fewer such modes."""
+        if not solution.converged:
+            raise ValueError(f"no equilibrium to linearise about: {solution.message}")
+        loads = LoadCase(solution.currents, solution.field, 1.0)
+        K, _, M = self.matrices(solution.angles, loads)
+        values, left, right = scipy.linalg.eig(K, M, left=True, right=True)
+        real = np.flatnonzero(
+            np.isfinite(values) & (values.real > 0.0) & (np.abs(values.imag) <= 1e-9 * np.abs(values.real))
+        )
+        order = real[np.argsort(values.real[real])][:count]
+        if len(order) < count:
+            raise ValueError(f"{len(order)} modes with a real frequency about this equilibrium, {count} asked for")
+        B = current_sensitivity_of(self.model.rod, solution.angles, loads).reshape(len(K), -1)
+        projection, inputs = [], []
+        for j in order:
+            phi, psi = right[:, j].real, left[:, j].real
+            scale = float(psi @ M @ phi)
+            projection.append(psi @ M / scale)
+            inputs.append(-(psi @ B) / scale)
+        return ModalInputs(np.sqrt(values.real[order]), np.array(projection), np.array(inputs))
 
     # -- energy -----------------------------------------------------------------
 

@@ -45,3 +45,14 @@ def tip_jacobian(theta: np.ndarray, rod: Rod, currents: np.ndarray, field: np.nd
                     total += dtip_dtheta[r, 3 * k + i] * dtheta[k, i]
             out[r, c] = -total
     return out
+
+
+def current_sensitivity_of(rod: Rod, theta: np.ndarray, loads: LoadCase) -> np.ndarray:
+    """d(residual)/d(currents) (N, 3, n_coils), N m / A, of the balance at angles ``theta``
+    under ``loads`` (the residual is linear in the currents)."""
+    n = len(theta)
+    frames, state = new_frames(n), new_balance(n)
+    evaluate(theta, rod, loads, frames, state)
+    out = np.empty((n, 3, rod.node_moment_per_ampere.shape[2]))
+    current_sensitivity(rod, np.asarray(loads.field, dtype=float), frames, out)
+    return out

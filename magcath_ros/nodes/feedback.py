@@ -124,6 +124,10 @@ LOOP_PARAMETERS: tuple[ParameterSpec, ...] = (
     ("observe_motion", _DEFAULTS.observe_motion, "compare each image with the dynamic model's moving tip", _BOOL),
     ("observe_step", _DEFAULTS.observe_step, "s: the moving tip's integration step, a fixed grid (the control "
      "period)", _DOUBLE),
+    ("damp_modes", _DEFAULTS.damp_modes, "lowest modes damped through the currents by the dynamic model's "
+     "velocities (needs observe_motion; 0: off)", _INTEGER),
+    ("damp_ratio", _DEFAULTS.damp_ratio, "the damping ratio added to each of those modes", _DOUBLE),
+    ("damp_current", _DEFAULTS.damp_current, "A: the largest current the damping adds to a coil's", _DOUBLE),
     ("calibrate_online", _DEFAULTS.calibrate_online, "refit E and a rest tip force to the tips measured at "
      "rest at each new target, and use that catheter", _BOOL),
     ("settle_swing", _DEFAULTS.settle_swing, "m: settled also needs the swing the dynamic model predicts within "
@@ -362,6 +366,7 @@ class FeedbackNode(Node):
             "commanded": " ".join(f"{c:.6f}" for c in state.commanded),
             "measurements": " ".join(f"{kind}={n}" for kind, n in sorted(state.counts.items())),
             "shaping": state.shaping,
+            "damping": state.damping,
             "calibration": state.calibration,
             "rejected": str(self.stats.rejected),
             "last_rejection": self._last_rejection,
