@@ -27,11 +27,13 @@ the frames the tracker could not track (not delivered to the controller).
 **On the moving catheter**, in the same run (a section of its own): the as-built catheter
 integrated in water between images (``ScannerConfig(dynamics=True)``, N = 27 as in
 ``closed_loop_dynamic.md``, steps of 10 ms), each image rendered from its state at the
-acquisition instant (``acquisition_time`` 0), closed with today's controller on the ideal
-tip sensor and on images of coronal + sagittal slices following the target, on the first
-``--dynamic-targets`` targets (0: all). Within 1 mm is judged on the true tip twice: at the
-image times (as the quasi-static rows) and sampled at 50 Hz (the swing between images
-counts); a target during which a step of the motion failed is void (counted, not judged).
+acquisition instant (``acquisition_time`` 0), closed with today's controller, the dynamic
+bench's after controller, and that controller damping the swing through the currents in
+place of its shaping (:data:`DAMPED`), each on the ideal tip sensor and on images of coronal
++ sagittal slices following the target, on the first ``--dynamic-targets`` targets (0: all).
+Within 1 mm is judged on the true tip twice: at the image times (as the quasi-static rows)
+and sampled at 50 Hz (the swing between images counts); a target during which a step of the
+motion failed is void (counted, not judged).
 
 Writes ``closed_loop_images.md`` and prints it.
 """
@@ -97,8 +99,12 @@ PLANS: tuple[tuple[str, tuple[Slice, ...], bool, bool], ...] = (
 #: The rows on the moving catheter (its motion integrated in water, each image at its acquisition instant).
 MOVING_IDEAL = "moving catheter: ideal tip sensor (0.5 mm noise)"
 MOVING_IMAGES = "moving catheter: images, coronal + sagittal, following the target"
-#: The same two on the moving catheter's controller (bench/closed_loop_dynamic.py's after, ZVD).
+#: The same two on the moving catheter's controller (bench/closed_loop_dynamic.py's after).
 AFTER_SUFFIX = ", the dynamic bench's after controller"
+#: The after controller with the swing damped through the currents in place of the shaping (active damping,
+#: :mod:`magcath_ros.control.active_damping`: ``damp_modes`` 2, its defaults otherwise).
+DAMPED_SUFFIX = ", the after controller damping the swing instead of shaping"
+DAMPED = {"shaping": "none", "damp_modes": 2}
 DYNAMIC_SEGMENTS = 27  # N of the moving catheter, as bench/closed_loop_dynamic.md's
 WITHIN_S_IMAGES = SETTLE_WITHIN / DEFAULT.frame_rate  # s: the 10 frames of the issue's target
 
@@ -271,10 +277,20 @@ def images_report(args: argparse.Namespace, targets: Sequence[TargetStep], overr
     moving_targets = list(targets[: args.dynamic_targets] if args.dynamic_targets > 0 else targets)
     common = (args.seed, overrides)
     jobs = [  # the longest first
+        (
+            "dynamic",
+            MOVING_IMAGES + DAMPED_SUFFIX,
+            moving_targets,
+            args.seed,
+            {**overrides, **DAMPED},
+            (CORONAL, SAGITTAL),
+            True,
+        ),
         ("dynamic", MOVING_IMAGES + AFTER_SUFFIX, moving_targets, *common, (CORONAL, SAGITTAL), True),
         ("dynamic", MOVING_IMAGES, moving_targets, *common, (CORONAL, SAGITTAL), False),
         ("dynamic", MOVING_IDEAL + AFTER_SUFFIX, moving_targets, *common, None, True),
         ("dynamic", MOVING_IDEAL, moving_targets, *common, None, False),
+        ("dynamic", MOVING_IDEAL + DAMPED_SUFFIX, moving_targets, args.seed, {**overrides, **DAMPED}, None, True),
         ("ideal", "ideal tip sensor (0.5 mm noise)", targets, *common),
         *(("images", name, targets, *common, plan, follow, weigh) for name, plan, follow, weigh in PLANS),
     ]
@@ -284,7 +300,9 @@ def images_report(args: argparse.Namespace, targets: Sequence[TargetStep], overr
             done[row.name] = row
             print(f"{row.name}: done ({time.perf_counter() - clock:.0f} s)", flush=True)
     rows = [done["ideal tip sensor (0.5 mm noise)"], *(done[name] for name, *_ in PLANS)]
-    moving = [done[name + suffix] for suffix in ("", AFTER_SUFFIX) for name in (MOVING_IDEAL, MOVING_IMAGES)]
+    moving = [
+        done[name + suffix] for suffix in ("", AFTER_SUFFIX, DAMPED_SUFFIX) for name in (MOVING_IDEAL, MOVING_IMAGES)
+    ]
     lines = [
         f"## The loop on images: {len(targets)} targets (target seed {args.target_seed}), {args.frames} frames each, "
         f"5 Hz, latency 1 frame, quasi-static simulator (seed {args.seed})",
@@ -339,8 +357,9 @@ def _moving_section(args: argparse.Namespace, targets: Sequence[TargetStep], row
     lines = [
         f"## On the moving catheter: the first {len(targets)} targets, {args.frames} frames each, 5 Hz, "
         f"latency 1 frame (seed {args.seed}); the moving as-built catheter at N = {DYNAMIC_SEGMENTS}, "
-        "each image rendered at its acquisition instant; today's controller, and the dynamic bench's after "
-        "controller (bench/closed_loop_dynamic.py's AFTER, on the nominal dynamic model)",
+        "each image rendered at its acquisition instant; today's controller, the dynamic bench's after "
+        "controller (bench/closed_loop_dynamic.py's AFTER, on the nominal dynamic model), and that controller "
+        f"damping the swing instead of shaping ({DAMPED})",
         "",
         "| tip from | within 1 mm in <= 10 frames (true tip at the images) | within 1 mm in <= 2 s (50 Hz true tip) "
         "| within 1 mm in <= 3 s (50 Hz true tip) | frames to 1 mm (median / max) | time to 1 mm, s (median / max) "
