@@ -14,7 +14,9 @@ void: counted, not judged. In the same run, on the same targets and noise:
   tip (``observe_motion``) and "settled" said only once the swing that model predicts is
   within 0.3 mm (``settle_swing``: by itself the status only, the commands are the same without it),
   and its catheter refitted (E and a rest tip force) to the tips measured at each settled
-  target (``calibrate_online``): :data:`AFTER`, and the same with ZV shapers (:data:`CONTROLLERS`).
+  target (``calibrate_online``): :data:`AFTER`, the same with ZV shapers, and the same with the
+  swing damped through the currents by the model's modal velocities instead of shaped
+  (``damp_modes``, :mod:`magcath_ros.control.active_damping`): :data:`DAMPED` (:data:`CONTROLLERS`).
 
 * **after, no corrections** (the sweep only): the after controller open loop on the nominal
   model (``feedback: False``, no calibration): the moves, no correction at all, to tell the swing the move
@@ -90,8 +92,13 @@ SWING_LIMIT = 3e-4  # m
 #: settled target.
 AFTER = dict(SWINGING_CATHETER)
 
-#: The controllers compared: today's, and the after with each shaper (ZV: half the delay, less robust).
-CONTROLLERS = {"before": {}, "after, ZVD": AFTER, "after, ZV": {**AFTER, "shaping": "zv"}}
+#: The after controller with the swing damped through the currents instead of the shaping
+#: (:mod:`magcath_ros.control.active_damping`), not (yet) the package's settings.
+DAMPED = {**AFTER, "shaping": "none", "damp_modes": 2}
+
+#: The controllers compared: today's, the after with each shaper (ZV: half the delay, less robust), and
+#: the after one damping the swing instead.
+CONTROLLERS = {"before": {}, "after, ZVD": AFTER, "after, ZV": {**AFTER, "shaping": "zv"}, "after, damped": DAMPED}
 
 #: The sweep's controllers: also the after one without corrections (the swing that the moves leave).
 SWEEP_CONTROLLERS = {**CONTROLLERS, "after, no corrections": {**AFTER, "feedback": False, "calibrate_online": False}}
@@ -411,7 +418,8 @@ def main_dynamic(args) -> None:
         f"each, 5 Hz, 0.5 mm noise, latency 1 frame (seed {args.seed}); the moving as-built catheter at "
         f"N = {segments}, the controller at N = {MODEL_SEGMENTS}",
         "",
-        f"Before: today's controller unchanged; after: {AFTER}, with ZVD or ZV shapers; after, no corrections: "
+        f"Before: today's controller unchanged; after: {AFTER}, with ZVD or ZV shapers; after, damped: the same "
+        f"with {{'shaping': 'none', 'damp_modes': 2}}; after, no corrections: "
         "the after controller open loop, on the nominal model. The moving catheter's failed steps are taken "
         "again in halves (down to 1/16 of the step); a target during which one still failed is void. One run "
         "on the same targets and noise, the runs "
