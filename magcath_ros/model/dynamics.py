@@ -132,8 +132,8 @@ class ModalInputs:
     Linearised, M q'' + C q' + K q = -B di, with ``B`` = d(residual)/d(currents) (the
     quasi-static balance's, which the dynamic balance adds to). For mode j, with right and
     left eigenvectors phi_j and psi_j of (K, M) (K phi = omega^2 M phi, psi^T K = omega^2
-    psi^T M), its coordinate eta_j = ``projection[j]`` q obeys eta_j'' + omega_j^2 eta_j =
-    ``inputs[j]`` di (plus damping) for the other modes' and its own amplitude apart:
+    psi^T M), its coordinate eta_j = ``projection[j]`` q, which the other modes do not enter,
+    obeys eta_j'' + omega_j^2 eta_j = ``inputs[j]`` di (damping aside), with
     ``projection[j]`` = psi_j^T M / (psi_j^T M phi_j), ``inputs[j]`` = -psi_j^T B /
     (psi_j^T M phi_j). ``frequencies`` (count,) rad/s (undamped natural), ``projection``
     (count, 3N) 1 per rad, ``inputs`` (count, n_coils) 1 / (A s^2)."""
