@@ -159,6 +159,18 @@ def test_the_online_calibration_is_a_parameter_and_says_what_it_fitted(executor,
     assert _values(probe.diagnostics[-1])["calibration"] == "not calibrated: no settled target yet"
 
 
+def test_the_active_damping_is_a_parameter_and_says_so(executor, make_node, spin_until) -> None:
+    """damp_modes (with observe_motion) gives the controller its damping; the diagnostics carry its
+    design (none before a target); without observe_motion the node refuses it by name."""
+    feedback = make_node(FeedbackNode, parameter_overrides=_params(observe_motion=True, damp_modes=2, shaping="none"))
+    probe = Probe(make_node)
+    assert feedback.controller.damping is not None and feedback.controller.damping.count == 2
+    assert spin_until(executor, lambda: bool(probe.diagnostics), 10.0)
+    assert _values(probe.diagnostics[-1])["damping"] == "no design yet: no damping"
+    with pytest.raises(ValueError, match="damp_modes needs observe_motion"):
+        make_node(FeedbackNode, parameter_overrides=_params(damp_modes=2))
+
+
 def test_the_inverse_node_does_not_listen_to_measurements(make_node) -> None:
     """Open loop and closed loop are two nodes: the inverse node has no feedback and no measured tip."""
     inverse = make_node(InverseNode)
