@@ -102,9 +102,11 @@ MOVING_IMAGES = "moving catheter: images, coronal + sagittal, following the targ
 #: The same two on the moving catheter's controller (bench/closed_loop_dynamic.py's after).
 AFTER_SUFFIX = ", the dynamic bench's after controller"
 #: The after controller with the swing damped through the currents in place of the shaping (active damping,
-#: :mod:`magcath_ros.control.active_damping`: ``damp_modes`` 2, its defaults otherwise).
+#: :mod:`magcath_ros.control.active_damping`: ``damp_modes`` 2, its defaults otherwise), and a model error
+#: believed to drift less (``model_error_drift`` 0.03 mm a frame, not 0.1), so that the corrections that
+#: noise drives are smaller and stir the swing less: bench/closed_loop_dynamic.py's DAMPED.
 DAMPED_SUFFIX = ", the after controller damping the swing instead of shaping"
-DAMPED = {"shaping": "none", "damp_modes": 2}
+DAMPED = {"shaping": "none", "damp_modes": 2, "model_error_drift": 3e-5}
 DYNAMIC_SEGMENTS = 27  # N of the moving catheter, as bench/closed_loop_dynamic.md's
 WITHIN_S_IMAGES = SETTLE_WITHIN / DEFAULT.frame_rate  # s: the 10 frames of the issue's target
 
