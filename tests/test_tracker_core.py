@@ -196,6 +196,27 @@ def test_the_tracker_finds_a_coil_set_off_its_place(as_built: DeflectionModel, n
     assert abs(np.median(distal)) < 1e-3, distal
 
 
+def test_parameters_carried_from_a_bad_image_do_not_lock_the_tracker_out(as_built: DeflectionModel) -> None:
+    """The parameters carried from the last good image can put the model's shape beyond every
+    gate: these are what an image taken during a fast swing left, with the currents and the
+    followed slices of the images that came after it (bench/results/closed_loop_images.md, the
+    damped images' row, target 8: 27 images refused "nothing found" in a row). The tracker fits
+    them again from the prior instead of refusing (and refused them before)."""
+    nominal = DeflectionModel(load_catheter(CONFIG / "prototype.yaml"), 27)
+    currents = np.array([-69.0, 53.4, -169.1, -83.9, 131.0, -102.2]) * 1e-3
+    truth = as_built.solve(currents, FIELD)
+    coronal = dataclasses.replace(CORONAL, origin=(CORONAL.origin[0], -14.5e-3, CORONAL.origin[2]))
+    sagittal = dataclasses.replace(SAGITTAL, origin=(58.5e-3, SAGITTAL.origin[1], SAGITTAL.origin[2]))
+    rng = np.random.default_rng(8)
+    scene = scene_from_solution(as_built, truth)
+    images = {s.frame_id: render(s, DEFAULT_SHAPE, scene, rng) for s in (coronal, sagittal)}
+    tracker = Tracker(nominal, [coronal, sagittal])
+    tracker._z = np.array([0.18, -1.84, 1.61, 0.19, -0.35])  # the state the swing's image left
+    result = tracker.track(images, currents, FIELD)
+    assert result.ok, result.reason
+    assert np.linalg.norm(result.tip - truth.tip_position) < 1e-3
+
+
 def test_the_slab_variance_of_a_tube_that_runs_on_or_leaves() -> None:
     """The slab's bound at the most distal node the image shows: the uniform h^2 / 3 when
     the tube runs on in the slab, as far as the image can tell; when the estimate puts a

@@ -22,6 +22,9 @@ The method (issue 20, section 2), for each set of images taken together:
      does not pull, and a pixel the shape moves away from costs the gate);
    * the prior (:class:`~.shape_model.Prior`).
    A void the model predicts but the image lacks, or one beyond the gate, is not used.
+   The fit starts from the last good image's parameters; one that finds nothing from there
+   (or refuses otherwise) is tried again from the prior before the image is refused, so a
+   bad image's parameters do not lock the tracker out.
 4. **The result**: the fitted model's tip and centreline, the tip's covariance (the
    parameters' covariance from the fit, through the tip's sensitivity to them, plus the
    model's own error ``model_sigma`` in every direction), the features, the residual and
@@ -221,18 +224,35 @@ class Tracker:
             reasons = "; ".join(f"{k}: {v['unused']}" for k, v in summary.items())
             return refused(f"no image to track in ({reasons}): noise alone?", summary, time.perf_counter() - start)
         try:
-            result = self._fit(data, c, b, summary)
+            result = self._fit(data, c, b, summary, self._z, self._last)
         except _Refusal as refusal:
-            return refused(str(refusal), summary, time.perf_counter() - start)
+            if not (np.any(self._z != 0.0) or self._last is not None):
+                return refused(str(refusal), summary, time.perf_counter() - start)
+            # The parameters carried from the last good image can put the model's shape beyond every
+            # gate (an image taken during a fast swing fits wild forces), and no later image would
+            # then be tracked: from the prior, as a fresh tracker, before refusing.
+            try:
+                result = self._fit(data, c, b, summary, np.zeros(len(self._sigma)), None)
+            except _Refusal as again:
+                return refused(str(again), summary, time.perf_counter() - start)
         return dataclasses.replace(result, fit_time=time.perf_counter() - start)
 
     # -- the fit --------------------------------------------------------------
 
-    def _fit(self, data: list[_SliceData], c: np.ndarray, b: np.ndarray, summary: dict) -> TrackResult:
+    def _fit(
+        self,
+        data: list[_SliceData],
+        c: np.ndarray,
+        b: np.ndarray,
+        summary: dict,
+        start: np.ndarray,
+        last: Solution | None,
+    ) -> TrackResult:
+        """The fit from the parameters ``start`` (over the prior's sigma) and, for a warm start,
+        the shape ``last``."""
         settings = self.settings
         void_radii = self._void_radii(c, [d.plane for d in data])
-        z = self._z.copy()
-        last = self._last
+        z = np.array(start, dtype=float)
         if last is not None and (
             np.max(np.abs(last.currents - c), initial=0.0) > settings.warm_start_current or np.any(last.field != b)
         ):
