@@ -7,8 +7,11 @@ velocities back into the currents: for the ``count`` lowest modes about the dest
 equilibrium (:meth:`~magcath_ros.model.dynamics.CatheterDynamics.modal_inputs`: eta_j'' +
 omega_j^2 eta_j = h_j . di), the smallest current change di with h_j . di = -2 zeta
 omega_j eta_j' adds the damping ratio ``zeta`` to each of them. Each coil's share is
-clipped to +-``limit`` A. The model is damped by the commands it is moved by, so the
-loop is the model's own; the real catheter, under the same commands, swings as much less
+clipped to +-``limit`` A. The controller adds these currents after its rate limit: they
+change by at most 2 ``limit`` in one step (when the modes are found again) and by about
+omega ``limit`` per second otherwise (0.24 A/s at 1.9 Hz and 20 mA), and the supervisor's
+own rate limit still bounds what reaches the coils. The model is damped by the commands it
+is moved by, so the loop is the model's own; the real catheter, under the same commands, swings as much less
 as the model is like it: the commands are an input shaper computed on the nonlinear model
 as it moves (with its drag), not on a linearisation at rest. Only the lowest modes are
 fed back: the tip's velocity as a whole, fed back through the tip's Jacobian, kept large
