@@ -11,9 +11,9 @@ clipped to +-``limit`` A. The controller adds these currents after its rate limi
 change by at most 2 ``limit`` in one step (when the modes are found again) and by about
 omega ``limit`` per second otherwise (0.24 A/s at 1.9 Hz and 20 mA), and the supervisor's
 own rate limit still bounds what reaches the coils. The model is damped by the commands it
-is moved by, so the loop is the model's own; the real catheter, under the same commands, swings as much less
-as the model is like it: the commands are an input shaper computed on the nonlinear model
-as it moves (with its drag), not on a linearisation at rest. Only the lowest modes are
+is moved by, so the loop is the model's own; the real catheter, under the same commands,
+swings as much less as the model is like it: the commands are an input shaper computed on
+the nonlinear model as it moves (with its drag), not on a linearisation at rest. Only the lowest modes are
 fed back: the tip's velocity as a whole, fed back through the tip's Jacobian, kept large
 deflections oscillating by 1-2 mm (a scratch trial). The modes are the undamped ones of
 (K, M) with real frequencies; their coordinates the left eigenvectors', so that the other
