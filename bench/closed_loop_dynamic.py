@@ -96,7 +96,8 @@ AFTER = dict(SWINGING_CATHETER)
 #: (:mod:`magcath_ros.control.active_damping`), not (yet) the package's settings, and a model error believed
 #: to drift less (0.03 mm a frame, not 0.1): each correction that the noise drives is an unshaped step that
 #: stirs the swing, and with the default drift 26 of the 60 targets ended "settling" (this bench at bb3d187).
-DAMPED = {**AFTER, "shaping": "none", "damp_modes": 2, "model_error_drift": 3e-5}
+DAMPING = {"shaping": "none", "damp_modes": 2, "model_error_drift": 3e-5}  # on top of AFTER
+DAMPED = {**AFTER, **DAMPING}
 
 #: The controllers compared: today's, the after with each shaper (ZV: half the delay, less robust), and
 #: the after one damping the swing instead.
@@ -421,7 +422,7 @@ def main_dynamic(args) -> None:
         f"N = {segments}, the controller at N = {MODEL_SEGMENTS}",
         "",
         f"Before: today's controller unchanged; after: {AFTER}, with ZVD or ZV shapers; after, damped: the same "
-        f"with {{'shaping': 'none', 'damp_modes': 2, 'model_error_drift': 3e-05}}; after, no corrections: "
+        f"with {DAMPING}; after, no corrections: "
         "the after controller open loop, on the nominal model. The moving catheter's failed steps are taken "
         "again in halves (down to 1/16 of the step); a target during which one still failed is void. One run "
         "on the same targets and noise, the runs "

@@ -29,7 +29,7 @@ integrated in water between images (``ScannerConfig(dynamics=True)``, N = 27 as 
 ``closed_loop_dynamic.md``, steps of 10 ms), each image rendered from its state at the
 acquisition instant (``acquisition_time`` 0), closed with today's controller, the dynamic
 bench's after controller, and that controller damping the swing through the currents in
-place of its shaping (:data:`DAMPED`), each on the ideal tip sensor and on images of coronal
+place of its shaping (:data:`DAMPING`), each on the ideal tip sensor and on images of coronal
 + sagittal slices following the target, on the first ``--dynamic-targets`` targets (0: all).
 Within 1 mm is judged on the true tip twice: at the image times (as the quasi-static rows)
 and sampled at 50 Hz (the swing between images counts); a target during which a step of the
@@ -67,6 +67,7 @@ from bench.closed_loop import (
 )
 from bench.closed_loop_dynamic import (
     AFTER,
+    DAMPING,
     SAMPLE_PERIOD,
     DynamicRun,
     DynamicSummary,
@@ -101,12 +102,9 @@ MOVING_IDEAL = "moving catheter: ideal tip sensor (0.5 mm noise)"
 MOVING_IMAGES = "moving catheter: images, coronal + sagittal, following the target"
 #: The same two on the moving catheter's controller (bench/closed_loop_dynamic.py's after).
 AFTER_SUFFIX = ", the dynamic bench's after controller"
-#: The after controller with the swing damped through the currents in place of the shaping (active damping,
-#: :mod:`magcath_ros.control.active_damping`: ``damp_modes`` 2, its defaults otherwise), and a model error
-#: believed to drift less (``model_error_drift`` 0.03 mm a frame, not 0.1), so that the corrections that
-#: noise drives are smaller and stir the swing less: bench/closed_loop_dynamic.py's DAMPED.
+#: The after controller with the swing damped through the currents in place of the shaping, and a model
+#: error believed to drift less: bench/closed_loop_dynamic.py's DAMPED (:data:`DAMPING` on top of its AFTER).
 DAMPED_SUFFIX = ", the after controller damping the swing instead of shaping"
-DAMPED = {"shaping": "none", "damp_modes": 2, "model_error_drift": 3e-5}
 DYNAMIC_SEGMENTS = 27  # N of the moving catheter, as bench/closed_loop_dynamic.md's
 WITHIN_S_IMAGES = SETTLE_WITHIN / DEFAULT.frame_rate  # s: the 10 frames of the target
 
@@ -284,7 +282,7 @@ def images_report(args: argparse.Namespace, targets: Sequence[TargetStep], overr
             MOVING_IMAGES + DAMPED_SUFFIX,
             moving_targets,
             args.seed,
-            {**overrides, **DAMPED},
+            {**overrides, **DAMPING},
             (CORONAL, SAGITTAL),
             True,
         ),
@@ -292,7 +290,7 @@ def images_report(args: argparse.Namespace, targets: Sequence[TargetStep], overr
         ("dynamic", MOVING_IMAGES, moving_targets, *common, (CORONAL, SAGITTAL), False),
         ("dynamic", MOVING_IDEAL + AFTER_SUFFIX, moving_targets, *common, None, True),
         ("dynamic", MOVING_IDEAL, moving_targets, *common, None, False),
-        ("dynamic", MOVING_IDEAL + DAMPED_SUFFIX, moving_targets, args.seed, {**overrides, **DAMPED}, None, True),
+        ("dynamic", MOVING_IDEAL + DAMPED_SUFFIX, moving_targets, args.seed, {**overrides, **DAMPING}, None, True),
         ("ideal", "ideal tip sensor (0.5 mm noise)", targets, *common),
         *(("images", name, targets, *common, plan, follow, weigh) for name, plan, follow, weigh in PLANS),
     ]
@@ -361,7 +359,7 @@ def _moving_section(args: argparse.Namespace, targets: Sequence[TargetStep], row
         f"latency 1 frame (seed {args.seed}); the moving as-built catheter at N = {DYNAMIC_SEGMENTS}, "
         "each image rendered at its acquisition instant; today's controller, the dynamic bench's after "
         "controller (bench/closed_loop_dynamic.py's AFTER, on the nominal dynamic model), and that controller "
-        f"damping the swing instead of shaping ({DAMPED})",
+        f"damping the swing instead of shaping ({DAMPING})",
         "",
         "| tip from | within 1 mm in <= 10 frames (true tip at the images) | within 1 mm in <= 2 s (50 Hz true tip) "
         "| within 1 mm in <= 3 s (50 Hz true tip) | frames to 1 mm (median / max) | time to 1 mm, s (median / max) "

@@ -183,7 +183,7 @@ class FeedbackConfig:
     def __post_init__(self) -> None:
         positive = ("max_offset", "max_current_rate", "stale_after", "max_jump", "settle_tolerance",
                     "max_step_interval", "model_error", "model_error_length", "correction_damping",
-                    "correction_tolerance", "settle_motion", "observe_step")  # fmt: skip
+                    "correction_tolerance", "settle_motion", "observe_step", "damp_ratio", "damp_current")  # fmt: skip
         for name in positive:
             value = getattr(self, name)
             if isinstance(value, bool) or not (math.isfinite(value) and value > 0.0):
@@ -204,10 +204,6 @@ class FeedbackConfig:
             raise ValueError(f"damp_modes must be an integer >= 0, got {self.damp_modes!r}")
         if self.damp_modes > 0 and not self.observe_motion:
             raise ValueError("damp_modes needs observe_motion: the velocities damped are the dynamic model's")
-        for name in ("damp_ratio", "damp_current"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name} must be a positive number, got {value!r}")
         if self.shaping not in SHAPINGS:
             raise ValueError(f"shaping must be one of {', '.join(SHAPINGS)}, got {self.shaping!r}")
         if not self.base_frame:
