@@ -72,6 +72,16 @@ def test_damping_the_lowest_modes_shortens_the_models_swing(nominal: DeflectionM
     assert "damping ratio 0.3 added at" in damping.message
 
 
+def test_rates_that_are_not_finite_damp_nothing_and_say_so(nominal: DeflectionModel) -> None:
+    damping = ModalDamping(CatheterDynamics(nominal), 2, 0.3, 0.02)
+    damping.design_at(nominal.solve(CURRENTS, B))
+    rates = np.zeros((N, 3))
+    assert np.array_equal(damping.currents(rates), np.zeros(6))
+    rates[3, 1] = np.nan
+    assert damping.currents(rates) is None
+    assert "not finite" in damping.message
+
+
 def test_a_design_that_fails_damps_nothing_and_says_why(nominal: DeflectionModel) -> None:
     damping = ModalDamping(CatheterDynamics(nominal), 2, 0.3, 0.02)
     unsolved = nominal.solve(CURRENTS, B)

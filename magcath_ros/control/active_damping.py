@@ -82,11 +82,14 @@ class ModalDamping:
 
     def currents(self, angle_rates: np.ndarray) -> np.ndarray | None:
         """The damping currents (A) for the model's angle rates ``angle_rates`` (N, 3) rad/s;
-        ``None`` without a design."""
+        ``None`` without a design or for rates that are not finite (which the message says)."""
         modes = self.modes
         if modes is None:
             return None
         eta_rate = modes.projection @ np.asarray(angle_rates, dtype=float).reshape(-1)
         wanted = -2.0 * self.damping_ratio * modes.frequencies * eta_rate
         change, *_ = np.linalg.lstsq(modes.inputs, wanted, rcond=None)  # the smallest such change
+        if not np.all(np.isfinite(change)):
+            self.message = "the model's angle rates are not finite: no damping"
+            return None
         return np.clip(change, -self.limit, self.limit)
