@@ -30,6 +30,7 @@ from magcath_ros.control.recovery import Recovery
 from magcath_ros.control.settling import Settling
 from magcath_ros.control.targets import targets_from_dict
 from magcath_ros.model import DeflectionModel, InverseSolver, load_catheter
+from magcath_ros.model.dynamics import CatheterDynamics
 
 ROOT = Path(__file__).resolve().parents[1]
 FIELD = (-3.0, 0.0, 0.0)
@@ -148,10 +149,19 @@ def test_the_loop_settles_on_the_as_built_catheter_within_limits_and_rate(
         assert all(np.all(np.abs(r.frame.currents) <= 0.2) for r in closed_run.frames)
 
 
-def _on_another_equilibrium(nominal: DeflectionModel) -> tuple[FeedbackController, float, np.ndarray]:
-    """A controller at a target's currents whose measurements land 30 mm from the prediction,
-    three in a row: recovering. Returns it, the time, and the model's tip at rest."""
-    controller = FeedbackController(InverseSolver(nominal), FeedbackConfig(resync_after=3))
+#: The settings of a controller that damps the swing through the currents (:mod:`.active_damping`).
+DAMPED = {"observe_motion": True, "shaping": "none", "damp_modes": 2}
+
+
+def _on_another_equilibrium(
+    nominal: DeflectionModel, settings: dict | None = None
+) -> tuple[FeedbackController, float, np.ndarray]:
+    """A controller (``settings`` on top of the defaults) at a target's currents whose measurements
+    land 30 mm from the prediction, three in a row: recovering. Returns it, the time, and the model's
+    tip at rest."""
+    settings = settings or {}
+    dynamics = CatheterDynamics(nominal) if settings.get("observe_motion") else None
+    controller = FeedbackController(InverseSolver(nominal), FeedbackConfig(resync_after=3, **settings), dynamics)
     controller.set_field(FIELD)
     target = nominal.solve([0.0, 0.0, 0.0, 0.1, 0.0, 0.0], FIELD).tip_position
     controller.set_target(target, None, 0.0)
@@ -169,20 +179,33 @@ def _on_another_equilibrium(nominal: DeflectionModel) -> tuple[FeedbackControlle
     return controller, t, nominal.solve(np.zeros(6), FIELD).tip_position
 
 
-def test_a_catheter_on_another_equilibrium_is_brought_back_through_rest(nominal: DeflectionModel) -> None:
-    """Every measurement 30 mm from the prediction: back to rest, then the target again from rest."""
-    controller, t, rest = _on_another_equilibrium(nominal)
+@pytest.mark.parametrize("settings", [{}, DAMPED], ids=["plain", "damping the swing"])
+def test_a_catheter_on_another_equilibrium_is_brought_back_through_rest(nominal: DeflectionModel, settings) -> None:
+    """Every measurement 30 mm from the prediction: back to rest, then the target again from rest. A
+    controller that damps the swing adds no damping currents on the way: the coils reach zero."""
+    controller, t, rest = _on_another_equilibrium(nominal, settings)
     for _ in range(5):
         t += 0.01
         controller.step(t)
     # An image on the way to rest shows the other equilibrium: used for nothing, not even the estimate.
     on_the_way = controller.model.solve(controller.commanded, FIELD).tip_position
+    if settings:  # the model still swings there: the measurement agrees with its moving tip
+        on_the_way = controller.observer.tip_at(t - 0.005)
     verdict = controller.add_measurement(TipMeasurement(on_the_way, t - 0.005, FRAME), t)
     assert verdict.accepted and np.all(controller.state(t).offset == 0.0)
     assert controller.state(t).status == loop.RECOVERING
-    while np.any(controller.commanded):  # the currents ramp down at the rate limit
+    for _ in range(1000):  # the currents ramp down at the rate limit
+        if not np.any(controller.commanded):
+            break
         t += 0.01
         controller.step(t)
+    assert not np.any(controller.commanded), controller.commanded
+    if settings:
+        assert "on the way to rest (a recovery): no damping" in controller.state(t).damping
+        for _ in range(300):  # the model's swing dies out at rest
+            t += 0.01
+            controller.step(t)
+        rest = controller.observer.tip_at(t)
     # One image at rest far from the model (an outlier of the tracking) is not the verdict on the model.
     verdict = controller.add_measurement(TipMeasurement(rest + np.array([0.03, 0.0, 0.0]), t + 0.001, FRAME), t + 0.002)
     assert verdict.kind == "jump" and controller.state(t + 0.002).status == loop.RECOVERING

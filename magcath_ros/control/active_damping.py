@@ -60,6 +60,14 @@ class ModalDamping:
         self.source = source
         self.designed_at = None
 
+    def stop(self, why: str) -> None:
+        """Damp nothing until the next destination (``why``: the reason, for the message). The
+        modes are those about a destination; on the way to rest (a recovery) there is none, and
+        damping currents would keep the coils from ever reaching zero."""
+        self.modes = None
+        self.designed_at = None
+        self.message = f"{why}: no damping"
+
     def follow(self, destination: Solution) -> None:
         """:meth:`design_at` ``destination`` unless its tip lies within ``REDESIGN_DISTANCE`` of the
         last design's."""

@@ -531,6 +531,8 @@ class FeedbackController:
         self._work = _Work.NONE
         self.filter.reset()  # what the filter learnt belongs to the other equilibrium: start afresh
         self.planner.rest()  # the next inverse is cold: the load path from rest
+        if self.damping is not None:
+            self.damping.stop("on the way to rest (a recovery)")
 
     def _end_recovery(self) -> None:
         """At rest and the model agrees: approach the target again, cold (unless given up)."""
