@@ -14,7 +14,8 @@ each plan on images twice: fixed through the clamp, and moved through each new t
 the slice follower (:class:`magcath_ros.control.slice_follower.SliceFollower`, as the
 ``slice_follower`` node does), the images from the next one on of the moved plan; and one
 coronal slice following the target once more with the controller's ``use_covariance``: each
-model-error update and the settle test weighed by the tracker's covariance per direction.
+model-error update and the settle test weighed by the tracker's covariance per direction; and
+once more with the tracker fitting the voids' pixels too (``TrackerSettings.void_pattern``).
 
 The controller is the same in all (its defaults: it assumes 0.5 mm of noise; ``use_covariance``
 only in the row that says so).
@@ -82,18 +83,20 @@ from magcath_ros.control.loop import TargetRun, run_loop
 from magcath_ros.control.scanner_images import ImagingConfig, ScannerImages, TrackedScanner
 from magcath_ros.control.slice_follower import SliceFollower
 from magcath_ros.imaging.slices import CORONAL, SAGITTAL, Slice
-from magcath_ros.imaging.tracker import Tracker
+from magcath_ros.imaging.tracker import Tracker, TrackerSettings
 from magcath_ros.model import DeflectionModel, InverseSolver, load_catheter
 from magcath_ros.model.dynamics import CatheterDynamics
 
 #: (name, plan, whether the slice follower moves the plan through each target, whether the
-#: controller weighs each measurement by the tracker's covariance).
-PLANS: tuple[tuple[str, tuple[Slice, ...], bool, bool], ...] = (
-    ("images, coronal slice, fixed", (CORONAL,), False, False),
-    ("images, coronal + sagittal, fixed", (CORONAL, SAGITTAL), False, False),
-    ("images, coronal slice, following the target", (CORONAL,), True, False),
-    ("images, coronal slice, following the target, weighed by the covariance", (CORONAL,), True, True),
-    ("images, coronal + sagittal, following the target", (CORONAL, SAGITTAL), True, False),
+#: controller weighs each measurement by the tracker's covariance, whether the tracker fits the
+#: voids' pixels too: ``TrackerSettings.void_pattern``).
+PLANS: tuple[tuple[str, tuple[Slice, ...], bool, bool, bool], ...] = (
+    ("images, coronal slice, fixed", (CORONAL,), False, False, False),
+    ("images, coronal + sagittal, fixed", (CORONAL, SAGITTAL), False, False, False),
+    ("images, coronal slice, following the target", (CORONAL,), True, False, False),
+    ("images, coronal slice, following the target, weighed by the covariance", (CORONAL,), True, True, False),
+    ("images, coronal slice, following the target, the voids' pixels", (CORONAL,), True, False, True),
+    ("images, coronal + sagittal, following the target", (CORONAL, SAGITTAL), True, False, False),
 )
 
 
@@ -131,20 +134,30 @@ def run_on_images(
     plan: tuple[Slice, ...],
     follow: bool,
     use_covariance: bool = False,
+    void_pattern: bool = False,
 ) -> tuple[list[TargetRun], TrackedScanner]:
     """The closed loop through the renderer and the tracker, on the default setting's as-built
     catheter; with ``follow``, the slice follower moves the plan through each target; with
-    ``use_covariance``, the controller weighs each measurement by the tracker's covariance."""
+    ``use_covariance``, the controller weighs each measurement by the tracker's covariance; with
+    ``void_pattern``, the tracker fits the voids' pixels too."""
     as_built = DeflectionModel(load_catheter(AS_BUILT), SIM_SEGMENTS)
     sim = ScannerSim(as_built, ScannerConfig(field=FIELD, frame_rate=DEFAULT.frame_rate, seed=seed))
-    scanner = _tracked(sim, as_built, plan, seed, follow)
+    scanner = _tracked(sim, as_built, plan, seed, follow, void_pattern)
     controller = _controller(overrides, use_covariance)
     return run_loop(scanner, _AnnouncingController(controller, scanner), targets), scanner  # type: ignore[arg-type]
 
 
-def _tracked(sim: ScannerSim, as_built: DeflectionModel, plan: tuple[Slice, ...], seed: int, follow: bool):
+def _tracked(
+    sim: ScannerSim,
+    as_built: DeflectionModel,
+    plan: tuple[Slice, ...],
+    seed: int,
+    follow: bool,
+    void_pattern: bool = False,
+) -> TrackedScanner:
     nominal = DeflectionModel(load_catheter(NOMINAL), MODEL_SEGMENTS)
-    return TrackedScanner(sim, ScannerImages(as_built, ImagingConfig(slices=plan, seed=seed)), Tracker(nominal, plan),
+    tracker = Tracker(nominal, plan, TrackerSettings(void_pattern=void_pattern))
+    return TrackedScanner(sim, ScannerImages(as_built, ImagingConfig(slices=plan, seed=seed)), tracker,
                           SliceFollower(plan) if follow else None)  # fmt: skip
 
 
@@ -229,8 +242,8 @@ def _task(job: tuple) -> Row:
     if kind == "ideal":
         return _row(name, run_setting(DEFAULT, targets, True, seed, overrides), None)
     if kind == "images":
-        plan, follow, use_covariance = rest
-        runs, scanner = run_on_images(targets, seed, overrides, plan, follow, use_covariance)
+        plan, follow, use_covariance, void_pattern = rest
+        runs, scanner = run_on_images(targets, seed, overrides, plan, follow, use_covariance, void_pattern)
         return _row(name, runs, scanner)
     plan, after = rest
     dynamic, scanner = run_dynamic_on_images(targets, seed, overrides, plan, after)
@@ -292,7 +305,7 @@ def images_report(args: argparse.Namespace, targets: Sequence[TargetStep], overr
         ("dynamic", MOVING_IDEAL, moving_targets, *common, None, False),
         ("dynamic", MOVING_IDEAL + DAMPED_SUFFIX, moving_targets, args.seed, {**overrides, **DAMPING}, None, True),
         ("ideal", "ideal tip sensor (0.5 mm noise)", targets, *common),
-        *(("images", name, targets, *common, plan, follow, weigh) for name, plan, follow, weigh in PLANS),
+        *(("images", name, targets, *common, *how) for name, *how in PLANS),
     ]
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         done = {}

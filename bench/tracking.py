@@ -58,7 +58,7 @@ import numpy as np
 from magcath_ros.imaging.render import render, scene_from_solution
 from magcath_ros.imaging.shape_model import Prior
 from magcath_ros.imaging.slices import CORONAL, SAGITTAL, Slice, centred_slice
-from magcath_ros.imaging.tracker import Tracker
+from magcath_ros.imaging.tracker import Tracker, TrackerSettings
 from magcath_ros.model import DeflectionModel, Solution, load_catheter
 from magcath_ros.model.catheter import Catheter
 
@@ -83,6 +83,7 @@ class Setting:
     sagittal: bool = False
     stream: bool = False
     truths_from_prior: bool = False  # each shape's catheter drawn from the tracker's prior (module docstring)
+    void_pattern: bool = False  # the tracker fits the voids' pixels too (TrackerSettings.void_pattern)
 
     def slices(self) -> list[Slice]:
         n = round(FOV / self.pixel)
@@ -115,6 +116,9 @@ SETTINGS = (
     Setting("SNR 40", snr=40.0),
     Setting("one slice, truths from the prior", truths_from_prior=True),
     Setting("two slices, truths from the prior", sagittal=True, truths_from_prior=True),
+    Setting("voids' pixels (cold start)", void_pattern=True),
+    Setting("voids' pixels, stream", stream=True, void_pattern=True),
+    Setting("one slice, truths from the prior, voids' pixels", truths_from_prior=True, void_pattern=True),
 )
 
 
@@ -202,7 +206,8 @@ def track_setting(
     """Each (truth, shape) of ``truths`` rendered and tracked in ``setting`` by a ``tracker_class``."""
     planes = setting.slices()
     rng = np.random.default_rng(seed)
-    tracker = tracker_class(nominal, planes)
+    settings = TrackerSettings(void_pattern=setting.void_pattern)
+    tracker = tracker_class(nominal, planes, settings)
     rows = []
     for truth, sol in truths:
         render_cpu = time.process_time()
@@ -210,7 +215,7 @@ def track_setting(
         images = {p.frame_id: render(p, setting.shape, scene, rng) for p in planes}
         render_cpu = (time.process_time() - render_cpu) / len(planes)
         if not setting.stream:
-            tracker = tracker_class(nominal, planes)
+            tracker = tracker_class(nominal, planes, settings)
         cpu = time.process_time()
         result = tracker.track(images, sol.currents, FIELD)
         cpu = time.process_time() - cpu

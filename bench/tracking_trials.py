@@ -1,4 +1,4 @@
-"""Two changes to the tracker tried and not kept, on the shapes of ``bench/tracking.py`` (issue 20).
+"""Changes to the tracker tried, on the shapes of ``bench/tracking.py`` (issue 20).
 
 Both aim at the one-slice 95 % regions, which hold the truth 100 % of the time on the
 as-built catheter (wider than the issue's 90-98 %) and less than 90 % on truths drawn from
@@ -19,6 +19,12 @@ the tracker's prior (``tracking.md``, the rows "truths from the prior"):
   are classified at each round's start and held for its Jacobian, as the tube pixels are;
   the forward difference breaks the sign's symmetry towards +y (only |y| is seen).
 
+Three trials of the voids' pixels (``TrackerSettings.void_pattern``, an option of the tracker;
+module docstring of :mod:`magcath_ros.imaging.tracker`, step 5): as they are; with their own
+covariance across the plane (:class:`PixelsOwnAcross`), which the tracker holds to be no
+narrower than the features' fit's; and at the image's noise (:class:`PixelsAtImageNoise`,
+``pixel_noise_scale`` 1, not 2).
+
 Each trial runs the default setting (one coronal slice, cold starts) and the one-slice
 truths drawn from the prior, at every level, on exactly the images of ``tracking.py``'s
 rows (the same seeds); the tracker as it is runs beside them, and the output says whether
@@ -32,6 +38,7 @@ Writes ``bench/results/tracking_trials.md``. Usage::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import time
@@ -40,7 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.tracking import LEVELS, SETTINGS, _fmt, scenes, setting_seed, summarise, track_setting
-from magcath_ros.imaging.tracker import Tracker, _project
+from magcath_ros.imaging.tracker import Tracker, TrackerSettings, _project
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "bench" / "results" / "tracking_trials.md"
@@ -83,8 +90,33 @@ class AbsenceResidual(Tracker):
         return np.concatenate([residuals[:-p], *absent, residuals[-p:]]), details
 
 
+class VoidPixels(Tracker):
+    """The tracker fitting the voids' pixels too (``void_pattern``), as it is."""
+
+    def __init__(self, model, slices, settings=None, prior=None) -> None:
+        super().__init__(model, slices, dataclasses.replace(settings or TrackerSettings(), void_pattern=True), prior)
+
+
+class PixelsOwnAcross(VoidPixels):
+    """The voids' pixels with their own covariance across the plane, not held to the features' fit's."""
+
+    @staticmethod
+    def _no_narrower_across(tip_cov: np.ndarray, normal: np.ndarray, floor: float) -> np.ndarray:
+        return tip_cov
+
+
+class PixelsAtImageNoise(VoidPixels):
+    """The voids' pixels at the image's noise (``pixel_noise_scale`` 1, not 2)."""
+
+    def __init__(self, model, slices, settings=None, prior=None) -> None:
+        settings = dataclasses.replace(settings or TrackerSettings(), pixel_noise_scale=1.0)
+        super().__init__(model, slices, settings, prior)
+
+
 VARIANTS = (("the tracker as it is", Tracker), ("reduced chi-square both ways", ScaledBothWays),
-            ("the tube's absence as a residual", AbsenceResidual))  # fmt: skip
+            ("the tube's absence as a residual", AbsenceResidual), ("the voids' pixels (void_pattern)", VoidPixels),
+            ("the voids' pixels, their own covariance across the plane", PixelsOwnAcross),
+            ("the voids' pixels at the image's noise", PixelsAtImageNoise))  # fmt: skip
 
 
 def main() -> None:
@@ -107,7 +139,7 @@ def main() -> None:
                 results[name][variant][round(level * 1000)] = summarise(rows)
             print(f"{name}, {variant}: done ({time.perf_counter() - started:.0f} s)", flush=True)
     lines = [
-        "# Two tracker changes tried and not kept",
+        "# Tracker changes tried",
         "",
         f"`PYTHONPATH=. python bench/tracking_trials.py --shapes {args.shapes} --seed {args.seed}`: the images "
         "of `bench/tracking.py`'s rows of the same names (the same seeds); the trials are in the script's "

@@ -9,6 +9,7 @@ catheter_tracker:
     base_frame: catheter_base                          # frame of the clamp: the field must be given in it, outputs use it
     rtol: 1.0e-10                                      # forward solver residual tolerance, relative to the largest moment
     max_iterations: 200                                # Newton iterations per forward solve of the tracker's fit
+    void_pattern: false                                # fit the voids' pixels too: one slice's tip across the plane (slower; docs/imaging.md)
     slices:                                            # the slice plan (SI, base frame); mri/slice_plan replaces a slice of the same frame_id
       - frame_id: coronal                              # the paper's slice: x-z through the clamp, centred on the reach
         origin: [-0.139065, 0.0, -0.059065]            # m, the centre of pixel (row 0, column 0)

@@ -313,3 +313,48 @@ def test_a_tip_out_of_the_plane_widens_the_in_plane_region(nominal: DeflectionMo
     error = (result.tip - truth.tip_position)[[0, 2]]
     covariance = result.tip_covariance[np.ix_([0, 2], [0, 2])]
     assert error @ np.linalg.solve(covariance, error) <= 5.991
+
+
+@pytest.mark.parametrize(
+    ("currents", "seed"),
+    [([-0.053, 0.011, -0.011, -0.043, 0.0, 0.011], 1), ([0.073, -0.015, 0.015, 0.058, 0.0, 0.015], 5)],
+)
+def test_the_voids_pixels_find_the_tip_across_one_slice(nominal: DeflectionModel, currents, seed: int) -> None:
+    """A catheter bent across the coronal plane at rest (a rest force of 0.4 mN along y) and by its
+    side coils, in one coronal slice: the features' fit puts the tip on the wrong side, several
+    millimetres off (one slice shows no sign of the offset); fitting the voids' pixels too finds it
+    within 0.5 mm, and within 0.3 mm in the plane. Across the plane its covariance is the features'
+    fit's, not narrower (the tracker's module docstring, step 5)."""
+    bent = DeflectionModel(
+        dataclasses.replace(load_catheter(CONFIG / "prototype_as_built.yaml"), tip_force=(3e-4, 4e-4, 0.0)),
+        segments=100,
+    )
+    truth = bent.solve(currents, FIELD)
+    assert truth.converged and truth.tip_position[1] > 2e-3
+    image = render(CORONAL, DEFAULT_SHAPE, scene_from_solution(bent, truth), np.random.default_rng(seed))
+    features, pixels = (
+        Tracker(nominal, [CORONAL], TrackerSettings(void_pattern=on)).track({"coronal": image}, currents, FIELD)
+        for on in (False, True)
+    )
+    assert features.ok and pixels.ok, (features.reason, pixels.reason)
+    assert abs(features.tip[1] - truth.tip_position[1]) > 2e-3
+    error = pixels.tip - truth.tip_position
+    assert abs(error[1]) < 0.5e-3 and math.hypot(error[0], error[2]) < 0.3e-3, error
+    assert pixels.tip_covariance[1, 1] >= features.tip_covariance[1, 1] * (1.0 - 1e-9)
+    assert abs(error[1]) <= 1.96 * math.sqrt(pixels.tip_covariance[1, 1])
+    assert pixels.features["coronal"]["void_pixels"] > 0 and "void_pixels" not in features.features["coronal"]
+
+
+@pytest.mark.parametrize(
+    ("settings", "message"),
+    [
+        ({"pixel_noise_scale": 0.0}, "pixel_noise_scale must be > 0"),
+        ({"across_span": math.nan}, "across_span must be > 0"),
+        ({"across_points": 0}, "across_points must be an integer >= 1"),
+        ({"max_starts": 1.5}, "max_starts must be an integer >= 1"),
+        ({"pixel_iterations": True}, "pixel_iterations must be an integer >= 1"),
+    ],
+)
+def test_bad_pixel_settings_are_refused_by_name(settings: dict, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        TrackerSettings(**settings)

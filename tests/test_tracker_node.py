@@ -200,3 +200,9 @@ def test_a_bad_slice_parameter_is_named(make_node):
     overrides = [Parameter("slices", value=["coronal", "sagittal"])]
     with pytest.raises(ValueError, match=r"slices\.sagittal\.origin is not given"):
         make_node(TrackerNode, parameter_overrides=overrides)
+
+
+def test_void_pattern_reaches_the_tracker(make_node):
+    assert not make_node(TrackerNode).tracker.settings.void_pattern
+    tracker = make_node(TrackerNode, parameter_overrides=[Parameter("void_pattern", value=True)])
+    assert tracker.tracker.settings.void_pattern

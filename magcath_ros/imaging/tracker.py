@@ -49,6 +49,22 @@ The method (issue 20, section 2), for each set of images taken together:
    One slice shows no sign of a rest force across the plane, and the fit keeps it near
    the prior's zero: out of the plane the covariance is then the prior's, narrowed by the
    slab, and the tip's in-plane region as wide as that leaves it (the same rows).
+5. **The voids' pixels** (``void_pattern``, off by default). A void's pattern is not
+   symmetric about the slice: the dipole's field perturbation along B0 changes with the
+   coil's offset across the plane and with its sign. The last round fits each matched void's
+   pixels within its radius plus ``VOID_WINDOW_MARGIN``: the observed deficit against the one
+   the model predicts for the parameters (:func:`_expected_deficit`); inside those windows the
+   pixels stand for the tube pixels and for the void's centre. With one slice the cost has
+   other basins across the plane (the mirror image, a shape bent the other way), so the round
+   starts from the features' fit and from the local minima of the cost on a grid along the
+   tip's offset across the plane (the other parameters conditioned on it by the features'
+   fit), and keeps the fit of least cost. Its local curvature claims too much across the
+   plane, where the likelihood is flat in places or has another basin the search missed: the
+   covariance there is no narrower than the features' fit's. The pixels' noise is
+   ``pixel_noise_scale`` times the image's: the tracker's image of a void is coarser than the
+   scanner's (and its model has N = 27), so their misfit is not white.
+   ``bench/results/tracking_trials.md`` has the pixels' own covariance across the plane and
+   the pixels at the image's noise.
 
 SI units and the base frame throughout; pixels only inside the feature finding.
 """
@@ -74,6 +90,9 @@ from magcath_ros.model import DeflectionModel, Solution
 #: the void's centroid averages the error out).
 PREDICTION_SAMPLES = (2, 2, 3)
 
+#: m: a void's window reaches this far beyond its radius (the void's edge, where its pattern shows).
+VOID_WINDOW_MARGIN = 3e-3
+
 #: The posterior variance (in units of the prior's) above which a direction of the parameters
 #: gets the tip's second-order spread (:meth:`Tracker._curvature`): about what the data leave
 #: of a parameter they hardly measure.
@@ -91,7 +110,14 @@ class TrackerSettings:
     ``model_sigma`` (m) the model's own error at the tip, added to its covariance. The
     fitted parameters carry over from image to image; the last shape warm-starts the
     solve only while no coil's current has changed by more than ``warm_start_current``
-    (A) and the field is the same (like the simulator, which follows its own branch)."""
+    (A) and the field is the same (like the simulator, which follows its own branch).
+
+    ``void_pattern`` adds the last round of the module docstring's step 5 (off by default: it
+    costs several times the rest of the fit): the voids' pixels, each of noise
+    ``pixel_noise_scale`` times the image's (the tracker's image of a void is coarser than the
+    scanner's, and its misfit is not white); with one slice it starts from the basins of a grid
+    of ``across_points`` points over +-``across_span`` sigma of the tip's offset across the plane,
+    at most ``max_starts`` starts, each of at most ``pixel_iterations`` iterations."""
 
     echo_time: float = ECHO_TIME
     void_sigma: float = 0.3e-3
@@ -108,6 +134,12 @@ class TrackerSettings:
         0.02  # A: the largest change of a coil's current from the last image that warm-starts the solve
     )
     tolerance: float = 1e-2  # the largest step of the parameters (over the prior's sigma) that ends the fit
+    void_pattern: bool = False
+    pixel_noise_scale: float = 2.0  # ASSUMPTION, from bench/tracking.py's truths from the prior (docs/imaging.md)
+    across_span: float = 3.0
+    across_points: int = 13
+    max_starts: int = 3
+    pixel_iterations: int = 15
     features: FeatureSettings = field(default_factory=FeatureSettings)
 
     def __post_init__(self) -> None:
@@ -119,6 +151,14 @@ class TrackerSettings:
             raise ValueError(f"gates must be positive distances (m), got {self.gates!r}")
         if not (math.isfinite(self.model_sigma) and self.model_sigma >= 0.0):
             raise ValueError(f"model_sigma must be >= 0 m, got {self.model_sigma!r}")
+        for name in ("pixel_noise_scale", "across_span"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name} must be > 0, got {value!r}")
+        for name in ("across_points", "max_starts", "pixel_iterations"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or int(value) != value or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -150,6 +190,8 @@ class _SliceData:
     tube_uv: np.ndarray  # (n, 2) m in the plane (row, column axes)
     tube_weight: np.ndarray  # (n,)
     void_targets: dict  # set index -> (2,) m target of the set's middle, in the plane
+    windows: list[_Window] = field(default_factory=list)  # the voids whose pixels are fitted (void_pattern)
+    tube_outside: np.ndarray | float = 1.0  # (n,): 1 for a tube pixel outside every window, else 0
 
 
 class Tracker:
@@ -173,6 +215,7 @@ class Tracker:
         self._sigma = self.prior.sigma(self._sets)
         self._z = np.zeros(len(self._sigma))  # the last good fit's parameters over the prior's sigma
         self._last: Solution | None = None
+        self._refined = False
         catheter = model.catheter
         self._tube_radius = catheter.tube.outer_diameter / 2.0
 
@@ -180,6 +223,7 @@ class Tracker:
         """Forget the last good image's parameters and shape (another catheter or session)."""
         self._z = np.zeros(len(self._sigma))
         self._last = None
+        self._refined = False
 
     def join_plan(self, slices: Sequence[Slice]) -> None:
         """Track in ``slices`` too (a slice of the same frame_id replaces the planned one).
@@ -231,6 +275,7 @@ class Tracker:
             # The parameters carried from the last good image can put the model's shape beyond every
             # gate (an image taken during a fast swing fits wild forces), and no later image would
             # then be tracked: from the prior, as a fresh tracker, before refusing.
+            self._refined = False
             try:
                 result = self._fit(data, c, b, summary, np.zeros(len(self._sigma)), None)
             except _Refusal as again:
@@ -270,7 +315,22 @@ class Tracker:
                 for d in data:
                     self._correct_void_targets(d, base, z, void_radii)
             last_round = round_ == len(settings.gates) - 1
-            z, base, jac, shapes, residuals = self._levenberg_marquardt(data, z, base, c, b, gate, last_round)
+            z, base, jac, shapes, residuals, _ = self._levenberg_marquardt(data, z, base, c, b, gate, last_round)
+        across_floor = 0.0  # m^2: with the voids' pixels, the features' variance of the tip across the plane
+        refined = False
+        if settings.void_pattern and any(d.void_targets for d in data):
+            if len(data) == 1:
+                features = self._features_residuals(data, residuals)
+                normal = data[0].plane.normal
+                across_floor = float(
+                    normal @ self._tip_covariance(data, c, b, z, base, jac, shapes, features, void_radii) @ normal
+                )
+            for d in data:
+                d.windows = self._void_windows(d, base, z, void_radii)
+                d.tube_outside = self._outside_windows(d)
+            if any(d.windows for d in data):
+                z, base, jac, shapes, residuals = self._pixel_round(data, c, b, z, base, jac, shapes)
+                refined = True
         used_tube = sum(int(np.count_nonzero(r["tube_used"])) for r in residuals)
         used_voids = sum(len(d.void_targets) for d in data)
         for d, r in zip(data, residuals, strict=True):
@@ -285,31 +345,28 @@ class Tracker:
                 float(np.sqrt(np.mean(r["tube_distance"][r["tube_used"]] ** 2))) if s["tube_pixels"] else 0.0
             )
             s["void_rms"] = float(np.sqrt(np.mean(r["void_distance"] ** 2))) if len(r["void_distance"]) else 0.0
+            if d.windows:  # the voids' pixels fitted, and their residuals' RMS over their noise
+                s["void_pixels"] = len(r["pixels"])
+                s["void_pixel_rms"] = float(np.sqrt(np.mean(r["pixels"] ** 2)))
         if used_voids == 0 and used_tube < settings.min_tube_pixels:
             raise _Refusal(
                 f"nothing found: no void and {used_tube} tube pixels (at least {settings.min_tube_pixels} needed)"
             )
+        data_residuals = self._features_residuals(data, residuals)
         tube_d = np.concatenate([r["tube_distance"][r["tube_used"]] for r in residuals])
-        tube_w = np.concatenate([r["tube_weight"][r["tube_used"]] for r in residuals])
-        void_d = np.concatenate([r["void_distance"] for r in residuals]) if used_voids else np.zeros(0)
+        tube_w = np.concatenate(
+            [(r["tube_weight"] * d.tube_outside)[r["tube_used"]] for d, r in zip(data, residuals, strict=True)]
+        )
         tube_rms = float(np.sqrt(np.sum(tube_w * tube_d**2) / np.sum(tube_w))) if used_tube else 0.0
-        data_residuals = np.concatenate([np.sqrt(tube_w) * tube_d / settings.tube_sigma, void_d / settings.void_sigma])
         residual = float(np.sqrt(np.mean(data_residuals**2)))
         if tube_rms > settings.max_residual:
             raise _Refusal(
                 f"the features do not fit the model: RMS tube distance {tube_rms * 1e3:.2f} mm "
                 f"(at most {settings.max_residual * 1e3:.2f} mm)"
             )
-        # Covariance: the Gauss-Newton inverse of the data and the prior, in units of the
-        # prior's sigma, the data's part scaled by their residual when it exceeds their sigma.
-        p = len(z)
-        data_jac = jac[:-p]
-        scale = self._noise_scale(data_residuals, p)
-        cov_z = np.linalg.inv(
-            data_jac.T @ data_jac / scale + np.eye(p) + self._slab_information(data, base, shapes, z, void_radii)
-        )
-        tips = shapes[-1]
-        tip_cov = tips @ cov_z @ tips.T + self._curvature(z, c, b, base, cov_z) + settings.model_sigma**2 * np.eye(3)
+        tip_cov = self._tip_covariance(data, c, b, z, base, jac, shapes, data_residuals, void_radii)
+        if refined and len(data) == 1:
+            tip_cov = self._no_narrower_across(tip_cov, data[0].plane.normal, across_floor)
         expected_voids = sum(
             1 for d in data for j in range(len(void_radii)) if self._void_expected(d, base, z, j, void_radii)
         )
@@ -317,6 +374,7 @@ class Tracker:
         confidence = float(found_share * math.exp(-max(0.0, residual - 1.0)))
         self._z = z
         self._last = base
+        self._refined = refined
         theta = z * self._sigma
         return TrackResult(
             ok=True,
@@ -331,6 +389,42 @@ class Tracker:
             | {"stiffness_scale": float(math.exp(theta[0]))},
             solution=base,
         )
+
+    def _features_residuals(self, data: list[_SliceData], residuals: list[dict]) -> np.ndarray:
+        """The data's residuals over their sigma (no prior): the used tube pixels (those outside the
+        voids' windows), the voids' centres and the voids' pixels."""
+        settings = self.settings
+        parts = []
+        for d, r in zip(data, residuals, strict=True):
+            used = r["tube_used"]
+            parts.append(
+                np.sqrt((r["tube_weight"] * d.tube_outside)[used]) * r["tube_distance"][used] / settings.tube_sigma
+            )
+            parts.append(r["void_distance"] / settings.void_sigma)
+            parts.append(r["pixels"])
+        return np.concatenate(parts)
+
+    def _tip_covariance(self, data, c, b, z, base, jac, shapes, data_residuals, radii) -> np.ndarray:
+        """(3, 3) m^2: the tip's covariance. The Gauss-Newton inverse of the data and the prior, in
+        units of the prior's sigma, the data's part scaled by their residual when it exceeds their
+        sigma, the slab's information, carried to the tip by its sensitivity; plus its second-order
+        spread (:meth:`_curvature`) and the model's own error."""
+        p = len(z)
+        data_jac = jac[:-p]
+        scale = self._noise_scale(data_residuals, p)
+        cov_z = np.linalg.inv(
+            data_jac.T @ data_jac / scale + np.eye(p) + self._slab_information(data, base, shapes, z, radii)
+        )
+        tips = shapes[-1]
+        return tips @ cov_z @ tips.T + self._curvature(z, c, b, base, cov_z) + self.settings.model_sigma**2 * np.eye(3)
+
+    @staticmethod
+    def _no_narrower_across(tip_cov: np.ndarray, normal: np.ndarray, floor: float) -> np.ndarray:
+        """``tip_cov`` (m^2) with its variance along ``normal`` at least ``floor`` (m^2, the features'
+        fit's): across the plane the pixels' likelihood is flat in places or has another basin, where
+        their local curvature claims too much (module docstring, step 5)."""
+        across = float(normal @ tip_cov @ normal)
+        return tip_cov + max(0.0, floor - across) * np.outer(normal, normal)
 
     def _noise_scale(self, data_residuals: np.ndarray, parameters: int) -> float:
         """The factor on the assumed feature noises' variance in the covariance: the data residuals'
@@ -403,7 +497,7 @@ class Tracker:
         sol = self.shape.solve(z * self._sigma, c, b, initial)
         return sol if sol.converged and sol.stable else None
 
-    def _levenberg_marquardt(self, data, z, base, c, b, gate, final):
+    def _levenberg_marquardt(self, data, z, base, c, b, gate, final, iterations=None):
         """Minimise the residuals over z (Levenberg-Marquardt with the forward-difference
         Jacobian of the round's start, kept while the steps are accepted: each further
         step costs one solve); returns (z, solution, Jacobian of the residuals at the
@@ -416,7 +510,7 @@ class Tracker:
         jac, shapes = self._jacobian(data, z, base, c, b, gate, r0, details)
         damping = 1e-3
         fresh = True
-        for _ in range(self.settings.max_iterations):
+        for _ in range(iterations or self.settings.max_iterations):
             g = jac.T @ r0
             h = jac.T @ jac
             delta = -np.linalg.solve(h + damping * np.diag(np.diag(h) + 1e-9), g)
@@ -441,7 +535,7 @@ class Tracker:
                     fresh = True
         if final and not fresh:
             jac, shapes = self._jacobian(data, z, base, c, b, gate, r0, details)
-        return z, base, jac, shapes, details
+        return z, base, jac, shapes, details, cost
 
     def _jacobian(self, data, z, base, c, b, gate, r0, details):
         """Forward differences of the residuals and the centreline (N+1, 3, p) over z, the
@@ -476,18 +570,112 @@ class Tracker:
             # Cut at the gate, not dropped: a pixel the shape leaves (or leaves out of the
             # slab) costs the gate, so moving away from the data never pays.
             clipped = np.minimum(dist, gate)
-            parts.append(np.sqrt(d.tube_weight) * clipped / settings.tube_sigma)
-            if d.void_targets:
+            parts.append(np.sqrt(d.tube_weight * d.tube_outside) * clipped / settings.tube_sigma)
+            windowed = {w.coil_set for w in d.windows}  # their pixels stand for their centres
+            targets = {j: t for j, t in d.void_targets.items() if j not in windowed}
+            if targets:
                 uv_middles, _ = _project(d.plane, middles)
-                void_res = np.concatenate([uv_middles[j] - target for j, target in d.void_targets.items()])
+                void_res = np.concatenate([uv_middles[j] - target for j, target in targets.items()])
             else:
                 void_res = np.zeros(0)
             parts.append(void_res / settings.void_sigma)
+            pixels = self._pixel_residuals(d, sol, z) if d.windows else np.zeros(0)
+            parts.append(pixels)
             details.append(
-                {"tube_distance": dist, "tube_used": used, "tube_weight": d.tube_weight, "void_distance": void_res}
-            )
+                {"tube_distance": dist, "tube_used": used, "tube_weight": d.tube_weight, "void_distance": void_res,
+                 "pixels": pixels}
+            )  # fmt: skip
         parts.append(np.asarray(z, dtype=float))
         return np.concatenate(parts), details
+
+    # -- the voids' pixels ------------------------------------------------------
+
+    def _pixel_round(self, data, c, b, z, base, jac, shapes):
+        """The last round, with the voids' pixels (module docstring, step 5), from the features' fit;
+        with one slice also from the grid's basins along the tip's offset across the plane
+        (:meth:`_grid_across`): the first time all of them, later those that cost less than the
+        start. Returns the fit of least cost as :meth:`_levenberg_marquardt` does, without it."""
+        settings = self.settings
+        gate = settings.gates[-1]
+        starts = [(z, base)]
+        if len(data) == 1:
+            grid = self._grid_across(data, c, b, z, base, jac, shapes)
+            r, _ = self._residuals(data, base, z, gate)
+            start_cost = float(r @ r)
+            costs = [point[0] for point in grid]
+            minima = [
+                k for k in range(len(grid))
+                if costs[k] <= min(costs[max(k - 1, 0)], costs[min(k + 1, len(grid) - 1)])
+                and (costs[k] < start_cost or not self._refined)
+            ]  # fmt: skip
+            minima.sort(key=lambda k: costs[k])
+            starts += [(grid[k][1], grid[k][2]) for k in minima[: settings.max_starts - 1]]
+        fits = []
+        for z0, base0 in starts:
+            try:
+                fits.append(self._levenberg_marquardt(data, z0, base0, c, b, gate, True, settings.pixel_iterations))
+            except _Refusal:
+                continue
+        if not fits:
+            raise _Refusal("the model does not solve near the fitted shape")
+        return min(fits, key=lambda fit: fit[5])[:5]
+
+    def _grid_across(self, data, c, b, z, base, jac, shapes) -> list[tuple[float, np.ndarray, Solution]]:
+        """With one slice: the features' fit moved along the tip's offset across the plane, the other
+        parameters conditioned on it by that fit, on a grid of ``across_points`` over +-``across_span``
+        of its sigma: (cost, parameters, shape) of each point that solves."""
+        settings = self.settings
+        cov_z = np.linalg.inv(jac.T @ jac)
+        g = data[0].plane.normal @ shapes[-1]
+        s2 = float(g @ cov_z @ g)
+        if not s2 > 0.0:
+            return []
+        along = cov_z @ g / s2
+        points = []
+        for delta in math.sqrt(s2) * np.linspace(-settings.across_span, settings.across_span, settings.across_points):
+            zk = z + along * delta
+            sol = self._solve(zk, c, b, base)
+            if sol is not None:
+                r, _ = self._residuals(data, sol, zk, settings.gates[-1])
+                points.append((float(r @ r), zk, sol))
+        return points
+
+    def _pixel_residuals(self, d: _SliceData, sol: Solution, z: np.ndarray) -> np.ndarray:
+        """The voids' pixels in ``d``'s windows: the observed deficit minus the one the model predicts
+        for ``sol`` (:func:`_expected_deficit`), over the image's noise times ``pixel_noise_scale``."""
+        scene = self._scene(sol, z)
+        noise = d.found.noise * self.settings.pixel_noise_scale
+        parts = []
+        for w in d.windows:
+            predicted = _expected_deficit(d.plane, scene, w.corner, w.inside.shape, d.found.noise)
+            parts.append((d.found.deficit[w.rows, w.columns] - predicted)[w.inside] / noise)
+        return np.concatenate(parts)
+
+    def _scene(self, sol: Solution, z: np.ndarray) -> Scene:
+        """What the image of the model's shape ``sol`` shows, the coil sets moved by ``z``'s offsets."""
+        return scene_from_solution(
+            self.model, sol, echo_time=self.settings.echo_time, snr=math.inf, set_offsets=z[3:] * self._sigma[3:]
+        )
+
+    def _void_windows(self, d: _SliceData, sol: Solution, z: np.ndarray, radii: np.ndarray) -> list[_Window]:
+        """The window about each matched void's predicted centre (:func:`_window`) whose pixels are fitted."""
+        uv, _ = _project(d.plane, self._middles(sol, z))
+        windows = (_window(d, j, uv[j], radii[j] + VOID_WINDOW_MARGIN) for j in d.void_targets)
+        return [w for w in windows if w is not None]
+
+    @staticmethod
+    def _outside_windows(d: _SliceData) -> np.ndarray:
+        """(n,) 1.0 for each of ``d``'s tube pixels outside every window of ``d``, else 0.0: the
+        pixels model the tube inside a window."""
+        rows, columns, _ = d.found.tube
+        outside = np.ones(len(rows))
+        for w in d.windows:
+            r, cc = rows - w.corner[0], columns - w.corner[1]
+            within = (r >= 0) & (r < w.inside.shape[0]) & (cc >= 0) & (cc < w.inside.shape[1])
+            hit = np.zeros(len(rows), dtype=bool)
+            hit[within] = w.inside[r[within], cc[within]]
+            outside[hit] = 0.0
+        return outside
 
     # -- voids ----------------------------------------------------------------
 
@@ -550,33 +738,54 @@ class Tracker:
         void centre, minus the offset of the same centroid in the image the model predicts."""
         if not d.void_targets:
             return
-        plane = d.plane
-        spacing = np.asarray(plane.pixel_spacing)
-        shape = d.found.deficit.shape
-        uv, _ = _project(plane, self._middles(sol, z))
-        scene = scene_from_solution(
-            self.model, sol, echo_time=self.settings.echo_time, snr=math.inf, set_offsets=z[3:] * self._sigma[3:]
-        )
+        spacing = np.asarray(d.plane.pixel_spacing)
+        uv, _ = _project(d.plane, self._middles(sol, z))
+        scene = self._scene(sol, z)
         for j in list(d.void_targets):
-            radius = radii[j] + 3e-3
-            centre = uv[j] / spacing
-            r0 = max(0, int(centre[0] - radius / spacing[0]))
-            r1 = min(shape[0], int(centre[0] + radius / spacing[0]) + 2)
-            c0 = max(0, int(centre[1] - radius / spacing[1]))
-            c1 = min(shape[1], int(centre[1] + radius / spacing[1]) + 2)
-            if r1 - r0 < 3 or c1 - c0 < 3:
+            w = _window(d, j, uv[j], radii[j] + VOID_WINDOW_MARGIN)
+            if w is None:
                 del d.void_targets[j]
                 continue
-            rows, columns = np.mgrid[r0:r1, c0:c1]
-            inside = ((rows - centre[0]) * spacing[0]) ** 2 + ((columns - centre[1]) * spacing[1]) ** 2 <= radius**2
-            predicted = _expected_deficit(plane, scene, (r0, c0), (r1 - r0, c1 - c0), d.found.noise)
-            observed = d.found.deficit[r0:r1, c0:c1]
-            c_obs = _centroid(observed, rows, columns, inside)
-            c_pred = _centroid(predicted, rows, columns, inside)
+            predicted = _expected_deficit(d.plane, scene, w.corner, w.inside.shape, d.found.noise)
+            rows, columns = np.mgrid[w.rows, w.columns]
+            c_obs = _centroid(d.found.deficit[w.rows, w.columns], rows, columns, w.inside)
+            c_pred = _centroid(predicted, rows, columns, w.inside)
             if c_obs is None or c_pred is None:
                 del d.void_targets[j]
                 continue
             d.void_targets[j] = uv[j] + (c_obs - c_pred) * spacing
+
+
+@dataclass(frozen=True)
+class _Window:
+    """The pixels of an image within ``radius`` of a void's predicted centre: coil set ``coil_set``,
+    the box's slices ``rows`` and ``columns`` of the image, and the disc's mask over the box."""
+
+    coil_set: int
+    rows: slice
+    columns: slice
+    inside: np.ndarray
+
+    @property
+    def corner(self) -> tuple[int, int]:
+        return (self.rows.start, self.columns.start)
+
+
+def _window(d: _SliceData, coil_set: int, centre_uv: np.ndarray, radius: float) -> _Window | None:
+    """The window of ``radius`` (m) about ``centre_uv`` (m, in ``d``'s plane) in ``d``'s image, or
+    ``None`` where less than 3 x 3 pixels of it lie in the image."""
+    spacing = np.asarray(d.plane.pixel_spacing)
+    full = d.found.deficit.shape
+    centre = centre_uv / spacing
+    r0 = max(0, int(centre[0] - radius / spacing[0]))
+    r1 = min(full[0], int(centre[0] + radius / spacing[0]) + 2)
+    c0 = max(0, int(centre[1] - radius / spacing[1]))
+    c1 = min(full[1], int(centre[1] + radius / spacing[1]) + 2)
+    if r1 - r0 < 3 or c1 - c0 < 3:
+        return None
+    rows, columns = np.mgrid[r0:r1, c0:c1]
+    inside = ((rows - centre[0]) * spacing[0]) ** 2 + ((columns - centre[1]) * spacing[1]) ** 2 <= radius**2
+    return _Window(coil_set, slice(r0, r1), slice(c0, c1), inside)
 
 
 def _slab_variance(

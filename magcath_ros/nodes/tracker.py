@@ -57,7 +57,7 @@ from std_msgs.msg import String
 
 from magcath_ros.control.acquisitions import Acquisition, Acquisitions
 from magcath_ros.imaging.slices import Slice
-from magcath_ros.imaging.tracker import Tracker, TrackResult
+from magcath_ros.imaging.tracker import Tracker, TrackerSettings, TrackResult
 from magcath_ros.names import TRACKER_NODE
 from magcath_ros.nodes import conversions, slice_parameters
 from magcath_ros.nodes.common import (
@@ -78,7 +78,8 @@ DIAGNOSTIC_NAME = "catheter_tracker: the catheter in the MR images"
 #: rad^2: the variance given to the orientation, which is not measured.
 UNKNOWN_VARIANCE = 1e6
 
-_DOUBLE, _INTEGER, _STRING = (
+_BOOL, _DOUBLE, _INTEGER, _STRING = (
+    ParameterType.PARAMETER_BOOL,
     ParameterType.PARAMETER_DOUBLE,
     ParameterType.PARAMETER_INTEGER,
     ParameterType.PARAMETER_STRING,
@@ -89,6 +90,8 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     *MODEL_PARAMETERS,
     slice_parameters.SLICES_SPEC,
     ("max_iterations", 200, "Newton iterations allowed per forward solve of the tracker's fit", _INTEGER),
+    ("void_pattern", False, "fit the voids' pixels too: with one slice the tip across the plane (several times "
+     "the time a fit takes without; docs/imaging.md)", _BOOL),
     ("image_topic", "mri/image", "input sensor_msgs/Image (32FC1): frame_id = slice, stamp = acquisition", _STRING),
     ("currents_topic", "coil_currents", "input sensor_msgs/JointState: the delivered currents (A)", _STRING),
     ("slice_plan_topic", "mri/slice_plan", "input std_msgs/String: the scanner's slice plan (JSON)", _STRING),
@@ -120,7 +123,8 @@ class TrackerNode(Node):
         self._base_frame = str(value("base_frame"))
         self._warn_throttle = ReasonThrottle(float(value("warn_throttle_period")))
         self.model = load_model(self, int(value("max_iterations")))
-        self.tracker = Tracker(self.model, slice_parameters.declare_slices(self))
+        settings = TrackerSettings(void_pattern=bool(value("void_pattern")))
+        self.tracker = Tracker(self.model, slice_parameters.declare_slices(self), settings)
         self.stats = TrackerStats()
         self.last_result: TrackResult | None = None
         self.acquisitions = Acquisitions(len(self.model.coil_names), self.tracker.slices.values())
