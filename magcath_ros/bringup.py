@@ -28,7 +28,9 @@ There is no ``ros2 launch`` on PyPI, so this starts the nodes as separate proces
   ``follower``: the slice follower (``slice_follower.yaml``), which moves the simulator's
   slices through each new target, and through the model node's tip when the tracker has
   lost the catheter; with ``--sagittal`` the simulator and the tracker image the default
-  coronal and sagittal slices (:func:`two_slice_overrides`);
+  coronal and sagittal slices (:func:`two_slice_overrides`); with ``--void-pattern`` the
+  tracker fits the voids' pixels too (``-p void_pattern:=true``: one slice then meets the
+  1 mm target too, at 5-10 times the tracker's time per image; docs/imaging_loop.md);
 * ``igtl``, with ``--igtl``: the OpenIGTLink bridge (``igtl_bridge.yaml``), for 3D Slicer;
 * ``foxglove``, with ``--foxglove``: the Foxglove WebSocket server (``foxglove_bridge.yaml``);
 * ``record``, with ``--record FILE``: the recorder (every topic of the package), started
@@ -44,11 +46,11 @@ Every line a node writes is printed prefixed by its name (``[inverse] ...``). Ct
 have exited; it closes its file), then SIGTERM and SIGKILL for any that does not exit
 within ``--stop-timeout`` s. A node that exits by itself is reported and stops the
 rest; the exit status is then 1. Exit status 0 after a clean stop, 1 when a node
-failed, 2 for a missing parameter file, ``--images`` without ``--sim`` or ``--sagittal`` without
-``--images``.
+failed, 2 for a missing parameter file, ``--images`` without ``--sim`` or ``--sagittal`` or
+``--void-pattern`` without ``--images``.
 
-    magcath bringup [--sim [--images [--sagittal]]] [--record FILE] [--params-dir DIR] [--feedback] [--igtl]
-                    [--foxglove] [--stop-timeout S]
+    magcath bringup [--sim [--images [--sagittal] [--void-pattern]]] [--record FILE] [--params-dir DIR]
+                    [--feedback] [--igtl] [--foxglove] [--stop-timeout S]
                     [--discovery-range LOCALHOST|SUBNET] [--static-peers 'HOST;HOST']
 """
 
@@ -95,6 +97,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --images: a sagittal slice (y-z through the clamp) beside the coronal one, for "
                              "the simulator and the tracker; the default plan of both replaces their files' (two "
                              "slices through the target meet the 1 mm target: docs/imaging_loop.md)")  # fmt: skip
+    parser.add_argument("--void-pattern", action="store_true",
+                        help="with --images: the tracker fits the voids' pixels too, which finds the tip across "
+                             "one slice (5-10 times the tracker's time per image; docs/imaging_loop.md)")  # fmt: skip
     parser.add_argument("--record", type=Path, default=None, metavar="FILE", help="record every topic to FILE")
     parser.add_argument("--params-dir", type=Path, default=None, metavar="DIR",
                         help="where supervisor.yaml, model_node.yaml, inverse_node.yaml, feedback_node.yaml, "
@@ -143,6 +148,8 @@ def plan(args: argparse.Namespace, ros_args: list[str]) -> list[NodeProcess]:
         raise ValueError("--images needs --sim: the simulated scanner renders the images")
     if args.sagittal and not args.images:
         raise ValueError("--sagittal needs --images: it adds a slice to the simulator's images")
+    if args.void_pattern and not args.images:
+        raise ValueError("--void-pattern needs --images: it is the tracker's")
     plan_overrides = two_slice_overrides() if args.sagittal else []
     if args.sim:
         # images: quasi-static by choice (docs/imaging_loop.md, "On the moving catheter")
@@ -150,7 +157,8 @@ def plan(args: argparse.Namespace, ros_args: list[str]) -> list[NodeProcess]:
         moving = ["-p", f"segments:={DYNAMIC_SEGMENTS}"] if _swinging(args) else []
         nodes.append(node("sim", "scanner-sim", "scanner_sim.yaml", *images, *moving, *plan_overrides))
     if args.images:
-        nodes.append(node("tracker", "tracker", "tracker_node.yaml", *plan_overrides))
+        pixels = ["-p", "void_pattern:=true"] if args.void_pattern else []
+        nodes.append(node("tracker", "tracker", "tracker_node.yaml", *plan_overrides, *pixels))
         nodes.append(node("follower", "slice-follower", "slice_follower.yaml"))
     nodes.append(node("supervisor", "supervisor", "supervisor.yaml"))
     nodes.append(node("model", "model-node", "model_node.yaml"))

@@ -41,6 +41,15 @@ def test_images_without_the_simulator_is_a_usage_error(capsys) -> None:
     assert "--images needs --sim" in capsys.readouterr().err
     assert cli.main(["bringup", "--sim", "--sagittal"]) == 2
     assert "--sagittal needs --images" in capsys.readouterr().err
+    assert cli.main(["bringup", "--sim", "--void-pattern"]) == 2
+    assert "--void-pattern needs --images" in capsys.readouterr().err
+
+
+def test_void_pattern_reaches_the_tracker_alone() -> None:
+    nodes = {n.name: n for n in plan(_parse("--sim", "--images", "--void-pattern"), [])}
+    for name, node in nodes.items():
+        assert ("void_pattern:=true" in node.argv) == (name == "tracker"), name
+    assert "void_pattern:=true" not in plan(_parse("--sim", "--images"), [])[1].argv
 
 
 def test_sagittal_gives_the_simulator_and_the_tracker_alone_the_two_slice_plan() -> None:

@@ -357,7 +357,9 @@ class Tracker:
         tube_w = np.concatenate(
             [(r["tube_weight"] * d.tube_outside)[r["tube_used"]] for d, r in zip(data, residuals, strict=True)]
         )
-        tube_rms = float(np.sqrt(np.sum(tube_w * tube_d**2) / np.sum(tube_w))) if used_tube else 0.0
+        # (no weight: every used tube pixel lies in a void's window, where the pixels stand for it)
+        weight = float(np.sum(tube_w))
+        tube_rms = float(np.sqrt(np.sum(tube_w * tube_d**2) / weight)) if weight > 0.0 else 0.0
         residual = float(np.sqrt(np.mean(data_residuals**2)))
         if tube_rms > settings.max_residual:
             raise _Refusal(

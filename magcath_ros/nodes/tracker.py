@@ -142,6 +142,7 @@ class TrackerNode(Node):
         self.get_logger().info(
             f"tracking {len(self.model.coil_names)} coils, N={self.model.segments}, catheter "
             f"{self.model.catheter.source}, in slices {sorted(self.tracker.slices)} on {self._image_sub.topic_name}"
+            + (", fitting the voids' pixels (void_pattern)" if settings.void_pattern else "")
         )
 
     def _value(self, name: str) -> Any:
