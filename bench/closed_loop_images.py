@@ -31,7 +31,9 @@ integrated in water between images (``ScannerConfig(dynamics=True)``, N = 27 as 
 acquisition instant (``acquisition_time`` 0), closed with today's controller, the dynamic
 bench's after controller, and that controller damping the swing through the currents in
 place of its shaping (:data:`DAMPING`), each on the ideal tip sensor and on images of coronal
-+ sagittal slices following the target, on the first ``--dynamic-targets`` targets (0: all).
++ sagittal slices following the target, and the last two on one coronal slice following the
+target with the tracker fitting the voids' pixels too, on the first ``--dynamic-targets``
+targets (0: all).
 Within 1 mm is judged on the true tip twice: at the image times (as the quasi-static rows)
 and sampled at 50 Hz (the swing between images counts); a target during which a step of the
 motion failed is void (counted, not judged).
@@ -103,6 +105,8 @@ PLANS: tuple[tuple[str, tuple[Slice, ...], bool, bool, bool], ...] = (
 #: The rows on the moving catheter (its motion integrated in water, each image at its acquisition instant).
 MOVING_IDEAL = "moving catheter: ideal tip sensor (0.5 mm noise)"
 MOVING_IMAGES = "moving catheter: images, coronal + sagittal, following the target"
+#: One coronal slice following the target, the tracker fitting the voids' pixels (``void_pattern``).
+MOVING_PIXELS = "moving catheter: images, coronal slice, following the target, the voids' pixels"
 #: The same two on the moving catheter's controller (bench/closed_loop_dynamic.py's after).
 AFTER_SUFFIX = ", the dynamic bench's after controller"
 #: The after controller with the swing damped through the currents in place of the shaping, and a model
@@ -178,10 +182,12 @@ def run_dynamic_on_images(
     overrides: dict[str, float],
     plan: tuple[Slice, ...] | None,
     after: bool = False,
+    void_pattern: bool = False,
 ) -> tuple[list[DynamicRun], TrackedScanner | None]:
     """The closed loop on the moving as-built catheter (``DYNAMIC_SEGMENTS``, the true tip at 50 Hz):
     on the ideal tip sensor (``plan`` None) or on the images of ``plan``, the slice follower moving
-    it through each target; today's controller, or with ``after`` the dynamic bench's after one."""
+    it through each target (with ``void_pattern`` the tracker fitting the voids' pixels too); today's
+    controller, or with ``after`` the dynamic bench's after one."""
     as_built = DeflectionModel(load_catheter(AS_BUILT), DYNAMIC_SEGMENTS)
     sim = ScannerSim(as_built, ScannerConfig(field=FIELD, frame_rate=DEFAULT.frame_rate, seed=seed, dynamics=True,
                                              true_tip_rate=1.0 / SAMPLE_PERIOD))  # fmt: skip
@@ -195,7 +201,7 @@ def run_dynamic_on_images(
 
     if plan is None:
         return dynamic_runs(as_built, run_loop(sim, controller, targets, observe=observe), samples, failures), None
-    scanner = _tracked(sim, as_built, plan, seed, follow=True)
+    scanner = _tracked(sim, as_built, plan, seed, True, void_pattern)
     runs = run_loop(scanner, _AnnouncingController(controller, scanner), targets, observe=observe)  # type: ignore[arg-type]
     return dynamic_runs(as_built, runs, samples, failures), scanner
 
@@ -245,8 +251,8 @@ def _task(job: tuple) -> Row:
         plan, follow, use_covariance, void_pattern = rest
         runs, scanner = run_on_images(targets, seed, overrides, plan, follow, use_covariance, void_pattern)
         return _row(name, runs, scanner)
-    plan, after = rest
-    dynamic, scanner = run_dynamic_on_images(targets, seed, overrides, plan, after)
+    plan, after, *pixels = rest
+    dynamic, scanner = run_dynamic_on_images(targets, seed, overrides, plan, after, bool(pixels and pixels[0]))
     return _row(name, [d.run for d in dynamic], scanner, dynamic)
 
 
@@ -299,6 +305,17 @@ def images_report(args: argparse.Namespace, targets: Sequence[TargetStep], overr
             (CORONAL, SAGITTAL),
             True,
         ),
+        (
+            "dynamic",
+            MOVING_PIXELS + DAMPED_SUFFIX,
+            moving_targets,
+            args.seed,
+            {**overrides, **DAMPING},
+            (CORONAL,),
+            True,
+            True,
+        ),
+        ("dynamic", MOVING_PIXELS + AFTER_SUFFIX, moving_targets, *common, (CORONAL,), True, True),
         ("dynamic", MOVING_IMAGES + AFTER_SUFFIX, moving_targets, *common, (CORONAL, SAGITTAL), True),
         ("dynamic", MOVING_IMAGES, moving_targets, *common, (CORONAL, SAGITTAL), False),
         ("dynamic", MOVING_IDEAL + AFTER_SUFFIX, moving_targets, *common, None, True),
@@ -315,7 +332,7 @@ def images_report(args: argparse.Namespace, targets: Sequence[TargetStep], overr
     rows = [done["ideal tip sensor (0.5 mm noise)"], *(done[name] for name, *_ in PLANS)]
     moving = [
         done[name + suffix] for suffix in ("", AFTER_SUFFIX, DAMPED_SUFFIX) for name in (MOVING_IDEAL, MOVING_IMAGES)
-    ]
+    ] + [done[MOVING_PIXELS + AFTER_SUFFIX], done[MOVING_PIXELS + DAMPED_SUFFIX]]
     lines = [
         f"## The loop on images: {len(targets)} targets (target seed {args.target_seed}), {args.frames} frames each, "
         f"5 Hz, latency 1 frame, quasi-static simulator (seed {args.seed})",
@@ -333,7 +350,7 @@ def images_report(args: argparse.Namespace, targets: Sequence[TargetStep], overr
               "| tip from | frames | in plane median / p95 (mm) | out of plane (y) median / p95 (mm) "
               "| 95 % region holds the truth: in / out of plane (target 90-98 %) | median sigma of y (mm) |",
               "|---|---:|---|---|---|---:|"]  # fmt: skip
-    for row in [*rows[1:], moving[1], moving[3]]:
+    for row in [*rows[1:], moving[1], moving[3], moving[6]]:
         in_plane, out_of_plane = _tracking_errors(row)
         covered_in, covered_out, sigma_y = _coverage(row)
         name = f"{row.name} (next section)" if row.dynamic is not None else row.name
