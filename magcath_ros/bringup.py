@@ -20,8 +20,8 @@ There is no ``ros2 launch`` on PyPI, so this starts the nodes as separate proces
   publishes the field and the delivered currents;
 * ``tracker``, with ``--sim --images``: the simulator renders MR images
   (``-p images:=true``, quasi-static: ``-p dynamics:=false``; the simulator renders the
-  moving catheter too, but the feedback on its images misses the 1 mm target in 10 frames:
-  docs/imaging_loop.md) and the catheter
+  moving catheter too, but the feedback on its images meets the 1 mm target in 10 frames
+  only with the swing damped, an option: docs/imaging_loop.md) and the catheter
   tracker (``tracker_node.yaml``) measures the tip in them for the feedback node, in place
   of the simulator's ideal tip sensor (the feedback node then takes a tip up to
   ``IMAGES_STALE_AFTER`` = 1 s old: the tracker's work adds to the latency), and
