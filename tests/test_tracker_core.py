@@ -358,3 +358,23 @@ def test_the_voids_pixels_find_the_tip_across_one_slice(nominal: DeflectionModel
 def test_bad_pixel_settings_are_refused_by_name(settings: dict, message: str) -> None:
     with pytest.raises(ValueError, match=message):
         TrackerSettings(**settings)
+
+
+def test_a_pixels_round_that_fails_leaves_the_features_fit(as_built: DeflectionModel, nominal: DeflectionModel) -> None:
+    """No start of the voids' pixels' round solves: the image is tracked as without the pixels,
+    not refused."""
+
+    class Failing(Tracker):
+        def _pixel_round(self, *args):
+            raise tracker_module._Refusal("the model does not solve near the fitted shape")
+
+    truth = _shape(as_built, 0.1, np.random.default_rng(3))
+    image = render(CORONAL, DEFAULT_SHAPE, scene_from_solution(as_built, truth), np.random.default_rng(4))
+    plain = Tracker(nominal, [CORONAL]).track({"coronal": image}, truth.currents, FIELD)
+    failed = Failing(nominal, [CORONAL], TrackerSettings(void_pattern=True)).track(
+        {"coronal": image}, truth.currents, FIELD
+    )
+    assert plain.ok and failed.ok, (plain.reason, failed.reason)
+    np.testing.assert_array_equal(failed.tip, plain.tip)
+    np.testing.assert_array_equal(failed.tip_covariance, plain.tip_covariance)
+    assert "void_pixels" not in failed.features["coronal"]

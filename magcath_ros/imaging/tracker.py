@@ -328,9 +328,14 @@ class Tracker:
             for d in data:
                 d.windows = self._void_windows(d, base, z, void_radii)
                 d.tube_outside = self._outside_windows(d)
-            if any(d.windows for d in data):
-                z, base, jac, shapes, residuals = self._pixel_round(data, c, b, z, base, jac, shapes)
-                refined = True
+            try:
+                if any(d.windows for d in data):
+                    z, base, jac, shapes, residuals = self._pixel_round(data, c, b, z, base, jac, shapes)
+                    refined = True
+            except _Refusal:
+                # No start of the pixels' round solves: the features' fit stands, as without them.
+                for d in data:
+                    d.windows, d.tube_outside = [], 1.0
         used_tube = sum(int(np.count_nonzero(r["tube_used"])) for r in residuals)
         used_voids = sum(len(d.void_targets) for d in data)
         for d, r in zip(data, residuals, strict=True):
@@ -345,7 +350,7 @@ class Tracker:
                 float(np.sqrt(np.mean(r["tube_distance"][r["tube_used"]] ** 2))) if s["tube_pixels"] else 0.0
             )
             s["void_rms"] = float(np.sqrt(np.mean(r["void_distance"] ** 2))) if len(r["void_distance"]) else 0.0
-            if d.windows:  # the voids' pixels fitted, and their residuals' RMS over their noise
+            if len(r["pixels"]):  # the voids' pixels fitted, and their residuals' RMS over their noise
                 s["void_pixels"] = len(r["pixels"])
                 s["void_pixel_rms"] = float(np.sqrt(np.mean(r["pixels"] ** 2)))
         if used_voids == 0 and used_tube < settings.min_tube_pixels:
