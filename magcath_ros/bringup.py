@@ -30,7 +30,7 @@ There is no ``ros2 launch`` on PyPI, so this starts the nodes as separate proces
   lost the catheter; with ``--sagittal`` the simulator and the tracker image the default
   coronal and sagittal slices (:func:`two_slice_overrides`); with ``--void-pattern`` the
   tracker fits the voids' pixels too (``-p void_pattern:=true``: one slice then meets the
-  1 mm target too, at 5-10 times the tracker's time per image; docs/imaging_loop.md);
+  1 mm target too, at several times the tracker's time per image; docs/imaging_loop.md);
 * ``igtl``, with ``--igtl``: the OpenIGTLink bridge (``igtl_bridge.yaml``), for 3D Slicer;
 * ``foxglove``, with ``--foxglove``: the Foxglove WebSocket server (``foxglove_bridge.yaml``);
 * ``record``, with ``--record FILE``: the recorder (every topic of the package), started
@@ -98,8 +98,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "the simulator and the tracker; the default plan of both replaces their files' (two "
                              "slices through the target meet the 1 mm target: docs/imaging_loop.md)")  # fmt: skip
     parser.add_argument("--void-pattern", action="store_true",
-                        help="with --images: the tracker fits the voids' pixels too, which finds the tip across "
-                             "one slice (5-10 times the tracker's time per image; docs/imaging_loop.md)")  # fmt: skip
+                        help="with --images: the tracker fits the voids' pixels too, which finds the tip "
+                             "across one slice (slower per image: docs/imaging_loop.md)")  # fmt: skip
     parser.add_argument("--record", type=Path, default=None, metavar="FILE", help="record every topic to FILE")
     parser.add_argument("--params-dir", type=Path, default=None, metavar="DIR",
                         help="where supervisor.yaml, model_node.yaml, inverse_node.yaml, feedback_node.yaml, "
