@@ -601,7 +601,7 @@ class Tracker:
         """The last round, with the voids' pixels (module docstring, step 5), from the features' fit;
         with one slice also from the grid's basins along the tip's offset across the plane
         (:meth:`_grid_across`): the first time all of them, later those that cost less than the
-        start. Returns the fit of least cost as :meth:`_levenberg_marquardt` does, without it."""
+        start. Returns the fit of least cost as :meth:`_levenberg_marquardt` returns it, less the cost."""
         settings = self.settings
         gate = settings.gates[-1]
         starts = [(z, base)]
