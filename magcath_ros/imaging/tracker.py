@@ -606,13 +606,14 @@ class Tracker:
         gate = settings.gates[-1]
         starts = [(z, base)]
         if len(data) == 1:
-            grid = self._grid_across(data, c, b, z, base, jac, shapes)
             r, _ = self._residuals(data, base, z, gate)
             start_cost = float(r @ r)
+            grid = self._grid_across(data, c, b, z, base, jac, shapes, start_cost)
             costs = [point[0] for point in grid]
             minima = [
                 k for k in range(len(grid))
                 if costs[k] <= min(costs[max(k - 1, 0)], costs[min(k + 1, len(grid) - 1)])
+                and grid[k][2] is not base  # the start itself is the first start already
                 and (costs[k] < start_cost or not self._refined)
             ]  # fmt: skip
             minima.sort(key=lambda k: costs[k])
@@ -627,10 +628,13 @@ class Tracker:
             raise _Refusal("the model does not solve near the fitted shape")
         return min(fits, key=lambda fit: fit[5])[:5]
 
-    def _grid_across(self, data, c, b, z, base, jac, shapes) -> list[tuple[float, np.ndarray, Solution]]:
+    def _grid_across(
+        self, data, c, b, z, base, jac, shapes, start_cost: float
+    ) -> list[tuple[float, np.ndarray, Solution]]:
         """With one slice: the features' fit moved along the tip's offset across the plane, the other
         parameters conditioned on it by that fit, on a grid of ``across_points`` over +-``across_span``
-        of its sigma: (cost, parameters, shape) of each point that solves."""
+        of its sigma: (cost, parameters, shape) of each point that solves; its middle is the fit
+        itself (``base``, of cost ``start_cost``)."""
         settings = self.settings
         cov_z = np.linalg.inv(jac.T @ jac)
         g = data[0].plane.normal @ shapes[-1]
@@ -640,6 +644,9 @@ class Tracker:
         along = cov_z @ g / s2
         points = []
         for delta in math.sqrt(s2) * np.linspace(-settings.across_span, settings.across_span, settings.across_points):
+            if delta == 0.0:
+                points.append((start_cost, z, base))
+                continue
             zk = z + along * delta
             sol = self._solve(zk, c, b, base)
             if sol is not None:
