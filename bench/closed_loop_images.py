@@ -251,8 +251,8 @@ def _task(job: tuple) -> Row:
         plan, follow, use_covariance, void_pattern = rest
         runs, scanner = run_on_images(targets, seed, overrides, plan, follow, use_covariance, void_pattern)
         return _row(name, runs, scanner)
-    plan, after, *pixels = rest
-    dynamic, scanner = run_dynamic_on_images(targets, seed, overrides, plan, after, bool(pixels and pixels[0]))
+    plan, after, void_pattern = rest
+    dynamic, scanner = run_dynamic_on_images(targets, seed, overrides, plan, after, void_pattern)
     return _row(name, [d.run for d in dynamic], scanner, dynamic)
 
 
@@ -304,6 +304,7 @@ def images_report(args: argparse.Namespace, targets: Sequence[TargetStep], overr
             {**overrides, **DAMPING},
             (CORONAL, SAGITTAL),
             True,
+            False,
         ),
         (
             "dynamic",
@@ -316,11 +317,20 @@ def images_report(args: argparse.Namespace, targets: Sequence[TargetStep], overr
             True,
         ),
         ("dynamic", MOVING_PIXELS + AFTER_SUFFIX, moving_targets, *common, (CORONAL,), True, True),
-        ("dynamic", MOVING_IMAGES + AFTER_SUFFIX, moving_targets, *common, (CORONAL, SAGITTAL), True),
-        ("dynamic", MOVING_IMAGES, moving_targets, *common, (CORONAL, SAGITTAL), False),
-        ("dynamic", MOVING_IDEAL + AFTER_SUFFIX, moving_targets, *common, None, True),
-        ("dynamic", MOVING_IDEAL, moving_targets, *common, None, False),
-        ("dynamic", MOVING_IDEAL + DAMPED_SUFFIX, moving_targets, args.seed, {**overrides, **DAMPING}, None, True),
+        ("dynamic", MOVING_IMAGES + AFTER_SUFFIX, moving_targets, *common, (CORONAL, SAGITTAL), True, False),
+        ("dynamic", MOVING_IMAGES, moving_targets, *common, (CORONAL, SAGITTAL), False, False),
+        ("dynamic", MOVING_IDEAL + AFTER_SUFFIX, moving_targets, *common, None, True, False),
+        ("dynamic", MOVING_IDEAL, moving_targets, *common, None, False, False),
+        (
+            "dynamic",
+            MOVING_IDEAL + DAMPED_SUFFIX,
+            moving_targets,
+            args.seed,
+            {**overrides, **DAMPING},
+            None,
+            True,
+            False,
+        ),
         ("ideal", "ideal tip sensor (0.5 mm noise)", targets, *common),
         *(("images", name, targets, *common, *how) for name, *how in PLANS),
     ]

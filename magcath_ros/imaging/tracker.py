@@ -135,7 +135,7 @@ class TrackerSettings:
     )
     tolerance: float = 1e-2  # the largest step of the parameters (over the prior's sigma) that ends the fit
     void_pattern: bool = False
-    pixel_noise_scale: float = 2.0  # ASSUMPTION, from bench/tracking.py's truths from the prior (docs/imaging.md)
+    pixel_noise_scale: float = 2.0  # ASSUMPTION: docs/imaging.md says why; tracking_trials.md tries 1
     across_span: float = 3.0
     across_points: int = 13
     max_starts: int = 3
@@ -143,7 +143,8 @@ class TrackerSettings:
     features: FeatureSettings = field(default_factory=FeatureSettings)
 
     def __post_init__(self) -> None:
-        for name in ("echo_time", "void_sigma", "tube_sigma", "void_gate", "max_residual"):
+        for name in ("echo_time", "void_sigma", "tube_sigma", "void_gate", "max_residual", "pixel_noise_scale",
+                     "across_span"):  # fmt: skip
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name} must be > 0, got {value!r}")
@@ -151,10 +152,6 @@ class TrackerSettings:
             raise ValueError(f"gates must be positive distances (m), got {self.gates!r}")
         if not (math.isfinite(self.model_sigma) and self.model_sigma >= 0.0):
             raise ValueError(f"model_sigma must be >= 0 m, got {self.model_sigma!r}")
-        for name in ("pixel_noise_scale", "across_span"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name} must be > 0, got {value!r}")
         for name in ("across_points", "max_starts", "pixel_iterations"):
             value = getattr(self, name)
             if isinstance(value, bool) or int(value) != value or value < 1:
@@ -358,10 +355,7 @@ class Tracker:
                 f"nothing found: no void and {used_tube} tube pixels (at least {settings.min_tube_pixels} needed)"
             )
         data_residuals = self._features_residuals(data, residuals)
-        tube_d = np.concatenate([r["tube_distance"][r["tube_used"]] for r in residuals])
-        tube_w = np.concatenate(
-            [(r["tube_weight"] * d.tube_outside)[r["tube_used"]] for d, r in zip(data, residuals, strict=True)]
-        )
+        tube_d, tube_w = (np.concatenate(parts) for parts in zip(*map(_used_tube, data, residuals), strict=True))
         # (no weight: every used tube pixel lies in a void's window, where the pixels stand for it)
         weight = float(np.sum(tube_w))
         tube_rms = float(np.sqrt(np.sum(tube_w * tube_d**2) / weight)) if weight > 0.0 else 0.0
@@ -403,10 +397,8 @@ class Tracker:
         settings = self.settings
         parts = []
         for d, r in zip(data, residuals, strict=True):
-            used = r["tube_used"]
-            parts.append(
-                np.sqrt((r["tube_weight"] * d.tube_outside)[used]) * r["tube_distance"][used] / settings.tube_sigma
-            )
+            distance, weight = _used_tube(d, r)
+            parts.append(np.sqrt(weight) * distance / settings.tube_sigma)
             parts.append(r["void_distance"] / settings.void_sigma)
             parts.append(r["pixels"])
         return np.concatenate(parts)
@@ -800,6 +792,13 @@ def _window(d: _SliceData, coil_set: int, centre_uv: np.ndarray, radius: float) 
     rows, columns = np.mgrid[r0:r1, c0:c1]
     inside = ((rows - centre[0]) * spacing[0]) ** 2 + ((columns - centre[1]) * spacing[1]) ** 2 <= radius**2
     return _Window(coil_set, slice(r0, r1), slice(c0, c1), inside)
+
+
+def _used_tube(d: _SliceData, details: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The used tube pixels of ``d`` (per the residuals' ``details``): their distances (m) and their
+    weights, zero for those inside a void's window (where the voids' pixels stand for them)."""
+    used = details["tube_used"]
+    return details["tube_distance"][used], (details["tube_weight"] * d.tube_outside)[used]
 
 
 def _slab_variance(
