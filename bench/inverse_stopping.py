@@ -86,6 +86,7 @@ class SolveTrace:
     settled: float = -np.inf  # m, the same from the verdicts of settled searches only
     answer: float = np.inf  # m
     forward_solves: int = 0
+    seconds: float = 0.0  # the solve's wall-clock time
     descents: list[DescentTrace] = field(default_factory=list)
 
 
@@ -149,8 +150,10 @@ def record(legs: range, seed: int, config: str) -> list[SolveTrace]:
             margins = [(v.margin(goal, b), v.radius) for v in corrected]
             traces[-1].before = max((m for m, _ in margins), default=-np.inf)
             traces[-1].settled = max((m for m, r in margins if r == np.inf), default=-np.inf)
+        clock = time.perf_counter()
         result = inverse.solve(goal, FIELD)
         trace = traces[-1]
+        trace.seconds = time.perf_counter() - clock
         trace.status, trace.answer, trace.forward_solves = result.status, result.position_error, result.forward_solves
         for d, descent in zip(trace.descents, result.descents, strict=True):
             d.start = descent.start
@@ -256,6 +259,53 @@ def replay(traces: list[SolveTrace], kind: str) -> list[str]:
     return rows
 
 
+def oracle_iterations(t: SolveTrace) -> int:
+    """The iterations an oracle stopping rule leaves ``t``'s search: one that knows how each
+    descent ends. A descent that reached the target runs in full (a sound rule never stops
+    it) and every other descent of a reached step stops at once; on an out-of-reach step,
+    the descent that comes within the tolerance of the answer soonest stops there, and
+    every other stops at once (the seeds that do not come nearer are not tried)."""
+    if t.status == "reached":
+        return min((len(d.steps) for d in t.descents if d.reached), default=0)
+    soonest = []
+    for d in t.descents:
+        near = [k for k, (distance, _, _) in enumerate(d.steps) if distance <= t.answer + TOLERANCE]
+        if near:
+            soonest.append(near[0])
+        elif d.final <= t.answer + TOLERANCE:
+            soonest.append(len(d.steps))
+    return min(soonest, default=0)
+
+
+def oracle_table(traces: list[SolveTrace]) -> list[str]:
+    """What no stopping rule can beat on this search: the iterations per walk step, recorded
+    and under the oracle of :func:`oracle_iterations`, and the time the oracle would leave."""
+    lines = [
+        "| steps | which | iterations per step median / p90 / max | time per step (ms) median / p90 "
+        "| under the oracle: iterations median / p90 / max | time per step (ms), estimate: median / p90 |",
+        "|---|---|---|---|---|---|",
+    ]
+    walk = [t for t in traces if t.kind == "walk"]
+    for label, chosen in (
+        ("all", walk),
+        ("reached", [t for t in walk if t.status == "reached"]),
+        ("out of reach", [t for t in walk if t.status == "closest"]),
+    ):
+        recorded = np.array([sum(len(d.steps) for d in t.descents) for t in chosen])
+        oracle = np.array([oracle_iterations(t) for t in chosen])
+        seconds = np.array([t.seconds for t in chosen]) * 1e3
+        # Each step's time scaled by the share of its iterations the oracle leaves (its forward
+        # solves outside the iterations, the starts and verifications, scaled alike: a low estimate).
+        estimate = seconds * oracle / np.maximum(recorded, 1)
+        lines.append(
+            f"| {len(chosen)} | {label} | {np.median(recorded):.0f} / {np.percentile(recorded, 90):.0f} / "
+            f"{recorded.max()} | {np.median(seconds):.3g} / {np.percentile(seconds, 90):.3g} "
+            f"| {np.median(oracle):.0f} / {np.percentile(oracle, 90):.0f} / {oracle.max()} "
+            f"| {np.median(estimate):.3g} / {np.percentile(estimate, 90):.3g} |"
+        )
+    return lines
+
+
 def gains_table(traces: list[SolveTrace]) -> list[str]:
     """The predicted gain G and the linearised nearest distance d - G along the descents, by outcome."""
     lines = [
@@ -294,7 +344,7 @@ def report(
     lines = [
         f"`python bench/inverse_stopping.py --legs {args.legs} --seed {args.seed}` on {commit} "
         f"({seconds:.0f} s, load average "
-        f"{load[0]:.1f} at the start, {load[1]:.1f} at the end; no timing is quoted): the walk of "
+        f"{load[0]:.1f} at the start, {load[1]:.1f} at the end; timing only in the last table): the walk of "
         f"bench/inverse_bench.py, {counts['walk'][0]} steps of which {counts['walk'][1]} out of reach, and "
         f"{counts['hold'][0]} holds.",
         "",
@@ -311,6 +361,14 @@ def report(
         "|---|---|---|---|---|---|---|",
         *replay(traces, "walk"),
         *replay(traces, "hold"),
+        "",
+        "What no stopping rule can do better than, on this search: an oracle that knows how each descent ends "
+        "(`oracle_iterations`: reaching descents run in full; on an out-of-reach step only the descent that comes "
+        "within the tolerance of the answer soonest runs, and only until then). Iterations here are the "
+        "iteration's step computations, as in the rows above; the times are this run's (one process, the load "
+        "above), and the oracle's an estimate: each step's time times the share of its iterations left.",
+        "",
+        *oracle_table(traces),
     ]
     return "\n".join(lines)
 
