@@ -6,7 +6,7 @@ the tracker's prior (``tracking.md``, the rows "truths from the prior"):
 
 * **The reduced chi-square both ways** (:class:`ScaledBothWays`): the covariance scales the
   data's part by the residuals' reduced chi-square only where it exceeds 1
-  (:meth:`~magcath_ros.imaging.tracker.Tracker._noise_scale`). The residuals of the as-built
+  (:meth:`~magcath_ros.imaging.uncertainty.TipUncertainty.noise_scale`). The residuals of the as-built
   catheter's images are about half the assumed feature noises, so the regions are wider than
   the scatter; this trial scales by it below 1 as well.
 * **The tube's absence as a residual** (:class:`AbsenceResidual`): one slice shows no sign
@@ -47,7 +47,9 @@ from pathlib import Path
 import numpy as np
 
 from bench.tracking import LEVELS, SETTINGS, _fmt, scenes, setting_seed, summarise, track_setting
-from magcath_ros.imaging.tracker import Tracker, TrackerSettings, _project
+from magcath_ros.imaging.slice_data import project
+from magcath_ros.imaging.tracker import Tracker, TrackerSettings
+from magcath_ros.imaging.uncertainty import TipUncertainty
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "bench" / "results" / "tracking_trials.md"
@@ -56,32 +58,38 @@ ABSENCE_SIGMA = 1e-3  # m: how far inside the slab a node the image shows no tub
 ROWS = ("default (cold start)", "one slice, truths from the prior")  # SETTINGS' names
 
 
+class ScaledBothWaysUncertainty(TipUncertainty):
+    def noise_scale(self, data_residuals: np.ndarray, parameters: int) -> float:
+        return float(data_residuals @ data_residuals) / max(1, len(data_residuals) - parameters)
+
+
 class ScaledBothWays(Tracker):
     """The covariance's data part scaled by the reduced chi-square below 1 too."""
 
-    def _noise_scale(self, data_residuals: np.ndarray, parameters: int) -> float:
-        return float(data_residuals @ data_residuals) / max(1, len(data_residuals) - parameters)
+    def __init__(self, model, slices, settings=None, prior=None) -> None:
+        super().__init__(model, slices, settings, prior)
+        self.uncertainty = ScaledBothWaysUncertainty(self.settings, self.voids, self._solve, self._tube_radius)
 
 
 class AbsenceResidual(Tracker):
     """Nodes inside the slab where the image shows no tube as residuals (module docstring)."""
 
-    def _void_radii(self, c, planes):
-        self._radii = super()._void_radii(c, planes)
-        return self._radii
+    def _fit(self, data, c, b, summary, start, last):
+        self._radii = self.voids.radii(c, [d.plane for d in data])
+        return super()._fit(data, c, b, summary, start, last)
 
     def _residuals(self, data, sol, z, gate, keep=None):
         residuals, details = super()._residuals(data, sol, z, gate, keep)
         p = len(z)
-        near_void = self._near_void(data, sol, z, self._radii)
+        near_void = self.uncertainty.near_void(data, sol, z, self._radii)
         absent = []
         for i, d in enumerate(data):
             half = d.plane.thickness / 2.0 + self._tube_radius
-            uv, offsets = _project(d.plane, sol.positions)
+            uv, offsets = project(d.plane, sol.positions)
             if keep is None:
                 extent = (np.asarray(d.found.deficit.shape) - 1) * np.asarray(d.plane.pixel_spacing)
                 in_view = np.all((uv >= 0.0) & (uv <= extent), axis=1)
-                empty = in_view & ~near_void & ~self._shows_tube(d, uv)
+                empty = in_view & ~near_void & ~self.uncertainty.shows_tube(d, uv)
                 empty[0] = False  # the clamp
             else:
                 empty = keep[i]["empty"]
@@ -97,12 +105,18 @@ class VoidPixels(Tracker):
         super().__init__(model, slices, dataclasses.replace(settings or TrackerSettings(), void_pattern=True), prior)
 
 
+class OwnAcrossUncertainty(TipUncertainty):
+    @staticmethod
+    def no_narrower_across(tip_cov: np.ndarray, normal: np.ndarray, floor: float) -> np.ndarray:
+        return tip_cov
+
+
 class PixelsOwnAcross(VoidPixels):
     """The voids' pixels with their own covariance across the plane, not held to the features' fit's."""
 
-    @staticmethod
-    def _no_narrower_across(tip_cov: np.ndarray, normal: np.ndarray, floor: float) -> np.ndarray:
-        return tip_cov
+    def __init__(self, model, slices, settings=None, prior=None) -> None:
+        super().__init__(model, slices, settings, prior)
+        self.uncertainty = OwnAcrossUncertainty(self.settings, self.voids, self._solve, self._tube_radius)
 
 
 class PixelsAtImageNoise(VoidPixels):

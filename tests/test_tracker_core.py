@@ -10,10 +10,12 @@ import numpy as np
 import pytest
 
 from magcath_ros.imaging import tracker as tracker_module
+from magcath_ros.imaging import uncertainty
 from magcath_ros.imaging.render import render, scene_from_solution
 from magcath_ros.imaging.shape_model import ParametricShape
 from magcath_ros.imaging.slices import CORONAL, DEFAULT_SHAPE, SAGITTAL
-from magcath_ros.imaging.tracker import Tracker, TrackerSettings, _slab_variance
+from magcath_ros.imaging.tracker import Tracker, TrackerSettings
+from magcath_ros.imaging.uncertainty import slab_variance
 from magcath_ros.model import DeflectionModel, Solution, load_catheter
 from magcath_ros.model.discretisation import layout_loads
 
@@ -229,10 +231,10 @@ def test_the_slab_variance_of_a_tube_that_runs_on_or_leaves() -> None:
     shapes = np.zeros((10, 3, 2))
     shapes[:, 1, 1] = np.arange(10) * 1e-3  # the offsets' sensitivity grows along the tube
     g = normal @ shapes[6]
-    assert _slab_variance(half, g, normal, shapes, np.arange(10), seen=9) == pytest.approx(half**2 / 3.0)
-    assert _slab_variance(half, g, normal, shapes, np.arange(8), seen=6) == pytest.approx(half**2 / 3.0)  # grace
+    assert slab_variance(half, g, normal, shapes, np.arange(10), seen=9) == pytest.approx(half**2 / 3.0)
+    assert slab_variance(half, g, normal, shapes, np.arange(8), seen=6) == pytest.approx(half**2 / 3.0)  # grace
     r = 6.0 / 8.0  # node 8 is the first beyond the grace
-    leaving = _slab_variance(half, g, normal, shapes, np.arange(10), seen=6)
+    leaving = slab_variance(half, g, normal, shapes, np.arange(10), seen=6)
     assert leaving == pytest.approx(half**2 * (1.0 + r + r * r) / 3.0)
     assert half**2 / 3.0 < leaving < half**2
 
@@ -251,10 +253,10 @@ def test_a_tube_that_leaves_the_slab_gets_the_leaving_variance(
     taken = []
 
     def spy(half, *args, **kwargs):
-        taken.append((half, _slab_variance(half, *args, **kwargs)))
+        taken.append((half, slab_variance(half, *args, **kwargs)))
         return taken[-1][1]
 
-    monkeypatch.setattr(tracker_module, "_slab_variance", spy)
+    monkeypatch.setattr(uncertainty, "slab_variance", spy)
     result = Tracker(nominal, [CORONAL]).track({"coronal": image}, truth.currents, FIELD)
     assert result.ok, result.reason
     assert taken and all(variance > 1.5 * half**2 / 3.0 for half, variance in taken), taken

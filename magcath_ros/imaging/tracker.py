@@ -36,7 +36,7 @@ The method (issue 20, section 2), for each set of images taken together:
    plus the tube's radius, h, of the plane, which counts as a measurement of that
    point's offset along the normal through the point's sensitivity to the parameters:
    with the bound's uniform variance h^2 / 3 if the tube runs on in the slab, near the
-   bound if the image shows the tube leaving the slab there (:func:`_slab_variance`).
+   bound if the image shows the tube leaving the slab there (:func:`~.uncertainty.slab_variance`).
    The estimate is not pulled into the slab: the bound narrows the covariance only. A
    node near an energised coil set (within its void's radius plus the void's margin and
    ``tube_reach``) does not count as seen: the void's dephasing darkens pixels beyond its
@@ -45,15 +45,15 @@ The method (issue 20, section 2), for each set of images taken together:
    (``bench/results/tracking.md``, the rows "truths from the prior").
    The linear part misses that a tip out of the plane is foreshortened in it whichever way
    it leaves: along each direction of the parameters that the data hardly measure, the
-   tip's second difference adds its second-order spread (:meth:`Tracker._curvature`).
+   tip's second difference adds its second-order spread (:meth:`~.uncertainty.TipUncertainty.curvature`).
    One slice shows no sign of a rest force across the plane, and the fit keeps it near
    the prior's zero: out of the plane the covariance is then the prior's, narrowed by the
    slab, and the tip's in-plane region as wide as that leaves it (the same rows).
 5. **The voids' pixels** (``void_pattern``, off by default). A void's pattern is not
    symmetric about the slice: the dipole's field perturbation along B0 changes with the
    coil's offset across the plane and with its sign. The last round fits each matched void's
-   pixels within its radius plus ``VOID_WINDOW_MARGIN``: the observed deficit against the one
-   the model predicts for the parameters (:func:`_expected_deficit`); inside those windows the
+   pixels within its radius plus ``VOID_WINDOW_MARGIN`` (:mod:`.voids`): the observed deficit against the one
+   the model predicts for the parameters (:func:`~.voids.expected_deficit`); inside those windows the
    pixels stand for the tube pixels and for the void's centre. With one slice the cost has
    other basins across the plane (the mirror image, a shape bent the other way), so the round
    starts from the features' fit and from the local minima of the cost on a grid along the
@@ -80,82 +80,14 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from magcath_ros.imaging.features import FeatureSettings, ImageFeatures, find_features
-from magcath_ros.imaging.render import ECHO_TIME, GAMMA, MU0_OVER_4PI, Scene, render, scene_from_solution
-from magcath_ros.imaging.shape_model import NAMES, ParametricShape, Prior, points_at_arcs
+from magcath_ros.imaging.features import find_features
+from magcath_ros.imaging.shape_model import NAMES, ParametricShape, Prior
+from magcath_ros.imaging.slice_data import SliceData, project, used_tube
 from magcath_ros.imaging.slices import Slice
+from magcath_ros.imaging.tracker_settings import TrackerSettings
+from magcath_ros.imaging.uncertainty import TipUncertainty
+from magcath_ros.imaging.voids import Voids
 from magcath_ros.model import DeflectionModel, Solution
-
-#: Sub-boxes per voxel of the predicted image near a void (coarser than the simulator's:
-#: the void's centroid averages the error out).
-PREDICTION_SAMPLES = (2, 2, 3)
-
-#: m: a void's window reaches this far beyond its radius (the void's edge, where its pattern shows).
-VOID_WINDOW_MARGIN = 3e-3
-
-#: The posterior variance (in units of the prior's) above which a direction of the parameters
-#: gets the tip's second-order spread (:meth:`Tracker._curvature`): about what the data leave
-#: of a parameter they hardly measure.
-CURVED_VARIANCE = 0.2
-
-
-@dataclass(frozen=True)
-class TrackerSettings:
-    """The tracker's settings (SI units). ``echo_time`` is the images' TE (s), which sets
-    how large the model expects each void; ``void_sigma`` and ``tube_sigma`` (m) are the
-    noise of a void's centre and of one tube pixel's distance; ``gates`` (m) the tube
-    pixels' distance cut of each round of the fit (the first wide, for a far start);
-    ``max_residual`` (m) the largest RMS tube distance of a fit that is trusted (a tube's
-    pixels spread about its centreline by about its radius and a pixel);
-    ``model_sigma`` (m) the model's own error at the tip, added to its covariance. The
-    fitted parameters carry over from image to image; the last shape warm-starts the
-    solve only while no coil's current has changed by more than ``warm_start_current``
-    (A) and the field is the same (like the simulator, which follows its own branch).
-
-    ``void_pattern`` adds the last round of the module docstring's step 5 (off by default: it
-    costs several times the rest of the fit): the voids' pixels, each of noise
-    ``pixel_noise_scale`` times the image's (the tracker's image of a void is coarser than the
-    scanner's, and its misfit is not white); with one slice it starts from the basins of a grid
-    of ``across_points`` points over +-``across_span`` sigma of the tip's offset across the plane,
-    at most ``max_starts`` starts, each of at most ``pixel_iterations`` iterations."""
-
-    echo_time: float = ECHO_TIME
-    void_sigma: float = 0.3e-3
-    tube_sigma: float = 1.5e-3
-    gates: tuple[float, ...] = (10e-3, 3e-3)
-    void_gate: float = 30e-3
-    max_residual: float = 3e-3
-    min_tube_pixels: int = 8
-    slab_pixels: int = 3  # used tube pixels near a centreline point that show it inside the slab
-    tube_reach: float = 3e-3  # m: how near (in the plane) to the point's projection they must be
-    model_sigma: float = 0.1e-3
-    max_iterations: int = 5
-    warm_start_current: float = (
-        0.02  # A: the largest change of a coil's current from the last image that warm-starts the solve
-    )
-    tolerance: float = 1e-2  # the largest step of the parameters (over the prior's sigma) that ends the fit
-    void_pattern: bool = False
-    pixel_noise_scale: float = 2.0  # ASSUMPTION: docs/imaging.md says why; tracking_trials.md tries 1
-    across_span: float = 3.0
-    across_points: int = 13
-    max_starts: int = 3
-    pixel_iterations: int = 15
-    features: FeatureSettings = field(default_factory=FeatureSettings)
-
-    def __post_init__(self) -> None:
-        for name in ("echo_time", "void_sigma", "tube_sigma", "void_gate", "max_residual", "pixel_noise_scale",
-                     "across_span"):  # fmt: skip
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name} must be > 0, got {value!r}")
-        if not self.gates or min(self.gates) <= 0.0:
-            raise ValueError(f"gates must be positive distances (m), got {self.gates!r}")
-        if not (math.isfinite(self.model_sigma) and self.model_sigma >= 0.0):
-            raise ValueError(f"model_sigma must be >= 0 m, got {self.model_sigma!r}")
-        for name in ("across_points", "max_starts", "pixel_iterations"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or int(value) != value or value < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -180,17 +112,6 @@ def refused(reason: str, features: dict | None = None, fit_time: float = 0.0) ->
     return TrackResult(ok=False, reason=reason, features=features or {}, fit_time=fit_time)
 
 
-@dataclass
-class _SliceData:
-    plane: Slice
-    found: ImageFeatures
-    tube_uv: np.ndarray  # (n, 2) m in the plane (row, column axes)
-    tube_weight: np.ndarray  # (n,)
-    void_targets: dict  # set index -> (2,) m target of the set's middle, in the plane
-    windows: list[_Window] = field(default_factory=list)  # the voids whose pixels are fitted (void_pattern)
-    tube_outside: np.ndarray | float = 1.0  # (n,): 1 for a tube pixel outside every window, else 0
-
-
 class Tracker:
     """Tracks the catheter of ``model`` (the nominal model) in images of ``slices``."""
 
@@ -213,8 +134,9 @@ class Tracker:
         self._z = np.zeros(len(self._sigma))  # the last good fit's parameters over the prior's sigma
         self._last: Solution | None = None
         self._refined = False
-        catheter = model.catheter
-        self._tube_radius = catheter.tube.outer_diameter / 2.0
+        self._tube_radius = model.catheter.tube.outer_diameter / 2.0
+        self.voids = Voids(model, self.shape, self._sigma, self.settings)
+        self.uncertainty = TipUncertainty(self.settings, self.voids, self._solve, self._tube_radius)
 
     def reset(self) -> None:
         """Forget the last good image's parameters and shape (another catheter or session)."""
@@ -246,7 +168,7 @@ class Tracker:
         unknown = sorted(set(images) - set(self.slices))
         if unknown:
             return refused(f"no slice is planned for frame_id {unknown} (planned: {sorted(self.slices)})")
-        data: list[_SliceData] = []
+        data: list[SliceData] = []
         summary: dict = {}
         for frame_id, image in images.items():
             array = np.asarray(image)
@@ -260,7 +182,7 @@ class Tracker:
                 continue
             rows, columns, weights = found.tube
             uv = np.column_stack([rows * plane.pixel_spacing[0], columns * plane.pixel_spacing[1]])
-            data.append(_SliceData(plane, found, uv, weights, {}))
+            data.append(SliceData(plane, found, uv, weights, {}))
         if not data:
             reasons = "; ".join(f"{k}: {v['unused']}" for k, v in summary.items())
             return refused(f"no image to track in ({reasons}): noise alone?", summary, time.perf_counter() - start)
@@ -283,7 +205,7 @@ class Tracker:
 
     def _fit(
         self,
-        data: list[_SliceData],
+        data: list[SliceData],
         c: np.ndarray,
         b: np.ndarray,
         summary: dict,
@@ -293,7 +215,7 @@ class Tracker:
         """The fit from the parameters ``start`` (over the prior's sigma) and, for a warm start,
         the shape ``last``."""
         settings = self.settings
-        void_radii = self._void_radii(c, [d.plane for d in data])
+        void_radii = self.voids.radii(c, [d.plane for d in data])
         z = np.array(start, dtype=float)
         if last is not None and (
             np.max(np.abs(last.currents - c), initial=0.0) > settings.warm_start_current or np.any(last.field != b)
@@ -306,11 +228,11 @@ class Tracker:
             if base is None:
                 raise _Refusal("the model does not solve under these currents")
         for d in data:
-            self._match_voids(d, base, z, void_radii)
+            self.voids.match(d, base, z, void_radii)
         for round_, gate in enumerate(settings.gates):
             if round_ > 0:
                 for d in data:
-                    self._correct_void_targets(d, base, z, void_radii)
+                    self.voids.correct_targets(d, base, z, void_radii)
             last_round = round_ == len(settings.gates) - 1
             z, base, jac, shapes, residuals, _ = self._levenberg_marquardt(data, z, base, c, b, gate, last_round)
         across_floor = 0.0  # m^2: with the voids' pixels, the features' variance of the tip across the plane
@@ -319,12 +241,11 @@ class Tracker:
             if len(data) == 1:
                 features = self._features_residuals(data, residuals)
                 normal = data[0].plane.normal
-                across_floor = float(
-                    normal @ self._tip_covariance(data, c, b, z, base, jac, shapes, features, void_radii) @ normal
-                )
+                features_cov = self.uncertainty.covariance(data, c, b, z, base, jac, shapes, features, void_radii)
+                across_floor = float(normal @ features_cov @ normal)
             for d in data:
-                d.windows = self._void_windows(d, base, z, void_radii)
-                d.tube_outside = self._outside_windows(d)
+                d.windows = self.voids.windows(d, base, z, void_radii)
+                d.tube_outside = self.voids.outside_windows(d)
             try:
                 if any(d.windows for d in data):
                     z, base, jac, shapes, residuals = self._pixel_round(data, c, b, z, base, jac, shapes)
@@ -333,7 +254,7 @@ class Tracker:
                 # No start of the pixels' round solves: the features' fit stands, as without them.
                 for d in data:
                     d.windows, d.tube_outside = [], 1.0
-        used_tube = sum(int(np.count_nonzero(r["tube_used"])) for r in residuals)
+        tube_pixels = sum(int(np.count_nonzero(r["tube_used"])) for r in residuals)
         used_voids = sum(len(d.void_targets) for d in data)
         for d, r in zip(data, residuals, strict=True):
             s = summary[d.plane.frame_id]
@@ -350,12 +271,12 @@ class Tracker:
             if len(r["pixels"]):  # the voids' pixels fitted, and their residuals' RMS over their noise
                 s["void_pixels"] = len(r["pixels"])
                 s["void_pixel_rms"] = float(np.sqrt(np.mean(r["pixels"] ** 2)))
-        if used_voids == 0 and used_tube < settings.min_tube_pixels:
+        if used_voids == 0 and tube_pixels < settings.min_tube_pixels:
             raise _Refusal(
-                f"nothing found: no void and {used_tube} tube pixels (at least {settings.min_tube_pixels} needed)"
+                f"nothing found: no void and {tube_pixels} tube pixels (at least {settings.min_tube_pixels} needed)"
             )
         data_residuals = self._features_residuals(data, residuals)
-        tube_d, tube_w = (np.concatenate(parts) for parts in zip(*map(_used_tube, data, residuals), strict=True))
+        tube_d, tube_w = (np.concatenate(parts) for parts in zip(*map(used_tube, data, residuals), strict=True))
         # (no weight: every used tube pixel lies in a void's window, where the pixels stand for it)
         weight = float(np.sum(tube_w))
         tube_rms = float(np.sqrt(np.sum(tube_w * tube_d**2) / weight)) if weight > 0.0 else 0.0
@@ -365,11 +286,11 @@ class Tracker:
                 f"the features do not fit the model: RMS tube distance {tube_rms * 1e3:.2f} mm "
                 f"(at most {settings.max_residual * 1e3:.2f} mm)"
             )
-        tip_cov = self._tip_covariance(data, c, b, z, base, jac, shapes, data_residuals, void_radii)
+        tip_cov = self.uncertainty.covariance(data, c, b, z, base, jac, shapes, data_residuals, void_radii)
         if refined and len(data) == 1:
-            tip_cov = self._no_narrower_across(tip_cov, data[0].plane.normal, across_floor)
+            tip_cov = self.uncertainty.no_narrower_across(tip_cov, data[0].plane.normal, across_floor)
         expected_voids = sum(
-            1 for d in data for j in range(len(void_radii)) if self._void_expected(d, base, z, j, void_radii)
+            1 for d in data for j in range(len(void_radii)) if self.voids.expected(d, base, z, j, void_radii)
         )
         found_share = (used_voids / expected_voids) if expected_voids else 1.0
         confidence = float(found_share * math.exp(-max(0.0, residual - 1.0)))
@@ -391,106 +312,17 @@ class Tracker:
             solution=base,
         )
 
-    def _features_residuals(self, data: list[_SliceData], residuals: list[dict]) -> np.ndarray:
+    def _features_residuals(self, data: list[SliceData], residuals: list[dict]) -> np.ndarray:
         """The data's residuals over their sigma (no prior): the used tube pixels (those outside the
         voids' windows), the voids' centres and the voids' pixels."""
         settings = self.settings
         parts = []
         for d, r in zip(data, residuals, strict=True):
-            distance, weight = _used_tube(d, r)
+            distance, weight = used_tube(d, r)
             parts.append(np.sqrt(weight) * distance / settings.tube_sigma)
             parts.append(r["void_distance"] / settings.void_sigma)
             parts.append(r["pixels"])
         return np.concatenate(parts)
-
-    def _tip_covariance(self, data, c, b, z, base, jac, shapes, data_residuals, radii) -> np.ndarray:
-        """(3, 3) m^2: the tip's covariance. The Gauss-Newton inverse of the data and the prior, in
-        units of the prior's sigma, the data's part scaled by their residual when it exceeds their
-        sigma, the slab's information, carried to the tip by its sensitivity; plus its second-order
-        spread (:meth:`_curvature`) and the model's own error."""
-        p = len(z)
-        data_jac = jac[:-p]
-        scale = self._noise_scale(data_residuals, p)
-        cov_z = np.linalg.inv(
-            data_jac.T @ data_jac / scale + np.eye(p) + self._slab_information(data, base, shapes, z, radii)
-        )
-        tips = shapes[-1]
-        return tips @ cov_z @ tips.T + self._curvature(z, c, b, base, cov_z) + self.settings.model_sigma**2 * np.eye(3)
-
-    @staticmethod
-    def _no_narrower_across(tip_cov: np.ndarray, normal: np.ndarray, floor: float) -> np.ndarray:
-        """``tip_cov`` (m^2) with its variance along ``normal`` at least ``floor`` (m^2, the features'
-        fit's): across the plane the pixels' likelihood is flat in places or has another basin, where
-        their local curvature claims too much (module docstring, step 5)."""
-        across = float(normal @ tip_cov @ normal)
-        return tip_cov + max(0.0, floor - across) * np.outer(normal, normal)
-
-    def _noise_scale(self, data_residuals: np.ndarray, parameters: int) -> float:
-        """The factor on the assumed feature noises' variance in the covariance: the data residuals'
-        reduced chi-square where it exceeds 1 (the features scatter more than assumed), else 1 (the
-        noises set beforehand stand; ``bench/tracking_trials.py`` tries the reduced chi-square both ways)."""
-        dof = max(1, len(data_residuals) - parameters)
-        return max(1.0, float(data_residuals @ data_residuals) / dof)
-
-    def _curvature(self, z: np.ndarray, c: np.ndarray, b: np.ndarray, sol: Solution, cov_z: np.ndarray) -> np.ndarray:
-        """(3, 3) m^2: the tip's second-order spread along the parameters' poorly determined
-        directions, which the linear part (the tip's sensitivity) misses: a tip out of the
-        plane is foreshortened in it whichever way it leaves. Along each eigendirection v of
-        ``cov_z`` (prior units) with variance s^2 above ``CURVED_VARIANCE``, the second
-        difference d = tip(z + s v) + tip(z - s v) - 2 tip(z) gives, for a quadratic tip and a
-        normal posterior, the spread 3/4 d d^T (variance s^4 h^2 / 2 and the offset of the mean,
-        s^2 h / 2, as part of the error, with d = s^2 h)."""
-        values, vectors = np.linalg.eigh(cov_z)
-        extra = np.zeros((3, 3))
-        for value, direction in zip(values, vectors.T, strict=True):
-            if value < CURVED_VARIANCE:
-                continue
-            step = math.sqrt(value) * direction
-            plus, minus = self._solve(z + step, c, b, sol), self._solve(z - step, c, b, sol)
-            if plus is None or minus is None:
-                continue
-            second = plus.tip_position + minus.tip_position - 2.0 * sol.tip_position
-            extra += 0.75 * np.outer(second, second)
-        return extra
-
-    def _slab_information(
-        self, data: list[_SliceData], sol: Solution, shapes: np.ndarray, z: np.ndarray, radii: np.ndarray
-    ) -> np.ndarray:
-        """(p, p): what each slice's slab says of the parameters (module docstring, step 4):
-        the most distal centreline node with tube pixels near it is inside the slab. A node
-        within reach of an energised coil set's void (its radius, ``radii``, plus the void's
-        margin and ``tube_reach``) does not count: the void's dephasing darkens pixels beyond
-        its mask whether or not the tube is in the slab there, so such pixels do not show it."""
-        info = np.zeros((shapes.shape[2], shapes.shape[2]))
-        near_void = self._near_void(data, sol, z, radii)
-        for d in data:
-            half = d.plane.thickness / 2.0 + self._tube_radius
-            uv_nodes, offsets = _project(d.plane, sol.positions)
-            inside = np.flatnonzero((np.abs(offsets) < half) & ~near_void)
-            if len(inside) == 0 or len(d.tube_uv) == 0:
-                continue
-            seen = inside[self._shows_tube(d, uv_nodes[inside])]
-            if len(seen):
-                g = d.plane.normal @ shapes[seen[-1]]  # d offset / d z of the most distal one
-                info += np.outer(g, g) / _slab_variance(half, g, d.plane.normal, shapes, inside, seen[-1])
-        return info
-
-    def _near_void(self, data: list[_SliceData], sol: Solution, z: np.ndarray, radii: np.ndarray) -> np.ndarray:
-        """(N+1,) bool: the centreline nodes within reach of an energised coil set's void (its radius,
-        ``radii``, plus the void's margin and ``tube_reach``), where dark pixels do not show the tube."""
-        settings = self.settings
-        pixel = max(max(d.plane.pixel_spacing) for d in data)
-        reach = np.where(radii >= pixel, radii + settings.features.void_margin + settings.tube_reach, 0.0)
-        to_sets = np.linalg.norm(sol.positions[:, None, :] - self._middles(sol, z)[None, :, :], axis=2)
-        return np.any(to_sets < reach[None, :], axis=1)
-
-    def _shows_tube(self, d: _SliceData, uv_nodes: np.ndarray) -> np.ndarray:
-        """(K,) bool: which of the nodes projected at ``uv_nodes`` (K, 2) m have at least ``slab_pixels``
-        of ``d``'s tube pixels within ``tube_reach`` of them."""
-        if len(d.tube_uv) == 0:
-            return np.zeros(len(uv_nodes), dtype=bool)
-        gaps = np.linalg.norm(d.tube_uv[None, :, :] - uv_nodes[:, None, :], axis=2)  # nodes x pixels
-        return np.count_nonzero(gaps < self.settings.tube_reach, axis=1) >= self.settings.slab_pixels
 
     def _solve(self, z: np.ndarray, c: np.ndarray, b: np.ndarray, initial: Solution | None) -> Solution | None:
         sol = self.shape.solve(z * self._sigma, c, b, initial)
@@ -559,9 +391,9 @@ class Tracker:
         settings = self.settings
         parts = []
         details = []
-        middles = self._middles(sol, z)
+        middles = self.voids.middles(sol, z)
         for i, d in enumerate(data):
-            uv_nodes, offsets = _project(d.plane, sol.positions)
+            uv_nodes, offsets = project(d.plane, sol.positions)
             visible = np.abs(offsets) < d.plane.thickness / 2.0 + self._tube_radius + 1e-3
             segments = visible[:-1] & visible[1:]
             dist = _distance_to_segments(d.tube_uv, uv_nodes, segments)
@@ -573,12 +405,12 @@ class Tracker:
             windowed = {w.coil_set for w in d.windows}  # their pixels stand for their centres
             targets = {j: t for j, t in d.void_targets.items() if j not in windowed}
             if targets:
-                uv_middles, _ = _project(d.plane, middles)
+                uv_middles, _ = project(d.plane, middles)
                 void_res = np.concatenate([uv_middles[j] - target for j, target in targets.items()])
             else:
                 void_res = np.zeros(0)
             parts.append(void_res / settings.void_sigma)
-            pixels = self._pixel_residuals(d, sol, z) if d.windows else np.zeros(0)
+            pixels = self.voids.pixel_residuals(d, sol, z) if d.windows else np.zeros(0)
             parts.append(pixels)
             details.append(
                 {"tube_distance": dist, "tube_used": used, "tube_weight": d.tube_weight, "void_distance": void_res,
@@ -646,192 +478,11 @@ class Tracker:
                 points.append((float(r @ r), zk, sol))
         return points
 
-    def _pixel_residuals(self, d: _SliceData, sol: Solution, z: np.ndarray) -> np.ndarray:
-        """The voids' pixels in ``d``'s windows: the observed deficit minus the one the model predicts
-        for ``sol`` (:func:`_expected_deficit`), over the image's noise times ``pixel_noise_scale``."""
-        scene = self._scene(sol, z)
-        noise = d.found.noise * self.settings.pixel_noise_scale
-        parts = []
-        for w in d.windows:
-            predicted = _expected_deficit(d.plane, scene, w.corner, w.inside.shape, d.found.noise)
-            parts.append((d.found.deficit[w.rows, w.columns] - predicted)[w.inside] / noise)
-        return np.concatenate(parts)
-
-    def _scene(self, sol: Solution, z: np.ndarray) -> Scene:
-        """What the image of the model's shape ``sol`` shows, the coil sets moved by ``z``'s offsets."""
-        return scene_from_solution(
-            self.model, sol, echo_time=self.settings.echo_time, snr=math.inf, set_offsets=z[3:] * self._sigma[3:]
-        )
-
-    def _void_windows(self, d: _SliceData, sol: Solution, z: np.ndarray, radii: np.ndarray) -> list[_Window]:
-        """The window about each matched void's predicted centre (:func:`_window`) whose pixels are fitted."""
-        uv, _ = _project(d.plane, self._middles(sol, z))
-        windows = (_window(d, j, uv[j], radii[j] + VOID_WINDOW_MARGIN) for j in d.void_targets)
-        return [w for w in windows if w is not None]
-
-    @staticmethod
-    def _outside_windows(d: _SliceData) -> np.ndarray:
-        """(n,) 1.0 for each of ``d``'s tube pixels outside every window of ``d``, else 0.0: the
-        pixels model the tube inside a window."""
-        rows, columns, _ = d.found.tube
-        outside = np.ones(len(rows))
-        for w in d.windows:
-            r, cc = rows - w.corner[0], columns - w.corner[1]
-            within = (r >= 0) & (r < w.inside.shape[0]) & (cc >= 0) & (cc < w.inside.shape[1])
-            hit = np.zeros(len(rows), dtype=bool)
-            hit[within] = w.inside[r[within], cc[within]]
-            outside[hit] = 0.0
-        return outside
-
     # -- voids ----------------------------------------------------------------
-
-    def _middles(self, sol: Solution, z: np.ndarray) -> np.ndarray:
-        """Each coil set's void centre on the model's centreline (K, 3) m: its middle, moved
-        by its fitted offset."""
-        arcs = self.shape.set_middles + z[3:] * self._sigma[3:]
-        return points_at_arcs(self.shape.arc_lengths, sol.positions, arcs)
-
-    def _void_radii(self, c: np.ndarray, planes: list[Slice]) -> np.ndarray:
-        """The radius (m) of each coil set's void by the dipole model: where the phase's
-        change across the slab's thickness, 3 gamma TE mu0 |m| t / (4 pi r^4), is pi."""
-        thickness = max(p.thickness for p in planes)
-        k = GAMMA * self.settings.echo_time * MU0_OVER_4PI * self.shape.set_moments(c)
-        return (3.0 * k * thickness / math.pi) ** 0.25
-
-    def _void_expected(self, d: _SliceData, sol: Solution, z: np.ndarray, j: int, radii: np.ndarray) -> bool:
-        """Whether set ``j``'s void should show in ``d``'s image: larger than a pixel,
-        its centre within half its radius of the slice's plane."""
-        if radii[j] < max(d.plane.pixel_spacing):
-            return False
-        _, offset = _project(d.plane, self._middles(sol, z)[j : j + 1])
-        return bool(abs(offset[0]) < 0.5 * radii[j])
-
-    def _match_voids(self, d: _SliceData, sol: Solution, z: np.ndarray, radii: np.ndarray) -> None:
-        """Each expected void to the nearest found one within the gate, nearest pairs
-        first; the target is the deficit-weighted centroid of that region and of the
-        regions within the void's radius of it (a small void can show as two lobes)."""
-        d.void_targets.clear()
-        if not d.found.voids:
-            return
-        uv, _ = _project(d.plane, self._middles(sol, z))
-        spacing = np.asarray(d.plane.pixel_spacing)
-        found = np.array([np.asarray(v.centroid) * spacing for v in d.found.voids])
-        mass = np.array([float(np.clip(d.found.deficit[v.mask], 0.0, None).sum()) for v in d.found.voids])
-        expected = [j for j in range(len(uv)) if self._void_expected(d, sol, z, j, radii)]
-        pairs = []
-        for j in expected:
-            for i, centre in enumerate(found):
-                distance = float(np.linalg.norm(centre - uv[j]))
-                if distance < self.settings.void_gate:
-                    pairs.append((distance, j, i))
-        taken: set[int] = set()
-        for _, j, i in sorted(pairs):
-            if j in d.void_targets or i in taken:
-                continue
-            group = [
-                k
-                for k in range(len(found))
-                if k not in taken
-                and np.linalg.norm(found[k] - found[i]) < 2.0 * radii[j]
-                and all(np.linalg.norm(found[k] - uv[j]) <= np.linalg.norm(found[k] - uv[o]) for o in expected)
-            ]
-            group = group or [i]
-            taken.update(group)
-            d.void_targets[j] = (mass[group] @ found[group]) / mass[group].sum()
-
-    def _correct_void_targets(self, d: _SliceData, sol: Solution, z: np.ndarray, radii: np.ndarray) -> None:
-        """Each matched void's target: its centroid in a window about the set's predicted
-        void centre, minus the offset of the same centroid in the image the model predicts."""
-        if not d.void_targets:
-            return
-        spacing = np.asarray(d.plane.pixel_spacing)
-        uv, _ = _project(d.plane, self._middles(sol, z))
-        scene = self._scene(sol, z)
-        for j in list(d.void_targets):
-            w = _window(d, j, uv[j], radii[j] + VOID_WINDOW_MARGIN)
-            if w is None:
-                del d.void_targets[j]
-                continue
-            predicted = _expected_deficit(d.plane, scene, w.corner, w.inside.shape, d.found.noise)
-            rows, columns = np.mgrid[w.rows, w.columns]
-            c_obs = _centroid(d.found.deficit[w.rows, w.columns], rows, columns, w.inside)
-            c_pred = _centroid(predicted, rows, columns, w.inside)
-            if c_obs is None or c_pred is None:
-                del d.void_targets[j]
-                continue
-            d.void_targets[j] = uv[j] + (c_obs - c_pred) * spacing
-
-
-@dataclass(frozen=True)
-class _Window:
-    """The pixels of an image within ``radius`` of a void's predicted centre: coil set ``coil_set``,
-    the box's slices ``rows`` and ``columns`` of the image, and the disc's mask over the box."""
-
-    coil_set: int
-    rows: slice
-    columns: slice
-    inside: np.ndarray
-
-    @property
-    def corner(self) -> tuple[int, int]:
-        return (self.rows.start, self.columns.start)
-
-
-def _window(d: _SliceData, coil_set: int, centre_uv: np.ndarray, radius: float) -> _Window | None:
-    """The window of ``radius`` (m) about ``centre_uv`` (m, in ``d``'s plane) in ``d``'s image, or
-    ``None`` where less than 3 x 3 pixels of it lie in the image."""
-    spacing = np.asarray(d.plane.pixel_spacing)
-    full = d.found.deficit.shape
-    centre = centre_uv / spacing
-    r0 = max(0, int(centre[0] - radius / spacing[0]))
-    r1 = min(full[0], int(centre[0] + radius / spacing[0]) + 2)
-    c0 = max(0, int(centre[1] - radius / spacing[1]))
-    c1 = min(full[1], int(centre[1] + radius / spacing[1]) + 2)
-    if r1 - r0 < 3 or c1 - c0 < 3:
-        return None
-    rows, columns = np.mgrid[r0:r1, c0:c1]
-    inside = ((rows - centre[0]) * spacing[0]) ** 2 + ((columns - centre[1]) * spacing[1]) ** 2 <= radius**2
-    return _Window(coil_set, slice(r0, r1), slice(c0, c1), inside)
-
-
-def _used_tube(d: _SliceData, details: dict) -> tuple[np.ndarray, np.ndarray]:
-    """The used tube pixels of ``d`` (per the residuals' ``details``): their distances (m) and their
-    weights, zero for those inside a void's window (where the voids' pixels stand for them)."""
-    used = details["tube_used"]
-    return details["tube_distance"][used], (details["tube_weight"] * d.tube_outside)[used]
-
-
-def _slab_variance(
-    half: float, g: np.ndarray, normal: np.ndarray, shapes: np.ndarray, inside: np.ndarray, seen: int
-) -> float:
-    """The variance (m^2) of the offset from the plane of the most distal node ``seen`` with
-    tube pixels near it, which is within ``half`` of the plane (``g``: its sensitivity to the
-    parameters). If the tube runs on in the slab to the tip, as far as the image can tell, the
-    offset is anywhere in the bound: uniform, h^2 / 3. If the estimate puts a node beyond it
-    (one node's grace: the count of pixels falls off at the end of a visible run) in the slab,
-    clear of the voids, but the image shows no tube there (``inside`` holds the nodes in the
-    estimate's slab and clear of voids), the tube leaves the slab between them: the true
-    offset at ``seen`` is near the bound, on a side the image cannot tell. With the offsets
-    growing like their sensitivities, its size is in [r h, h], r = |g| / |g_out| of that
-    node; uniform there with either sign, the variance is h^2 (1 + r + r^2) / 3. Taking the
-    bound's uniform variance there too made the one-slice 95 % region too narrow on
-    catheters that leave the plane (``bench/results/tracking.md``, "truths from the prior")."""
-    beyond = inside[inside > seen + 1]
-    if len(beyond) == 0:
-        return half**2 / 3.0
-    g_out = float(np.linalg.norm(normal @ shapes[beyond[0]]))
-    r = min(1.0, float(np.linalg.norm(g)) / g_out) if g_out > 0.0 else 1.0
-    return half**2 * (1.0 + r + r * r) / 3.0
 
 
 class _Refusal(Exception):
     """An image set the tracker cannot track; the message is the reason."""
-
-
-def _project(plane: Slice, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """In-plane coordinates (K, 2) m along (rows, columns) from the origin, and offsets (K,) m."""
-    rows, columns, offsets = plane.base_to_pixel(points)
-    return np.column_stack([rows * plane.pixel_spacing[0], columns * plane.pixel_spacing[1]]), offsets
 
 
 def _distance_to_segments(points: np.ndarray, nodes: np.ndarray, use: np.ndarray) -> np.ndarray:
@@ -865,25 +516,3 @@ def _distances(points, nodes, use, out):
             if d2 < best:
                 best = d2
         out[i] = math.sqrt(best)
-
-
-def _expected_deficit(
-    plane: Slice, scene: Scene, corner: tuple[int, int], shape: tuple[int, int], noise: float
-) -> np.ndarray:
-    """The deficit the model predicts in a window of ``plane`` (its top-left pixel
-    ``corner``): 1 minus the mean of a Rician magnitude (approximated as
-    sqrt(S^2 + pi sigma^2 / 2), exact in a void and far from one)."""
-    origin = plane.pixel_to_base(corner[0], corner[1])
-    window = Slice(
-        plane.frame_id, tuple(origin), plane.row_direction, plane.column_direction, plane.pixel_spacing, plane.thickness
-    )
-    clean = render(window, shape, scene, fine_samples=PREDICTION_SAMPLES).astype(np.float64)
-    return 1.0 - np.sqrt(clean**2 + 0.5 * math.pi * noise**2) / math.sqrt(1.0 + 0.5 * math.pi * noise**2)
-
-
-def _centroid(weights: np.ndarray, rows: np.ndarray, columns: np.ndarray, inside: np.ndarray) -> np.ndarray | None:
-    w = weights[inside]
-    total = float(w.sum())
-    if total <= 0.0:
-        return None
-    return np.array([float((rows[inside] * w).sum()) / total, float((columns[inside] * w).sum()) / total])
