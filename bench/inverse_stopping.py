@@ -86,7 +86,7 @@ class SolveTrace:
     settled: float = -np.inf  # m, the same from the verdicts of settled searches only
     answer: float = np.inf  # m
     forward_solves: int = 0
-    seconds: float = 0.0  # the solve's wall-clock time
+    seconds: float = 0.0  # the solve's wall-clock time, less the recording's own work
     descents: list[DescentTrace] = field(default_factory=list)
 
 
@@ -98,6 +98,7 @@ def record(legs: range, seed: int, config: str) -> list[SolveTrace]:
 
     traces: list[SolveTrace] = []
     inside_stationary = [False]
+    recording = [0.0]  # s: the recording's own work in the current solve (G at each iteration)
     step, stationary, descend, margin = (
         DampedLeastSquares.step,
         DampedLeastSquares.stationary,
@@ -107,8 +108,10 @@ def record(legs: range, seed: int, config: str) -> list[SolveTrace]:
 
     def traced_step(self, point, ref, mu, radius):
         if not inside_stationary[0] and traces and traces[-1].descents:
+            clock = time.perf_counter()
             gain = self.predicted_gain(point, ref)
             traces[-1].descents[-1].steps.append((point.position_error, gain, radius))
+            recording[0] += time.perf_counter() - clock
         return step(self, point, ref, mu, radius)
 
     def traced_stationary(self, point, ref, mu):
@@ -150,10 +153,11 @@ def record(legs: range, seed: int, config: str) -> list[SolveTrace]:
             margins = [(v.margin(goal, b), v.radius) for v in corrected]
             traces[-1].before = max((m for m, _ in margins), default=-np.inf)
             traces[-1].settled = max((m for m, r in margins if r == np.inf), default=-np.inf)
+        recording[0] = 0.0
         clock = time.perf_counter()
         result = inverse.solve(goal, FIELD)
         trace = traces[-1]
-        trace.seconds = time.perf_counter() - clock
+        trace.seconds = time.perf_counter() - clock - recording[0]
         trace.status, trace.answer, trace.forward_solves = result.status, result.position_error, result.forward_solves
         for d, descent in zip(trace.descents, result.descents, strict=True):
             d.start = descent.start
@@ -366,7 +370,8 @@ def report(
         "(`oracle_iterations`: reaching descents run in full; on an out-of-reach step only the descent that comes "
         "within the tolerance of the answer soonest runs, and only until then). Iterations here are the "
         "iteration's step computations, as in the rows above; the times are this run's (one process, the load "
-        "above), and the oracle's an estimate: each step's time times the share of its iterations left.",
+        "above; the recording's own work, G at each iteration, taken out), and the oracle's an estimate: "
+        "each step's time times the share of its iterations left.",
         "",
         *oracle_table(traces),
     ]
