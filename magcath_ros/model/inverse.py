@@ -37,7 +37,7 @@ on its share of the iterations, found no tip nearer than ``e`` to a target
 iterations gives a verdict for its own target only, within the tolerance: the
 same target solved again, as a node that re-solves a held target does.) The
 solver keeps the verdicts of its last full searches that ended out of reach
-(:class:`ReachBound`, per field, for targets without a direction; kept across
+(:class:`ReachBound` in :class:`ReachVerdicts`, per field, for targets without a direction; kept across
 warm states, forgotten on :meth:`InverseSolver.reset`) and corrects each one by
 every tip it finds later (``e`` becomes that tip's distance from ``g`` if it is
 nearer). When the own start of a later solve ends at a tip whose distance ``d``
@@ -136,6 +136,37 @@ class ReachBound:
             return self
         distance = float(np.linalg.norm(tip - self.target))
         return self if distance >= self.distance else ReachBound(self.field, self.target, distance, self.radius)
+
+
+class ReachVerdicts:
+    """The verdicts (:class:`ReachBound`) of the last ``limit`` full searches that ended out of
+    reach, the newest last, each corrected by every tip found since; a verdict that a tip puts
+    within ``tolerance`` (m) of its target is dropped (module docstring)."""
+
+    def __init__(self, limit: int, tolerance: float) -> None:
+        self.limit, self.tolerance = limit, tolerance
+        self._bounds: list[ReachBound] = []
+
+    def __iter__(self) -> Iterator[ReachBound]:
+        return iter(self._bounds)
+
+    def margin(self, target: np.ndarray, field: np.ndarray) -> float:
+        """The least distance (m) from ``target`` to a tip that the verdicts allow in ``field`` (``-inf``: none)."""
+        return max((v.margin(target, field) for v in self._bounds), default=-np.inf)
+
+    def correct(self, tip: np.ndarray, field: np.ndarray) -> None:
+        """Every verdict corrected by ``tip`` (m, a verified tip in ``field``)."""
+        corrected = (v.corrected(tip, field) for v in self._bounds)
+        self._bounds = [v for v in corrected if v.distance > self.tolerance]
+
+    def add(self, verdict: ReachBound) -> None:
+        """Keep ``verdict``, the newest, forgetting the oldest beyond ``limit``."""
+        if self.limit > 0:
+            self._bounds.append(verdict)
+            del self._bounds[: -self.limit]
+
+    def clear(self) -> None:
+        self._bounds = []
 
 
 @dataclass(frozen=True)
@@ -336,7 +367,7 @@ class InverseSolver:
             tolerance=self.tolerance,
         )
         self._last: Solution | None = None
-        self._verdicts: list[ReachBound] = []  # the newest last
+        self._verdicts = ReachVerdicts(self.reach_verdicts, self.tolerance)
         # Zero currents: no magnetic load whatever the field; the tip of a failed cold solve.
         self._unloaded = model.solve(np.zeros(len(self.coil_names)), np.zeros(3))
         # Load the compiled kernels the iteration uses now (once per process),
@@ -374,7 +405,7 @@ class InverseSolver:
         """Forget the warm state and the out-of-reach verdicts: the next solve is cold (from
         the ramp from zero currents) and tries every start."""
         self._last = None
-        self._verdicts = []
+        self._verdicts.clear()
 
     @property
     def verdicts(self) -> tuple[ReachBound, ...]:
@@ -383,7 +414,7 @@ class InverseSolver:
 
     def reach_margin(self, target: np.ndarray, field: np.ndarray) -> float:
         """The least distance (m) from ``target`` to a tip that the verdicts allow in ``field`` (``-inf``: none)."""
-        return max((v.margin(target, field) for v in self._verdicts), default=-np.inf)
+        return self._verdicts.margin(target, field)
 
     def apply(self, currents: CurrentsLike, field: Sequence[float] | np.ndarray) -> Solution:
         """Forward-solve ``currents`` (A, within limits) from the warm state, which it becomes if it converges.
@@ -542,12 +573,9 @@ class InverseSolver:
     ) -> None:
         """Correct the verdicts by ``best``'s tip (dropping those it puts within the tolerance of
         their target); with ``verdict``, add the full search's own, counting within ``radius`` (m)."""
-        tip = best.solution.tip_position
-        corrected = (v.corrected(tip, field) for v in self._verdicts)
-        self._verdicts = [v for v in corrected if v.distance > self.tolerance]
-        if verdict and self.reach_verdicts > 0:
-            self._verdicts.append(ReachBound(field.copy(), target.copy(), best.position_error, radius))
-            del self._verdicts[: -self.reach_verdicts]
+        self._verdicts.correct(best.solution.tip_position, field)
+        if verdict:
+            self._verdicts.add(ReachBound(field.copy(), target.copy(), best.position_error, radius))
 
     def _first_point(self, i0: np.ndarray, objective: TipObjective) -> Point | None:
         """The first iterate at ``i0``: the start itself if it has these currents, else a solve from it."""
