@@ -214,89 +214,36 @@ class Tracker:
     ) -> TrackResult:
         """The fit from the parameters ``start`` (over the prior's sigma) and, for a warm start,
         the shape ``last``."""
-        settings = self.settings
         void_radii = self.voids.radii(c, [d.plane for d in data])
-        z = np.array(start, dtype=float)
-        if last is not None and (
-            np.max(np.abs(last.currents - c), initial=0.0) > settings.warm_start_current or np.any(last.field != b)
-        ):
-            last = None  # another shape: from rest, not along a path from the last one
-        base = self._solve(z, c, b, last)
-        if base is None:
-            z = np.zeros(len(self._sigma))
-            base = self._solve(z, c, b, None)
-            if base is None:
-                raise _Refusal("the model does not solve under these currents")
+        z, base = self._start_shape(np.array(start, dtype=float), c, b, last)
         for d in data:
             self.voids.match(d, base, z, void_radii)
-        for round_, gate in enumerate(settings.gates):
+        for round_, gate in enumerate(self.settings.gates):
             if round_ > 0:
                 for d in data:
                     self.voids.correct_targets(d, base, z, void_radii)
-            last_round = round_ == len(settings.gates) - 1
+            last_round = round_ == len(self.settings.gates) - 1
             z, base, jac, shapes, residuals, _ = self._levenberg_marquardt(data, z, base, c, b, gate, last_round)
-        across_floor = 0.0  # m^2: with the voids' pixels, the features' variance of the tip across the plane
-        refined = False
-        if settings.void_pattern and any(d.void_targets for d in data):
-            if len(data) == 1:
-                features = self._features_residuals(data, residuals)
-                normal = data[0].plane.normal
-                features_cov = self.uncertainty.covariance(data, c, b, z, base, jac, shapes, features, void_radii)
-                across_floor = float(normal @ features_cov @ normal)
-            for d in data:
-                d.windows = self.voids.windows(d, base, z, void_radii)
-                d.tube_outside = self.voids.outside_windows(d)
-            try:
-                if any(d.windows for d in data):
-                    z, base, jac, shapes, residuals = self._pixel_round(data, c, b, z, base, jac, shapes)
-                    refined = True
-            except _Refusal:
-                # No start of the pixels' round solves: the features' fit stands, as without them.
-                for d in data:
-                    d.windows, d.tube_outside = [], 1.0
-        tube_pixels = sum(int(np.count_nonzero(r["tube_used"])) for r in residuals)
-        used_voids = sum(len(d.void_targets) for d in data)
-        for d, r in zip(data, residuals, strict=True):
-            s = summary[d.plane.frame_id]
-            spacing = np.asarray(d.plane.pixel_spacing)
-            s["voids"] = [
-                {"coil_set": self.shape.set_names[j], "centre": d.plane.pixel_to_base(*(t / spacing)).tolist()}
-                for j, t in d.void_targets.items()
-            ]
-            s["tube_pixels"] = int(np.count_nonzero(r["tube_used"]))
-            s["tube_rms"] = (
-                float(np.sqrt(np.mean(r["tube_distance"][r["tube_used"]] ** 2))) if s["tube_pixels"] else 0.0
+        across_floor = None  # m^2: with the voids' pixels fitted, the features' variance of the tip across the plane
+        if self.settings.void_pattern and any(d.void_targets for d in data):
+            z, base, jac, shapes, residuals, across_floor = self._with_pixels(
+                data, c, b, z, base, jac, shapes, residuals, void_radii
             )
-            s["void_rms"] = float(np.sqrt(np.mean(r["void_distance"] ** 2))) if len(r["void_distance"]) else 0.0
-            if len(r["pixels"]):  # the voids' pixels fitted, and their residuals' RMS over their noise
-                s["void_pixels"] = len(r["pixels"])
-                s["void_pixel_rms"] = float(np.sqrt(np.mean(r["pixels"] ** 2)))
-        if used_voids == 0 and tube_pixels < settings.min_tube_pixels:
-            raise _Refusal(
-                f"nothing found: no void and {tube_pixels} tube pixels (at least {settings.min_tube_pixels} needed)"
-            )
-        data_residuals = self._features_residuals(data, residuals)
-        tube_d, tube_w = (np.concatenate(parts) for parts in zip(*map(used_tube, data, residuals), strict=True))
-        # (no weight: every used tube pixel lies in a void's window, where the pixels stand for it)
-        weight = float(np.sum(tube_w))
-        tube_rms = float(np.sqrt(np.sum(tube_w * tube_d**2) / weight)) if weight > 0.0 else 0.0
+        self._summarise(data, residuals, summary)
+        data_residuals = self._checked_residuals(data, residuals)
         residual = float(np.sqrt(np.mean(data_residuals**2)))
-        if tube_rms > settings.max_residual:
-            raise _Refusal(
-                f"the features do not fit the model: RMS tube distance {tube_rms * 1e3:.2f} mm "
-                f"(at most {settings.max_residual * 1e3:.2f} mm)"
-            )
         tip_cov = self.uncertainty.covariance(data, c, b, z, base, jac, shapes, data_residuals, void_radii)
-        if refined and len(data) == 1:
+        if across_floor is not None and len(data) == 1:
             tip_cov = self.uncertainty.no_narrower_across(tip_cov, data[0].plane.normal, across_floor)
         expected_voids = sum(
             1 for d in data for j in range(len(void_radii)) if self.voids.expected(d, base, z, j, void_radii)
         )
+        used_voids = sum(len(d.void_targets) for d in data)
         found_share = (used_voids / expected_voids) if expected_voids else 1.0
         confidence = float(found_share * math.exp(-max(0.0, residual - 1.0)))
         self._z = z
         self._last = base
-        self._refined = refined
+        self._refined = across_floor is not None
         theta = z * self._sigma
         return TrackResult(
             ok=True,
@@ -311,6 +258,87 @@ class Tracker:
             | {"stiffness_scale": float(math.exp(theta[0]))},
             solution=base,
         )
+
+    def _start_shape(
+        self, z: np.ndarray, c: np.ndarray, b: np.ndarray, last: Solution | None
+    ) -> tuple[np.ndarray, Solution]:
+        """The fit's first shape: of the parameters ``z``, warm-started from ``last`` while the currents
+        and the field are those of ``last`` (TrackerSettings); from the prior's mean where ``z`` does
+        not solve."""
+        if last is not None and (
+            np.max(np.abs(last.currents - c), initial=0.0) > self.settings.warm_start_current or np.any(last.field != b)
+        ):
+            last = None  # another shape: from rest, not along a path from the last one
+        base = self._solve(z, c, b, last)
+        if base is None:
+            z = np.zeros(len(self._sigma))
+            base = self._solve(z, c, b, None)
+            if base is None:
+                raise _Refusal("the model does not solve under these currents")
+        return z, base
+
+    def _with_pixels(self, data, c, b, z, base, jac, shapes, residuals, void_radii):
+        """The fit refined by the voids' pixels (module docstring, step 5): (z, shape, Jacobian, d positions
+        / d z, residual details, and the features' fit's variance of the tip across the plane (m^2, 0.0 with
+        more than one slice)), or the features' fit as it was with ``None`` for that variance where there is
+        no window to fit or no start of the pixels' round solves."""
+        across_floor = 0.0
+        if len(data) == 1:
+            features = self._features_residuals(data, residuals)
+            normal = data[0].plane.normal
+            features_cov = self.uncertainty.covariance(data, c, b, z, base, jac, shapes, features, void_radii)
+            across_floor = float(normal @ features_cov @ normal)
+        for d in data:
+            d.windows = self.voids.windows(d, base, z, void_radii)
+            d.tube_outside = self.voids.outside_windows(d)
+        try:
+            if any(d.windows for d in data):
+                return (*self._pixel_round(data, c, b, z, base, jac, shapes), across_floor)
+        except _Refusal:
+            # No start of the pixels' round solves: the features' fit stands, as without them.
+            for d in data:
+                d.windows, d.tube_outside = [], 1.0
+        return z, base, jac, shapes, residuals, None
+
+    def _summarise(self, data: list[SliceData], residuals: list[dict], summary: dict) -> None:
+        """Each slice's entry of ``summary`` (by frame_id): the voids used, the tube pixels used, their RMS
+        distances and, where fitted, the voids' pixels and their RMS over their noise."""
+        for d, r in zip(data, residuals, strict=True):
+            s = summary[d.plane.frame_id]
+            spacing = np.asarray(d.plane.pixel_spacing)
+            s["voids"] = [
+                {"coil_set": self.shape.set_names[j], "centre": d.plane.pixel_to_base(*(t / spacing)).tolist()}
+                for j, t in d.void_targets.items()
+            ]
+            s["tube_pixels"] = int(np.count_nonzero(r["tube_used"]))
+            s["tube_rms"] = (
+                float(np.sqrt(np.mean(r["tube_distance"][r["tube_used"]] ** 2))) if s["tube_pixels"] else 0.0
+            )
+            s["void_rms"] = float(np.sqrt(np.mean(r["void_distance"] ** 2))) if len(r["void_distance"]) else 0.0
+            if len(r["pixels"]):
+                s["void_pixels"] = len(r["pixels"])
+                s["void_pixel_rms"] = float(np.sqrt(np.mean(r["pixels"] ** 2)))
+
+    def _checked_residuals(self, data: list[SliceData], residuals: list[dict]) -> np.ndarray:
+        """The data's residuals over their sigma (:meth:`_features_residuals`) of a fit that found something
+        and fits: refused with no void and too few tube pixels, or a tube RMS beyond ``max_residual``."""
+        settings = self.settings
+        tube_pixels = sum(int(np.count_nonzero(r["tube_used"])) for r in residuals)
+        if not any(d.void_targets for d in data) and tube_pixels < settings.min_tube_pixels:
+            raise _Refusal(
+                f"nothing found: no void and {tube_pixels} tube pixels (at least {settings.min_tube_pixels} needed)"
+            )
+        data_residuals = self._features_residuals(data, residuals)
+        tube_d, tube_w = (np.concatenate(parts) for parts in zip(*map(used_tube, data, residuals), strict=True))
+        # (no weight: every used tube pixel lies in a void's window, where the pixels stand for it)
+        weight = float(np.sum(tube_w))
+        tube_rms = float(np.sqrt(np.sum(tube_w * tube_d**2) / weight)) if weight > 0.0 else 0.0
+        if tube_rms > settings.max_residual:
+            raise _Refusal(
+                f"the features do not fit the model: RMS tube distance {tube_rms * 1e3:.2f} mm "
+                f"(at most {settings.max_residual * 1e3:.2f} mm)"
+            )
+        return data_residuals
 
     def _features_residuals(self, data: list[SliceData], residuals: list[dict]) -> np.ndarray:
         """The data's residuals over their sigma (no prior): the used tube pixels (those outside the
