@@ -94,6 +94,7 @@ bench/inverse_bench.py tabulates them.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import time
 from collections.abc import Iterator, Sequence
@@ -259,6 +260,24 @@ class InverseResult:
                 "solve_time": "s",
             },
         }
+
+
+@dataclass
+class _Search:
+    """One solve's search over its starts: the best verified point so far, the iterations used,
+    the last descent's reason, the descents; ``full_search`` False where the verdicts left the
+    seeds out, ``settled`` False once a descent ended on its share of the iterations, ``bound``
+    (m) the verdicts' least distance after the own start."""
+
+    objective: TipObjective
+    ref: np.ndarray  # A: the reference currents of the regularisation
+    best: Point | None = None
+    iterations: int = 0
+    reason: str = "the forward model did not converge at the starting currents"
+    descents: list[Descent] = dataclasses.field(default_factory=list)
+    full_search: bool = True
+    settled: bool = True
+    bound: float = -np.inf
 
 
 class InverseSolver:
@@ -500,73 +519,78 @@ class InverseSolver:
             i0 = np.clip(start.currents, -self.max_currents, self.max_currents)
         else:
             i0 = np.zeros(len(self.coil_names))
-        ref = np.zeros_like(i0) if reference is None else reference
-
-        iterations = 0
-        reason = "the forward model did not converge at the starting currents"
-        best: Point | None = None
-
+        search = _Search(objective, np.zeros_like(i0) if reference is None else reference)
         own = start is not None or reference is not None
-        bound = -np.inf
-        full_search = True
-        settled = True
-
-        def starts() -> Iterator[tuple[str, Point | None]]:
-            nonlocal full_search, bound
-            if own:
-                yield "own", self._first_point(i0, objective)
-                if best is not None and direction is None:
-                    # No start comes nearer than the verdicts allow (module docstring), corrected
-                    # by this tip first, so that the bound is at most its distance.
-                    self._update_verdicts(best, target, b, verdict=False)
-                    bound = self.reach_margin(target, b)
-                    if bound > self.tolerance and best.position_error - bound <= self.reach_slack:
-                        full_search = False
-                        return
-            seeds = self.seeds.ranked(target, b, ref)
-            if not own and not seeds:
-                yield "zero", self._first_point(i0, objective)
-            for seed in seeds:
-                yield "seed", objective.point(seed.currents, seed, 1 if start is None else 2)
-
-        descents: list[Descent] = []
-        for kind, point in itertools.islice(starts(), self.max_starts):
-            if iterations >= self.max_iterations:
+        for kind, point in itertools.islice(self._starts(search, i0, own), self.max_starts):
+            if search.iterations >= self.max_iterations:
                 break
             if point is None:
-                reason = "the forward model did not converge at the starting currents"
+                search.reason = "the forward model did not converge at the starting currents"
                 continue
-            # Each start gets its share of the iterations, so that one stuck start leaves some to the next.
-            share = max(10, self.max_iterations // self.max_starts) if self.max_starts > 1 else self.max_iterations
-            budget = min(self.max_iterations - iterations, share)
-            point, used, reason, gain = self._descend(point, ref, objective, budget)
-            error = None if point is None else point.position_error
-            descents.append(Descent(kind, used, reason, error, gain))
-            iterations += used
-            # A verdict beyond its own target needs descents that stopped at a closest tip, not on the budget.
-            settled = settled and used < budget
-            if point is not None and (best is None or objective.better(point, best)):
-                best = point
-            if best is not None and objective.reached(best):
+            self._descend_from(search, kind, point)
+            if search.best is not None and objective.reached(search.best):
                 break
+        return self._answer(search, commit, clock)
 
+    def _starts(self, search: _Search, i0: np.ndarray, own: bool) -> Iterator[tuple[str, Point | None]]:
+        """The starts of ``search`` in order, each a kind (:class:`Descent`) and its first point (``None``
+        where it does not solve): the own start at ``i0`` (with ``own``), then the seeds nearest the
+        target, unless the verdicts leave the own start's answer no tip to come nearer to."""
+        objective = search.objective
+        target, b = objective.position, objective.field
+        if own:
+            yield "own", self._first_point(i0, objective)
+            if search.best is not None and objective.direction is None:
+                # No start comes nearer than the verdicts allow (module docstring), corrected
+                # by this tip first, so that the bound is at most its distance.
+                self._update_verdicts(search.best, target, b, verdict=False)
+                search.bound = self.reach_margin(target, b)
+                if search.bound > self.tolerance and search.best.position_error - search.bound <= self.reach_slack:
+                    search.full_search = False
+                    return
+        seeds = self.seeds.ranked(target, b, search.ref)
+        if not own and not seeds:
+            yield "zero", self._first_point(i0, objective)
+        for seed in seeds:
+            yield "seed", objective.point(seed.currents, seed, 1 if objective.start is None else 2)
+
+    def _descend_from(self, search: _Search, kind: str, point: Point) -> None:
+        """One start's descent from ``point`` on its share of the iterations, recorded in ``search``."""
+        # Each start gets its share of the iterations, so that one stuck start leaves some to the next.
+        share = max(10, self.max_iterations // self.max_starts) if self.max_starts > 1 else self.max_iterations
+        budget = min(self.max_iterations - search.iterations, share)
+        point, used, search.reason, gain = self._descend(point, search.ref, search.objective, budget)
+        error = None if point is None else point.position_error
+        search.descents.append(Descent(kind, used, search.reason, error, gain))
+        search.iterations += used
+        # A verdict beyond its own target needs descents that stopped at a closest tip, not on the budget.
+        search.settled = search.settled and used < budget
+        if point is not None and (search.best is None or search.objective.better(point, search.best)):
+            search.best = point
+
+    def _answer(self, search: _Search, commit: bool, clock: float) -> InverseResult:
+        """The result of a finished ``search`` (committed as the warm state with ``commit``), and its verdict."""
+        objective, best, reason = search.objective, search.best, search.reason
+        descents = tuple(search.descents)
         if best is None:
-            return self._failed(reason, clock, objective, tuple(descents))
+            return self._failed(reason, clock, objective, descents)
         if commit:
             self._last = best.solution
         status = "reached" if objective.reached(best) else "closest"
-        verdict = full_search and status == "closest" and direction is None
-        self._update_verdicts(best, target, b, verdict, np.inf if settled else self.tolerance)
+        verdict = search.full_search and status == "closest" and objective.direction is None
+        self._update_verdicts(
+            best, objective.position, objective.field, verdict, np.inf if search.settled else self.tolerance
+        )
         if status == "reached":
             reason = "within tolerance"
-        elif full_search:
+        elif search.full_search:
             reason = f"target out of reach: {reason}"
         else:
             reason = (
-                f"target out of reach: the last full searches leave no tip nearer than {bound * 1e3:.4g} mm, "
+                f"target out of reach: the last full searches leave no tip nearer than {search.bound * 1e3:.4g} mm, "
                 f"this one is {best.position_error * 1e3:.4g} mm away, so the seeds were not tried: {reason}"
             )
-        return self._result(best, status, reason, iterations, objective.forward_solves, clock, tuple(descents))
+        return self._result(best, status, reason, search.iterations, objective.forward_solves, clock, descents)
 
     def _update_verdicts(
         self, best: Point, target: np.ndarray, field: np.ndarray, verdict: bool, radius: float = np.inf
