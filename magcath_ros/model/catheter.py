@@ -268,22 +268,7 @@ def catheter_from_dict(data: Any, source: str = "<memory>") -> Catheter:
     for section, required in _SECTIONS.items():
         check.keys(section, data[section], required, _OPTIONAL[section])
     c = data["catheter"]
-    tube = Tube(
-        length=check.number("catheter.length", c["length"], positive=True),
-        outer_diameter=check.number("catheter.outer_diameter", c["outer_diameter"], positive=True),
-        inner_diameter=check.number("catheter.inner_diameter", c["inner_diameter"], non_negative=True),
-        youngs_modulus=check.number("catheter.youngs_modulus", c["youngs_modulus"], positive=True),
-        poisson_ratio=check.number("catheter.poisson_ratio", c["poisson_ratio"]),
-        density=check.number("catheter.density", c["density"], non_negative=True),
-        retardation_time=check.number("catheter.retardation_time", c.get("retardation_time", 0.0), non_negative=True),
-    )
-    if tube.inner_diameter >= tube.outer_diameter:
-        raise check.fail(
-            "catheter.inner_diameter",
-            f"must be below outer_diameter ({tube.inner_diameter} >= {tube.outer_diameter})",
-        )
-    if not -1.0 < tube.poisson_ratio < 0.5:
-        raise check.fail("catheter.poisson_ratio", f"must lie in (-1, 0.5), got {tube.poisson_ratio}")
+    tube = _tube(check, c)
     env = data["environment"]
     fluid_density = check.number("environment.fluid_density", env["fluid_density"], non_negative=True)
     gravity = check.vector("environment.gravity", env["gravity"])
@@ -300,61 +285,8 @@ def catheter_from_dict(data: Any, source: str = "<memory>") -> Catheter:
         sets_data = []
     if not isinstance(sets_data, list):
         raise check.fail("coil_sets", f"expected a list (possibly empty), got {type(sets_data).__name__}")
-    coil_sets: list[CoilSet] = []
-    seen: set[str] = set()
-    for i, s in enumerate(sets_data):
-        where = f"coil_sets[{i}]"
-        check.keys(where, s, _COIL_SET_KEYS, _COIL_SET_OPTIONAL)
-        set_name = check.name(f"{where}.name", s["name"])
-        position = check.number(f"{where}.position", s["position"])
-        if not 0.0 <= position <= tube.length:
-            raise check.fail(f"{where}.position", f"must lie in [0, length={tube.length}], got {position}")
-        mass = check.number(f"{where}.mass", s["mass"], non_negative=True)
-        section_length = check.number(f"{where}.length", s.get("length", 0.0), non_negative=True)
-        if section_length > position:
-            raise check.fail(
-                f"{where}.length",
-                f"the section [{position - section_length:.6g}, {position:.6g}] m reaches past the clamp "
-                f"(length {section_length} > position {position})",
-            )
-        stiffness_factor = check.number(f"{where}.stiffness_factor", s.get("stiffness_factor", 1.0), positive=True)
-        if section_length == 0.0 and stiffness_factor != 1.0:
-            raise check.fail(f"{where}.stiffness_factor", "applies to a section: give the set a length > 0")
-        if not isinstance(s["coils"], list):
-            raise check.fail(f"{where}.coils", "expected a list of coils")
-        coils: list[Coil] = []
-        for j, k in enumerate(s["coils"]):
-            cw = f"{where}.coils[{j}]"
-            check.keys(cw, k, _COIL_KEYS, _COIL_THERMAL_KEYS)
-            name = check.name(f"{cw}.name", k["name"])
-            if name in seen:
-                raise check.fail(f"{cw}.name", f"duplicate coil name {name!r}")
-            seen.add(name)
-            axis = np.asarray(check.vector(f"{cw}.axis", k["axis"]))
-            norm = float(np.linalg.norm(axis))
-            if norm == 0.0:
-                raise check.fail(f"{cw}.axis", "must not be the zero vector")
-            ax, ay, az = (axis / norm).tolist()
-            coils.append(
-                Coil(
-                    name=name,
-                    turns=check.number(f"{cw}.turns", k["turns"], positive=True),
-                    area=check.number(f"{cw}.area", k["area"], positive=True),
-                    axis=(ax, ay, az),
-                    max_current=check.number(f"{cw}.max_current", k["max_current"], positive=True),
-                    thermal=_coil_thermal(check, cw, k),
-                )
-            )
-        coil_sets.append(
-            CoilSet(
-                name=set_name,
-                position=position,
-                mass=mass,
-                coils=tuple(coils),
-                length=section_length,
-                stiffness_factor=stiffness_factor,
-            )
-        )
+    seen: set[str] = set()  # the coil names so far, each unique across the sets
+    coil_sets = [_coil_set(check, f"coil_sets[{i}]", s, tube.length, seen) for i, s in enumerate(sets_data)]
     _check_sections_apart(check, coil_sets)
 
     loads = data.get("external_loads") or {}
@@ -370,6 +302,80 @@ def catheter_from_dict(data: Any, source: str = "<memory>") -> Catheter:
         rest_curvature=_rest_curvature(check, c.get("rest_curvature"), tube.length),
         fluid=fluid,
         source=source,
+    )
+
+
+def _tube(check: _Checker, c: Mapping[str, Any]) -> Tube:
+    """``catheter``: the tube's geometry and material."""
+    tube = Tube(
+        length=check.number("catheter.length", c["length"], positive=True),
+        outer_diameter=check.number("catheter.outer_diameter", c["outer_diameter"], positive=True),
+        inner_diameter=check.number("catheter.inner_diameter", c["inner_diameter"], non_negative=True),
+        youngs_modulus=check.number("catheter.youngs_modulus", c["youngs_modulus"], positive=True),
+        poisson_ratio=check.number("catheter.poisson_ratio", c["poisson_ratio"]),
+        density=check.number("catheter.density", c["density"], non_negative=True),
+        retardation_time=check.number("catheter.retardation_time", c.get("retardation_time", 0.0), non_negative=True),
+    )
+    if tube.inner_diameter >= tube.outer_diameter:
+        raise check.fail(
+            "catheter.inner_diameter",
+            f"must be below outer_diameter ({tube.inner_diameter} >= {tube.outer_diameter})",
+        )
+    if not -1.0 < tube.poisson_ratio < 0.5:
+        raise check.fail("catheter.poisson_ratio", f"must lie in (-1, 0.5), got {tube.poisson_ratio}")
+    return tube
+
+
+def _coil_set(check: _Checker, where: str, s: Any, length: float, seen: set[str]) -> CoilSet:
+    """One entry of ``coil_sets`` (``where``) on a tube of ``length`` (m); its coils' names join ``seen``."""
+    check.keys(where, s, _COIL_SET_KEYS, _COIL_SET_OPTIONAL)
+    set_name = check.name(f"{where}.name", s["name"])
+    position = check.number(f"{where}.position", s["position"])
+    if not 0.0 <= position <= length:
+        raise check.fail(f"{where}.position", f"must lie in [0, length={length}], got {position}")
+    mass = check.number(f"{where}.mass", s["mass"], non_negative=True)
+    section_length = check.number(f"{where}.length", s.get("length", 0.0), non_negative=True)
+    if section_length > position:
+        raise check.fail(
+            f"{where}.length",
+            f"the section [{position - section_length:.6g}, {position:.6g}] m reaches past the clamp "
+            f"(length {section_length} > position {position})",
+        )
+    stiffness_factor = check.number(f"{where}.stiffness_factor", s.get("stiffness_factor", 1.0), positive=True)
+    if section_length == 0.0 and stiffness_factor != 1.0:
+        raise check.fail(f"{where}.stiffness_factor", "applies to a section: give the set a length > 0")
+    if not isinstance(s["coils"], list):
+        raise check.fail(f"{where}.coils", "expected a list of coils")
+    coils = tuple(_coil(check, f"{where}.coils[{j}]", k, seen) for j, k in enumerate(s["coils"]))
+    return CoilSet(
+        name=set_name,
+        position=position,
+        mass=mass,
+        coils=coils,
+        length=section_length,
+        stiffness_factor=stiffness_factor,
+    )
+
+
+def _coil(check: _Checker, cw: str, k: Any, seen: set[str]) -> Coil:
+    """One coil of a set (``cw``), its name not in ``seen`` (which it joins); the axis normalised."""
+    check.keys(cw, k, _COIL_KEYS, _COIL_THERMAL_KEYS)
+    name = check.name(f"{cw}.name", k["name"])
+    if name in seen:
+        raise check.fail(f"{cw}.name", f"duplicate coil name {name!r}")
+    seen.add(name)
+    axis = np.asarray(check.vector(f"{cw}.axis", k["axis"]))
+    norm = float(np.linalg.norm(axis))
+    if norm == 0.0:
+        raise check.fail(f"{cw}.axis", "must not be the zero vector")
+    ax, ay, az = (axis / norm).tolist()
+    return Coil(
+        name=name,
+        turns=check.number(f"{cw}.turns", k["turns"], positive=True),
+        area=check.number(f"{cw}.area", k["area"], positive=True),
+        axis=(ax, ay, az),
+        max_current=check.number(f"{cw}.max_current", k["max_current"], positive=True),
+        thermal=_coil_thermal(check, cw, k),
     )
 
 
