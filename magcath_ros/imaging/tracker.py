@@ -356,15 +356,16 @@ class Tracker:
         sol = self.shape.solve(z * self._sigma, c, b, initial)
         return sol if sol.converged and sol.stable else None
 
-    def _levenberg_marquardt(self, data, z, base, c, b, gate, final, iterations=None):
+    def _levenberg_marquardt(self, data, z, base, c, b, gate, final, iterations=None, at_start=None):
         """Minimise the residuals over z (Levenberg-Marquardt with the forward-difference
         Jacobian of the round's start, kept while the steps are accepted: each further
         step costs one solve); returns (z, solution, Jacobian of the residuals at the
         solution, d positions / d z there (N+1, 3, p), the per-slice residual details at
         the solution). The Jacobian returned is the solution's only in the ``final`` round
         (the covariance's); an earlier round's is the last one it used, since the next
-        round starts with its own."""
-        r0, details = self._residuals(data, base, z, gate)
+        round starts with its own. ``at_start``: the residuals and their details at the start, if
+        already evaluated."""
+        r0, details = at_start or self._residuals(data, base, z, gate)
         cost = float(r0 @ r0)
         jac, shapes = self._jacobian(data, z, base, c, b, gate, r0, details)
         damping = 1e-3
@@ -456,10 +457,11 @@ class Tracker:
         start. Returns the fit of least cost as :meth:`_levenberg_marquardt` returns it, less the cost."""
         settings = self.settings
         gate = settings.gates[-1]
-        starts = [(z, base)]
+        starts = [(z, base, None)]
         if len(data) == 1:
-            r, _ = self._residuals(data, base, z, gate)
-            start_cost = float(r @ r)
+            at_start = self._residuals(data, base, z, gate)
+            starts = [(z, base, at_start)]
+            start_cost = float(at_start[0] @ at_start[0])
             grid = self._grid_across(data, c, b, z, base, jac, shapes, start_cost)
             costs = [point[0] for point in grid]
             minima = [
@@ -469,11 +471,13 @@ class Tracker:
                 and (costs[k] < start_cost or not self._refined)
             ]  # fmt: skip
             minima.sort(key=lambda k: costs[k])
-            starts += [(grid[k][1], grid[k][2]) for k in minima[: settings.max_starts - 1]]
+            starts += [(grid[k][1], grid[k][2], None) for k in minima[: settings.max_starts - 1]]
         fits = []
-        for z0, base0 in starts:
+        for z0, base0, evaluated in starts:
             try:
-                fits.append(self._levenberg_marquardt(data, z0, base0, c, b, gate, True, settings.pixel_iterations))
+                fits.append(
+                    self._levenberg_marquardt(data, z0, base0, c, b, gate, True, settings.pixel_iterations, evaluated)
+                )
             except _Refusal:
                 continue
         if not fits:
