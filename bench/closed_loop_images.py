@@ -295,42 +295,16 @@ def images_report(args: argparse.Namespace, targets: Sequence[TargetStep], overr
     clock = time.perf_counter()
     moving_targets = list(targets[: args.dynamic_targets] if args.dynamic_targets > 0 else targets)
     common = (args.seed, overrides)
+    damped = (args.seed, {**overrides, **DAMPING})  # the after controller damping the swing
     jobs = [  # the longest first
-        (
-            "dynamic",
-            MOVING_IMAGES + DAMPED_SUFFIX,
-            moving_targets,
-            args.seed,
-            {**overrides, **DAMPING},
-            (CORONAL, SAGITTAL),
-            True,
-            False,
-        ),
-        (
-            "dynamic",
-            MOVING_PIXELS + DAMPED_SUFFIX,
-            moving_targets,
-            args.seed,
-            {**overrides, **DAMPING},
-            (CORONAL,),
-            True,
-            True,
-        ),
+        ("dynamic", MOVING_IMAGES + DAMPED_SUFFIX, moving_targets, *damped, (CORONAL, SAGITTAL), True, False),
+        ("dynamic", MOVING_PIXELS + DAMPED_SUFFIX, moving_targets, *damped, (CORONAL,), True, True),
         ("dynamic", MOVING_PIXELS + AFTER_SUFFIX, moving_targets, *common, (CORONAL,), True, True),
         ("dynamic", MOVING_IMAGES + AFTER_SUFFIX, moving_targets, *common, (CORONAL, SAGITTAL), True, False),
         ("dynamic", MOVING_IMAGES, moving_targets, *common, (CORONAL, SAGITTAL), False, False),
         ("dynamic", MOVING_IDEAL + AFTER_SUFFIX, moving_targets, *common, None, True, False),
         ("dynamic", MOVING_IDEAL, moving_targets, *common, None, False, False),
-        (
-            "dynamic",
-            MOVING_IDEAL + DAMPED_SUFFIX,
-            moving_targets,
-            args.seed,
-            {**overrides, **DAMPING},
-            None,
-            True,
-            False,
-        ),
+        ("dynamic", MOVING_IDEAL + DAMPED_SUFFIX, moving_targets, *damped, None, True, False),
         ("ideal", "ideal tip sensor (0.5 mm noise)", targets, *common),
         *(("images", name, targets, *common, *how) for name, *how in PLANS),
     ]

@@ -22,12 +22,13 @@ class TrackerSettings:
     solve only while no coil's current has changed by more than ``warm_start_current``
     (A) and the field is the same (like the simulator, which follows its own branch).
 
-    ``void_pattern`` adds the last round of the module docstring's step 5 (off by default: it
-    costs several times the rest of the fit): the voids' pixels, each of noise
-    ``pixel_noise_scale`` times the image's (the tracker's image of a void is coarser than the
-    scanner's, and its misfit is not white); with one slice it starts from the basins of a grid
-    of ``across_points`` points over +-``across_span`` sigma of the tip's offset across the plane,
-    at most ``max_starts`` starts, each of at most ``pixel_iterations`` iterations."""
+    ``void_pattern`` adds the last round of step 5 of :mod:`~magcath_ros.imaging.tracker`'s
+    docstring (off by default: it costs several times the rest of the fit): the voids' pixels,
+    each of noise ``pixel_noise_scale`` times the image's (the tracker's image of a void is
+    coarser than the scanner's, and its misfit is not white); with one slice it starts from the
+    basins of a grid of ``across_points`` points over +-``across_span`` sigma of the tip's
+    offset across the plane, at most ``max_starts`` starts, each of at most ``pixel_iterations``
+    iterations."""
 
     echo_time: float = ECHO_TIME
     void_sigma: float = 0.3e-3

@@ -49,7 +49,7 @@ class TipUncertainty:
     def no_narrower_across(tip_cov: np.ndarray, normal: np.ndarray, floor: float) -> np.ndarray:
         """``tip_cov`` (m^2) with its variance along ``normal`` at least ``floor`` (m^2, the features'
         fit's): across the plane the pixels' likelihood is flat in places or has another basin, where
-        their local curvature claims too much (module docstring, step 5)."""
+        their local curvature claims too much (the tracker's module docstring, step 5)."""
         across = float(normal @ tip_cov @ normal)
         return tip_cov + max(0.0, floor - across) * np.outer(normal, normal)
 
@@ -84,7 +84,7 @@ class TipUncertainty:
     def slab_information(
         self, data: list[SliceData], sol: Solution, shapes: np.ndarray, z: np.ndarray, radii: np.ndarray
     ) -> np.ndarray:
-        """(p, p): what each slice's slab says of the parameters (module docstring, step 4):
+        """(p, p): what each slice's slab says of the parameters (the tracker's module docstring, step 4):
         the most distal centreline node with tube pixels near it is inside the slab. A node
         within reach of an energised coil set's void (its radius, ``radii``, plus the void's
         margin and ``tube_reach``) does not count: the void's dephasing darkens pixels beyond

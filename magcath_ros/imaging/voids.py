@@ -96,7 +96,7 @@ class Voids:
         uv, _ = project(d.plane, self.middles(sol, z))
         scene = self.scene(sol, z)
         for j in list(d.void_targets):
-            w = window(d, j, uv[j], radii[j] + VOID_WINDOW_MARGIN)
+            w = self.window_about(d, j, uv, radii)
             if w is None:
                 del d.void_targets[j]
                 continue
@@ -130,8 +130,14 @@ class Voids:
         """The window about each matched void's predicted centre (:func:`~.slice_data.window`), whose
         pixels are fitted."""
         uv, _ = project(d.plane, self.middles(sol, z))
-        windows = (window(d, j, uv[j], radii[j] + VOID_WINDOW_MARGIN) for j in d.void_targets)
+        windows = (self.window_about(d, j, uv, radii) for j in d.void_targets)
         return [w for w in windows if w is not None]
+
+    @staticmethod
+    def window_about(d: SliceData, j: int, uv: np.ndarray, radii: np.ndarray) -> Window | None:
+        """The window (:func:`~.slice_data.window`) of set ``j``'s void in ``d``'s image: about its
+        predicted centre ``uv[j]`` (m, in the plane), its radius plus ``VOID_WINDOW_MARGIN``."""
+        return window(d, j, uv[j], radii[j] + VOID_WINDOW_MARGIN)
 
     @staticmethod
     def outside_windows(d: SliceData) -> np.ndarray:
@@ -155,14 +161,16 @@ def expected_deficit(
     ``corner``): 1 minus the mean of a Rician magnitude (approximated as
     sqrt(S^2 + pi sigma^2 / 2), exact in a void and far from one)."""
     origin = plane.pixel_to_base(corner[0], corner[1])
-    window = Slice(
+    box = Slice(
         plane.frame_id, tuple(origin), plane.row_direction, plane.column_direction, plane.pixel_spacing, plane.thickness
     )
-    clean = render(window, shape, scene, fine_samples=PREDICTION_SAMPLES).astype(np.float64)
+    clean = render(box, shape, scene, fine_samples=PREDICTION_SAMPLES).astype(np.float64)
     return 1.0 - np.sqrt(clean**2 + 0.5 * math.pi * noise**2) / math.sqrt(1.0 + 0.5 * math.pi * noise**2)
 
 
 def centroid(weights: np.ndarray, rows: np.ndarray, columns: np.ndarray, inside: np.ndarray) -> np.ndarray | None:
+    """The ``weights``-weighted centroid (row, column; pixels) of the pixels ``inside`` a window whose
+    pixel indices are ``rows`` and ``columns``; ``None`` where the weights there sum to zero or less."""
     w = weights[inside]
     total = float(w.sum())
     if total <= 0.0:

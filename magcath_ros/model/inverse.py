@@ -37,13 +37,13 @@ on its share of the iterations, found no tip nearer than ``e`` to a target
 iterations gives a verdict for its own target only, within the tolerance: the
 same target solved again, as a node that re-solves a held target does.) The
 solver keeps the verdicts of its last full searches that ended out of reach
-(:class:`ReachBound` in :class:`ReachVerdicts`, per field, for targets without a direction; kept across
-warm states, forgotten on :meth:`InverseSolver.reset`) and corrects each one by
-every tip it finds later (``e`` becomes that tip's distance from ``g`` if it is
-nearer). When the own start of a later solve ends at a tip whose distance ``d``
-is within ``reach_slack`` (m) of the verdicts' lower bound
-(``d - bound <= reach_slack``, with the bound beyond the tolerance), no
-start can come nearer by more than ``reach_slack``, and the seeds are not
+(:class:`ReachBound`, in :class:`ReachVerdicts`, per field, for targets without
+a direction; kept across warm states, forgotten on :meth:`InverseSolver.reset`)
+and corrects each one by every tip it finds later (``e`` becomes that tip's
+distance from ``g`` if it is nearer). When the own start of a later solve ends
+at a tip whose distance ``d`` is within ``reach_slack`` (m) of the verdicts'
+lower bound (``d - bound <= reach_slack``, with the bound beyond the tolerance),
+no start can come nearer by more than ``reach_slack``, and the seeds are not
 tried: the result is ``"closest"`` and its reason says so. The distance it
 reports is that of the verified tip, as always. The slack is a distance, not a
 fraction of ``d``: a fraction let a target 40 mm out of reach be answered up to
